@@ -1,0 +1,157 @@
+//! Tilt-compensated magnetic heading (paper eq. 3–5, corrected).
+//!
+//! # Derivation
+//!
+//! Frames as in [`crate::frame`]: body FRD, navigation NED, `R = Rz(psi)
+//! Ry(theta) Rx(phi)` from body to NED. The Earth field in NED, with horizontal
+//! strength `H`, vertical `Z` and declination `delta` (true = magnetic +
+//! declination), is `B_n = (H cos delta, H sin delta, Z)`. The compass reads
+//! `b = R^T B_n` in the body frame (eq. 3). Undo roll and pitch (the levelled
+//! frame of [`crate::frame`]):
+//!
+//! ```text
+//! b_l = Ry(theta) Rx(phi) b = Rz(psi)^T B_n = ( H cos(delta - psi), H sin(delta - psi), Z )
+//! ```
+//!
+//! so the magnetic heading `psi_m = psi - delta` is
+//!
+//! ```text
+//! psi_m = atan2(-b_ly, b_lx)
+//!       = atan2( sin(phi) b_z - cos(phi) b_y,
+//!                cos(theta) b_x + sin(phi) sin(theta) b_y + cos(phi) sin(theta) b_z )
+//! ```
+//!
+//! The paper's eq. 5 prints `theta` (pitch) in the places where `phi` (roll)
+//! belongs, and its eq. 4 is not a rotation matrix; the line above is the
+//! correct form in these frames, and the tests check it over roll and pitch
+//! in [-70, 70] deg, the whole yaw circle and inclinations up to 80 deg.
+//!
+//! # Without trigonometry
+//!
+//! With the body-frame down vector `d = R^T e_z` ([`crate::frame::Tilt`]) both
+//! arguments above, multiplied by `cos(theta) > 0`, are
+//!
+//! ```text
+//! y = (d x b)_x        = d_y b_z - d_z b_y
+//! x = b_x - (b . d) d_x
+//! psi_m = atan2(y, x)
+//! ```
+//!
+//! which costs one dot product, two products and one `atan2`. The true heading
+//! is `wrap(psi_m + delta)`.
+//!
+//! # When there is no heading
+//!
+//! The horizontal part of the field has length `|d x b|`. When it is a small
+//! fraction of `|b|` (near a magnetic pole), or when the nose points nearly
+//! straight up or down (`cos(theta)` small, the heading of the nose is
+//! undefined), the angle would be noise: a typed [`HeadingError`] is returned
+//! instead. NaN or infinite input, and a zero field, are errors too; a heading
+//! is never NaN.
+
+use crate::frame::{Tilt, Vec3, wrap_pi};
+use crate::math;
+
+/// Limits below which no heading is given.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HeadingConfig {
+    /// Smallest horizontal field as a fraction of the total field,
+    /// dimensionless. Default 0.05: a heading up to an inclination of
+    /// about 87 deg, where 3 mG of noise in a 0.5 G field still moves it less
+    /// than about 7 deg.
+    pub min_horizontal_ratio: f32,
+    /// Smallest `cos(pitch)`, the horizontal length of the nose axis,
+    /// dimensionless. Default 0.05: pitch up to about 87 deg.
+    pub min_nose_horizontal: f32,
+}
+
+impl Default for HeadingConfig {
+    fn default() -> Self {
+        Self {
+            min_horizontal_ratio: 0.05,
+            min_nose_horizontal: 0.05,
+        }
+    }
+}
+
+/// Why no heading could be given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum HeadingError {
+    /// The field has a NaN or infinite component, or is so large its square overflows.
+    NonFiniteField,
+    /// The field is zero.
+    ZeroField,
+    /// The horizontal part of the field is below
+    /// [`HeadingConfig::min_horizontal_ratio`] of the total (near a magnetic pole).
+    WeakHorizontalField,
+    /// The nose is too close to vertical for a heading to mean anything.
+    NoseVertical,
+    /// The declination is NaN or infinite.
+    NonFiniteDeclination,
+}
+
+impl core::fmt::Display for HeadingError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::NonFiniteField => "field is not finite",
+            Self::ZeroField => "field is zero",
+            Self::WeakHorizontalField => "horizontal field too weak for a heading",
+            Self::NoseVertical => "nose too close to vertical for a heading",
+            Self::NonFiniteDeclination => "declination is not finite",
+        })
+    }
+}
+
+/// Magnetic heading of the body, rad, clockwise from magnetic north, in (-pi, pi].
+///
+/// `field` is the body-frame field with every body-frame disturbance already
+/// removed (any unit: only its direction matters).
+pub fn magnetic_heading(
+    field: Vec3,
+    tilt: &Tilt,
+    config: &HeadingConfig,
+) -> Result<f32, HeadingError> {
+    let total2 = field.norm_squared();
+    if !total2.is_finite() {
+        return Err(HeadingError::NonFiniteField);
+    }
+    if total2 <= f32::MIN_POSITIVE {
+        return Err(HeadingError::ZeroField);
+    }
+    let d = tilt.down();
+    let nose2 = 1.0 - d.x * d.x;
+    let min_nose = config.min_nose_horizontal;
+    if nose2 < min_nose * min_nose {
+        return Err(HeadingError::NoseVertical);
+    }
+    let horizontal2 = d.cross(field).norm_squared();
+    let min_h = config.min_horizontal_ratio;
+    if horizontal2 < min_h * min_h * total2 {
+        return Err(HeadingError::WeakHorizontalField);
+    }
+    let y = d.y * field.z - d.z * field.y;
+    let x = field.x - field.dot(d) * d.x;
+    Ok(wrap_pi(math::atan2(y, x)))
+}
+
+/// True heading, rad, clockwise from true north, in (-pi, pi]:
+/// the magnetic heading plus the declination (true = magnetic + declination).
+pub fn true_heading(
+    field: Vec3,
+    tilt: &Tilt,
+    declination_rad: f32,
+    config: &HeadingConfig,
+) -> Result<f32, HeadingError> {
+    if !declination_rad.is_finite() {
+        return Err(HeadingError::NonFiniteDeclination);
+    }
+    magnetic_heading(field, tilt, config).map(|m| wrap_pi(m + declination_rad))
+}
+
+/// The signed difference `a - b` of two angles, wrapped to (-pi, pi].
+#[inline]
+pub fn angle_diff(a: f32, b: f32) -> f32 {
+    wrap_pi(a - b)
+}
