@@ -1,1 +1,471 @@
-//! (being written)
+//! Per-motor interference model (paper eq. 8–9), with a battery-voltage extension.
+//!
+//! # The model
+//!
+//! Each motor's current flows through its ESC, its power leads and the motor
+//! itself, and the magnetic field of that current reaches the compass. The
+//! field is linear in the current and fixed in the body frame (the wiring does
+//! not move), so motor `k` adds a body-frame field that depends only on its
+//! command `u_k`. The paper (eq. 8) models each body axis with a cubic without
+//! a constant term — the constant belongs to the hard iron, and a stopped
+//! motor draws no current:
+//!
+//! ```text
+//! b_k(u) = [ a_kx  b_kx  c_kx ]   [ u^3 ]
+//!          [ a_ky  b_ky  c_ky ] . [ u^2 ]          (eq. 8)
+//!          [ a_kz  b_kz  c_kz ]   [ u   ]
+//! ```
+//!
+//! and the motors' fields add (eq. 9):
+//!
+//! ```text
+//! b_Bd = sum_k b_k(u_k)                            (eq. 9)
+//! ```
+//!
+//! The field is in gauss in body FRD (x forward, y right, z down), the same
+//! frame and unit as the raw magnetometer after the board-to-body rotation;
+//! `u` is the normalised command, 0 stopped (or the idle floor), 1 full. The
+//! corrected field is `b_raw - b_Bd` (eq. 7: `b_B = b_BE + b_Bs + b_Bd + R^T b_Ns`).
+//! Eq. 8 as printed is already in these terms; [`MotorModel::coeffs`]`[k][axis]`
+//! stores the row `[a, b, c]` of motor `k + 1` for axis x, y, z. Evaluation is
+//! by Horner's rule, `((a u + b) u + c) u`: three multiply-adds per axis.
+//!
+//! # Battery sag: the voltage extension
+//!
+//! The paper fits the field against the command alone, which holds while the
+//! pack voltage is the one the ramp was recorded at. As the pack sags, the same
+//! thrust needs a higher command, and the battery-side current (which is what
+//! the power leads carry, and what most of the field comes from) rises for the
+//! same command. With `s = V / V_ref` the ratio of the supply voltage to the
+//! voltage the ramp was recorded at, an ESC applies an average motor voltage
+//! `u V`, so the motor behaves as if commanded `u s` on the reference pack,
+//! and its battery current at the same electrical power is that of the
+//! reference pack divided by `s`:
+//!
+//! ```text
+//! I(u, V) = I_ref(u s) / s       =>       b_k(u, V) = b_k(u s) / s
+//! ```
+//!
+//! When [`MotorModel::reference_voltage_v`] is set and the caller gives a
+//! plausible supply voltage, that is what [`MotorModel::interference`]
+//! evaluates (`u s` clamped to [0, 1], the range the model was fitted on). At
+//! `V = V_ref` it is exactly eq. 8.
+//!
+//! A voltage that is NaN, infinite, zero or negative, or that makes `s` leave
+//! [`MIN_VOLTAGE_RATIO`, `MAX_VOLTAGE_RATIO`] (a broken ADC reading rather
+//! than a sagging pack), is ignored: the paper's model is evaluated instead and
+//! [`Interference::voltage_scaled`] is `false`. Without a reference voltage
+//! the model is always the paper's.
+//!
+//! # Robustness
+//!
+//! A command outside [0, 1] is clamped (the model was fitted on [0, 1] and a
+//! cubic extrapolates wildly) and the clamp is reported in
+//! [`Interference::clamped`]. A NaN or infinite command is an error naming
+//! the motor. [`MotorModel::validate`] checks a model restored from storage;
+//! [`MotorModel::interference`] never returns a non-finite field even for a
+//! model that skipped validation.
+
+use crate::frame::Vec3;
+
+/// Largest magnitude accepted for a single coefficient, gauss.
+///
+/// 16 G is the full scale of the widest-range magnetometers in use (for
+/// example ±16 G); a fitted coefficient beyond it is a corrupted file or a
+/// broken fit, not a motor.
+pub const MAX_COEFFICIENT_G: f32 = 16.0;
+
+/// Largest plausible reference voltage, V: a 24-cell pack at full charge is
+/// about 101 V; 1000 V leaves room for any vehicle and still catches garbage.
+pub const MAX_REFERENCE_VOLTAGE_V: f32 = 1000.0;
+
+/// Smallest supply-to-reference voltage ratio the voltage extension accepts.
+///
+/// A lithium cell goes from 4.2 V to about 3.0 V under load (ratio 0.71);
+/// below 0.5 the reading is a fault, not sag.
+pub const MIN_VOLTAGE_RATIO: f32 = 0.5;
+
+/// Largest supply-to-reference voltage ratio the voltage extension accepts
+/// (a fresher pack than the ramp's, or a high-voltage cell chemistry, stays
+/// well under 1.5).
+pub const MAX_VOLTAGE_RATIO: f32 = 1.5;
+
+/// The per-motor cubic model of eq. 8–9.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct MotorModel<const N: usize> {
+    /// `coeffs[k][axis] = [a, b, c]`: motor `k + 1`'s field on body axis
+    /// `axis` (0 = x, 1 = y, 2 = z) is `a u^3 + b u^2 + c u`, gauss.
+    pub coeffs: [[[f32; 3]; 3]; N],
+    /// The supply voltage the model was fitted at, V; `None` for the
+    /// paper's command-only model.
+    pub reference_voltage_v: Option<f32>,
+}
+
+/// The summed interference of all motors on one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Interference {
+    /// Body-frame interference field, gauss; subtract it from the raw field.
+    pub field_g: Vec3,
+    /// At least one command (or voltage-scaled command) was outside [0, 1] and was clamped.
+    pub clamped: bool,
+    /// The voltage extension was applied (a reference voltage is set and the
+    /// supply voltage was given and plausible).
+    pub voltage_scaled: bool,
+}
+
+/// Why a model could not be evaluated or restored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum MotorError {
+    /// The command of motor `motor` (1-based) is NaN or infinite.
+    NonFiniteCommand {
+        /// Motor number, 1-based as in the mixer.
+        motor: u8,
+    },
+    /// A coefficient of motor `motor` (1-based) on `axis` (0 = x, 1 = y, 2 = z) is NaN or infinite.
+    NonFiniteCoefficient {
+        /// Motor number, 1-based.
+        motor: u8,
+        /// Body axis, 0 = x, 1 = y, 2 = z.
+        axis: u8,
+    },
+    /// A coefficient is larger in magnitude than [`MAX_COEFFICIENT_G`].
+    CoefficientOutOfRange {
+        /// Motor number, 1-based.
+        motor: u8,
+        /// Body axis, 0 = x, 1 = y, 2 = z.
+        axis: u8,
+    },
+    /// The reference voltage is not finite or not in (0, [`MAX_REFERENCE_VOLTAGE_V`]].
+    BadReferenceVoltage,
+}
+
+impl core::fmt::Display for MotorError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::NonFiniteCommand { motor } => write!(f, "command of motor {motor} is not finite"),
+            Self::NonFiniteCoefficient { motor, axis } => write!(
+                f,
+                "motor {motor} coefficient on axis {} is not finite",
+                axis_name(axis)
+            ),
+            Self::CoefficientOutOfRange { motor, axis } => write!(
+                f,
+                "motor {motor} coefficient on axis {} exceeds {MAX_COEFFICIENT_G} G",
+                axis_name(axis)
+            ),
+            Self::BadReferenceVoltage => {
+                f.write_str("reference voltage is not a plausible voltage")
+            }
+        }
+    }
+}
+
+fn axis_name(axis: u8) -> char {
+    match axis {
+        0 => 'x',
+        1 => 'y',
+        _ => 'z',
+    }
+}
+
+/// 1-based motor number of index `k`, saturating (the error types carry a `u8`).
+pub(crate) fn motor_number(k: usize) -> u8 {
+    u8::try_from(k.saturating_add(1)).unwrap_or(u8::MAX)
+}
+
+/// Evaluates one motor's cubic (eq. 8) at `u` by Horner's rule, gauss.
+#[inline]
+pub fn motor_field(coeffs: &[[f32; 3]; 3], u: f32) -> Vec3 {
+    let axis = |c: &[f32; 3]| ((c[0] * u + c[1]) * u + c[2]) * u;
+    Vec3::new(axis(&coeffs[0]), axis(&coeffs[1]), axis(&coeffs[2]))
+}
+
+/// The voltage ratio `s = V / V_ref` when both are usable, else `None`.
+#[inline]
+pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) -> Option<f32> {
+    let v_ref = reference_voltage_v?;
+    let v = supply_v?;
+    if !(v_ref.is_finite() && v_ref > 0.0 && v.is_finite() && v > 0.0) {
+        return None;
+    }
+    let s = v / v_ref;
+    (MIN_VOLTAGE_RATIO..=MAX_VOLTAGE_RATIO)
+        .contains(&s)
+        .then_some(s)
+}
+
+impl<const N: usize> MotorModel<N> {
+    /// No interference at all (every coefficient zero, no reference voltage).
+    pub const fn zero() -> Self {
+        Self {
+            coeffs: [[[0.0; 3]; 3]; N],
+            reference_voltage_v: None,
+        }
+    }
+
+    /// The summed interference of all motors (eq. 9) for these commands and,
+    /// optionally, this supply voltage (V).
+    ///
+    /// Commands outside [0, 1] are clamped (reported in
+    /// [`Interference::clamped`]); see the module docs for the voltage
+    /// extension and when the voltage is ignored. Never allocates, never
+    /// panics, never returns a non-finite field: a model whose coefficients are
+    /// not finite (one that skipped [`validate`](Self::validate)) gives
+    /// [`MotorError::NonFiniteCoefficient`].
+    pub fn interference(
+        &self,
+        commands: &[f32; N],
+        supply_v: Option<f32>,
+    ) -> Result<Interference, MotorError> {
+        let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
+        let mut field = Vec3::ZERO;
+        let mut clamped = false;
+        for (k, (&u, c)) in commands.iter().zip(self.coeffs.iter()).enumerate() {
+            if !u.is_finite() {
+                return Err(MotorError::NonFiniteCommand {
+                    motor: motor_number(k),
+                });
+            }
+            let u_clamped = u.clamp(0.0, 1.0);
+            clamped |= u_clamped != u;
+            let term = match ratio {
+                Some(s) => {
+                    let us = u_clamped * s;
+                    let us_clamped = us.min(1.0);
+                    clamped |= us_clamped != us;
+                    motor_field(c, us_clamped) * (1.0 / s)
+                }
+                None => motor_field(c, u_clamped),
+            };
+            if !term.is_finite() {
+                return Err(bad_term(k, c));
+            }
+            field += term;
+        }
+        if !field.is_finite() {
+            // Only reachable when the sum of finite terms overflows, i.e.
+            // with coefficients far out of range: name the first such motor.
+            let k = self
+                .coeffs
+                .iter()
+                .position(|c| check_motor(0, c).is_err())
+                .unwrap_or(0);
+            return Err(bad_term(k, self.coeffs.get(k).unwrap_or(&[[0.0; 3]; 3])));
+        }
+        Ok(Interference {
+            field_g: field,
+            clamped,
+            voltage_scaled: ratio.is_some(),
+        })
+    }
+
+    /// Checks that every coefficient is finite and at most
+    /// [`MAX_COEFFICIENT_G`] in magnitude, and that a reference voltage, if
+    /// any, is finite and in (0, [`MAX_REFERENCE_VOLTAGE_V`]]. Use it on a
+    /// model restored from storage.
+    pub fn validate(&self) -> Result<(), MotorError> {
+        for (k, motor) in self.coeffs.iter().enumerate() {
+            check_motor(k, motor)?;
+        }
+        if let Some(v) = self.reference_voltage_v
+            && !(v.is_finite() && v > 0.0 && v <= MAX_REFERENCE_VOLTAGE_V)
+        {
+            return Err(MotorError::BadReferenceVoltage);
+        }
+        Ok(())
+    }
+}
+
+impl<const N: usize> Default for MotorModel<N> {
+    fn default() -> Self {
+        Self::zero()
+    }
+}
+
+/// The first bad coefficient of motor index `k`, if any.
+fn check_motor(k: usize, motor: &[[f32; 3]; 3]) -> Result<(), MotorError> {
+    let motor_no = motor_number(k);
+    for (axis, row) in (0u8..).zip(motor.iter()) {
+        if row.iter().any(|c| !c.is_finite()) {
+            return Err(MotorError::NonFiniteCoefficient {
+                motor: motor_no,
+                axis,
+            });
+        }
+        if row.iter().any(|c| c.abs() > MAX_COEFFICIENT_G) {
+            return Err(MotorError::CoefficientOutOfRange {
+                motor: motor_no,
+                axis,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The error for a motor whose evaluated field is not finite.
+fn bad_term(k: usize, motor: &[[f32; 3]; 3]) -> MotorError {
+    match check_motor(k, motor) {
+        Err(e) => e,
+        // Finite coefficients cannot overflow unless they are out of range.
+        Ok(()) => MotorError::CoefficientOutOfRange {
+            motor: motor_number(k),
+            axis: 0,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> MotorModel<2> {
+        MotorModel {
+            coeffs: [
+                [[0.01, 0.02, -0.005], [-0.03, 0.01, 0.0], [0.0, 0.04, 0.002]],
+                [
+                    [-0.02, 0.0, 0.01],
+                    [0.005, -0.01, 0.003],
+                    [0.02, 0.01, -0.001],
+                ],
+            ],
+            reference_voltage_v: None,
+        }
+    }
+
+    fn naive(c: &[[f32; 3]; 3], u: f32) -> Vec3 {
+        let f = |r: &[f32; 3]| r[0] * u * u * u + r[1] * u * u + r[2] * u;
+        Vec3::new(f(&c[0]), f(&c[1]), f(&c[2]))
+    }
+
+    #[test]
+    fn horner_matches_the_power_form_and_sums_motors() {
+        let m = model();
+        for i in 0..=20 {
+            let u1 = i as f32 / 20.0;
+            let u2 = 1.0 - u1 * 0.7;
+            let got = m.interference(&[u1, u2], None).unwrap();
+            let want = naive(&m.coeffs[0], u1) + naive(&m.coeffs[1], u2);
+            assert!((got.field_g - want).norm() < 1e-7, "{u1}");
+            assert!(!got.clamped && !got.voltage_scaled);
+        }
+    }
+
+    #[test]
+    fn zero_command_and_zero_model_give_zero() {
+        let m = model();
+        let r = m.interference(&[0.0, 0.0], Some(12.0)).unwrap();
+        assert_eq!(r.field_g, Vec3::ZERO);
+        let z = MotorModel::<2>::zero()
+            .interference(&[0.3, 0.9], None)
+            .unwrap();
+        assert_eq!(z.field_g, Vec3::ZERO);
+    }
+
+    #[test]
+    fn out_of_range_commands_are_clamped_and_reported() {
+        let m = model();
+        let hi = m.interference(&[1.7, 0.0], None).unwrap();
+        let one = m.interference(&[1.0, 0.0], None).unwrap();
+        assert!(hi.clamped && !one.clamped);
+        assert_eq!(hi.field_g, one.field_g);
+        let lo = m.interference(&[-0.2, 0.0], None).unwrap();
+        assert!(lo.clamped);
+        assert_eq!(lo.field_g, Vec3::ZERO);
+    }
+
+    #[test]
+    fn non_finite_command_names_the_motor() {
+        let m = model();
+        assert_eq!(
+            m.interference(&[0.5, f32::NAN], None),
+            Err(MotorError::NonFiniteCommand { motor: 2 })
+        );
+        assert_eq!(
+            m.interference(&[f32::INFINITY, 0.1], None),
+            Err(MotorError::NonFiniteCommand { motor: 1 })
+        );
+    }
+
+    #[test]
+    fn voltage_extension_follows_the_current_law() {
+        let mut m = model();
+        m.reference_voltage_v = Some(25.0);
+        // At the reference voltage it is exactly the paper's model.
+        let at_ref = m.interference(&[0.6, 0.4], Some(25.0)).unwrap();
+        let paper = m.interference(&[0.6, 0.4], None).unwrap();
+        assert!(at_ref.voltage_scaled && !paper.voltage_scaled);
+        assert!((at_ref.field_g - paper.field_g).norm() < 1e-7);
+        // At 10 % sag: poly(0.9 u) / 0.9.
+        let s = 0.9;
+        let sag = m.interference(&[0.6, 0.4], Some(22.5)).unwrap();
+        let want = (naive(&m.coeffs[0], 0.6 * s) + naive(&m.coeffs[1], 0.4 * s)) * (1.0 / s);
+        assert!((sag.field_g - want).norm() < 1e-6);
+        assert!(!sag.clamped);
+        // A fresher pack than the reference saturates u s at 1.
+        let fresh = m.interference(&[1.0, 0.0], Some(30.0)).unwrap();
+        assert!(fresh.clamped && fresh.voltage_scaled);
+        let want = naive(&m.coeffs[0], 1.0) * (25.0 / 30.0);
+        assert!((fresh.field_g - want).norm() < 1e-6);
+    }
+
+    #[test]
+    fn implausible_voltages_fall_back_to_the_paper_model() {
+        let mut m = model();
+        m.reference_voltage_v = Some(25.0);
+        let paper = m.interference(&[0.6, 0.4], None).unwrap();
+        for v in [
+            f32::NAN,
+            f32::INFINITY,
+            -3.0,
+            0.0,
+            5.0,
+            80.0,
+            f32::MIN_POSITIVE,
+        ] {
+            let r = m.interference(&[0.6, 0.4], Some(v)).unwrap();
+            assert!(!r.voltage_scaled, "{v}");
+            assert_eq!(r.field_g, paper.field_g, "{v}");
+        }
+    }
+
+    #[test]
+    fn validate_catches_bad_coefficients_and_voltage() {
+        let mut m = model();
+        assert_eq!(m.validate(), Ok(()));
+        m.coeffs[1][2][0] = f32::NAN;
+        assert_eq!(
+            m.validate(),
+            Err(MotorError::NonFiniteCoefficient { motor: 2, axis: 2 })
+        );
+        // Evaluation refuses rather than returning NaN.
+        assert_eq!(
+            m.interference(&[0.0, 0.5], None),
+            Err(MotorError::NonFiniteCoefficient { motor: 2, axis: 2 })
+        );
+        m.coeffs[1][2][0] = 20.0;
+        assert_eq!(
+            m.validate(),
+            Err(MotorError::CoefficientOutOfRange { motor: 2, axis: 2 })
+        );
+        m.coeffs[1][2][0] = 0.0;
+        for v in [0.0, -1.0, f32::NAN, 2000.0] {
+            m.reference_voltage_v = Some(v);
+            assert_eq!(m.validate(), Err(MotorError::BadReferenceVoltage), "{v}");
+        }
+        m.reference_voltage_v = Some(50.4);
+        assert_eq!(m.validate(), Ok(()));
+    }
+
+    #[test]
+    fn overflowing_coefficients_never_give_a_non_finite_field() {
+        let mut m = MotorModel::<2>::zero();
+        m.coeffs[0][0] = [f32::MAX, f32::MAX, f32::MAX];
+        m.coeffs[1][0] = [f32::MAX, 0.0, 0.0];
+        for u in [0.5f32, 1.0] {
+            assert!(m.interference(&[u, u], None).is_err());
+        }
+    }
+}
