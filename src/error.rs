@@ -12,11 +12,16 @@ pub struct ConfigError {
 
 impl core::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "configuration parameter `{}` is out of range", self.parameter)
+        write!(
+            f,
+            "configuration parameter `{}` is out of range",
+            self.parameter
+        )
     }
 }
 
 /// `Ok(())` when `value` is finite and inside `[lo, hi]`, else the error naming `parameter`.
+#[allow(dead_code)]
 pub(crate) fn check_range(
     parameter: &'static str,
     value: f32,

@@ -394,7 +394,11 @@ mod tests {
 
     #[test]
     fn euler_and_quaternion_agree() {
-        for &(roll, pitch, yaw) in &[(0.3f32, -0.4f32, 1.0f32), (-1.2, 0.9, -2.5), (0.0, 0.0, 0.0)] {
+        for &(roll, pitch, yaw) in &[
+            (0.3f32, -0.4f32, 1.0f32),
+            (-1.2, 0.9, -2.5),
+            (0.0, 0.0, 0.0),
+        ] {
             let t1 = Tilt::from_euler(roll, pitch).unwrap();
             let (sr, cr) = libm::sincosf(roll / 2.0);
             let (sp, cp) = libm::sincosf(pitch / 2.0);
@@ -407,14 +411,21 @@ mod tests {
             ];
             let t2 = Tilt::from_quaternion(q).unwrap();
             // micromath's sin/cos are good to about 1e-3.
-            let tol = if cfg!(feature = "fast-math") { 3e-3 } else { 1e-5 };
+            let tol = if cfg!(feature = "fast-math") {
+                3e-3
+            } else {
+                1e-5
+            };
             assert!((t1.down() - t2.down()).norm() < tol);
         }
     }
 
     #[test]
     fn bad_attitudes_are_refused() {
-        assert_eq!(Tilt::from_euler(f32::NAN, 0.0), Err(AttitudeError::NonFinite));
+        assert_eq!(
+            Tilt::from_euler(f32::NAN, 0.0),
+            Err(AttitudeError::NonFinite)
+        );
         assert_eq!(Tilt::from_euler(0.0, 2.0), Err(AttitudeError::OutOfRange));
         assert_eq!(Tilt::from_quaternion([0.0; 4]), Err(AttitudeError::NotUnit));
         assert_eq!(Tilt::from_down(Vec3::ZERO), Err(AttitudeError::NotUnit));
