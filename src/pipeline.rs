@@ -1,0 +1,577 @@
+//! `CompassPipeline`: one step per IMU tick.
+//!
+//! # Order of operations
+//!
+//! Every tick, in this order (the paper's sections 2–4 and eq. 5):
+//!
+//! 1. **Validate** the tick. Time must go forward; the field, attitude and
+//!    motor commands must be finite and in range. A tick that fails is
+//!    rejected whole: nothing is learned from it and the output carries the
+//!    last good estimates, with no heading ([`NoHeading::Rejected`]). Optional
+//!    inputs (GNSS, gyro, accelerometer, supply voltage) that are non-finite
+//!    are dropped (treated as absent) and flagged; the tick goes on without them.
+//! 2. **Motor interference** (eq. 8–9): `b_m = b_raw - sum_i dm_i(u_i)`.
+//! 3. **Hard iron** (eq. 16–19): the estimator learns from `b_m` and the
+//!    corrected field is `c = b_m - s_hat`.
+//! 4. **Disturbance check** (the paper's fourth class, navigation-frame
+//!    dynamic interference): once the hard iron has converged, the field
+//!    strength and inclination of `c` are compared with their learned values;
+//!    a departure beyond [`DisturbanceConfig`] flags the heading
+//!    [`Status::DEGRADED`] and freezes both learners while it lasts.
+//! 5. **Heading** (eq. 5, corrected): `psi_m = heading(c) + declination`.
+//! 6. **Heading bias** (eq. 27–30): the estimator sees `psi_m` and, on ticks
+//!    with a fresh GNSS sample, learns `rho_hat`; the output heading is
+//!    `psi = wrap(psi_m - rho_hat)`.
+//!
+//! # Time
+//!
+//! Time is an argument: [`Tick::time_us`], a `u64` of microseconds, which keeps
+//! its resolution for half a million years. A tick whose time does not
+//! increase is rejected ([`TickError::TimeNotIncreasing`]) without touching any
+//! state. Irregular spacing is fine; a gap longer than
+//! [`PipelineConfig::max_dt_s`] is flagged ([`Status::TIME_GAP`]) and the
+//! learners see at most `max_dt_s`, so a stalled sensor cannot make one step
+//! count for seconds of flight.
+//!
+//! # State and calibration
+//!
+//! Configuration is validated once, in [`CompassPipeline::new`]. The state is
+//! plain data; everything learned comes out of [`CompassPipeline::calibration`]
+//! as a [`Calibration`] that firmware saves (see [`crate::persist`]) and hands
+//! back to [`CompassPipeline::restore`] after a restart.
+
+use crate::error::{ConfigError, check_range};
+use crate::frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
+use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
+use crate::heading::{HeadingConfig, HeadingError, true_heading};
+use crate::math;
+use crate::motor::{MotorError, MotorModel};
+use crate::yaw_bias::{GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
+
+/// Limits of the navigation-frame disturbance detector.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DisturbanceConfig {
+    /// Largest departure of the corrected field strength from the learned one,
+    /// as a fraction of it. Default 0.08: well above what 3 mG of noise and a
+    /// fitted motor model leave (about 1 %), well below what a car or a steel
+    /// beam a metre away does (tens of percent).
+    pub field_tolerance: f32,
+    /// Largest departure of the inclination from the learned one, rad.
+    /// Default 0.1 rad (about 6 deg), for the same reasons.
+    pub inclination_tolerance_rad: f32,
+    /// Time constant of the learned inclination, s. Default 20 s.
+    pub inclination_tau_s: f32,
+    /// A disturbance that lasts longer than this is taken as the new normal and
+    /// the learned inclination restarts from it, s. Default 60 s: longer than
+    /// any take-off beside a vehicle or flight past a structure, so the learners
+    /// are not starved for ever after moving to another site.
+    pub recovery_s: f32,
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        Self {
+            field_tolerance: 0.08,
+            inclination_tolerance_rad: 0.1,
+            inclination_tau_s: 20.0,
+            recovery_s: 60.0,
+        }
+    }
+}
+
+/// Everything the pipeline is configured with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PipelineConfig {
+    /// Magnetic declination, rad: true = magnetic + declination. Default 0.
+    pub declination_rad: f32,
+    /// Heading limits.
+    pub heading: HeadingConfig,
+    /// Hard-iron estimator.
+    pub hard_iron: HardIronConfig,
+    /// Heading-bias estimator.
+    pub yaw_bias: YawBiasConfig,
+    /// Disturbance detector.
+    pub disturbance: DisturbanceConfig,
+    /// Largest tick interval the learners see, s. Default 0.25 s: covers a
+    /// 10 Hz magnetometer log with margin; a longer gap is flagged.
+    pub max_dt_s: f32,
+    /// Largest plausible field magnitude, gauss. Default 8 G, the full scale of
+    /// common compass chips: anything beyond is a fault, not a field.
+    pub max_field_g: f32,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            declination_rad: 0.0,
+            heading: HeadingConfig::default(),
+            hard_iron: HardIronConfig::default(),
+            yaw_bias: YawBiasConfig::default(),
+            disturbance: DisturbanceConfig::default(),
+            max_dt_s: 0.25,
+            max_field_g: 8.0,
+        }
+    }
+}
+
+impl PipelineConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_range("declination_rad", self.declination_rad, -core::f32::consts::PI, core::f32::consts::PI)?;
+        check_range("heading.min_horizontal_ratio", self.heading.min_horizontal_ratio, 0.0, 1.0)?;
+        check_range("heading.min_nose_horizontal", self.heading.min_nose_horizontal, 0.0, 1.0)?;
+        let d = &self.disturbance;
+        check_range("disturbance.field_tolerance", d.field_tolerance, 1e-3, 10.0)?;
+        check_range("disturbance.inclination_tolerance_rad", d.inclination_tolerance_rad, 1e-3, 3.2)?;
+        check_range("disturbance.inclination_tau_s", d.inclination_tau_s, 1e-2, 1e6)?;
+        check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
+        check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
+        check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
+        Ok(())
+    }
+}
+
+/// One IMU tick, as firmware has it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Tick<const N: usize> {
+    /// Monotonic time, µs, from any origin.
+    pub time_us: u64,
+    /// Raw magnetometer, body FRD, gauss, before any correction.
+    pub field_g: Vec3,
+    /// Attitude from the AHRS (only the tilt is used).
+    pub attitude: Attitude,
+    /// Motor commands, normalised: 0 stopped, 1 full; motor 1..N as in the mixer.
+    pub motors: [f32; N],
+    /// Battery voltage, V, when known (scales the motor model, see [`crate::motor`]).
+    pub supply_v: Option<f32>,
+    /// A GNSS velocity sample, only on the tick it arrives.
+    pub gnss: Option<GnssVelocity>,
+    /// The pilot commands forward/backward velocity alone (pitch stick) in a
+    /// velocity mode; `None` when firmware does not report it.
+    pub fwd_only: Option<bool>,
+    /// Body rates, FRD, rad/s.
+    pub gyro_rad_s: Option<Vec3>,
+    /// Specific force, body FRD, m/s^2 (about `(0, 0, -9.81)` level and still).
+    pub accel_m_s2: Option<Vec3>,
+}
+
+/// Why a tick was rejected whole.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TickError {
+    /// `time_us` is not later than the previous accepted tick's.
+    TimeNotIncreasing,
+    /// The field has a NaN or infinite component.
+    NonFiniteField,
+    /// The field is zero or above [`PipelineConfig::max_field_g`].
+    FieldOutOfRange,
+    /// The attitude is invalid.
+    Attitude(AttitudeError),
+    /// A motor command is invalid.
+    Motor(MotorError),
+}
+
+/// Why an output carries no heading.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum NoHeading {
+    /// The tick was rejected.
+    Rejected(TickError),
+    /// The field sample was a spike (rejected by the hard-iron stage).
+    Spike,
+    /// The geometry gives no heading (near a pole, nose vertical, ...).
+    Heading(HeadingError),
+}
+
+/// Status flags of one output, for logs and for the autopilot's health checks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Status(u16);
+
+impl Status {
+    /// The tick was rejected whole.
+    pub const REJECTED: u16 = 1 << 0;
+    /// A navigation-frame disturbance is present: heading degraded, learning frozen.
+    pub const DEGRADED: u16 = 1 << 1;
+    /// A motor command was outside [0, 1] and was clamped.
+    pub const MOTOR_CLAMPED: u16 = 1 << 2;
+    /// The hard-iron estimate has converged.
+    pub const HARD_IRON_CONVERGED: u16 = 1 << 3;
+    /// The heading-bias estimate has converged.
+    pub const YAW_BIAS_CONVERGED: u16 = 1 << 4;
+    /// The hard-iron stage learned on this tick.
+    pub const HARD_IRON_LEARNED: u16 = 1 << 5;
+    /// The heading-bias stage learned on this tick.
+    pub const YAW_BIAS_LEARNED: u16 = 1 << 6;
+    /// An optional input (GNSS, gyro, accelerometer, voltage) was non-finite and dropped.
+    pub const INPUT_DROPPED: u16 = 1 << 7;
+    /// The field sample was a spike.
+    pub const SPIKE: u16 = 1 << 8;
+    /// The gap since the previous tick exceeded [`PipelineConfig::max_dt_s`].
+    pub const TIME_GAP: u16 = 1 << 9;
+    /// The motor model was scaled by the supply voltage.
+    pub const VOLTAGE_SCALED: u16 = 1 << 10;
+
+    /// The raw bits.
+    pub const fn bits(self) -> u16 {
+        self.0
+    }
+
+    /// `true` when every bit of `flag` is set.
+    pub const fn contains(self, flag: u16) -> bool {
+        self.0 & flag == flag
+    }
+
+    fn set(&mut self, flag: u16, on: bool) {
+        if on {
+            self.0 |= flag;
+        } else {
+            self.0 &= !flag;
+        }
+    }
+}
+
+/// What one step gives back.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Output {
+    /// True heading, rad, clockwise from true north, (-pi, pi]; or why there is none.
+    pub heading_rad: Result<f32, NoHeading>,
+    /// The field after every body-frame correction (motor, hard iron), gauss.
+    /// On a rejected tick, the last good one.
+    pub field_g: Vec3,
+    /// Current hard-iron estimate, gauss.
+    pub hard_iron_g: Vec3,
+    /// Current heading-bias estimate `rho_hat`, rad.
+    pub yaw_bias_rad: f32,
+    /// Flags.
+    pub status: Status,
+}
+
+/// Everything learned, as plain data: save it, restore it after a restart.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Calibration<const N: usize> {
+    /// Motor interference model (from the ground test).
+    pub motor: MotorModel<N>,
+    /// Hard-iron estimate, body FRD, gauss.
+    pub hard_iron_g: Vec3,
+    /// Heading-bias estimate, rad.
+    pub yaw_bias_rad: f32,
+    /// Learned field strength, gauss, when known.
+    pub field_strength_g: Option<f32>,
+    /// Learned inclination, rad (positive down), when known.
+    pub inclination_rad: Option<f32>,
+}
+
+impl<const N: usize> Calibration<N> {
+    /// Nothing learned, no motor model.
+    pub const fn empty() -> Self {
+        Self {
+            motor: MotorModel::zero(),
+            hard_iron_g: Vec3::ZERO,
+            yaw_bias_rad: 0.0,
+            field_strength_g: None,
+            inclination_rad: None,
+        }
+    }
+}
+
+/// A diagnostic view of the whole pipeline, for logs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Diagnostics {
+    /// Hard-iron stage.
+    pub hard_iron: HardIronStatus,
+    /// Heading-bias stage.
+    pub yaw_bias: YawBiasStatus,
+    /// Learned inclination, rad, when known.
+    pub inclination_rad: Option<f32>,
+    /// How long the current disturbance has lasted, s (0 when none).
+    pub disturbed_s: f32,
+    /// Ticks accepted and rejected since construction.
+    pub ticks_accepted: u32,
+    /// Ticks rejected whole.
+    pub ticks_rejected: u32,
+}
+
+/// The whole compass: motor model, hard iron, heading, heading bias.
+#[derive(Clone, Debug)]
+pub struct CompassPipeline<const N: usize> {
+    config: PipelineConfig,
+    motor: MotorModel<N>,
+    hard_iron: HardIronEstimator,
+    yaw_bias: YawBiasEstimator,
+    last_time_us: Option<u64>,
+    inclination: Option<f32>,
+    disturbed_s: f32,
+    last_field: Vec3,
+    accepted: u32,
+    rejected: u32,
+}
+
+impl<const N: usize> CompassPipeline<N> {
+    /// A pipeline with nothing learned and the given motor model.
+    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
+        Self::with_calibration(config, &Calibration { motor, ..Calibration::empty() })
+    }
+
+    /// A pipeline starting warm from a saved calibration.
+    pub fn with_calibration(config: PipelineConfig, cal: &Calibration<N>) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let mut p = Self {
+            config,
+            motor: cal.motor,
+            hard_iron: HardIronEstimator::new(config.hard_iron)?,
+            yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
+            last_time_us: None,
+            inclination: None,
+            disturbed_s: 0.0,
+            last_field: Vec3::ZERO,
+            accepted: 0,
+            rejected: 0,
+        };
+        p.restore(cal)?;
+        Ok(p)
+    }
+
+    /// Replaces everything learned with `cal` (the time base is kept).
+    ///
+    /// A calibration with invalid values is refused and the pipeline is left as it was.
+    pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), ConfigError> {
+        cal.motor.validate().map_err(|_| ConfigError { parameter: "calibration.motor" })?;
+        let hard_iron = HardIronEstimator::restore(self.config.hard_iron, cal.hard_iron_g, cal.field_strength_g)?;
+        let yaw_bias = YawBiasEstimator::restore(self.config.yaw_bias, cal.yaw_bias_rad)?;
+        if let Some(i) = cal.inclination_rad {
+            check_range("calibration.inclination_rad", i, -core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2)?;
+        }
+        self.motor = cal.motor;
+        self.hard_iron = hard_iron;
+        self.yaw_bias = yaw_bias;
+        self.inclination = cal.inclination_rad;
+        self.disturbed_s = 0.0;
+        Ok(())
+    }
+
+    /// Everything learned so far.
+    pub fn calibration(&self) -> Calibration<N> {
+        Calibration {
+            motor: self.motor,
+            hard_iron_g: self.hard_iron.offset_g(),
+            yaw_bias_rad: self.yaw_bias.bias_rad(),
+            field_strength_g: self.hard_iron.field_strength_g(),
+            inclination_rad: self.inclination,
+        }
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    /// A view of every stage's internal state.
+    pub fn diagnostics(&self) -> Diagnostics {
+        Diagnostics {
+            hard_iron: self.hard_iron.status(),
+            yaw_bias: self.yaw_bias.status(),
+            inclination_rad: self.inclination,
+            disturbed_s: self.disturbed_s,
+            ticks_accepted: self.accepted,
+            ticks_rejected: self.rejected,
+        }
+    }
+
+    /// Processes one IMU tick. See the module docs for the order of operations.
+    pub fn step(&mut self, tick: &Tick<N>) -> Output {
+        let mut status = Status::default();
+        let checked = match self.check(tick, &mut status) {
+            Ok(c) => c,
+            Err(e) => {
+                self.rejected = self.rejected.saturating_add(1);
+                status.set(Status::REJECTED, true);
+                return self.output(Err(NoHeading::Rejected(e)), status);
+            }
+        };
+        self.accepted = self.accepted.saturating_add(1);
+        let dt_s = match self.last_time_us.replace(tick.time_us) {
+            // Above ~71 minutes the u64 difference is clamped anyway.
+            Some(prev) => {
+                let dt = (tick.time_us - prev) as f32 * 1e-6;
+                if dt > self.config.max_dt_s {
+                    status.set(Status::TIME_GAP, true);
+                }
+                Some(dt.min(self.config.max_dt_s))
+            }
+            None => None,
+        };
+
+        // Eq. 8–9.
+        let motor_free = tick.field_g - checked.motor_field_g;
+
+        // Disturbance check against what was learned before this tick.
+        let corrected_before = self.hard_iron.corrected(motor_free);
+        let disturbed = self.disturbed(corrected_before, &checked.tilt);
+        status.set(Status::DEGRADED, disturbed);
+        if let Some(dt) = dt_s {
+            self.disturbed_s = if disturbed { self.disturbed_s + dt } else { 0.0 };
+            if self.disturbed_s > self.config.disturbance.recovery_s {
+                // A lasting change is the new normal, not a disturbance.
+                self.inclination = None;
+                self.disturbed_s = 0.0;
+            }
+        }
+
+        // Eq. 16–19.
+        let mut spike = false;
+        if let Some(dt) = dt_s {
+            match self.hard_iron.update(motor_free, dt, !disturbed) {
+                HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
+                HardIronUpdate::RejectedSpike => spike = true,
+                _ => {}
+            }
+        }
+        status.set(Status::SPIKE, spike);
+        let corrected = self.hard_iron.corrected(motor_free);
+        let hi_status = self.hard_iron.status();
+        status.set(Status::HARD_IRON_CONVERGED, hi_status.converged);
+        if spike {
+            return self.output(Err(NoHeading::Spike), status);
+        }
+        self.last_field = corrected;
+        if let Some(dt) = dt_s {
+            if hi_status.converged && !disturbed {
+                self.learn_inclination(corrected, &checked.tilt, dt);
+            }
+        }
+
+        // Eq. 5 with declination, then eq. 27–30.
+        let heading = match true_heading(corrected, &checked.tilt, self.config.declination_rad, &self.config.heading) {
+            Ok(h) => h,
+            Err(e) => {
+                status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
+                return self.output(Err(NoHeading::Heading(e)), status);
+            }
+        };
+        if let Some(dt) = dt_s {
+            let input = YawBiasInput {
+                dt_s: dt,
+                heading_rad: heading,
+                tilt: checked.tilt,
+                gnss: checked.gnss,
+                fwd_only: tick.fwd_only,
+                gyro_rad_s: checked.gyro,
+                accel_m_s2: checked.accel,
+            };
+            let before = self.yaw_bias.bias_rad();
+            self.yaw_bias.update(&input, !disturbed);
+            status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
+        }
+        status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
+        let out = self.yaw_bias.corrected(heading);
+        self.output(Ok(out), status)
+    }
+
+    fn output(&self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
+        Output {
+            heading_rad,
+            field_g: self.last_field,
+            hard_iron_g: self.hard_iron.offset_g(),
+            yaw_bias_rad: self.yaw_bias.bias_rad(),
+            status,
+        }
+    }
+
+    /// Validates a tick before any state is touched.
+    fn check(&self, tick: &Tick<N>, status: &mut Status) -> Result<Checked, TickError> {
+        if let Some(prev) = self.last_time_us {
+            if tick.time_us <= prev {
+                return Err(TickError::TimeNotIncreasing);
+            }
+        }
+        if !tick.field_g.is_finite() {
+            return Err(TickError::NonFiniteField);
+        }
+        let n2 = tick.field_g.norm_squared();
+        let max = self.config.max_field_g;
+        if !(n2 > 0.0 && n2 <= max * max) {
+            return Err(TickError::FieldOutOfRange);
+        }
+        let tilt = tick.attitude.tilt().map_err(TickError::Attitude)?;
+        let mut dropped = false;
+        let supply_v = match tick.supply_v {
+            Some(v) if !v.is_finite() => {
+                dropped = true;
+                None
+            }
+            other => other,
+        };
+        let interference = self.motor.interference(&tick.motors, supply_v).map_err(TickError::Motor)?;
+        status.set(Status::MOTOR_CLAMPED, interference.clamped);
+        status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
+        let gnss = tick.gnss.filter(|g| {
+            let ok = g.north_m_s.is_finite()
+                && g.east_m_s.is_finite()
+                && g.down_m_s.is_finite()
+                && g.speed_accuracy_m_s.is_none_or(f32::is_finite);
+            dropped |= !ok;
+            ok
+        });
+        let gyro = tick.gyro_rad_s.filter(|g| {
+            dropped |= !g.is_finite();
+            g.is_finite()
+        });
+        let accel = tick.accel_m_s2.filter(|a| {
+            dropped |= !a.is_finite();
+            a.is_finite()
+        });
+        status.set(Status::INPUT_DROPPED, dropped);
+        Ok(Checked {
+            tilt,
+            motor_field_g: interference.field_g,
+            gnss,
+            gyro,
+            accel,
+        })
+    }
+
+    /// Inclination of `c`: the angle below the horizon, `asin(c . d / |c|)`,
+    /// computed as `atan2(c . d, |d x c|)` to stay accurate near the poles.
+    fn inclination_of(c: Vec3, tilt: &Tilt) -> f32 {
+        let d = tilt.down();
+        math::atan2(c.dot(d), d.cross(c).norm())
+    }
+
+    fn disturbed(&self, c: Vec3, tilt: &Tilt) -> bool {
+        if !self.hard_iron.status().converged {
+            return false;
+        }
+        let cfg = &self.config.disturbance;
+        let strength_off = self
+            .hard_iron
+            .field_strength_g()
+            .is_some_and(|b| (c.norm() - b).abs() > cfg.field_tolerance * b);
+        let incl_off = self
+            .inclination
+            .is_some_and(|i| wrap_pi(Self::inclination_of(c, tilt) - i).abs() > cfg.inclination_tolerance_rad);
+        strength_off || incl_off
+    }
+
+    fn learn_inclination(&mut self, c: Vec3, tilt: &Tilt, dt_s: f32) {
+        let now = Self::inclination_of(c, tilt);
+        let k = (dt_s / self.config.disturbance.inclination_tau_s).min(1.0);
+        self.inclination = Some(match self.inclination {
+            Some(i) => i + k * (now - i),
+            None => now,
+        });
+    }
+}
+
+struct Checked {
+    tilt: Tilt,
+    motor_field_g: Vec3,
+    gnss: Option<GnssVelocity>,
+    gyro: Option<Vec3>,
+    accel: Option<Vec3>,
+}
