@@ -92,9 +92,13 @@ pub const MAX_FIELD_G: f32 = 16.0;
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct MotorFitConfig {
-    /// Command at or below which a motor counts as stopped, dimensionless
-    /// (normalised command), in [0, 0.5]. Default 0.02: below 2 % command a
-    /// motor draws well under 0.1 % of its full-command current.
+    /// Command at or below which a motor counts as stopped when another
+    /// motor runs, dimensionless (normalised command), in [0, 0.5]. A sample
+    /// where every command is at or below it is a baseline sample, unless
+    /// exactly one command is non-zero: that motor is then the only current
+    /// source and the sample belongs to its ramp. Default 0.02: it absorbs
+    /// the jitter of a PWM-to-command conversion on stopped motors, and below
+    /// 2 % command a motor draws well under 0.2 % of its full-command current.
     pub idle_command: f32,
     /// Change of a command between two samples that counts as a step,
     /// dimensionless, in (0, 1]. Default 0.02: a slow ramp changes by far
@@ -622,6 +626,15 @@ impl<const N: usize> MotorFit<N> {
             if u > idle {
                 n_running += 1;
                 running = Some((k, u.clamp(0.0, 1.0)));
+            }
+        }
+        if n_running == 0 {
+            // A lone motor below the idle command is still the only current
+            // source: its samples belong to its ramp, not to a baseline.
+            let mut nonzero = commands.iter().enumerate().filter(|&(_, &u)| u > 0.0);
+            if let (Some((k, &u)), None) = (nonzero.next(), nonzero.next()) {
+                n_running = 1;
+                running = Some((k, u.min(1.0)));
             }
         }
         if n_running == 1
