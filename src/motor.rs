@@ -33,18 +33,24 @@
 //! # Battery sag: the voltage extension
 //!
 //! The paper fits the field against the command alone, which holds while the
-//! pack voltage is the one the ramp was recorded at. As the pack sags, the same
-//! thrust needs a higher command, and the battery-side current (which is what
-//! the power leads carry, and what most of the field comes from) rises for the
-//! same command. With `s = V / V_ref` the ratio of the supply voltage to the
-//! voltage the ramp was recorded at, an ESC applies an average motor voltage
-//! `u V`, so the motor behaves as if commanded `u s` on the reference pack,
-//! and its battery current at the same electrical power is that of the
-//! reference pack divided by `s`:
+//! pack voltage is the one the ramp was recorded at. The field follows the
+//! battery-side current `I_b` (power leads and ESC input, which dominate the
+//! field at the compass). With `s = V / V_ref` the ratio of the supply voltage
+//! to the ramp's, an ESC at command `u` applies the average voltage `u V =
+//! (u s) V_ref` to its motor, so the motor runs as if commanded `u s` on the
+//! reference pack and draws the same motor current `I_m(u s)`. The battery
+//! current is the duty cycle times the motor current, `I_b = u I_m`, hence
 //!
 //! ```text
-//! I(u, V) = I_ref(u s) / s       =>       b_k(u, V) = b_k(u s) / s
+//! I_b(u, V) = u I_m(u s) = I_b,ref(u s) / s     =>     b_k(u, V) = b_k(u s) / s
 //! ```
+//!
+//! At a sagging pack (`s < 1`) the same command gives less current, but the
+//! same thrust needs a higher command (`u s` unchanged) and then draws `1 / s`
+//! times the battery current: the paper's model, which sees only the higher
+//! command, gets both effects wrong. The simulator's law is exactly this one
+//! (`I = (u s)^p / s`); the acceptance tests measure what it recovers on a
+//! flight with 10 % sag.
 //!
 //! When [`MotorModel::reference_voltage_v`] is set and the caller gives a
 //! plausible supply voltage, that is what [`MotorModel::interference`]

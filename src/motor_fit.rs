@@ -59,9 +59,11 @@
 //!
 //! # Battery voltage
 //!
-//! When every start-baseline sample carries a supply voltage, its mean is the
-//! reference voltage `V_ref` of the fitted model, and every motor sample must
-//! carry one too. With `s = V / V_ref` the model of [`crate::motor`] is
+//! When every start-baseline sample carries a plausible supply voltage (finite,
+//! in (0, [`MAX_REFERENCE_VOLTAGE_V`]]), its mean is the reference voltage
+//! `V_ref` of the fitted model, and every motor sample must then carry one
+//! too, within the ratios [`crate::motor`] accepts. Otherwise the model has
+//! no reference voltage. With `s = V / V_ref` the model of [`crate::motor`] is
 //! `b_k(u, V) = p_k(u s) / s`, so the fit regresses `s g` on the powers of
 //! `v = u s`. Without voltages `s = 1` and this is the paper's fit.
 //!
@@ -82,7 +84,7 @@ use nalgebra::{Cholesky, Matrix3, Vector3};
 use crate::error::{ConfigError, check_range};
 use crate::frame::Vec3;
 use crate::math;
-use crate::motor::{MotorModel, motor_number, voltage_ratio};
+use crate::motor::{MAX_REFERENCE_VOLTAGE_V, MotorModel, motor_number, voltage_ratio};
 
 /// Largest field component accepted, gauss: the full scale of the
 /// widest-range magnetometers in use. Anything beyond is a bus error.
@@ -399,7 +401,9 @@ impl Baseline {
         self.n += 1;
         self.field.add(field);
         self.time.add(tau);
-        if let Some(v) = supply_v.filter(|v| v.is_finite() && *v > 0.0) {
+        if let Some(v) =
+            supply_v.filter(|v| v.is_finite() && *v > 0.0 && *v <= MAX_REFERENCE_VOLTAGE_V)
+        {
             self.volts.add(v);
             self.n_volts += 1;
         }
@@ -1028,6 +1032,57 @@ mod tests {
         let e = max_error(&r.model, 1);
         std::println!("drift uncorrected, motor 2: max error {e}");
         assert!(e > 2.0e-3, "{e}");
+    }
+
+    #[test]
+    fn voltage_aware_fit_recovers_the_reference_model() {
+        let truth = MotorModel::<2> {
+            coeffs: TRUE,
+            reference_voltage_v: Some(24.0),
+        };
+        let mut fit = MotorFit::<2>::new(MotorFitConfig::default()).unwrap();
+        let cmds = ramp_commands(true);
+        // The baseline reads 24 V, then the pack sags to 20 V (s = 0.83).
+        let n = cmds.len() as f32;
+        let volts = |i: usize| {
+            if i <= 300 {
+                24.0
+            } else {
+                24.0 - 4.0 * i as f32 / n
+            }
+        };
+        let mut missing = 0;
+        for (i, cmd) in cmds.iter().enumerate() {
+            let v = volts(i);
+            let f = BASE + truth.interference(cmd, Some(v)).unwrap().field_g;
+            let t = i as u64 * 10_000;
+            let used = fit.push(t, f, cmd, Some(v)).unwrap();
+            assert!(!matches!(used, SampleUse::Rejected(_)), "{i}: {used:?}");
+            // A motor sample without voltage cannot be used.
+            if i % 500 == 250 && cmd.iter().any(|&u| u > 0.1) {
+                assert_eq!(
+                    fit.push(t + 1, f, cmd, None),
+                    Ok(SampleUse::Rejected(Rejection::MissingVoltage))
+                );
+                missing += 1;
+            }
+        }
+        assert!(missing > 4);
+        let r = fit.solve().unwrap();
+        assert_eq!(r.model.reference_voltage_v, Some(24.0));
+        for k in 0..2 {
+            assert!(max_error(&r.model, k) < 1e-4, "motor {k}");
+        }
+        // The same data fitted as the paper does (no voltages) is biased.
+        let mut paper = MotorFit::<2>::new(MotorFitConfig::default()).unwrap();
+        for (i, cmd) in cmds.iter().enumerate() {
+            let v = volts(i);
+            let f = BASE + truth.interference(cmd, Some(v)).unwrap().field_g;
+            paper.push(i as u64 * 10_000, f, cmd, None).unwrap();
+        }
+        let p = paper.solve().unwrap();
+        assert_eq!(p.model.reference_voltage_v, None);
+        assert!(max_error(&p.model, 1) > 3e-3, "{}", max_error(&p.model, 1));
     }
 
     #[test]
