@@ -8,7 +8,10 @@
 //! stopped again (the *end baseline*). The raw field, commands and, when the
 //! vehicle has it, the supply voltage are pushed tick by tick into
 //! [`MotorFit::push`]; [`MotorFit::solve`] turns what was accumulated into a
-//! [`MotorModel`] and per-motor fit statistics.
+//! [`MotorModel`] and per-motor fit statistics. A sample counts for motor `k`
+//! when `k` is the only motor above [`MotorFitConfig::idle_command`], or the
+//! only one with a non-zero command; it is a baseline sample when every
+//! command is at or below the idle command (and not a lone non-zero one).
 //!
 //! Memory is fixed and does not depend on the number of samples: only sums
 //! (moments) are kept, so firmware can run the procedure on the vehicle
@@ -77,7 +80,8 @@
 //! long enough is an error ([`FitError::NoBaseline`]), with the fit left as
 //! it was. At the end ([`FitError`]): a motor never ramped, too few samples,
 //! a command span too narrow, an ill-conditioned ramp, no end baseline.
-//! A rejected sample never changes the sums.
+//! A rejected sample never changes the sums (a well-formed one, such as two
+//! motors on, still counts as a command step for the settling timer).
 
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
@@ -545,7 +549,12 @@ impl<const N: usize> MotorFit<N> {
     /// A fit with this config, or the first parameter out of range.
     pub fn new(config: MotorFitConfig) -> Result<Self, ConfigError> {
         config.validate()?;
-        Ok(Self {
+        Ok(Self::empty(config))
+    }
+
+    /// A fit with no samples, for a config already validated.
+    fn empty(config: MotorFitConfig) -> Self {
+        Self {
             config,
             origin: None,
             last_time_us: None,
@@ -556,7 +565,7 @@ impl<const N: usize> MotorFit<N> {
             trailing: Baseline::default(),
             motors: [MotorSums::default(); N],
             rejected: 0,
-        })
+        }
     }
 
     /// The config in use.
@@ -566,18 +575,7 @@ impl<const N: usize> MotorFit<N> {
 
     /// Forgets every sample (to restart the procedure).
     pub fn reset(&mut self) {
-        *self = Self {
-            config: self.config,
-            origin: None,
-            last_time_us: None,
-            last_commands: [0.0; N],
-            settle_until_us: 0,
-            start: Baseline::default(),
-            frozen: None,
-            trailing: Baseline::default(),
-            motors: [MotorSums::default(); N],
-            rejected: 0,
-        };
+        *self = Self::empty(self.config);
     }
 
     /// Counters of what has been accumulated.
