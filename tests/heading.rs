@@ -481,3 +481,44 @@ fn bad_attitudes_are_refused() {
         assert!(att.tilt().is_ok(), "{att:?}");
     }
 }
+
+/// The simulator and the heading agree on frames and on the sign of the
+/// heading bias: the heading of the simulated Earth-plus-disturbance field is
+/// the true yaw plus `rho`, and so is that of a recorded field with the
+/// reference hard iron and motor interference taken off.
+#[test]
+fn simulated_field_gives_true_yaw_plus_bias() {
+    use multirotor_compass::sim::{Scenario, Simulator};
+    let cfg = HeadingConfig::default();
+    let mut sc = Scenario::standard(11);
+    // Noise-free readings, so any disagreement is a convention, not noise.
+    sc.sensors.attitude_noise_rad = 0.0;
+    sc.sensors.mag_noise_g = 0.0;
+    let decl = sc.env.declination_told_rad;
+    let mut sim = Simulator::new(sc);
+    let (mut ticks, mut worst) = (0usize, 0.0f64);
+    while let Some(tick) = sim.step(None) {
+        let (row, truth) = (&tick.row, &tick.truth);
+        assert!(
+            truth.heading_bias_rad.abs() > deg(9.0) as f32,
+            "rho {}",
+            truth.heading_bias_rad
+        );
+        let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).unwrap();
+        let want = f64::from(truth.yaw_rad) + f64::from(truth.heading_bias_rad);
+        let clean = row.mag_g - row.true_hard_iron_g.unwrap() - row.true_motor_g.unwrap();
+        for field in [truth.earth_body_g, clean] {
+            let h = true_heading(field, &tilt, decl, &cfg).unwrap();
+            let e = angle_err(f64::from(h), want);
+            assert!(
+                e.abs() <= TOL_EULER,
+                "t {}: heading {h}, error {e:e}",
+                row.t_s
+            );
+            worst = worst.max(e.abs());
+        }
+        ticks += 1;
+    }
+    assert!(ticks > 10_000, "{ticks} ticks");
+    println!("worst error against yaw + rho: {worst:.2e} rad over {ticks} ticks");
+}

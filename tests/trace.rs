@@ -4,6 +4,8 @@
 mod common;
 
 use multirotor_compass::Vec3;
+use multirotor_compass::sim::{Airframe, Scenario, Script, Simulator, Vehicle};
+use multirotor_compass::trace::write_trace_file;
 use multirotor_compass::trace::{
     Trace, TraceError, TraceKind, TraceMeta, TraceRow, read_trace, read_trace_file, write_trace,
 };
@@ -520,4 +522,66 @@ fn real_flights_parse() {
         // What the reader kept survives a write and a read exactly.
         assert_eq!(read(&write(&t)).unwrap(), t, "{name}");
     }
+}
+
+/// What the simulator writes survives the format exactly, with every column
+/// it fills, and has one row per IMU tick.
+#[test]
+fn simulated_traces_round_trip() {
+    let hover = Script::Hover { duration_s: 20.0 };
+    let cases = [
+        (Scenario::standard(3), TraceKind::Flight, 6),
+        (
+            Scenario::quad(4).with_script(hover.clone()),
+            TraceKind::Flight,
+            4,
+        ),
+        (Scenario::octo(5).with_script(hover), TraceKind::Flight, 8),
+        (Scenario::paper_yaw_bias(6), TraceKind::Flight, 6),
+        (
+            Scenario::motor_ramp(Vehicle::random(Airframe::Hex, 7), 7),
+            TraceKind::MotorRamp,
+            6,
+        ),
+    ];
+    for (scenario, kind, motors) in cases {
+        let name = scenario.name.clone();
+        let rate = f64::from(scenario.sensors.imu_rate_hz);
+        let duration = Simulator::new(scenario.clone()).duration_s();
+        let t = Simulator::run(scenario);
+        assert_eq!(t.meta.kind, kind, "{name}");
+        assert_eq!(t.meta.motors, Some(motors), "{name}");
+        let ticks = duration * rate;
+        assert!(
+            (t.rows.len() as f64 - ticks).abs() <= 1.0,
+            "{name}: {} rows for {ticks} ticks",
+            t.rows.len()
+        );
+        let text = write(&t);
+        let header = text.lines().find(|l| !l.starts_with('#')).unwrap();
+        for col in [
+            "gyro_x",
+            "acc_z",
+            "supply_v",
+            "true_yaw",
+            "true_hard_iron_z",
+            "true_motor_x",
+        ] {
+            assert!(
+                header.split(',').any(|c| c == col),
+                "{name}: no {col} in {header}"
+            );
+        }
+        assert_eq!(read(&text).unwrap(), t, "{name}");
+    }
+}
+
+#[test]
+fn file_round_trip() {
+    let t = Simulator::run(Scenario::quad(9).with_script(Script::Hover { duration_s: 5.0 }));
+    let path = std::env::temp_dir().join(format!("compass-trace-{}.csv", std::process::id()));
+    write_trace_file(&path, &t).unwrap();
+    let back = read_trace_file(&path);
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(back.unwrap(), t);
 }
