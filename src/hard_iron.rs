@@ -1,1 +1,1106 @@
-//! (being written)
+//! In-flight hard-iron estimator (paper eq. 14–19, normalised).
+//!
+//! # Model
+//!
+//! After the motor interference has been removed ([`crate::motor`]) the
+//! compass reads, in body FRD and gauss,
+//!
+//! ```text
+//! b = R^T B' + s
+//! ```
+//!
+//! with `R` the body-to-NED rotation ([`crate::frame`]), `B'` the constant
+//! navigation-frame field (Earth plus any constant NED disturbance, which
+//! later shows up as the heading bias of [`crate::yaw_bias`]) and `s` the
+//! body-frame static interference: hard iron plus the sensor's own offset.
+//! A rotation keeps lengths, so with `s` removed the magnitude is the same
+//! whatever the attitude (eq. 14):
+//!
+//! ```text
+//! |b - s|^2 = |B'|^2                                    (14)
+//! |b|^2 + |s|^2 - 2 b . s = |B'|^2                      (15)
+//! ```
+//!
+//! # The difference identity
+//!
+//! Write `s_hat` for the estimate, `e = s - s_hat` for its error and
+//! `c = b - s_hat = R^T B' + e` for a corrected sample. For two samples
+//! `c1`, `c2` (eq. 16 minus eq. 17, with the unknown `|B'|` and `|e|^2`
+//! cancelling):
+//!
+//! ```text
+//! |c2|^2 - |c1|^2 = 2 (c2 - c1) . e                     (18)
+//! ```
+//!
+//! exactly, for any estimate. So one pair of samples measures the projection
+//! of the error on the direction `u = (c2 - c1) / |c2 - c1|`:
+//!
+//! ```text
+//! e . u = (|c2|^2 - |c1|^2) / (2 |c2 - c1|)
+//! ```
+//!
+//! # The update (eq. 19, normalised)
+//!
+//! Each learning tick moves the estimate by a fraction `k` of that projection,
+//! a relaxed Kaczmarz step on the linear equation (18):
+//!
+//! ```text
+//! s_hat += k u (e . u) = k (c2 - c1) (|c2|^2 - |c1|^2) / (2 |c2 - c1|^2)
+//! ```
+//!
+//! which needs no square root. It is eq. 19 with the paper's gain replaced by
+//! `k_s = k (|c1| + |c2|) / (2 |c2 - c1|)`. The paper's own gain makes the
+//! fraction of the error removed per step depend on the unit of the field
+//! and on how far apart the two samples happen to be — close pairs, whose
+//! difference is mostly noise, get the largest effective gain, which is why
+//! ArduPilot's version of this algorithm needed a 50 mG minimum difference,
+//! a 10 mG step clamp and a 0.01 gain, and then about five minutes at 10 Hz.
+//! Here `k` is dimensionless and set from a time constant, `k = dt / tau`
+//! (clamped to 0.5), so the convergence time does not depend on the tick
+//! rate (200–1000 Hz firmware, 10 Hz logs) nor on the unit of the field.
+//!
+//! Where the paper's printed equations are wrong:
+//!
+//! - eq. 19 is printed with the raw samples `b_B1`, `b_B2`. Raw samples do
+//!   not depend on the estimate, so the step never shrinks and cannot
+//!   converge; the magnitudes must be those of the corrected samples
+//!   `c = b - s_hat` (the paper's text, "when the estimate is stable the two
+//!   magnitudes are equal", only holds for corrected samples). Eq. 18 is
+//!   right as printed for raw samples and the true `s`, and for corrected
+//!   samples and the error `e` as above.
+//! - The estimate is written `b_Bk` in eq. 19 and `b_Bs` in eq. 14–18 (the
+//!   same quantity), and the gain `k_s` in the equation but `k` in the text.
+//!
+//! Several pairs may be available on one tick (one per stored anchor, below);
+//! their steps are averaged (a Cimmino step), so that `tau` stays the time
+//! constant along each excited direction rather than growing with the number
+//! of anchors.
+//!
+//! # Anchors
+//!
+//! The first sample of each pair is an *anchor*: the time-weighted mean of the
+//! raw samples over [`HardIronConfig::anchor_average_s`] (which divides its
+//! noise by the square root of the number of samples averaged), kept as a
+//! **raw** body sample `b`, not a corrected one, so that `c1 = b1 - s_hat` is
+//! recomputed with the current estimate and identity (18) stays exact as the
+//! estimate moves. A new anchor is stored, replacing the oldest of
+//! [`ANCHORS`], when the mean has moved at least
+//! [`HardIronConfig::anchor_spacing`] (relative to `|B'|`) from the last one.
+//! The current sample is paired with every anchor at least
+//! [`HardIronConfig::min_pair_separation`] away: below that the difference is
+//! mostly noise and the projection poorly conditioned.
+//!
+//! # Observability: what the pilot must fly
+//!
+//! A step moves the estimate only along `c2 - c1 = (R2^T - R1^T) B'`, a
+//! direction the rotation actually excited; directions that were never
+//! excited are never touched. In practice:
+//!
+//! - **yaw turns** (the nose swept through at least 90 deg, a full turn is
+//!   best) excite the two horizontal body axes, x and y. In level yaw-only
+//!   flight the vertical (body z) component of the estimate is not moved at
+//!   all: it is unobservable there, and it is left where it was instead of
+//!   being corrupted by noise;
+//! - **tilts** (roll and pitch of 15 deg or more while yawing) excite body z.
+//!
+//! The convergence indicator below is blind to unexcited directions too: after
+//! yaw-only flight "converged" means converged horizontally.
+//!
+//! # Field strength and convergence
+//!
+//! While learning, `|B'|` is learned as an exponential moving average of `|c|`
+//! (time constant [`HardIronConfig::monitor_tau_s`]), together with the mean
+//! square deviation of `|c|` from it. Every threshold is relative to that
+//! learned strength. The estimator is *converged* once it has learned for
+//! [`HardIronConfig::converged_learn_s`] and the RMS deviation of `|c|` is at
+//! most [`HardIronConfig::converged_spread`] of `|B'|`. A horizontal error
+//! `e_h` makes `|c|` swing by about `e_h H / |B'|` over a yaw turn (`H` the
+//! horizontal field), so the default 1.5 % RMS spread stands for a horizontal
+//! error of a few per cent of `|B'|` at mid latitudes, above the 3 mG noise
+//! floor (0.6 % in a 0.5 G field).
+//!
+//! # Robustness
+//!
+//! - **Invalid input**: a non-finite or zero field, a field whose square
+//!   overflows, a `dt_s` that is not finite or not in (0, 1] s: rejected
+//!   before any state changes ([`HardIronUpdate::RejectedInvalid`]).
+//! - **Spikes**: a sample whose `|c|` differs from the previous accepted
+//!   sample's by more than [`HardIronConfig::spike_threshold`] of `|B'|` is
+//!   rejected, and only a counter changes. If rejections last
+//!   [`HardIronConfig::spike_recovery_s`] the new level is accepted as real,
+//!   so rejection cannot starve the estimator.
+//! - **Step clamp**: one step moves the estimate by at most
+//!   [`HardIronConfig::max_step_rate`] `|B'| dt`.
+//! - **Disturbances**: once converged, a sample whose `|c|` is more than
+//!   [`HardIronConfig::disturbance_threshold`] of `|B'|` away from `|B'|`
+//!   (a steel structure, a power line) freezes learning. If that lasts
+//!   [`HardIronConfig::disturbance_recovery_s`] the environment is taken to
+//!   have changed: the anchors are dropped, `|B'|` is re-learned and the
+//!   estimator starts converging again from its current estimate.
+//! - The caller's own detector can hold learning with `learn = false`.
+//! - A step that fails a numerical health check (not finite) is not applied.
+//!
+//! # Cost and size
+//!
+//! One square root per accepted sample (`|c|`), and for each of the
+//! [`ANCHORS`] anchors two dot products and a division; no trigonometry.
+//! The estimator is plain `Copy` data; its size (configuration copy
+//! included) is checked by a unit test.
+
+use crate::error::{ConfigError, check_range};
+use crate::frame::Vec3;
+use crate::math;
+
+/// Number of anchors kept: enough pair directions to cover a yaw turn
+/// (anchors spaced about a quarter of `|B'|` apart span roughly 90 deg of
+/// heading), few enough to keep the state small.
+pub const ANCHORS: usize = 4;
+
+/// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
+pub const MAX_DT_S: f32 = 1.0;
+
+/// Largest fraction of the measured projection removed in one step, so that
+/// one long tick cannot overshoot.
+const MAX_GAIN: f32 = 0.5;
+
+/// Tuning of the [`HardIronEstimator`]. Relative thresholds are fractions of
+/// the learned field strength `|B'|`, so nothing depends on the field's unit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HardIronConfig {
+    /// Learning time constant before convergence, s, in [0.05, 600].
+    /// Default 1.0: the paper's 0.28 G offset is within 5 % of `|B'|` in
+    /// about 5 s of turning at 30 deg/s, while 3 mG of noise moves the
+    /// estimate by well under 1 mG.
+    pub tau_s: f32,
+    /// Learning time constant once converged, s, in [`tau_s`, 3600].
+    /// Default 5.0: five times more averaging of noise and of the residual
+    /// motor interference once the offset is known, while still following a
+    /// slow drift within a minute.
+    ///
+    /// [`tau_s`]: Self::tau_s
+    pub tau_converged_s: f32,
+    /// Time constant of the learned field strength and of the spread, s, in
+    /// [0.05, 600]. Default 2.0: long enough to average over part of a
+    /// turn, short enough to follow the estimate as it converges.
+    pub monitor_tau_s: f32,
+    /// Smallest distance between a sample and an anchor for the pair to be
+    /// used, relative to `|B'|`, in [0.02, 1.5]. Default 0.2: 0.1 G in a
+    /// 0.5 G field, 30 times the 3 mG noise, so a pair's projection is
+    /// measured to a few per cent; a 0.5 G field at 60 deg inclination gets
+    /// there after about 25 deg of yaw.
+    pub min_pair_separation: f32,
+    /// Smallest distance between a new anchor and the last one, relative to
+    /// `|B'|`, in [0.02, 1.5]. Default 0.25: anchors a little farther apart
+    /// than a usable pair, so consecutive anchors pair with each other's
+    /// neighbourhood and the four anchors cover about 90 deg of yaw.
+    pub anchor_spacing: f32,
+    /// Time over which raw samples are averaged into one anchor, s, in
+    /// [0, 1]. Default 0.05: ten samples at 200 Hz (noise / 3), while a
+    /// 30 deg/s turn moves only 1.5 deg in that time. 0 makes every sample a
+    /// candidate anchor.
+    pub anchor_average_s: f32,
+    /// Largest rate at which the estimate may move, `|B'|` per second, in
+    /// [0.01, 100]. Default 1.0: the fastest the normal updates need (an
+    /// offset of 0.6 `|B'|` removed with `tau_s` = 1 s) with a margin, and a
+    /// single bad sample at 200 Hz moves the estimate by at most 0.5 %.
+    pub max_step_rate: f32,
+    /// Largest jump of `|c|` between two accepted samples, relative to
+    /// `|B'|`, in [0.01, 10]. Default 0.2: a turn moves `|c|` by far less
+    /// between ticks even at 10 Hz with an unconverged offset, while a
+    /// sensor glitch or a read error does not.
+    pub spike_threshold: f32,
+    /// How long spikes must persist before their level is accepted as real,
+    /// s, in [0, 60]. Default 1.0: longer than any glitch, short enough that
+    /// a real change is followed promptly.
+    pub spike_recovery_s: f32,
+    /// Once converged, the largest deviation of `|c|` from `|B'|` that is
+    /// not a disturbance, relative to `|B'|`, in [0.01, 1]. Default 0.1:
+    /// ten times the converged spread; a steel structure or a power line
+    /// nearby exceeds it.
+    pub disturbance_threshold: f32,
+    /// How long a disturbance must persist before it is taken as a new
+    /// environment, s, in [0, 3600]. Default 10: flying past a disturbance
+    /// takes less, landing on a new site takes more.
+    pub disturbance_recovery_s: f32,
+    /// RMS deviation of `|c|` from `|B'|`, relative to `|B'|`, at or below
+    /// which the estimator is converged, in [0.001, 0.5]. Default 0.015:
+    /// a horizontal error of a few per cent of `|B'|`, above the 0.6 % noise
+    /// floor of 3 mG in 0.5 G.
+    pub converged_spread: f32,
+    /// Learning time needed before convergence may be declared, s, in
+    /// [0, 3600]. Default 5: five `tau_s`, so that the spread has seen a
+    /// good part of a turn rather than a moment of hover.
+    pub converged_learn_s: f32,
+}
+
+impl Default for HardIronConfig {
+    fn default() -> Self {
+        Self {
+            tau_s: 1.0,
+            tau_converged_s: 5.0,
+            monitor_tau_s: 2.0,
+            min_pair_separation: 0.2,
+            anchor_spacing: 0.25,
+            anchor_average_s: 0.05,
+            max_step_rate: 1.0,
+            spike_threshold: 0.2,
+            spike_recovery_s: 1.0,
+            disturbance_threshold: 0.1,
+            disturbance_recovery_s: 10.0,
+            converged_spread: 0.015,
+            converged_learn_s: 5.0,
+        }
+    }
+}
+
+impl HardIronConfig {
+    /// `Ok` when every field is finite and in its documented range, else the
+    /// error naming the first one that is not.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("tau_s", self.tau_s, 0.05, 600.0)?;
+        check_range("tau_converged_s", self.tau_converged_s, self.tau_s, 3600.0)?;
+        check_range("monitor_tau_s", self.monitor_tau_s, 0.05, 600.0)?;
+        check_range("min_pair_separation", self.min_pair_separation, 0.02, 1.5)?;
+        check_range("anchor_spacing", self.anchor_spacing, 0.02, 1.5)?;
+        check_range("anchor_average_s", self.anchor_average_s, 0.0, 1.0)?;
+        check_range("max_step_rate", self.max_step_rate, 0.01, 100.0)?;
+        check_range("spike_threshold", self.spike_threshold, 0.01, 10.0)?;
+        check_range("spike_recovery_s", self.spike_recovery_s, 0.0, 60.0)?;
+        check_range(
+            "disturbance_threshold",
+            self.disturbance_threshold,
+            0.01,
+            1.0,
+        )?;
+        check_range(
+            "disturbance_recovery_s",
+            self.disturbance_recovery_s,
+            0.0,
+            3600.0,
+        )?;
+        check_range("converged_spread", self.converged_spread, 0.001, 0.5)?;
+        check_range("converged_learn_s", self.converged_learn_s, 0.0, 3600.0)?;
+        Ok(())
+    }
+}
+
+/// What one [`HardIronEstimator::update`] did with its sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum HardIronUpdate {
+    /// The estimate took a step.
+    Learned,
+    /// Accepted, but no anchor was far enough away to pair with (no
+    /// rotation, the first sample, or the first anchor still being averaged).
+    Idle,
+    /// Accepted, learning held: by the caller (`learn = false`) or by the
+    /// disturbance detector ([`HardIronStatus::disturbed`]).
+    Frozen,
+    /// `|c|` jumped by more than [`HardIronConfig::spike_threshold`]: ignored.
+    RejectedSpike,
+    /// Non-finite or zero field, or a bad `dt_s`: ignored, state unchanged.
+    RejectedInvalid,
+}
+
+/// Flags and internal figures of the [`HardIronEstimator`], for logs and for
+/// the caller's decisions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HardIronStatus {
+    /// The offset is trustworthy along the directions flown (see the module
+    /// docs): enough learning and a small spread.
+    pub converged: bool,
+    /// Learning is frozen by the disturbance detector.
+    pub disturbed: bool,
+    /// RMS deviation of `|c|` from the learned `|B'|`, relative to `|B'|`;
+    /// `None` before the first accepted sample.
+    pub spread: Option<f32>,
+    /// Time spent taking steps since the start (or the last re-learn), s.
+    pub learned_s: f32,
+    /// Steps taken (saturating).
+    pub updates: u32,
+    /// Samples rejected as spikes (saturating).
+    pub rejected_spikes: u32,
+    /// Anchors currently stored, 0 to [`ANCHORS`].
+    pub anchors: u8,
+}
+
+/// The in-flight hard-iron estimator (see the module docs).
+///
+/// Plain `Copy` data: it can be saved, compared or swapped. The
+/// configuration is validated once, by [`new`](Self::new) or
+/// [`restore`](Self::restore).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HardIronEstimator {
+    config: HardIronConfig,
+    /// `s_hat`, body FRD, gauss.
+    offset: Vec3,
+    /// Raw (motor-compensated, not offset-corrected) anchor samples.
+    anchors: [Vec3; ANCHORS],
+    /// dt-weighted sum of the raw samples of the anchor being averaged, G s.
+    block_sum: Vec3,
+    /// Time accumulated in `block_sum`, s.
+    block_s: f32,
+    /// `|c|` of the last accepted sample, G; 0 before the first one (an
+    /// accepted `|c|` is never 0).
+    last_norm: f32,
+    /// Learned `|B'|`, G; 0 while unknown.
+    field: f32,
+    /// Moving mean of `(|c| - |B'|)^2`, G^2.
+    spread2: f32,
+    learned_s: f32,
+    /// Duration of the current run of spike rejections, s.
+    spike_s: f32,
+    /// Duration of the current disturbance, s.
+    disturbed_s: f32,
+    updates: u32,
+    rejected_spikes: u32,
+    anchor_count: u8,
+    /// Ring slot written next; the newest anchor is the one before it.
+    anchor_next: u8,
+    converged: bool,
+    disturbed: bool,
+    /// `field` came from [`HardIronEstimator::restore`] and may be reported.
+    field_restored: bool,
+}
+
+impl HardIronEstimator {
+    /// A fresh estimator: zero offset, field strength unknown.
+    pub fn new(config: HardIronConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            offset: Vec3::ZERO,
+            anchors: [Vec3::ZERO; ANCHORS],
+            block_sum: Vec3::ZERO,
+            block_s: 0.0,
+            last_norm: 0.0,
+            field: 0.0,
+            spread2: 0.0,
+            learned_s: 0.0,
+            spike_s: 0.0,
+            disturbed_s: 0.0,
+            updates: 0,
+            rejected_spikes: 0,
+            anchor_count: 0,
+            anchor_next: 0,
+            converged: false,
+            disturbed: false,
+            field_restored: false,
+        })
+    }
+
+    /// Warm start from saved values: the offset `s_hat` (body FRD, gauss) and
+    /// the learned `|B'|` (gauss, `None` if unknown).
+    ///
+    /// The estimator starts unconverged (it confirms the saved offset from
+    /// data) but corrects with the saved offset from the first sample. A
+    /// non-finite offset, or a field strength that is not finite and
+    /// positive, is refused with `parameter` `"offset_g"` or
+    /// `"field_strength_g"`.
+    pub fn restore(
+        config: HardIronConfig,
+        offset_g: Vec3,
+        field_strength_g: Option<f32>,
+    ) -> Result<Self, ConfigError> {
+        let mut est = Self::new(config)?;
+        if !offset_g.norm_squared().is_finite() {
+            return Err(ConfigError {
+                parameter: "offset_g",
+            });
+        }
+        est.offset = offset_g;
+        if let Some(f) = field_strength_g {
+            if !(f.is_finite() && f > 0.0 && (f * f).is_finite()) {
+                return Err(ConfigError {
+                    parameter: "field_strength_g",
+                });
+            }
+            est.field = f;
+            est.field_restored = true;
+        }
+        Ok(est)
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &HardIronConfig {
+        &self.config
+    }
+
+    /// The estimated offset `s_hat`, body FRD, gauss.
+    pub fn offset_g(&self) -> Vec3 {
+        self.offset
+    }
+
+    /// `field_g - s_hat`: the sample with the hard iron removed. Plain
+    /// arithmetic: validate the input first (as [`update`](Self::update)
+    /// does) if it may be non-finite.
+    pub fn corrected(&self, field_g: Vec3) -> Vec3 {
+        field_g - self.offset
+    }
+
+    /// The learned field strength `|B'|`, gauss: `Some` once converged (or
+    /// when restored with a value). Before that the internal value, which
+    /// scales the thresholds, is still moving with the offset.
+    pub fn field_strength_g(&self) -> Option<f32> {
+        ((self.converged || self.field_restored) && self.field > 0.0).then_some(self.field)
+    }
+
+    /// Flags and internal figures.
+    pub fn status(&self) -> HardIronStatus {
+        let spread = (self.field > 0.0 && self.last_norm > 0.0)
+            .then(|| math::sqrt(self.spread2.max(0.0)) / self.field);
+        HardIronStatus {
+            converged: self.converged,
+            disturbed: self.disturbed,
+            spread,
+            learned_s: self.learned_s,
+            updates: self.updates,
+            rejected_spikes: self.rejected_spikes,
+            anchors: self.anchor_count,
+        }
+    }
+
+    /// One motor-compensated sample `field_g` (body FRD, gauss), `dt_s` (s)
+    /// after the previous one. `learn = false` holds learning (the caller's
+    /// own disturbance detector) while spike tracking goes on.
+    ///
+    /// A non-finite or zero field, or a `dt_s` not in (0, [`MAX_DT_S`]], is
+    /// rejected and leaves the state unchanged.
+    pub fn update(&mut self, field_g: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
+        let b2 = field_g.norm_squared();
+        if !(b2.is_finite() && b2 > 0.0) || !(dt_s > 0.0 && dt_s <= MAX_DT_S) {
+            return HardIronUpdate::RejectedInvalid;
+        }
+        let c = field_g - self.offset;
+        let c2 = c.norm_squared();
+        if !(c2.is_finite() && c2 > 0.0) {
+            // The sample equals the offset (or the sum overflows): no direction.
+            return HardIronUpdate::RejectedInvalid;
+        }
+        let norm = math::sqrt(c2);
+
+        if self.last_norm <= 0.0 {
+            // The first sample only seeds the spike reference: if it is
+            // itself a spike, the recovery path throws it away.
+            self.last_norm = norm;
+            if self.field <= 0.0 {
+                self.field = norm;
+            }
+            return HardIronUpdate::Idle;
+        }
+
+        let cfg = self.config;
+        if abs(norm - self.last_norm) > cfg.spike_threshold * self.field {
+            self.spike_s += dt_s;
+            if self.spike_s < cfg.spike_recovery_s {
+                self.rejected_spikes = self.rejected_spikes.saturating_add(1);
+                return HardIronUpdate::RejectedSpike;
+            }
+            // Persistent: a real change of level. Start again from it, and
+            // do not mix it into the anchor being averaged.
+            self.spike_s = 0.0;
+            self.last_norm = norm;
+            self.clear_block();
+            return HardIronUpdate::Idle;
+        }
+        self.spike_s = 0.0;
+        self.last_norm = norm;
+
+        if !learn {
+            self.clear_block();
+            return HardIronUpdate::Frozen;
+        }
+
+        if self.converged {
+            if abs(norm - self.field) > cfg.disturbance_threshold * self.field {
+                self.disturbed_s += dt_s;
+                if self.disturbed_s < cfg.disturbance_recovery_s {
+                    self.disturbed = true;
+                    self.clear_block();
+                    return HardIronUpdate::Frozen;
+                }
+                self.relearn(norm);
+            } else {
+                self.disturbed_s = 0.0;
+                self.disturbed = false;
+            }
+        }
+
+        let step = self.step(field_g, c2, dt_s);
+        self.monitor(norm, dt_s);
+        self.average_anchor(field_g, dt_s);
+
+        let result = match step {
+            Some(s) => {
+                self.offset += s;
+                self.learned_s += dt_s;
+                self.updates = self.updates.saturating_add(1);
+                HardIronUpdate::Learned
+            }
+            None => HardIronUpdate::Idle,
+        };
+        if !self.converged
+            && self.learned_s >= cfg.converged_learn_s
+            && self.spread2 <= square(cfg.converged_spread * self.field)
+        {
+            self.converged = true;
+        }
+        result
+    }
+
+    /// The averaged Kaczmarz step for the raw sample `b` (with `|c|^2` =
+    /// `c2`), or `None` when no anchor is far enough or the step fails its
+    /// health check.
+    fn step(&self, b: Vec3, c2: f32, dt_s: f32) -> Option<Vec3> {
+        let cfg = &self.config;
+        let min_d2 = square(cfg.min_pair_separation * self.field);
+        let mut sum = Vec3::ZERO;
+        let mut pairs = 0u8;
+        for &anchor in self.anchors.iter().take(usize::from(self.anchor_count)) {
+            let d = b - anchor;
+            let d2 = d.norm_squared();
+            if d2 >= min_d2 && d2 > 0.0 {
+                let c1 = anchor - self.offset;
+                sum += d * ((c2 - c1.norm_squared()) / (2.0 * d2));
+                pairs = pairs.saturating_add(1);
+            }
+        }
+        if pairs == 0 {
+            return None;
+        }
+        let tau = if self.converged {
+            cfg.tau_converged_s
+        } else {
+            cfg.tau_s
+        };
+        let k = (dt_s / tau).min(MAX_GAIN);
+        let step = (sum * (k / f32::from(pairs))).clamp_norm(cfg.max_step_rate * self.field * dt_s);
+        (step.is_finite() && (self.offset + step).norm_squared().is_finite()).then_some(step)
+    }
+
+    /// Moving field strength and spread.
+    fn monitor(&mut self, norm: f32, dt_s: f32) {
+        let a = (dt_s / self.config.monitor_tau_s).min(1.0);
+        let dev = norm - self.field;
+        self.spread2 += a * (dev * dev - self.spread2);
+        self.field += a * dev;
+    }
+
+    /// Averages raw samples into a candidate anchor and stores it when it is
+    /// far enough from the newest anchor.
+    fn average_anchor(&mut self, b: Vec3, dt_s: f32) {
+        self.block_sum += b * dt_s;
+        self.block_s += dt_s;
+        if self.block_s < self.config.anchor_average_s {
+            return;
+        }
+        let mean = self.block_sum * (1.0 / self.block_s);
+        self.clear_block();
+        if !mean.is_finite() {
+            return;
+        }
+        let newest = usize::from(self.anchor_next)
+            .checked_sub(1)
+            .unwrap_or(ANCHORS - 1);
+        let far = match self.anchors.get(newest) {
+            Some(&last) if self.anchor_count > 0 => {
+                (mean - last).norm_squared() >= square(self.config.anchor_spacing * self.field)
+            }
+            _ => true,
+        };
+        if far {
+            if let Some(slot) = self.anchors.get_mut(usize::from(self.anchor_next)) {
+                *slot = mean;
+            }
+            self.anchor_next = if usize::from(self.anchor_next) + 1 >= ANCHORS {
+                0
+            } else {
+                self.anchor_next + 1
+            };
+            if usize::from(self.anchor_count) < ANCHORS {
+                self.anchor_count += 1;
+            }
+        }
+    }
+
+    fn clear_block(&mut self) {
+        self.block_sum = Vec3::ZERO;
+        self.block_s = 0.0;
+    }
+
+    /// A lasting disturbance: the environment changed. Keep the offset,
+    /// forget what depends on the old `|B'|`.
+    fn relearn(&mut self, norm: f32) {
+        self.converged = false;
+        self.disturbed = false;
+        self.field_restored = false;
+        self.disturbed_s = 0.0;
+        self.learned_s = 0.0;
+        self.anchor_count = 0;
+        self.anchor_next = 0;
+        self.clear_block();
+        self.field = norm;
+        self.spread2 = 0.0;
+    }
+}
+
+#[inline]
+fn abs(x: f32) -> f32 {
+    if x < 0.0 { -x } else { x }
+}
+
+#[inline]
+fn square(x: f32) -> f32 {
+    x * x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// splitmix64, for seeded noise without a dependency.
+    struct Rng(u64);
+
+    impl Rng {
+        fn next_u64(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+        /// Uniform in [0, 1).
+        fn uniform(&mut self) -> f32 {
+            (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+        }
+        /// Standard normal (Box-Muller).
+        fn normal(&mut self) -> f32 {
+            let u1 = self.uniform().max(1e-7);
+            let u2 = self.uniform();
+            libm::sqrtf(-2.0 * libm::logf(u1)) * libm::cosf(core::f32::consts::TAU * u2)
+        }
+        fn noise(&mut self, sigma: f32) -> Vec3 {
+            Vec3::new(self.normal(), self.normal(), self.normal()) * sigma
+        }
+        fn direction(&mut self) -> Vec3 {
+            loop {
+                let v = Vec3::new(self.normal(), self.normal(), self.normal());
+                let n = v.norm();
+                if n > 1e-3 {
+                    return v * (1.0 / n);
+                }
+            }
+        }
+    }
+
+    /// `R^T v` for `R = Rz(yaw) Ry(pitch) Rx(roll)`: a NED vector seen in the body.
+    fn body_from_ned(roll: f32, pitch: f32, yaw: f32, v: Vec3) -> Vec3 {
+        let (sy, cy) = libm::sincosf(yaw);
+        let (sp, cp) = libm::sincosf(pitch);
+        let (sr, cr) = libm::sincosf(roll);
+        // Rz^T
+        let a = Vec3::new(cy * v.x + sy * v.y, -sy * v.x + cy * v.y, v.z);
+        // Ry^T
+        let b = Vec3::new(cp * a.x - sp * a.z, a.y, sp * a.x + cp * a.z);
+        // Rx^T
+        Vec3::new(b.x, cr * b.y + sr * b.z, -sr * b.y + cr * b.z)
+    }
+
+    /// 0.5 G at 60 deg inclination, 3 deg declination.
+    fn earth() -> Vec3 {
+        let (si, ci) = libm::sincosf(60f32.to_radians());
+        let (sd, cd) = libm::sincosf(3f32.to_radians());
+        Vec3::new(0.5 * ci * cd, 0.5 * ci * sd, 0.5 * si)
+    }
+
+    /// Attitude at time `t`: yaw at `yaw_rate` rad/s, roll and pitch
+    /// sinusoids of amplitude `tilt` rad at incommensurate periods.
+    fn attitude(t: f32, yaw_rate: f32, tilt: f32) -> (f32, f32, f32) {
+        let roll = tilt * libm::sinf(t * 0.9);
+        let pitch = tilt * libm::sinf(t * 0.55 + 1.0);
+        (roll, pitch, yaw_rate * t)
+    }
+
+    struct Flight {
+        rate_hz: f32,
+        yaw_rate: f32,
+        tilt: f32,
+        noise_g: f32,
+        offset: Vec3,
+    }
+
+    impl Flight {
+        fn sample(&self, rng: &mut Rng, t: f32) -> Vec3 {
+            let (r, p, y) = attitude(t, self.yaw_rate, self.tilt);
+            body_from_ned(r, p, y, earth()) + self.offset + rng.noise(self.noise_g)
+        }
+
+        /// Runs for `duration_s`; returns the estimator and the first time at
+        /// which the error fell (and stayed until the end) below `within_g`.
+        fn run(
+            &self,
+            est: &mut HardIronEstimator,
+            rng: &mut Rng,
+            duration_s: f32,
+            within_g: f32,
+        ) -> Option<f32> {
+            let dt = 1.0 / self.rate_hz;
+            let n = (duration_s * self.rate_hz) as usize;
+            let mut since = None;
+            for i in 0..n {
+                let t = i as f32 * dt;
+                est.update(self.sample(rng, t), dt, true);
+                let err = (est.offset_g() - self.offset).norm();
+                if err <= within_g {
+                    since.get_or_insert(t + dt);
+                } else {
+                    since = None;
+                }
+            }
+            since
+        }
+    }
+
+    fn est() -> HardIronEstimator {
+        HardIronEstimator::new(HardIronConfig::default()).unwrap()
+    }
+
+    #[test]
+    fn debug_trace() {
+        extern crate std;
+        let mut rng = Rng(0);
+        let mag = 0.05 + 0.3 * rng.uniform();
+        let flight = Flight {
+            rate_hz: 200.0,
+            yaw_rate: 30f32.to_radians(),
+            tilt: 15f32.to_radians(),
+            noise_g: 0.003,
+            offset: rng.direction() * mag,
+        };
+        let mut e = est();
+        for i in 0..12000 {
+            let t = i as f32 * 0.005;
+            let r = e.update(flight.sample(&mut rng, t), 0.005, true);
+            if i % 200 == 0 {
+                let er = e.offset_g() - flight.offset;
+                std::println!("{t:5.1} {r:?} err {:.4} {:.4} {:.4} st {:?}", er.x, er.y, er.z, e.status());
+            }
+        }
+    }
+
+    #[test]
+    fn identity_18_is_exact() {
+        let mut rng = Rng(1);
+        let s = Vec3::new(0.1, -0.2, 0.05);
+        let s_hat = Vec3::new(-0.1, 0.1, 0.2);
+        for _ in 0..100 {
+            let b1 = body_from_ned(rng.normal(), rng.normal(), rng.normal(), earth()) + s;
+            let b2 = body_from_ned(rng.normal(), rng.normal(), rng.normal(), earth()) + s;
+            let (c1, c2) = (b1 - s_hat, b2 - s_hat);
+            let lhs = c2.norm_squared() - c1.norm_squared();
+            let rhs = 2.0 * (c2 - c1).dot(s - s_hat);
+            assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
+        }
+    }
+
+    #[test]
+    fn random_offsets_converge_under_tilted_turns() {
+        let mut worst = 0.0f32;
+        for seed in 0..10u64 {
+            let mut rng = Rng(seed);
+            let mag = 0.05 + 0.3 * rng.uniform(); // 0.1-0.7 |B|
+            let flight = Flight {
+                rate_hz: 200.0,
+                yaw_rate: 30f32.to_radians(),
+                tilt: 15f32.to_radians(),
+                noise_g: 0.003,
+                offset: rng.direction() * mag,
+            };
+            let mut e = est();
+            let t = flight.run(&mut e, &mut rng, 60.0, 0.01);
+            let err = (e.offset_g() - flight.offset).norm();
+            worst = worst.max(err);
+            // Within 2 % of |B| (10 mG), and reached within 30 s.
+            assert!(
+                t.is_some_and(|t| t <= 30.0),
+                "seed {seed}: {t:?}, err {err}"
+            );
+            assert!(e.status().converged, "seed {seed}");
+            let f = e.field_strength_g().unwrap();
+            assert!((f - 0.5).abs() < 0.01, "seed {seed}: |B| {f}");
+        }
+        // Noise-limited, not bias-limited: far below the 10 mG bound.
+        assert!(worst < 0.004, "worst {worst}");
+    }
+
+    #[test]
+    fn convergence_does_not_depend_on_the_tick_rate() {
+        let mut times = [0.0f32; 3];
+        for (slot, rate) in times.iter_mut().zip([10.0f32, 200.0, 1000.0]) {
+            let mut rng = Rng(7);
+            let flight = Flight {
+                rate_hz: rate,
+                yaw_rate: 30f32.to_radians(),
+                tilt: 15f32.to_radians(),
+                noise_g: 0.003,
+                offset: Vec3::new(0.2, -0.1, 0.1),
+            };
+            let mut e = est();
+            *slot = flight.run(&mut e, &mut rng, 40.0, 0.025).unwrap();
+        }
+        let (lo, hi) = times
+            .iter()
+            .fold((f32::MAX, 0.0f32), |(lo, hi), &t| (lo.min(t), hi.max(t)));
+        assert!(lo > 1.0 && hi < 15.0, "{times:?}");
+        assert!(hi - lo < 0.35 * hi, "{times:?}");
+    }
+
+    #[test]
+    fn the_unit_of_the_field_does_not_matter() {
+        // The same flight in gauss and in milligauss: the same estimate, scaled.
+        let flight = Flight {
+            rate_hz: 100.0,
+            yaw_rate: 40f32.to_radians(),
+            tilt: 15f32.to_radians(),
+            noise_g: 0.003,
+            offset: Vec3::new(-0.15, 0.2, 0.05),
+        };
+        let mut g = est();
+        let mut mg = est();
+        let mut rng = Rng(3);
+        for i in 0..2000 {
+            let t = i as f32 * 0.01;
+            let b = flight.sample(&mut rng, t);
+            let r1 = g.update(b, 0.01, true);
+            let r2 = mg.update(b * 1000.0, 0.01, true);
+            assert_eq!(r1, r2, "tick {i}");
+        }
+        let d = g.offset_g() * 1000.0 - mg.offset_g();
+        assert!(d.norm() < 1e-3 * mg.offset_g().norm(), "{d:?}");
+        assert!((g.offset_g() - flight.offset).norm() < 0.01);
+    }
+
+    #[test]
+    fn yaw_only_learns_x_and_y_and_leaves_z_alone() {
+        let mut rng = Rng(11);
+        let flight = Flight {
+            rate_hz: 200.0,
+            yaw_rate: 30f32.to_radians(),
+            tilt: 0.0,
+            noise_g: 0.003,
+            offset: Vec3::new(0.2, -0.15, 0.12),
+        };
+        let mut e = est();
+        flight.run(&mut e, &mut rng, 60.0, 0.01);
+        let s = e.offset_g();
+        assert!(
+            (s.x - 0.2).abs() < 0.005 && (s.y + 0.15).abs() < 0.005,
+            "{s:?}"
+        );
+        // z starts 0.12 off and must not move by more than noise.
+        assert!(s.z.abs() < 0.002, "{s:?}");
+        assert!(e.status().converged);
+    }
+
+    #[test]
+    fn hover_without_rotation_never_moves_the_offset() {
+        let mut rng = Rng(5);
+        let s = Vec3::new(0.1, 0.05, -0.1);
+        let mut e = est();
+        let b = body_from_ned(0.02, -0.03, 1.0, earth()) + s;
+        for _ in 0..200 * 600 {
+            let r = e.update(b + rng.noise(0.003), 0.005, true);
+            assert!(matches!(r, HardIronUpdate::Idle), "{r:?}");
+        }
+        assert_eq!(e.offset_g(), Vec3::ZERO);
+        assert!(!e.status().converged);
+        assert_eq!(e.field_strength_g(), None);
+    }
+
+    fn converged(seed: u64, offset: Vec3) -> (HardIronEstimator, Flight, Rng) {
+        let mut rng = Rng(seed);
+        let flight = Flight {
+            rate_hz: 200.0,
+            yaw_rate: 30f32.to_radians(),
+            tilt: 15f32.to_radians(),
+            noise_g: 0.003,
+            offset,
+        };
+        let mut e = est();
+        flight.run(&mut e, &mut rng, 30.0, 0.01);
+        assert!(e.status().converged);
+        (e, flight, rng)
+    }
+
+    #[test]
+    fn a_spike_is_rejected_and_a_lasting_change_is_followed() {
+        let (mut e, flight, mut rng) = converged(21, Vec3::new(0.1, 0.1, 0.1));
+        let before = e.offset_g();
+        let spikes = e.status().rejected_spikes;
+        let b = flight.sample(&mut rng, 30.0);
+        assert_eq!(
+            e.update(b + Vec3::new(5.0, 0.0, 0.0), 0.005, true),
+            HardIronUpdate::RejectedSpike
+        );
+        assert_eq!(e.offset_g(), before);
+        assert_eq!(e.status().rejected_spikes, spikes + 1);
+        // A level shift that persists is accepted after the recovery time.
+        let shift = Vec3::new(0.0, 0.0, 0.3);
+        let mut accepted_at = None;
+        for i in 0..400 {
+            let r = e.update(
+                flight.sample(&mut rng, 30.0 + i as f32 * 0.005) + shift,
+                0.005,
+                true,
+            );
+            if r != HardIronUpdate::RejectedSpike {
+                accepted_at.get_or_insert(i);
+            }
+        }
+        // 1 s at 200 Hz: recovery on the 200th tick (the first spike counted too).
+        let at = accepted_at.unwrap();
+        assert!((195..=200).contains(&at), "{at}");
+    }
+
+    #[test]
+    fn a_disturbance_freezes_learning_and_a_lasting_one_restarts_it() {
+        let (mut e, flight, mut rng) = converged(22, Vec3::new(-0.1, 0.2, 0.0));
+        let before = e.offset_g();
+        // A 15 % stronger field, ramped in so it is not a spike.
+        let mut t = 30.0;
+        let mut frozen = 0;
+        for i in 0..(200 * 9) {
+            let gain = 1.0 + 0.15 * (i as f32 / 100.0).min(1.0);
+            let b = (flight.sample(&mut rng, t) - flight.offset) * gain + flight.offset;
+            if e.update(b, 0.005, true) == HardIronUpdate::Frozen {
+                frozen += 1;
+            }
+            t += 0.005;
+        }
+        assert!(frozen > 200 * 8, "{frozen}");
+        assert!(e.status().disturbed);
+        assert!((e.offset_g() - before).norm() < 0.005);
+        // Past the 10 s recovery: learning again, converging on the new field.
+        for _ in 0..(200 * 30) {
+            let b = (flight.sample(&mut rng, t) - flight.offset) * 1.15 + flight.offset;
+            e.update(b, 0.005, true);
+            t += 0.005;
+        }
+        assert!(!e.status().disturbed);
+        assert!(e.status().converged);
+        let f = e.field_strength_g().unwrap();
+        assert!((f - 0.575).abs() < 0.01, "{f}");
+        assert!((e.offset_g() - flight.offset).norm() < 0.01);
+    }
+
+    #[test]
+    fn learn_false_holds_the_offset() {
+        let mut rng = Rng(9);
+        let flight = Flight {
+            rate_hz: 200.0,
+            yaw_rate: 60f32.to_radians(),
+            tilt: 15f32.to_radians(),
+            noise_g: 0.003,
+            offset: Vec3::new(0.3, 0.0, 0.0),
+        };
+        let mut e = est();
+        for i in 0..2000 {
+            let r = e.update(flight.sample(&mut rng, i as f32 * 0.005), 0.005, false);
+            assert!(
+                matches!(r, HardIronUpdate::Frozen | HardIronUpdate::Idle),
+                "{r:?}"
+            );
+        }
+        assert_eq!(e.offset_g(), Vec3::ZERO);
+        assert_eq!(e.status().updates, 0);
+    }
+
+    #[test]
+    fn bad_input_leaves_the_state_unchanged() {
+        let (mut e, flight, mut rng) = converged(23, Vec3::new(0.0, -0.2, 0.1));
+        let good = flight.sample(&mut rng, 30.0);
+        let before = e;
+        let bad_fields = [
+            Vec3::new(f32::NAN, 0.0, 0.0),
+            Vec3::new(0.0, f32::INFINITY, 0.0),
+            Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+            Vec3::ZERO,
+            Vec3::new(1e30, 0.0, 0.0),
+            flight.offset * 0.0 + e.offset_g(),
+        ];
+        for f in bad_fields {
+            assert_eq!(
+                e.update(f, 0.005, true),
+                HardIronUpdate::RejectedInvalid,
+                "{f:?}"
+            );
+            assert_eq!(e, before);
+        }
+        for dt in [0.0, -0.005, f32::NAN, f32::INFINITY, 2.0] {
+            assert_eq!(
+                e.update(good, dt, true),
+                HardIronUpdate::RejectedInvalid,
+                "{dt}"
+            );
+            assert_eq!(e, before);
+        }
+    }
+
+    #[test]
+    fn config_is_validated() {
+        assert!(HardIronEstimator::new(HardIronConfig::default()).is_ok());
+        let cases: [(&str, fn(&mut HardIronConfig)); 6] = [
+            ("tau_s", |c| c.tau_s = 0.0),
+            ("tau_converged_s", |c| c.tau_converged_s = 0.5),
+            ("min_pair_separation", |c| c.min_pair_separation = f32::NAN),
+            ("anchor_average_s", |c| c.anchor_average_s = -1.0),
+            ("spike_threshold", |c| c.spike_threshold = f32::INFINITY),
+            ("converged_spread", |c| c.converged_spread = 0.0),
+        ];
+        for (name, spoil) in cases {
+            let mut c = HardIronConfig::default();
+            spoil(&mut c);
+            assert_eq!(
+                HardIronEstimator::new(c),
+                Err(ConfigError { parameter: name })
+            );
+        }
+    }
+
+    #[test]
+    fn restore_starts_from_the_saved_offset() {
+        let s = Vec3::new(0.1, -0.1, 0.2);
+        let e = HardIronEstimator::restore(HardIronConfig::default(), s, Some(0.5)).unwrap();
+        assert_eq!(e.offset_g(), s);
+        assert_eq!(e.field_strength_g(), Some(0.5));
+        assert_eq!(
+            e.corrected(s + Vec3::new(0.3, 0.0, 0.0)),
+            Vec3::new(0.3, 0.0, 0.0)
+        );
+        let cfg = HardIronConfig::default();
+        assert_eq!(
+            HardIronEstimator::restore(cfg, Vec3::new(f32::NAN, 0.0, 0.0), None),
+            Err(ConfigError {
+                parameter: "offset_g"
+            })
+        );
+        for f in [0.0, -0.5, f32::NAN] {
+            assert_eq!(
+                HardIronEstimator::restore(cfg, s, Some(f)),
+                Err(ConfigError {
+                    parameter: "field_strength_g"
+                })
+            );
+        }
+    }
+
+    #[test]
+    fn state_is_small() {
+        let size = core::mem::size_of::<HardIronEstimator>();
+        let config = core::mem::size_of::<HardIronConfig>();
+        assert!(size - config <= 120, "state {}", size - config);
+        assert!(size <= 176, "{size}");
+    }
+}
