@@ -1,1 +1,1652 @@
-//! (being written)
+//! GNSS heading-bias estimator (paper eq. 22–30, corrected, plus an
+//! accelerometer method that is not in the paper).
+//!
+//! # What is estimated
+//!
+//! A magnetic field that is constant in the navigation frame (steel in the
+//! ground, a building, a wrong declination in the configuration) adds to the
+//! Earth field, so the horizontal field the compass sees is the Earth's turned
+//! by a constant angle. Once every body-frame disturbance is removed, the
+//! tilt-compensated true heading is off by that constant (eq. 22):
+//!
+//! ```text
+//! psi_m = psi + rho            psi_m: measured, psi: true, both clockwise from true north
+//! ```
+//!
+//! (the tilt compensation works on `Rz(psi)^T B_n`, whose horizontal part is
+//! turned by exactly `rho` whatever the roll and pitch). The estimate
+//! `rho_hat` is removed from every heading (eq. 27):
+//! `psi_hat = wrap(psi_m - rho_hat)`, see [`YawBiasEstimator::corrected`].
+//!
+//! Complex numbers below stand for horizontal NED vectors, `z = north + i east`;
+//! a clockwise turn by `a` (looking down) is a product with `e^{i a}`, and the
+//! levelled frame of [`crate::frame`] turns into NED as `z_n = e^{i psi} z_l`.
+//!
+//! # Course method (paper eq. 23–30)
+//!
+//! In a velocity-controlled mode the autopilot turns the pilot's forward
+//! command into NED along its *believed* heading `psi_b` (eq. 23, which in NED
+//! with a clockwise heading reads `r_n = r cos psi_b`, `r_e = + r sin psi_b`;
+//! the paper's minus sign belongs to a counter-clockwise convention), and
+//! rotates the NED control back into the body with the same `psi_b` (eq. 25,
+//! `u_fwd = u_n cos psi_b + u_e sin psi_b`, `u_right = -u_n sin psi_b + u_e cos psi_b`;
+//! the printed signs are mixed). Whatever `psi_b` is, the first control is a
+//! pure pitch (eq. 26), so the vehicle first accelerates where its nose really
+//! points, `psi`. The GNSS course in the crate's convention is
+//!
+//! ```text
+//! psi_v = atan2(v_e, v_n)                      (eq. 28, printed as -atan(v_e / v_n))
+//! ```
+//!
+//! and early in a forward run `psi_v ~ psi`. With `psi_hat = psi_m - rho_hat`
+//! the error and the integrator are
+//!
+//! ```text
+//! e = wrap(psi_hat - psi_v) = wrap(rho - rho_hat)       (eq. 29, sign reversed)
+//! rho_hat <- rho_hat + clamp(k_psi e, +-max_step)       (eq. 30)
+//! ```
+//!
+//! The paper prints `e = psi_v - psi_hat`, which is `rho_hat - rho`: with eq. 30
+//! the error then grows by `(1 + k_psi)` per sample. Its eq. 28 also uses the
+//! opposite heading convention to eq. 22 and 27, so no single consistent reading
+//! of eq. 28–30 converges; the form above does (the unit tests show both).
+//! A backward run is used with its course turned by `pi`: whether a run goes
+//! backward is read from the sign of its velocity along the corrected heading,
+//! which assumes `|rho - rho_hat| < 90 deg`.
+//!
+//! ## Gating (why each gate exists)
+//!
+//! * `fwd_only == Some(true)` on every tick of the run: a multirotor can fly
+//!   sideways, so the course says nothing about the nose unless the pilot
+//!   commands forward/backward velocity alone.
+//! * Early phase only. The velocity loop soon pulls the course toward the
+//!   believed heading (the course then converges to `psi_b`, not `psi`, and the
+//!   information is gone). A run starts at the last GNSS sample whose speed is
+//!   below `rest_speed_m_s`; samples are used for `course_window_s` after it,
+//!   while the speed keeps rising. The course of the velocity *change* since that
+//!   sample is used, so a small drift at the start does not bias it.
+//! * A ground-speed floor from the GNSS noise: the course of a velocity change
+//!   with per-axis noise `sigma_dv` has noise about `sigma_dv / |dv|`, so samples
+//!   below `sigma_dv / course_noise_max_rad` are skipped (a 0.05 m/s receiver
+//!   gives about 0.7 m/s instead of a fixed 5 m/s floor that small copters
+//!   rarely reach in the early phase).
+//! * Small yaw rate (`|omega . d| <= max_yaw_rate_rad_s`), the receiver's speed
+//!   accuracy when it reports one, outliers and gaps (see below).
+//!
+//! In firmware the autopilot steers with `psi_hat`, so each run starts closer to
+//! the truth and the course method converges (closed loop). In a replayed log
+//! the recording autopilot believed its own wrong heading all flight and its
+//! velocity loop bends the course toward it within a few tenths of a second:
+//! the course samples are then biased toward zero bias and the course method
+//! alone recovers only part of `rho` (the tests measure how much).
+//!
+//! # Acceleration method (not in the paper)
+//!
+//! The accelerometer measures the specific force `f`, and the horizontal
+//! acceleration is exactly `a_h = (R f)_h`, drag and wind included. Levelled
+//! with roll and pitch, `f_l = Rz(psi)^T a_h`. Rotated with the *measured*
+//! heading instead of the true one and integrated over an interval,
+//!
+//! ```text
+//! F = integral of e^{i psi_m(t)} f_l(t) dt = e^{i rho} integral of e^{i psi} f_l dt = e^{i rho} dv
+//! ```
+//!
+//! where `dv` is the GNSS velocity change over the same interval. So
+//! `z_F conj(z_v) = e^{i rho} |dv|^2` and `rho = arg(sum z_F conj(z_v))`. Neither
+//! the velocity loop nor a steady wind bends this relation, so the method is
+//! unbiased in closed and open loop alike, and needs no pilot input: it is
+//! allowed when `fwd_only` is `Some(true)` or `None` (a source that does not
+//! report the stick, such as a recorded log), never when `Some(false)`.
+//!
+//! * Latency: a GNSS velocity is about `gnss_latency_s` old when it arrives, so
+//!   `dv` between two samples is compared with `F` between the two arrival times
+//!   *minus* the latency. The cumulative `F` since the last GNSS sample is kept,
+//!   with a ring of [`SNAPSHOTS`] time-stamped snapshots spaced half a latency
+//!   apart, and interpolated linearly at `t - latency` (the cumulative `F` is an
+//!   integral, smooth enough for that). After each sample, time and `F` are
+//!   re-based on the delayed sample time, so both stay small and `f32` keeps
+//!   its precision over a flight of any length.
+//! * Real acceleration: `|dv| >= accel_snr * sigma_dv`, and `|F|` must match
+//!   `|dv|` within `accel_magnitude_tolerance` (plus the noise): a GNSS glitch, a
+//!   lost tick or an accelerometer fault shows up as a mismatch.
+//! * An interval that had a tick without a usable accelerometer, a yaw rate above
+//!   the gate, or `fwd_only == Some(false)` is skipped (as is the next, because
+//!   the delayed interval straddles two sample periods).
+//!
+//! Each accepted interval is one vote for `rho` through a scalar Kalman update
+//! on the angle. Its angle noise is about `sigma / |dv|` with
+//! `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`, so its weight is
+//! `w = |dv|^2 / sigma^2` (rad^-2), and with the accumulated information `I`:
+//!
+//! ```text
+//! e = wrap(arg(z_F conj(z_v)) - rho_hat)
+//! rho_hat <- rho_hat + clamp(w / (I + w) e, +-max_step)      I <- min(I + w, 1 / min_sigma^2)
+//! ```
+//!
+//! Linearised, this is the weighted mean `arg(sum z_F conj(z_v))` above. Through
+//! a push the velocity noise of the inner samples largely cancels between
+//! neighbouring intervals (the sum telescopes), so the formal `1/sqrt(I)` is
+//! conservative. When the step bound cuts a step, the information grows only
+//! by the weight that step corresponds to, so a bound never leaves a lag
+//! that later votes are too confident to remove.
+//!
+//! By default the course method votes only on GNSS ticks that carry no
+//! accelerometer; `course_with_accel` lets both vote (in closed loop that is
+//! safe, in a replayed log the course votes pull toward zero bias).
+//!
+//! # GNSS samples
+//!
+//! Shared by both methods: a sample whose reported speed accuracy exceeds
+//! `max_speed_accuracy_m_s` is skipped; one whose velocity jumps from the last
+//! good one by more than `max_accel_m_s2 * dt + 6 sigma_dv` (a 20 m/s glitch) is an
+//! outlier and leaves no trace; after [`OUTLIER_RECOVERY`] outliers in a row the
+//! new velocity is taken as the reference, without a vote, so a rejection cannot
+//! starve the estimator. A gap longer than `max_gnss_gap_s` (a dropout) breaks
+//! continuity: the next sample only re-anchors.
+//!
+//! # Bad input
+//!
+//! A tick with any non-finite number, or `dt_s <= 0`, is refused with
+//! [`YawBiasInputError`] and leaves the state untouched (its specific force is
+//! then missing from the integral; a long run of refused ticks is caught by the
+//! magnitude gate). Absurd but finite values are gated: a velocity above
+//! [`MAX_SPEED_M_S`] is an outlier, a specific force above [`MAX_ACCEL_M_S2`]
+//! counts as no accelerometer.
+
+use core::f32::consts::PI;
+
+use crate::error::{ConfigError, check_range};
+use crate::frame::{Tilt, Vec3, level_to_ne, wrap_pi};
+use crate::math;
+
+/// Snapshots of the cumulative rotated specific force kept for the latency
+/// shift; with a spacing of half a latency, three always bracket `t - latency`.
+pub const SNAPSHOTS: usize = 3;
+
+/// Consecutive GNSS outliers after which the new velocity is accepted as the
+/// reference (without a vote): a receiver that really jumped is followed
+/// within a second at 5 Hz, a single glitch never is.
+pub const OUTLIER_RECOVERY: u8 = 3;
+
+/// A GNSS speed above this (m/s) is treated as an outlier: no multirotor flies
+/// at 720 km/h, and squaring larger values risks overflow.
+pub const MAX_SPEED_M_S: f32 = 200.0;
+
+/// A specific force above this (m/s^2, about 16 g, the top range of common
+/// IMUs) is treated as a missing accelerometer sample.
+pub const MAX_ACCEL_M_S2: f32 = 160.0;
+
+/// Smallest per-axis velocity noise used in a weight, m/s: keeps a receiver
+/// that reports a zero accuracy from producing an infinite weight.
+const MIN_SIGMA_M_S: f32 = 0.005;
+
+/// One GNSS velocity sample, NED.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GnssVelocity {
+    /// North velocity, m/s.
+    pub north_m_s: f32,
+    /// East velocity, m/s.
+    pub east_m_s: f32,
+    /// Down velocity, m/s (not used; carried for completeness).
+    pub down_m_s: f32,
+    /// The receiver's speed accuracy estimate (1 sigma), m/s, if it reports one.
+    pub speed_accuracy_m_s: Option<f32>,
+}
+
+/// Tuning of [`YawBiasEstimator`]. Validated once by [`YawBiasConfig::validate`]
+/// (called by the constructors).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct YawBiasConfig {
+    /// Age of a GNSS velocity when it arrives, s. Default 0.1: typical of
+    /// u-blox receivers at 5 Hz. Range [0, 0.5].
+    pub gnss_latency_s: f32,
+    /// Per-axis GNSS velocity noise (1 sigma), m/s, used when the receiver
+    /// reports no accuracy. Default 0.05: a good single-band receiver in open
+    /// sky. Range [0.005, 2].
+    pub gnss_velocity_noise_m_s: f32,
+    /// Samples whose reported speed accuracy is worse are skipped, m/s.
+    /// Default 0.5: beyond that the course below 5 m/s is noise. Range (0, 10].
+    pub max_speed_accuracy_m_s: f32,
+    /// A longer gap between GNSS samples breaks continuity, s. Default 1.0:
+    /// five missed samples at 5 Hz. Range [0.05, 10].
+    pub max_gnss_gap_s: f32,
+    /// Largest horizontal acceleration a real velocity change can show, m/s^2;
+    /// a larger jump is an outlier. Default 15: a 57 deg tilt, beyond what a
+    /// velocity-mode multirotor pulls. Range [1, 100].
+    pub max_accel_m_s2: f32,
+    /// Largest yaw rate (about the vertical) at which samples are used, rad/s.
+    /// Default 0.35 (20 deg/s): the GNSS course and the heading are taken at
+    /// slightly different times, and this keeps that error below 2 deg.
+    /// Range (0, 10].
+    pub max_yaw_rate_rad_s: f32,
+    /// Acceleration method: smallest `|dv| / sigma_dv` of an interval,
+    /// dimensionless. Default 3: the interval's angle noise stays below 20 deg,
+    /// where the linearised update is still accurate. Range [1, 100].
+    pub accel_snr: f32,
+    /// Acceleration method: largest relative mismatch between `|F|` and `|dv|`,
+    /// dimensionless. Default 0.3: drag and wind are already in `F`, so a
+    /// larger mismatch is a glitch, a lost tick or a wrong latency. Range (0, 1].
+    pub accel_magnitude_tolerance: f32,
+    /// Acceleration method: error of the levelled horizontal specific force
+    /// (attitude error times g, accelerometer bias), m/s^2, used in the
+    /// interval weights. Default 0.05: 0.3 deg of attitude error. Range [0, 2].
+    pub accel_error_m_s2: f32,
+    /// Course method: integrator gain per accepted sample, `k_psi` of eq. 30,
+    /// dimensionless. Default 0.25: a 35 deg bias is within 1 deg after about
+    /// 15 samples (a few runs), while one sample's 5 deg noise moves it 1.2 deg.
+    /// Range (0, 1].
+    pub course_gain: f32,
+    /// Course method: largest course noise of a usable sample, rad; sets the
+    /// ground-speed floor `sigma_dv / course_noise_max_rad`. Default 0.1
+    /// (5.7 deg): a 0.7 m/s floor with a 0.05 m/s receiver. Range [0.01, 1].
+    pub course_noise_max_rad: f32,
+    /// Course method: speed below which the vehicle counts as at rest, so the
+    /// next rise starts a run, m/s. Default 0.3: six times the default GNSS
+    /// noise, below the drift of a position hold in gusts. Range (0, 5].
+    pub rest_speed_m_s: f32,
+    /// Course method: how long after the start of a run its samples are used,
+    /// s. Default 1.0: the velocity loop of a typical autopilot has a time constant of
+    /// about a second, after which the course follows the believed heading.
+    /// Range (0, 10].
+    pub course_window_s: f32,
+    /// Let the course method vote on ticks that carry an accelerometer, too.
+    /// Default false: in a replayed log the course is bent toward the recording
+    /// autopilot's wrong heading and would pull the unbiased acceleration
+    /// method toward zero bias.
+    pub course_with_accel: bool,
+    /// Largest change of the estimate in one update, rad. Default 0.1 (5.7 deg):
+    /// one bad sample that slips through every gate cannot throw the heading
+    /// far, and a 35 deg bias is still reached within a run. Range (0, pi].
+    pub max_step_rad: f32,
+    /// Floor on the estimate's formal uncertainty, rad: caps the information so
+    /// the gain never vanishes and a changed bias is still followed. Default
+    /// 0.0087 (0.5 deg). Range (0, 1].
+    pub min_sigma_rad: f32,
+    /// Prior uncertainty of a new estimator (bias 0), rad. Default 0.52 (30 deg):
+    /// biases of tens of degrees are common and the first votes must win.
+    /// Range (0, 10].
+    pub initial_sigma_rad: f32,
+    /// Prior uncertainty of a restored bias, rad. Default 0.087 (5 deg): the
+    /// vehicle may fly somewhere else today, so a few runs can overrule it.
+    /// Range (0, 10].
+    pub restore_sigma_rad: f32,
+    /// The estimate counts as converged below this formal uncertainty, rad.
+    /// Default 0.026 (1.5 deg). Range (0, 1].
+    pub converged_sigma_rad: f32,
+}
+
+impl Default for YawBiasConfig {
+    fn default() -> Self {
+        Self {
+            gnss_latency_s: 0.1,
+            gnss_velocity_noise_m_s: 0.05,
+            max_speed_accuracy_m_s: 0.5,
+            max_gnss_gap_s: 1.0,
+            max_accel_m_s2: 15.0,
+            max_yaw_rate_rad_s: 0.35,
+            accel_snr: 3.0,
+            accel_magnitude_tolerance: 0.3,
+            accel_error_m_s2: 0.05,
+            course_gain: 0.25,
+            course_noise_max_rad: 0.1,
+            rest_speed_m_s: 0.3,
+            course_window_s: 1.0,
+            course_with_accel: false,
+            max_step_rad: 0.1,
+            min_sigma_rad: 0.0087,
+            initial_sigma_rad: 0.52,
+            restore_sigma_rad: 0.087,
+            converged_sigma_rad: 0.026,
+        }
+    }
+}
+
+impl YawBiasConfig {
+    /// Checks every field against its documented range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("gnss_latency_s", self.gnss_latency_s, 0.0, 0.5)?;
+        check_range(
+            "gnss_velocity_noise_m_s",
+            self.gnss_velocity_noise_m_s,
+            0.005,
+            2.0,
+        )?;
+        check_positive("max_speed_accuracy_m_s", self.max_speed_accuracy_m_s, 10.0)?;
+        check_range("max_gnss_gap_s", self.max_gnss_gap_s, 0.05, 10.0)?;
+        check_range("max_accel_m_s2", self.max_accel_m_s2, 1.0, 100.0)?;
+        check_positive("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s, 10.0)?;
+        check_range("accel_snr", self.accel_snr, 1.0, 100.0)?;
+        check_positive(
+            "accel_magnitude_tolerance",
+            self.accel_magnitude_tolerance,
+            1.0,
+        )?;
+        check_range("accel_error_m_s2", self.accel_error_m_s2, 0.0, 2.0)?;
+        check_positive("course_gain", self.course_gain, 1.0)?;
+        check_range("course_noise_max_rad", self.course_noise_max_rad, 0.01, 1.0)?;
+        check_positive("rest_speed_m_s", self.rest_speed_m_s, 5.0)?;
+        check_positive("course_window_s", self.course_window_s, 10.0)?;
+        check_positive("max_step_rad", self.max_step_rad, PI)?;
+        check_positive("min_sigma_rad", self.min_sigma_rad, 1.0)?;
+        check_positive("initial_sigma_rad", self.initial_sigma_rad, 10.0)?;
+        check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
+        check_positive("converged_sigma_rad", self.converged_sigma_rad, 1.0)?;
+        Ok(())
+    }
+}
+
+fn check_positive(parameter: &'static str, value: f32, hi: f32) -> Result<(), ConfigError> {
+    check_range(parameter, value, 0.0, hi)?;
+    if value > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError { parameter })
+    }
+}
+
+/// One tick's input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct YawBiasInput {
+    /// Time since the previous tick, s (> 0).
+    pub dt_s: f32,
+    /// `psi_m`: true-north heading after every body-frame correction and the
+    /// declination, *before* bias removal, rad.
+    pub heading_rad: f32,
+    /// Roll and pitch.
+    pub tilt: Tilt,
+    /// A GNSS velocity that arrived on this tick.
+    pub gnss: Option<GnssVelocity>,
+    /// `Some(true)` while the pilot commands forward/backward velocity alone,
+    /// `Some(false)` otherwise, `None` if the source does not report it.
+    pub fwd_only: Option<bool>,
+    /// Body rates, FRD, rad/s.
+    pub gyro_rad_s: Option<Vec3>,
+    /// Specific force, body FRD, m/s^2 (reads about `(0, 0, -9.81)` level and still).
+    pub accel_m_s2: Option<Vec3>,
+}
+
+/// Why a tick was refused. The state is unchanged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum YawBiasInputError {
+    /// A number in the input is NaN or infinite.
+    NonFinite,
+    /// `dt_s` is zero or negative.
+    NonPositiveDt,
+}
+
+impl core::fmt::Display for YawBiasInputError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::NonFinite => "heading-bias input is not finite",
+            Self::NonPositiveDt => "heading-bias tick interval is not positive",
+        })
+    }
+}
+
+/// Which method produced a vote.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum YawBiasMethod {
+    /// GNSS velocity change against the integrated specific force.
+    Acceleration,
+    /// GNSS course early in a forward/backward run (paper eq. 27–30).
+    Course,
+}
+
+/// Why a GNSS sample gave no vote to a method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum YawBiasSkip {
+    /// Learning is frozen by the caller (`learn == false`).
+    Frozen,
+    /// The pilot input does not allow it (`fwd_only` is `Some(false)`, or not
+    /// `Some(true)` for the course method).
+    NotForwardOnly,
+    /// No usable accelerometer over the interval (acceleration method), or the
+    /// accelerometer method has the tick (course method, `course_with_accel` off).
+    NoAccelerometer,
+    /// Yaw rate above the gate during the interval.
+    YawRate,
+    /// The receiver reports a speed accuracy worse than the gate.
+    SpeedAccuracy,
+    /// The velocity jumped: an outlier, ignored.
+    Outlier,
+    /// First sample, or after a gap, a refused sample or a recovered outlier:
+    /// the sample only re-anchors.
+    Discontinuity,
+    /// Acceleration method: velocity change too small against the noise.
+    WeakAcceleration,
+    /// Acceleration method: `|F|` and `|dv|` disagree.
+    MagnitudeMismatch,
+    /// Course method: not in the early, rising phase of a run.
+    NotEarlyPhase,
+    /// Course method: velocity change below the ground-speed floor.
+    BelowSpeedFloor,
+}
+
+/// What one method made of a tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum YawBiasVerdict {
+    /// No GNSS sample on this tick.
+    NoSample,
+    /// The sample voted.
+    Used {
+        /// The measured bias minus the estimate before the update, rad.
+        innovation_rad: f32,
+        /// The change applied to the estimate, rad.
+        step_rad: f32,
+    },
+    /// The sample did not vote.
+    Skipped(YawBiasSkip),
+}
+
+/// The result of [`YawBiasEstimator::update`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum YawBiasUpdate {
+    /// The tick was refused; the state is unchanged.
+    Rejected(YawBiasInputError),
+    /// The tick was used.
+    Used {
+        /// The acceleration method's verdict.
+        acceleration: YawBiasVerdict,
+        /// The course method's verdict.
+        course: YawBiasVerdict,
+    },
+}
+
+/// A snapshot for logs and health checks.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct YawBiasStatus {
+    /// `rho_hat`, rad.
+    pub bias_rad: f32,
+    /// Formal 1-sigma uncertainty of `rho_hat`, `1/sqrt(I)`, rad.
+    pub sigma_rad: f32,
+    /// RMS of the recent innovations (both methods, exponentially weighted over
+    /// about ten votes), rad.
+    pub spread_rad: f32,
+    /// Acceleration-method intervals that voted.
+    pub acceleration_votes: u32,
+    /// Course-method samples that voted.
+    pub course_votes: u32,
+    /// Runs that gave at least one course vote.
+    pub course_runs: u16,
+    /// GNSS samples rejected as outliers.
+    pub outliers: u16,
+    /// `sigma_rad <= converged_sigma_rad`.
+    pub converged: bool,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Snapshot {
+    t_s: f32,
+    n: f32,
+    e: f32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    /// Waiting for a sample at rest.
+    Idle,
+    /// At rest; the next faster sample starts a run.
+    Armed,
+    /// Early in a run.
+    Rising,
+}
+
+/// The heading-bias estimator. Plain data; see the module docs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct YawBiasEstimator {
+    config: YawBiasConfig,
+    bias: f32,
+    /// Information of `bias`, rad^-2.
+    info: f32,
+    /// Exponentially weighted mean square innovation, rad^2.
+    spread2: f32,
+
+    // Acceleration method. Times are seconds since the delayed time of the
+    // last GNSS sample; `g` is the cumulative rotated specific force since then.
+    clock_s: f32,
+    g: [f32; 2],
+    ring: [Snapshot; SNAPSHOTS],
+    ring_len: u8,
+    ring_head: u8,
+    /// GNSS samples whose interval is still tainted by a bad tick.
+    taint: u8,
+
+    // Last good GNSS sample.
+    have_ref: bool,
+    ref_v: [f32; 2],
+    ref_sigma: f32,
+    since_ref_s: f32,
+    outlier_streak: u8,
+
+    // Course method.
+    phase: Phase,
+    run_s: f32,
+    run_voted: bool,
+    start_v: [f32; 2],
+    last_speed: f32,
+    /// A tick since the last GNSS sample broke the course gates (fwd_only, yaw).
+    course_broken: bool,
+    course_yaw: bool,
+
+    acceleration_votes: u32,
+    course_votes: u32,
+    course_runs: u16,
+    outliers: u16,
+}
+
+/// What a GNSS sample did to the shared reference.
+enum Sample {
+    /// Continuous with the last one: velocity change, its per-axis noise and the time since.
+    Continuous {
+        dv: [f32; 2],
+        sigma_dv: f32,
+        dt_s: f32,
+    },
+    /// Skipped for the given reason; nothing re-anchored.
+    Skipped(YawBiasSkip),
+    /// The sample became the new reference without a vote.
+    Reanchored,
+}
+
+impl YawBiasEstimator {
+    /// A new estimator with a zero bias and `initial_sigma_rad` of prior uncertainty.
+    pub fn new(config: YawBiasConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let info = 1.0 / (config.initial_sigma_rad * config.initial_sigma_rad);
+        Ok(Self::with_prior(config, 0.0, info))
+    }
+
+    /// An estimator that starts from a saved bias with `restore_sigma_rad` of
+    /// prior uncertainty.
+    pub fn restore(config: YawBiasConfig, bias_rad: f32) -> Result<Self, ConfigError> {
+        config.validate()?;
+        if !bias_rad.is_finite() {
+            return Err(ConfigError {
+                parameter: "bias_rad",
+            });
+        }
+        let info = 1.0 / (config.restore_sigma_rad * config.restore_sigma_rad);
+        Ok(Self::with_prior(config, wrap_pi(bias_rad), info))
+    }
+
+    fn with_prior(config: YawBiasConfig, bias: f32, info: f32) -> Self {
+        let max_info = 1.0 / (config.min_sigma_rad * config.min_sigma_rad);
+        Self {
+            config,
+            bias,
+            info: info.min(max_info),
+            spread2: 0.0,
+            clock_s: 0.0,
+            g: [0.0; 2],
+            ring: [Snapshot::default(); SNAPSHOTS],
+            ring_len: 0,
+            ring_head: 0,
+            taint: 0,
+            have_ref: false,
+            ref_v: [0.0; 2],
+            ref_sigma: config.gnss_velocity_noise_m_s,
+            since_ref_s: 0.0,
+            outlier_streak: 0,
+            phase: Phase::Idle,
+            run_s: 0.0,
+            run_voted: false,
+            start_v: [0.0; 2],
+            last_speed: 0.0,
+            course_broken: false,
+            course_yaw: false,
+            acceleration_votes: 0,
+            course_votes: 0,
+            course_runs: 0,
+            outliers: 0,
+        }
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &YawBiasConfig {
+        &self.config
+    }
+
+    /// `rho_hat`, rad, in (-pi, pi].
+    pub fn bias_rad(&self) -> f32 {
+        self.bias
+    }
+
+    /// The heading with the bias removed, `wrap(psi_m - rho_hat)` (eq. 27), rad.
+    pub fn corrected(&self, heading_rad: f32) -> f32 {
+        wrap_pi(heading_rad - self.bias)
+    }
+
+    /// Counters, uncertainty and flags.
+    pub fn status(&self) -> YawBiasStatus {
+        let sigma = if self.info > 0.0 {
+            1.0 / math::sqrt(self.info)
+        } else {
+            f32::INFINITY
+        };
+        YawBiasStatus {
+            bias_rad: self.bias,
+            sigma_rad: sigma,
+            spread_rad: math::sqrt(self.spread2),
+            acceleration_votes: self.acceleration_votes,
+            course_votes: self.course_votes,
+            course_runs: self.course_runs,
+            outliers: self.outliers,
+            converged: sigma <= self.config.converged_sigma_rad,
+        }
+    }
+
+    /// One tick (`dt_s > 0`). `learn == false` freezes the estimate (the
+    /// tracking of runs and intervals goes on). Non-finite input is refused
+    /// without touching the state.
+    pub fn update(&mut self, input: &YawBiasInput, learn: bool) -> YawBiasUpdate {
+        if let Err(e) = check_input(input) {
+            return YawBiasUpdate::Rejected(e);
+        }
+        let cfg = self.config;
+        let dt = input.dt_s;
+        let heading = wrap_pi(input.heading_rad);
+        let down = input.tilt.down();
+
+        let yaw_ok = input
+            .gyro_rad_s
+            .is_none_or(|w| w.dot(down).abs() <= cfg.max_yaw_rate_rad_s);
+        let stick_ok = input.fwd_only != Some(false);
+
+        // Integrate the specific force rotated with the measured heading.
+        let level = input
+            .accel_m_s2
+            .filter(|a| a.norm_squared() <= MAX_ACCEL_M_S2 * MAX_ACCEL_M_S2)
+            .and_then(|a| input.tilt.level(a));
+        if let Some(f) = level {
+            let (s, c) = math::sin_cos(heading);
+            let (n, e) = level_to_ne(f.x, f.y, s, c);
+            self.g[0] += n * dt;
+            self.g[1] += e * dt;
+        }
+        if level.is_none() || !yaw_ok || !stick_ok {
+            self.taint = 2;
+        }
+        self.clock_s += dt;
+        self.since_ref_s += dt;
+        self.push_snapshot();
+
+        if input.fwd_only != Some(true) {
+            self.course_broken = true;
+        }
+        if !yaw_ok {
+            self.course_yaw = true;
+        }
+        if self.phase == Phase::Rising {
+            self.run_s += dt;
+        }
+
+        let Some(gnss) = input.gnss else {
+            return YawBiasUpdate::Used {
+                acceleration: YawBiasVerdict::NoSample,
+                course: YawBiasVerdict::NoSample,
+            };
+        };
+
+        let sample = self.take_sample(&gnss);
+        let (acceleration, course) = match sample {
+            Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
+            Sample::Reanchored => {
+                self.rebase();
+                self.end_run();
+                self.phase = Phase::Idle;
+                self.course_step([gnss.north_m_s, gnss.east_m_s], 0.0);
+                let v = YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
+                (v, v)
+            }
+            Sample::Continuous { dv, sigma_dv, dt_s } => {
+                let acc = self.acceleration_vote(dv, sigma_dv, dt_s, learn, input.fwd_only);
+                let use_course = cfg.course_with_accel || input.accel_m_s2.is_none();
+                let vel = [gnss.north_m_s, gnss.east_m_s];
+                let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
+                (acc, course)
+            }
+        };
+        self.course_broken = false;
+        self.course_yaw = false;
+        YawBiasUpdate::Used {
+            acceleration,
+            course,
+        }
+    }
+
+    fn max_info(&self) -> f32 {
+        1.0 / (self.config.min_sigma_rad * self.config.min_sigma_rad)
+    }
+
+    fn push_snapshot(&mut self) {
+        let spacing = 0.5 * self.config.gnss_latency_s;
+        let newest = self.newest_snapshot();
+        if newest.is_some_and(|s| self.clock_s - s.t_s < spacing) {
+            return;
+        }
+        let snap = Snapshot {
+            t_s: self.clock_s,
+            n: self.g[0],
+            e: self.g[1],
+        };
+        let head = usize::from(self.ring_head) % SNAPSHOTS;
+        if let Some(slot) = self.ring.get_mut(head) {
+            *slot = snap;
+        }
+        self.ring_head = ((head + 1) % SNAPSHOTS) as u8;
+        self.ring_len = (self.ring_len.saturating_add(1)).min(SNAPSHOTS as u8);
+    }
+
+    fn newest_snapshot(&self) -> Option<Snapshot> {
+        if self.ring_len == 0 {
+            return None;
+        }
+        let idx = (usize::from(self.ring_head) + SNAPSHOTS - 1) % SNAPSHOTS;
+        self.ring.get(idx).copied()
+    }
+
+    /// Snapshots oldest first, then the current state.
+    fn history(&self) -> impl Iterator<Item = Snapshot> + '_ {
+        let len = usize::from(self.ring_len).min(SNAPSHOTS);
+        let head = usize::from(self.ring_head);
+        (0..len)
+            .filter_map(move |j| {
+                self.ring
+                    .get((head + SNAPSHOTS - len + j) % SNAPSHOTS)
+                    .copied()
+            })
+            .chain(core::iter::once(Snapshot {
+                t_s: self.clock_s,
+                n: self.g[0],
+                e: self.g[1],
+            }))
+    }
+
+    /// Cumulative rotated specific force at the delayed time of a sample that
+    /// arrives now, and that time; `None` if the history does not reach back.
+    fn delayed(&self) -> Option<(f32, [f32; 2])> {
+        let tau = self.clock_s - self.config.gnss_latency_s;
+        interpolate(self.history(), tau).map(|g| (tau, g))
+    }
+
+    /// Re-bases time and the cumulative force on the delayed time of the sample
+    /// that just arrived, so the next interval starts there; when the history
+    /// does not reach back that far it starts afresh.
+    fn rebase(&mut self) {
+        match self.delayed() {
+            Some((tau, g0)) => {
+                self.clock_s -= tau;
+                self.g[0] -= g0[0];
+                self.g[1] -= g0[1];
+                for s in self.ring.iter_mut() {
+                    s.t_s -= tau;
+                    s.n -= g0[0];
+                    s.e -= g0[1];
+                }
+            }
+            None => {
+                // The history holds the state since the delayed time of this
+                // sample only from now on: start afresh, and let one interval
+                // pass before the next vote (taint).
+                self.clock_s = 0.0;
+                self.g = [0.0; 2];
+                self.ring_len = 0;
+                self.ring_head = 0;
+                self.push_snapshot();
+                self.taint = self.taint.max(1);
+            }
+        }
+    }
+
+    fn sample_sigma(&self, gnss: &GnssVelocity) -> f32 {
+        gnss.speed_accuracy_m_s
+            .unwrap_or(self.config.gnss_velocity_noise_m_s)
+            .max(MIN_SIGMA_M_S)
+    }
+
+    /// Outlier, accuracy and gap checks shared by both methods; moves the reference.
+    fn take_sample(&mut self, gnss: &GnssVelocity) -> Sample {
+        let cfg = self.config;
+        let v = [gnss.north_m_s, gnss.east_m_s];
+        let sigma = self.sample_sigma(gnss);
+        if gnss
+            .speed_accuracy_m_s
+            .is_some_and(|a| a > cfg.max_speed_accuracy_m_s)
+        {
+            // Not an outlier, just poor: keep continuity with the last good one.
+            return Sample::Skipped(YawBiasSkip::SpeedAccuracy);
+        }
+        if v[0].abs() > MAX_SPEED_M_S || v[1].abs() > MAX_SPEED_M_S {
+            self.outliers = self.outliers.saturating_add(1);
+            return Sample::Skipped(YawBiasSkip::Outlier);
+        }
+        if !self.have_ref || self.since_ref_s > cfg.max_gnss_gap_s {
+            self.set_ref(v, sigma);
+            return Sample::Reanchored;
+        }
+        let dv = [v[0] - self.ref_v[0], v[1] - self.ref_v[1]];
+        let sigma_dv = math::sqrt(sigma * sigma + self.ref_sigma * self.ref_sigma);
+        let jump = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
+        if jump > cfg.max_accel_m_s2 * self.since_ref_s + 6.0 * sigma_dv {
+            self.outliers = self.outliers.saturating_add(1);
+            self.outlier_streak = self.outlier_streak.saturating_add(1);
+            if self.outlier_streak >= OUTLIER_RECOVERY {
+                self.set_ref(v, sigma);
+                return Sample::Reanchored;
+            }
+            return Sample::Skipped(YawBiasSkip::Outlier);
+        }
+        let dt_s = self.since_ref_s;
+        self.set_ref(v, sigma);
+        Sample::Continuous { dv, sigma_dv, dt_s }
+    }
+
+    fn set_ref(&mut self, v: [f32; 2], sigma: f32) {
+        self.have_ref = true;
+        self.ref_v = v;
+        self.ref_sigma = sigma;
+        self.since_ref_s = 0.0;
+        self.outlier_streak = 0;
+    }
+
+    fn acceleration_vote(
+        &mut self,
+        dv: [f32; 2],
+        sigma_dv: f32,
+        dt_s: f32,
+        learn: bool,
+        fwd_only: Option<bool>,
+    ) -> YawBiasVerdict {
+        let cfg = self.config;
+        let delayed = self.delayed();
+        let tainted = self.taint > 0;
+        self.taint = self.taint.saturating_sub(1);
+        self.rebase();
+        let Some((_, f)) = delayed else {
+            return YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
+        };
+        if tainted {
+            return YawBiasVerdict::Skipped(if fwd_only == Some(false) {
+                YawBiasSkip::NotForwardOnly
+            } else {
+                YawBiasSkip::NoAccelerometer
+            });
+        }
+        if fwd_only == Some(false) {
+            return YawBiasVerdict::Skipped(YawBiasSkip::NotForwardOnly);
+        }
+        if !learn {
+            return YawBiasVerdict::Skipped(YawBiasSkip::Frozen);
+        }
+        let dv_norm = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
+        if dv_norm < cfg.accel_snr * sigma_dv {
+            return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
+        }
+        let f_norm = math::sqrt(f[0] * f[0] + f[1] * f[1]);
+        let big = dv_norm.max(f_norm);
+        if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
+            return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
+        }
+        let measured = acceleration_bias(f, dv);
+        let sf = cfg.accel_error_m_s2 * dt_s;
+        let weight = dv_norm * dv_norm / (sigma_dv * sigma_dv + sf * sf);
+        let (innovation, step) = self.kalman_vote(measured, weight);
+        self.acceleration_votes = self.acceleration_votes.saturating_add(1);
+        YawBiasVerdict::Used {
+            innovation_rad: innovation,
+            step_rad: step,
+        }
+    }
+
+    /// Scalar Kalman update of the angle with a bounded step; the information
+    /// grows only by the weight of the step actually taken.
+    fn kalman_vote(&mut self, measured: f32, weight: f32) -> (f32, f32) {
+        let e = wrap_pi(measured - self.bias);
+        let k = weight / (self.info + weight);
+        let wanted = k * e;
+        let limit = self.config.max_step_rad;
+        let step = wanted.clamp(-limit, limit);
+        let gained = if step == wanted {
+            weight
+        } else {
+            // k' = step / e solves k' = w' / (I + w') for the weight actually used.
+            let kk = (step / e).clamp(0.0, 1.0);
+            if kk < 1.0 {
+                self.info * kk / (1.0 - kk)
+            } else {
+                weight
+            }
+        };
+        self.info = (self.info + gained).min(self.max_info());
+        self.bias = wrap_pi(self.bias + step);
+        self.spread2 += 0.1 * (e * e - self.spread2);
+        (e, step)
+    }
+
+    /// Course-method state machine and vote for one continuous sample that
+    /// arrived `spacing_s` after the previous good one.
+    fn course_vote(
+        &mut self,
+        v: [f32; 2],
+        spacing_s: f32,
+        heading: f32,
+        learn: bool,
+        active: bool,
+    ) -> YawBiasVerdict {
+        let cfg = self.config;
+        let broken = self.course_broken;
+        let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
+        let last_speed = self.last_speed;
+        if broken {
+            self.end_run();
+            self.phase = Phase::Idle;
+        }
+        self.course_step(v, spacing_s);
+        if broken {
+            return YawBiasVerdict::Skipped(YawBiasSkip::NotForwardOnly);
+        }
+        if self.phase != Phase::Rising {
+            return YawBiasVerdict::Skipped(YawBiasSkip::NotEarlyPhase);
+        }
+        let sigma_dv = math::sqrt(2.0) * self.ref_sigma;
+        if self.run_s > cfg.course_window_s || speed < last_speed - 3.0 * sigma_dv {
+            self.end_run();
+            self.phase = Phase::Idle;
+            return YawBiasVerdict::Skipped(YawBiasSkip::NotEarlyPhase);
+        }
+        if !active {
+            return YawBiasVerdict::Skipped(YawBiasSkip::NoAccelerometer);
+        }
+        if self.course_yaw {
+            return YawBiasVerdict::Skipped(YawBiasSkip::YawRate);
+        }
+        if !learn {
+            return YawBiasVerdict::Skipped(YawBiasSkip::Frozen);
+        }
+        let dv = [v[0] - self.start_v[0], v[1] - self.start_v[1]];
+        let dv_norm = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
+        if dv_norm * cfg.course_noise_max_rad < sigma_dv {
+            return YawBiasVerdict::Skipped(YawBiasSkip::BelowSpeedFloor);
+        }
+        let Some(course) = course_rad(dv[0], dv[1]) else {
+            return YawBiasVerdict::Skipped(YawBiasSkip::BelowSpeedFloor);
+        };
+        let psi_hat = self.corrected(heading);
+        let (s, c) = math::sin_cos(psi_hat);
+        let backward = dv[0] * c + dv[1] * s < 0.0;
+        let e = course_error(psi_hat, course, backward);
+        let step = (cfg.course_gain * e).clamp(-cfg.max_step_rad, cfg.max_step_rad);
+        self.bias = wrap_pi(self.bias + step);
+        // Bookkeeping only (the gain is fixed): a sample is worth at most
+        // `1 / course_noise_max_rad^2`, since its error is partly the loop's bend.
+        let sigma = (sigma_dv / dv_norm).max(cfg.course_noise_max_rad);
+        self.info = (self.info + 1.0 / (sigma * sigma)).min(self.max_info());
+        self.spread2 += 0.1 * (e * e - self.spread2);
+        self.course_votes = self.course_votes.saturating_add(1);
+        self.run_voted = true;
+        YawBiasVerdict::Used {
+            innovation_rad: e,
+            step_rad: step,
+        }
+    }
+
+    /// Phase transitions on a sample's speed: a sample at rest arms, the next
+    /// faster one starts a run whose clock counts from the sample at rest.
+    fn course_step(&mut self, v: [f32; 2], spacing_s: f32) {
+        let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
+        let at_rest = speed <= self.config.rest_speed_m_s;
+        match self.phase {
+            Phase::Idle | Phase::Armed if at_rest => {
+                self.phase = Phase::Armed;
+                self.start_v = v;
+            }
+            Phase::Armed => {
+                self.phase = Phase::Rising;
+                self.run_voted = false;
+                self.run_s = spacing_s;
+            }
+            Phase::Rising if at_rest => {
+                self.end_run();
+                self.phase = Phase::Armed;
+                self.start_v = v;
+            }
+            _ => {}
+        }
+        self.last_speed = speed;
+    }
+
+    fn end_run(&mut self) {
+        if self.phase == Phase::Rising && self.run_voted {
+            self.course_runs = self.course_runs.saturating_add(1);
+        }
+        self.run_voted = false;
+    }
+}
+
+fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
+    let finite = input.dt_s.is_finite()
+        && input.heading_rad.is_finite()
+        && input.gnss.is_none_or(|g| {
+            g.north_m_s.is_finite()
+                && g.east_m_s.is_finite()
+                && g.down_m_s.is_finite()
+                && g.speed_accuracy_m_s.is_none_or(f32::is_finite)
+        })
+        && input.gyro_rad_s.is_none_or(Vec3::is_finite)
+        && input.accel_m_s2.is_none_or(Vec3::is_finite);
+    if !finite {
+        return Err(YawBiasInputError::NonFinite);
+    }
+    if input.dt_s <= 0.0 {
+        return Err(YawBiasInputError::NonPositiveDt);
+    }
+    Ok(())
+}
+
+/// Linear interpolation of a time-ordered history at `tau`; `None` outside it.
+fn interpolate(points: impl Iterator<Item = Snapshot>, tau: f32) -> Option<[f32; 2]> {
+    let mut prev: Option<Snapshot> = None;
+    for p in points {
+        if let Some(a) = prev {
+            if tau >= a.t_s && tau <= p.t_s {
+                let span = p.t_s - a.t_s;
+                let u = if span > 0.0 {
+                    (tau - a.t_s) / span
+                } else {
+                    1.0
+                };
+                return Some([a.n + u * (p.n - a.n), a.e + u * (p.e - a.e)]);
+            }
+        } else if tau == p.t_s {
+            return Some([p.n, p.e]);
+        }
+        prev = Some(p);
+    }
+    None
+}
+
+/// GNSS course `psi_v = atan2(v_e, v_n)` (eq. 28 in this crate's convention),
+/// rad, in (-pi, pi]; `None` for a zero velocity.
+pub fn course_rad(north_m_s: f32, east_m_s: f32) -> Option<f32> {
+    if north_m_s == 0.0 && east_m_s == 0.0 {
+        return None;
+    }
+    Some(wrap_pi(math::atan2(east_m_s, north_m_s)))
+}
+
+/// Course-method error `e = wrap(psi_hat - psi_v)` (eq. 29 with the sign that
+/// converges), with the course of a backward run turned by `pi`. Feeding it to
+/// `rho_hat += k e` drives `rho_hat` toward `rho`.
+pub fn course_error(corrected_heading_rad: f32, course_rad: f32, backward: bool) -> f32 {
+    let course = if backward {
+        course_rad + PI
+    } else {
+        course_rad
+    };
+    wrap_pi(corrected_heading_rad - course)
+}
+
+/// The bias one interval measures, `arg(z_F conj(z_v))`, rad: `f` is the
+/// integral of the specific force rotated with the measured heading, `dv` the
+/// GNSS velocity change over the same (delayed) interval, both `[north, east]`.
+pub fn acceleration_bias(f: [f32; 2], dv: [f32; 2]) -> f32 {
+    let re = f[0] * dv[0] + f[1] * dv[1];
+    let im = f[1] * dv[0] - f[0] * dv[1];
+    wrap_pi(math::atan2(im, re))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DEG: f32 = PI / 180.0;
+    const DT: f32 = 0.005;
+
+    /// xorshift64* with Box-Muller: seeded, reproducible noise.
+    struct Rng(u64);
+    impl Rng {
+        fn uniform(&mut self) -> f32 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let x = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
+            ((x >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+        }
+        fn gauss(&mut self) -> f32 {
+            let (u, v) = (self.uniform(), self.uniform());
+            libm::sqrtf(-2.0 * libm::logf(u)) * libm::cosf(2.0 * PI * v)
+        }
+    }
+
+    /// Forward acceleration of a straight forward-and-back run, m/s^2, at `t` s:
+    /// rest, push, cruise, brake, rest, then the same backward. 16 s.
+    fn run_profile(t: f32) -> f32 {
+        let t = t % 16.0;
+        let a = 2.0;
+        match t {
+            t if (1.0..2.5).contains(&t) => a,
+            t if (4.5..6.0).contains(&t) => -a,
+            t if (9.0..10.5).contains(&t) => -a,
+            t if (12.5..14.0).contains(&t) => a,
+            _ => 0.0,
+        }
+    }
+
+    /// Straight runs along the true heading `psi` (no velocity loop: the
+    /// course is the nose), fed through the estimator; returns it.
+    fn fly(
+        est: &mut YawBiasEstimator,
+        psi: f32,
+        rho: f32,
+        seconds: f32,
+        with_accel: bool,
+        fwd_only: Option<bool>,
+        seed: u64,
+    ) {
+        let mut rng = Rng(seed);
+        let latency = 0.1;
+        let steps = (seconds / DT) as usize;
+        let mut v_fwd_hist = [0.0f32; 64];
+        let mut v_fwd = 0.0f32;
+        let (s, c) = libm::sincosf(psi);
+        for k in 0..steps {
+            let t = k as f32 * DT;
+            let a = run_profile(t);
+            v_fwd += a * DT;
+            let slot = k % v_fwd_hist.len();
+            v_fwd_hist[slot] = v_fwd;
+            let gnss = if k % 40 == 39 {
+                let back = (latency / DT) as usize;
+                let old = v_fwd_hist[(k + v_fwd_hist.len() - back) % v_fwd_hist.len()];
+                Some(GnssVelocity {
+                    north_m_s: old * c + 0.05 * rng.gauss(),
+                    east_m_s: old * s + 0.05 * rng.gauss(),
+                    down_m_s: 0.0,
+                    speed_accuracy_m_s: None,
+                })
+            } else {
+                None
+            };
+            let accel = Vec3::new(a + 0.05 * rng.gauss(), 0.05 * rng.gauss(), -9.81);
+            let input = YawBiasInput {
+                dt_s: DT,
+                heading_rad: wrap_pi(psi + rho + 0.01 * rng.gauss()),
+                tilt: Tilt::LEVEL,
+                gnss,
+                fwd_only,
+                gyro_rad_s: Some(Vec3::ZERO),
+                accel_m_s2: with_accel.then_some(accel),
+            };
+            let out = est.update(&input, true);
+            assert!(matches!(out, YawBiasUpdate::Used { .. }));
+        }
+    }
+
+    #[test]
+    fn course_sign_converges_and_paper_sign_diverges() {
+        for &rho in &[30.0 * DEG, -25.0 * DEG, 170.0 * DEG] {
+            for &psi in &[0.0, 2.0, -2.9] {
+                for &backward in &[false, true] {
+                    let course = if backward { wrap_pi(psi + PI) } else { psi };
+                    let psi_m = wrap_pi(psi + rho);
+                    let (mut ours, mut paper) = (0.0f32, 0.0f32);
+                    let mut paper_closest = PI;
+                    for n in 0..60 {
+                        ours += 0.25 * course_error(wrap_pi(psi_m - ours), course, backward);
+                        // Eq. 29 as printed: e = psi_v - psi_hat.
+                        paper -= 0.25 * course_error(wrap_pi(psi_m - paper), course, backward);
+                        ours = wrap_pi(ours);
+                        paper = wrap_pi(paper);
+                        if n == 0 {
+                            // One step of the printed sign grows the error by 1 + k.
+                            let grown = wrap_pi(paper - rho).abs() / rho.abs();
+                            assert!((grown - 1.25).abs() < 1e-3 || rho.abs() * 1.25 > PI);
+                        }
+                        if n >= 10 {
+                            paper_closest = paper_closest.min(wrap_pi(paper - rho).abs());
+                        }
+                    }
+                    let err = wrap_pi(ours - rho).abs();
+                    assert!(err < 1e-3, "rho {rho} psi {psi} back {backward}: {ours}");
+                    // The printed sign never comes back within 90 deg of rho.
+                    assert!(paper_closest > PI / 2.0, "rho {rho} psi {psi}: {paper}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn course_follows_crate_convention() {
+        let cases = [
+            ((1.0, 0.0), 0.0),
+            ((0.0, 1.0), PI / 2.0),
+            ((-1.0, 0.0), PI),
+            ((0.0, -1.0), -PI / 2.0),
+            ((1.0, 1.0), PI / 4.0),
+        ];
+        for ((n, e), want) in cases {
+            let got = course_rad(n, e).unwrap();
+            assert!((got - want).abs() < 1e-6, "({n}, {e}) -> {got}");
+        }
+        assert_eq!(course_rad(0.0, 0.0), None);
+    }
+
+    #[test]
+    fn acceleration_bias_inverts_the_rotation() {
+        let mut rng = Rng(7);
+        for _ in 0..200 {
+            let rho = (rng.uniform() * 2.0 - 1.0) * 3.1;
+            let dv = [rng.gauss(), rng.gauss()];
+            let (s, c) = libm::sincosf(rho);
+            // F = e^{i rho} dv.
+            let f = [dv[0] * c - dv[1] * s, dv[0] * s + dv[1] * c];
+            let got = acceleration_bias(f, dv);
+            assert!(wrap_pi(got - rho).abs() < 1e-4, "{rho} -> {got}");
+        }
+    }
+
+    #[test]
+    fn interpolation_is_linear_and_bounded() {
+        let pts = [
+            Snapshot {
+                t_s: 0.0,
+                n: 0.0,
+                e: 1.0,
+            },
+            Snapshot {
+                t_s: 0.1,
+                n: 1.0,
+                e: 1.0,
+            },
+            Snapshot {
+                t_s: 0.3,
+                n: 3.0,
+                e: -1.0,
+            },
+        ];
+        let at = |tau| interpolate(pts.iter().copied(), tau);
+        let g = at(0.2).unwrap();
+        assert!((g[0] - 2.0).abs() < 1e-5 && g[1].abs() < 1e-5, "{g:?}");
+        assert_eq!(at(0.0), Some([0.0, 1.0]));
+        assert_eq!(at(-0.01), None);
+        assert_eq!(at(0.31), None);
+    }
+
+    #[test]
+    fn acceleration_method_recovers_the_bias() {
+        for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (2.0, -20.0 * DEG), (-2.5, 35.0 * DEG)]
+            .iter()
+            .enumerate()
+        {
+            let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+            fly(&mut est, psi, rho, 64.0, true, None, 11 + i as u64);
+            let err = wrap_pi(est.bias_rad() - rho);
+            let st = est.status();
+            assert!(
+                err.abs() < 1.0 * DEG,
+                "psi {psi} rho {rho}: err {} deg",
+                err / DEG
+            );
+            assert!(
+                st.acceleration_votes >= 20 && st.acceleration_votes <= 200,
+                "{st:?}"
+            );
+            assert_eq!(st.course_votes, 0);
+            assert!(st.converged, "{st:?}");
+        }
+    }
+
+    #[test]
+    fn course_method_alone_recovers_the_bias() {
+        for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (1.0, -25.0 * DEG)].iter().enumerate() {
+            let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+            fly(&mut est, psi, rho, 64.0, false, Some(true), 21 + i as u64);
+            let err = wrap_pi(est.bias_rad() - rho);
+            let st = est.status();
+            assert!(
+                err.abs() < 1.5 * DEG,
+                "psi {psi} rho {rho}: err {} deg",
+                err / DEG
+            );
+            assert_eq!(st.acceleration_votes, 0);
+            // Four runs each way with a few early samples apiece.
+            assert!(st.course_runs >= 6 && st.course_runs <= 8, "{st:?}");
+        }
+    }
+
+    #[test]
+    fn no_pilot_report_means_no_course_votes() {
+        let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        fly(&mut est, 0.5, 20.0 * DEG, 32.0, false, None, 5);
+        assert_eq!(est.bias_rad(), 0.0);
+        assert_eq!(est.status().course_votes, 0);
+    }
+
+    #[test]
+    fn mixed_stick_learns_exactly_nothing() {
+        for &accel in &[true, false] {
+            let cfg = YawBiasConfig::default();
+            let mut est = YawBiasEstimator::restore(cfg, 0.1).unwrap();
+            fly(&mut est, 1.0, 25.0 * DEG, 32.0, accel, Some(false), 9);
+            assert_eq!(est.bias_rad(), 0.1);
+            assert_eq!(
+                est.status().acceleration_votes + est.status().course_votes,
+                0
+            );
+        }
+    }
+
+    #[test]
+    fn frozen_learns_nothing() {
+        let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        let input = YawBiasInput {
+            dt_s: DT,
+            heading_rad: 0.3,
+            tilt: Tilt::LEVEL,
+            gnss: Some(GnssVelocity {
+                north_m_s: 1.0,
+                east_m_s: 0.0,
+                down_m_s: 0.0,
+                speed_accuracy_m_s: None,
+            }),
+            fwd_only: Some(true),
+            gyro_rad_s: None,
+            accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
+        };
+        for _ in 0..2000 {
+            est.update(&input, false);
+        }
+        assert_eq!(est.bias_rad(), 0.0);
+    }
+
+    #[test]
+    fn bad_input_is_refused_without_a_trace() {
+        let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        fly(&mut est, 0.2, 15.0 * DEG, 6.0, true, Some(true), 3);
+        let before = est;
+        let good = YawBiasInput {
+            dt_s: DT,
+            heading_rad: 0.3,
+            tilt: Tilt::LEVEL,
+            gnss: Some(GnssVelocity {
+                north_m_s: 1.0,
+                east_m_s: 0.0,
+                down_m_s: 0.0,
+                speed_accuracy_m_s: Some(0.1),
+            }),
+            fwd_only: Some(true),
+            gyro_rad_s: Some(Vec3::ZERO),
+            accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
+        };
+        let nan = f32::NAN;
+        let inf = f32::INFINITY;
+        let mut bad = [good; 9];
+        bad[0].dt_s = nan;
+        bad[1].dt_s = 0.0;
+        bad[2].dt_s = -DT;
+        bad[3].heading_rad = inf;
+        bad[4].gnss = good.gnss.map(|g| GnssVelocity {
+            north_m_s: nan,
+            ..g
+        });
+        bad[5].gnss = good.gnss.map(|g| GnssVelocity {
+            speed_accuracy_m_s: Some(inf),
+            ..g
+        });
+        bad[6].gyro_rad_s = Some(Vec3::new(0.0, nan, 0.0));
+        bad[7].accel_m_s2 = Some(Vec3::new(0.0, 0.0, -inf));
+        bad[8].gnss = good.gnss.map(|g| GnssVelocity { down_m_s: nan, ..g });
+        for (i, b) in bad.iter().enumerate() {
+            let out = est.update(b, true);
+            assert!(
+                matches!(out, YawBiasUpdate::Rejected(_)),
+                "case {i}: {out:?}"
+            );
+            assert_eq!(est, before, "case {i}");
+        }
+    }
+
+    #[test]
+    fn absurd_finite_values_do_not_escape() {
+        let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        fly(&mut est, 0.2, 15.0 * DEG, 6.0, true, Some(true), 4);
+        for k in 0..400 {
+            let huge = if k % 2 == 0 { f32::MAX } else { -1e30 };
+            let input = YawBiasInput {
+                dt_s: if k % 50 == 0 { 1e6 } else { DT },
+                heading_rad: huge,
+                tilt: Tilt::LEVEL,
+                gnss: (k % 40 == 0).then_some(GnssVelocity {
+                    north_m_s: huge,
+                    east_m_s: -huge,
+                    down_m_s: huge,
+                    speed_accuracy_m_s: Some(0.0),
+                }),
+                fwd_only: None,
+                gyro_rad_s: Some(Vec3::new(huge, huge, huge)),
+                accel_m_s2: Some(Vec3::new(huge, 0.0, huge)),
+            };
+            est.update(&input, true);
+            let st = est.status();
+            assert!(
+                est.bias_rad().is_finite() && st.sigma_rad.is_finite(),
+                "{st:?}"
+            );
+            assert!(st.spread_rad.is_finite());
+        }
+        assert!(est.status().outliers >= 5);
+    }
+
+    #[test]
+    fn a_gnss_glitch_and_a_dropout_barely_move_it() {
+        let rho = 30.0 * DEG;
+        let cfg = YawBiasConfig::default();
+        let mut clean = YawBiasEstimator::new(cfg).unwrap();
+        fly(&mut clean, 0.4, rho, 16.0, true, None, 8);
+        for glitch in [Vec3::new(20.0, 0.0, 0.0), Vec3::new(0.0, -20.0, 0.0)] {
+            let mut est = clean;
+            // The vehicle is at rest: a 20 m/s jump on one sample.
+            let mut input = YawBiasInput {
+                dt_s: DT,
+                heading_rad: 0.4 + rho,
+                tilt: Tilt::LEVEL,
+                gnss: None,
+                fwd_only: None,
+                gyro_rad_s: Some(Vec3::ZERO),
+                accel_m_s2: Some(Vec3::new(0.0, 0.0, -9.81)),
+            };
+            let before = est.bias_rad();
+            for k in 0..400 {
+                let v = if k == 199 { glitch } else { Vec3::ZERO };
+                input.gnss = (k % 40 == 39).then_some(GnssVelocity {
+                    north_m_s: v.x,
+                    east_m_s: v.y,
+                    down_m_s: 0.0,
+                    speed_accuracy_m_s: None,
+                });
+                // A 200 ms dropout right after the glitch.
+                if (200..240).contains(&k) {
+                    input.gnss = None;
+                }
+                est.update(&input, true);
+            }
+            let moved = (est.bias_rad() - before).abs();
+            assert!(moved < 0.2 * DEG, "moved {} deg", moved / DEG);
+            assert_eq!(est.status().outliers, clean.status().outliers + 1);
+        }
+    }
+
+    #[test]
+    fn every_config_field_is_checked() {
+        assert!(YawBiasConfig::default().validate().is_ok());
+        let d = YawBiasConfig::default();
+        let cases: [(&str, YawBiasConfig); 18] = [
+            (
+                "gnss_latency_s",
+                YawBiasConfig {
+                    gnss_latency_s: -0.1,
+                    ..d
+                },
+            ),
+            (
+                "gnss_velocity_noise_m_s",
+                YawBiasConfig {
+                    gnss_velocity_noise_m_s: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "max_speed_accuracy_m_s",
+                YawBiasConfig {
+                    max_speed_accuracy_m_s: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "max_gnss_gap_s",
+                YawBiasConfig {
+                    max_gnss_gap_s: f32::NAN,
+                    ..d
+                },
+            ),
+            (
+                "max_accel_m_s2",
+                YawBiasConfig {
+                    max_accel_m_s2: 0.5,
+                    ..d
+                },
+            ),
+            (
+                "max_yaw_rate_rad_s",
+                YawBiasConfig {
+                    max_yaw_rate_rad_s: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "accel_snr",
+                YawBiasConfig {
+                    accel_snr: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "accel_magnitude_tolerance",
+                YawBiasConfig {
+                    accel_magnitude_tolerance: 2.0,
+                    ..d
+                },
+            ),
+            (
+                "accel_error_m_s2",
+                YawBiasConfig {
+                    accel_error_m_s2: -1.0,
+                    ..d
+                },
+            ),
+            (
+                "course_gain",
+                YawBiasConfig {
+                    course_gain: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "course_noise_max_rad",
+                YawBiasConfig {
+                    course_noise_max_rad: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "rest_speed_m_s",
+                YawBiasConfig {
+                    rest_speed_m_s: f32::INFINITY,
+                    ..d
+                },
+            ),
+            (
+                "course_window_s",
+                YawBiasConfig {
+                    course_window_s: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "max_step_rad",
+                YawBiasConfig {
+                    max_step_rad: 4.0,
+                    ..d
+                },
+            ),
+            (
+                "min_sigma_rad",
+                YawBiasConfig {
+                    min_sigma_rad: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "initial_sigma_rad",
+                YawBiasConfig {
+                    initial_sigma_rad: 0.0,
+                    ..d
+                },
+            ),
+            (
+                "restore_sigma_rad",
+                YawBiasConfig {
+                    restore_sigma_rad: -1.0,
+                    ..d
+                },
+            ),
+            (
+                "converged_sigma_rad",
+                YawBiasConfig {
+                    converged_sigma_rad: 0.0,
+                    ..d
+                },
+            ),
+        ];
+        for (name, cfg) in cases {
+            assert_eq!(
+                YawBiasEstimator::new(cfg).err(),
+                Some(ConfigError { parameter: name })
+            );
+        }
+        assert_eq!(
+            YawBiasEstimator::restore(d, f32::NAN).err(),
+            Some(ConfigError {
+                parameter: "bias_rad"
+            })
+        );
+    }
+
+    #[test]
+    fn restore_starts_from_the_saved_bias() {
+        let est = YawBiasEstimator::restore(YawBiasConfig::default(), 0.3 + 2.0 * PI).unwrap();
+        assert!((est.bias_rad() - 0.3).abs() < 1e-5);
+        assert!((est.corrected(0.5) - 0.2).abs() < 1e-5);
+        assert!((est.corrected(-3.0) - wrap_pi(-3.3)).abs() < 1e-5);
+        let st = est.status();
+        assert!(
+            (st.sigma_rad - 0.087).abs() < 1e-4 && !st.converged,
+            "{st:?}"
+        );
+    }
+
+    #[test]
+    fn state_is_small() {
+        let size = core::mem::size_of::<YawBiasEstimator>();
+        assert!(size <= 220, "{size} bytes");
+    }
+}
