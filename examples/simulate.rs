@@ -1,45 +1,204 @@
-//! Simulates a hexacopter flight and reports the raw tilt-compensated heading
-//! error against the truth.
+//! The main job: simulate a multirotor, fit its motor model on a simulated
+//! ground test, fly it with `CompassPipeline`, and report the heading error
+//! stage by stage.
 //!
 //! ```sh
-//! cargo run --release --example simulate -- [--seed N]
+//! cargo run --release --example simulate -- [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH]
 //! ```
+//!
+//! Scenarios: `standard` (default), `windy`, `battery-sag`, `agricultural`,
+//! `quad`, `octo`, `paper-hard-iron`, `paper-yaw-bias`. Closed loop (default):
+//! the simulated autopilot steers with the pipeline's heading, as in firmware;
+//! open loop: it steers with its own raw compass, as in a recorded log that is
+//! replayed.
 
-use multirotor_compass::Tilt;
-use multirotor_compass::heading::{HeadingConfig, angle_diff, true_heading};
-use multirotor_compass::sim::{Scenario, Simulator};
+#[path = "support/plot.rs"]
+mod plot;
 
-fn main() {
-    let mut seed = 1u64;
+use std::process::ExitCode;
+
+use multirotor_compass::evaluate::{STAGES, fit_motor_model, fit_table, fly};
+use multirotor_compass::sim::{Scenario, Steering};
+use multirotor_compass::with_motor_count;
+
+struct Options {
+    seed: u64,
+    scenario: String,
+    steering: Steering,
+    svg: String,
+}
+
+fn main() -> ExitCode {
+    let opts = match parse_args() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("simulate: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let Some(scenario) = scenario_by_name(&opts.scenario, opts.seed) else {
+        eprintln!("simulate: unknown scenario `{}`", opts.scenario);
+        return ExitCode::from(2);
+    };
+    let scenario = scenario.with_steering(opts.steering);
+    let n = scenario.vehicle.airframe.motors();
+    match with_motor_count!(n, N => run::<N>(scenario, &opts)) {
+        Some(Ok(())) => ExitCode::SUCCESS,
+        Some(Err(e)) => {
+            eprintln!("simulate: {e}");
+            ExitCode::FAILURE
+        }
+        None => ExitCode::FAILURE,
+    }
+}
+
+fn parse_args() -> Result<Options, String> {
+    let mut o = Options {
+        seed: 1,
+        scenario: "standard".into(),
+        steering: Steering::ClosedLoop,
+        svg: "simulate.svg".into(),
+    };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
+        let mut value = || args.next().ok_or_else(|| format!("{a} needs a value"));
         match a.as_str() {
-            "--seed" => seed = args.next().and_then(|s| s.parse().ok()).unwrap_or(seed),
-            other => {
-                eprintln!("unknown argument {other}");
-                std::process::exit(2);
+            "--seed" => o.seed = value()?.parse().map_err(|e| format!("--seed: {e}"))?,
+            "--scenario" => o.scenario = value()?,
+            "--steering" => {
+                o.steering = match value()?.as_str() {
+                    "closed" => Steering::ClosedLoop,
+                    "open" => Steering::OpenLoop,
+                    other => {
+                        return Err(format!("--steering: `{other}` is neither closed nor open"));
+                    }
+                }
             }
+            "--svg" => o.svg = value()?,
+            "-h" | "--help" => {
+                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH]".into());
+            }
+            other => return Err(format!("unknown argument `{other}`")),
         }
     }
-    let scenario = Scenario::standard(seed);
-    let decl = scenario.env.declination_told_rad;
-    let mut sim = Simulator::new(scenario);
-    let mut errs = Vec::new();
-    while let Some(tick) = sim.step(None) {
-        let r = &tick.row;
-        let Ok(tilt) = Tilt::from_euler(r.roll_rad, r.pitch_rad) else {
-            continue;
-        };
-        if let Ok(h) = true_heading(r.mag_g, &tilt, decl, &HeadingConfig::default()) {
-            errs.push(angle_diff(h, tick.truth.yaw_rad).to_degrees().abs());
-        }
-    }
-    errs.sort_by(f32::total_cmp);
-    let rms = (errs.iter().map(|e| e * e).sum::<f32>() / errs.len().max(1) as f32).sqrt();
-    let p95 = errs.get(errs.len() * 95 / 100).copied().unwrap_or(f32::NAN);
-    let max = errs.last().copied().unwrap_or(f32::NAN);
+    Ok(o)
+}
+
+/// The named scenarios the example offers.
+pub fn scenario_by_name(name: &str, seed: u64) -> Option<Scenario> {
+    Some(match name {
+        "standard" => Scenario::standard(seed),
+        "windy" => Scenario::windy(seed),
+        "battery-sag" => Scenario::battery_sag(seed),
+        "agricultural" => Scenario::agricultural(seed),
+        "quad" => Scenario::quad(seed),
+        "octo" => Scenario::octo(seed),
+        "paper-hard-iron" => Scenario::paper_hard_iron(seed),
+        "paper-yaw-bias" => Scenario::paper_yaw_bias(seed),
+        _ => return None,
+    })
+}
+
+fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String> {
     println!(
-        "raw heading error over {} ticks: RMS {rms:.2} deg, p95 {p95:.2} deg, max {max:.2} deg",
-        errs.len()
+        "scenario `{}`, seed {}, {} motors, {:?}; heading bias {:.1} deg, hard iron {:.3} G ({:.0} % of |B|)",
+        opts.scenario,
+        opts.seed,
+        N,
+        opts.steering,
+        scenario.env.heading_bias_rad().to_degrees(),
+        scenario.vehicle.hard_iron_g.norm(),
+        100.0 * scenario.vehicle.hard_iron_g.norm() / scenario.env.field_g,
     );
+
+    println!("[1/3] ground test: each motor ramped alone, then the fit ...");
+    let report = fit_motor_model::<N>(&scenario.vehicle, scenario.seed ^ 0xF17)
+        .map_err(|e| format!("motor fit: {e}"))?;
+    print!("{}", fit_table(&report));
+
+    println!("[2/3] flight ...");
+    let rec = fly(&scenario, &report.model);
+    let duration = rec.duration_s;
+    let from = 0.6 * duration;
+    println!(
+        "      {duration:.0} s, {} ticks, {} without a heading",
+        rec.t_s.len(),
+        rec.missing_headings()
+    );
+
+    println!();
+    println!("heading error against the truth, last 40 % of the flight (t >= {from:.0} s)");
+    println!("  stage              RMS (deg)  p95 (deg)  max (deg)");
+    for (i, name) in STAGES.iter().enumerate() {
+        let s = rec.stage_stats(i, from);
+        println!("  {name:<18} {:9.2}  {:9.2}  {:9.2}", s.rms, s.p95, s.max);
+    }
+    println!();
+    let hi = rec.settle_time(&rec.hard_iron_error_pct, 2.0);
+    let rho = rec.settle_time(&rec.yaw_bias_error_deg, 1.5);
+    println!(
+        "hard iron within 2 % of |B| from t = {}; final error {:.2} % of |B|",
+        fmt_time(hi),
+        rec.hard_iron_error_pct.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "heading bias within 1.5 deg from t = {}; final error {:.2} deg",
+        fmt_time(rho),
+        rec.yaw_bias_error_deg.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "non-finite output on any tick: {}",
+        if rec.non_finite { "YES" } else { "no" }
+    );
+
+    let points = |v: &[Option<f64>]| -> Vec<(f64, f64)> {
+        let p: Vec<(f64, f64)> = rec
+            .t_s
+            .iter()
+            .zip(v)
+            .filter_map(|(t, e)| e.map(|e| (*t, e)))
+            .collect();
+        plot::decimate(&p, 3000)
+    };
+    let timed = |v: &[f64]| -> Vec<(f64, f64)> {
+        let p: Vec<(f64, f64)> = rec.t_s.iter().copied().zip(v.iter().copied()).collect();
+        plot::decimate(&p, 3000)
+    };
+    let panels = [
+        plot::Panel {
+            title: "heading error by correction stage".into(),
+            y_label: "deg".into(),
+            series: STAGES
+                .iter()
+                .zip(&rec.stage_error_deg)
+                .map(|(n, e)| plot::Series {
+                    name: (*n).into(),
+                    points: points(e),
+                })
+                .collect(),
+        },
+        plot::Panel {
+            title: "hard-iron estimate error".into(),
+            y_label: "% of |B|".into(),
+            series: vec![plot::Series {
+                name: "|s_hat - s|".into(),
+                points: timed(&rec.hard_iron_error_pct),
+            }],
+        },
+        plot::Panel {
+            title: "heading-bias estimate error".into(),
+            y_label: "deg".into(),
+            series: vec![plot::Series {
+                name: "rho_hat - rho".into(),
+                points: timed(&rec.yaw_bias_error_deg),
+            }],
+        },
+    ];
+    plot::write_svg(&opts.svg, "t (s)", &panels)?;
+    println!("[3/3] plot written to {}", opts.svg);
+    Ok(())
+}
+
+fn fmt_time(t: Option<f64>) -> String {
+    t.map_or_else(|| "never".into(), |t| format!("{t:.1} s"))
 }

@@ -13,8 +13,16 @@ pub mod heading;
 pub mod math;
 pub mod motor;
 pub mod motor_fit;
+pub mod persist;
+pub mod pipeline;
 pub mod yaw_bias;
 
+#[cfg(feature = "std")]
+pub mod calibration_file;
+#[cfg(feature = "std")]
+pub mod evaluate;
+#[cfg(feature = "std")]
+pub mod replay;
 #[cfg(feature = "std")]
 pub mod sim;
 #[cfg(feature = "std")]
@@ -22,4 +30,9 @@ pub mod trace;
 
 pub use error::ConfigError;
 pub use frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
+pub use hard_iron::{HardIronConfig, HardIronEstimator};
 pub use heading::{HeadingConfig, HeadingError, magnetic_heading, true_heading};
+pub use motor::MotorModel;
+pub use motor_fit::{MotorFit, MotorFitConfig};
+pub use pipeline::{Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick};
+pub use yaw_bias::{GnssVelocity, YawBiasConfig, YawBiasEstimator};
