@@ -75,7 +75,9 @@ pub enum PersistError {
 impl core::fmt::Display for PersistError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            Self::Length { expected, actual } => write!(f, "calibration blob is {actual} bytes, expected {expected}"),
+            Self::Length { expected, actual } => {
+                write!(f, "calibration blob is {actual} bytes, expected {expected}")
+            }
             Self::Magic => f.write_str("not a calibration blob (bad magic)"),
             Self::Version(v) => write!(f, "calibration format version {v} is not supported"),
             Self::MotorCount(n) => write!(f, "calibration is for {n} motors"),
@@ -87,10 +89,16 @@ impl core::fmt::Display for PersistError {
 }
 
 /// Writes `cal` into the start of `out`; returns the number of bytes written.
-pub fn to_bytes<const N: usize>(cal: &Calibration<N>, out: &mut [u8]) -> Result<usize, PersistError> {
+pub fn to_bytes<const N: usize>(
+    cal: &Calibration<N>,
+    out: &mut [u8],
+) -> Result<usize, PersistError> {
     let len = blob_len(N);
     let Some(buf) = out.get_mut(..len) else {
-        return Err(PersistError::Length { expected: len, actual: out.len() });
+        return Err(PersistError::Length {
+            expected: len,
+            actual: out.len(),
+        });
     };
     let mut w = Writer { buf, pos: 0 };
     w.bytes(&MAGIC);
@@ -132,7 +140,10 @@ pub fn to_vec<const N: usize>(cal: &Calibration<N>) -> heapless::Vec<u8, MAX_LEN
 pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, PersistError> {
     let len = blob_len(N);
     if bytes.len() != len {
-        return Err(PersistError::Length { expected: len, actual: bytes.len() });
+        return Err(PersistError::Length {
+            expected: len,
+            actual: bytes.len(),
+        });
     }
     let mut r = Reader { buf: bytes, pos: 0 };
     if r.array::<4>() != MAGIC {
@@ -151,7 +162,10 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
         return Err(PersistError::Flags(flags));
     }
     let Some((body, crc_bytes)) = bytes.split_at_checked(len - 4) else {
-        return Err(PersistError::Length { expected: len, actual: bytes.len() });
+        return Err(PersistError::Length {
+            expected: len,
+            actual: bytes.len(),
+        });
     };
     let crc: [u8; 4] = crc_bytes.try_into().map_err(|_| PersistError::Checksum)?;
     if CRC.checksum(body) != u32::from_le_bytes(crc) {

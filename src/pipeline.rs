@@ -118,13 +118,38 @@ impl Default for PipelineConfig {
 
 impl PipelineConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        check_range("declination_rad", self.declination_rad, -core::f32::consts::PI, core::f32::consts::PI)?;
-        check_range("heading.min_horizontal_ratio", self.heading.min_horizontal_ratio, 0.0, 1.0)?;
-        check_range("heading.min_nose_horizontal", self.heading.min_nose_horizontal, 0.0, 1.0)?;
+        check_range(
+            "declination_rad",
+            self.declination_rad,
+            -core::f32::consts::PI,
+            core::f32::consts::PI,
+        )?;
+        check_range(
+            "heading.min_horizontal_ratio",
+            self.heading.min_horizontal_ratio,
+            0.0,
+            1.0,
+        )?;
+        check_range(
+            "heading.min_nose_horizontal",
+            self.heading.min_nose_horizontal,
+            0.0,
+            1.0,
+        )?;
         let d = &self.disturbance;
         check_range("disturbance.field_tolerance", d.field_tolerance, 1e-3, 10.0)?;
-        check_range("disturbance.inclination_tolerance_rad", d.inclination_tolerance_rad, 1e-3, 3.2)?;
-        check_range("disturbance.inclination_tau_s", d.inclination_tau_s, 1e-2, 1e6)?;
+        check_range(
+            "disturbance.inclination_tolerance_rad",
+            d.inclination_tolerance_rad,
+            1e-3,
+            3.2,
+        )?;
+        check_range(
+            "disturbance.inclination_tau_s",
+            d.inclination_tau_s,
+            1e-2,
+            1e6,
+        )?;
         check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
         check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
         check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
@@ -315,11 +340,20 @@ pub struct CompassPipeline<const N: usize> {
 impl<const N: usize> CompassPipeline<N> {
     /// A pipeline with nothing learned and the given motor model.
     pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
-        Self::with_calibration(config, &Calibration { motor, ..Calibration::empty() })
+        Self::with_calibration(
+            config,
+            &Calibration {
+                motor,
+                ..Calibration::empty()
+            },
+        )
     }
 
     /// A pipeline starting warm from a saved calibration.
-    pub fn with_calibration(config: PipelineConfig, cal: &Calibration<N>) -> Result<Self, ConfigError> {
+    pub fn with_calibration(
+        config: PipelineConfig,
+        cal: &Calibration<N>,
+    ) -> Result<Self, ConfigError> {
         config.validate()?;
         let mut p = Self {
             config,
@@ -341,11 +375,22 @@ impl<const N: usize> CompassPipeline<N> {
     ///
     /// A calibration with invalid values is refused and the pipeline is left as it was.
     pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), ConfigError> {
-        cal.motor.validate().map_err(|_| ConfigError { parameter: "calibration.motor" })?;
-        let hard_iron = HardIronEstimator::restore(self.config.hard_iron, cal.hard_iron_g, cal.field_strength_g)?;
+        cal.motor.validate().map_err(|_| ConfigError {
+            parameter: "calibration.motor",
+        })?;
+        let hard_iron = HardIronEstimator::restore(
+            self.config.hard_iron,
+            cal.hard_iron_g,
+            cal.field_strength_g,
+        )?;
         let yaw_bias = YawBiasEstimator::restore(self.config.yaw_bias, cal.yaw_bias_rad)?;
         if let Some(i) = cal.inclination_rad {
-            check_range("calibration.inclination_rad", i, -core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2)?;
+            check_range(
+                "calibration.inclination_rad",
+                i,
+                -core::f32::consts::FRAC_PI_2,
+                core::f32::consts::FRAC_PI_2,
+            )?;
         }
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
@@ -415,7 +460,11 @@ impl<const N: usize> CompassPipeline<N> {
         let disturbed = self.disturbed(corrected_before, &checked.tilt);
         status.set(Status::DEGRADED, disturbed);
         if let Some(dt) = dt_s {
-            self.disturbed_s = if disturbed { self.disturbed_s + dt } else { 0.0 };
+            self.disturbed_s = if disturbed {
+                self.disturbed_s + dt
+            } else {
+                0.0
+            };
             if self.disturbed_s > self.config.disturbance.recovery_s {
                 // A lasting change is the new normal, not a disturbance.
                 self.inclination = None;
@@ -447,7 +496,12 @@ impl<const N: usize> CompassPipeline<N> {
         }
 
         // Eq. 5 with declination, then eq. 27–30.
-        let heading = match true_heading(corrected, &checked.tilt, self.config.declination_rad, &self.config.heading) {
+        let heading = match true_heading(
+            corrected,
+            &checked.tilt,
+            self.config.declination_rad,
+            &self.config.heading,
+        ) {
             Ok(h) => h,
             Err(e) => {
                 status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
@@ -507,7 +561,10 @@ impl<const N: usize> CompassPipeline<N> {
             }
             other => other,
         };
-        let interference = self.motor.interference(&tick.motors, supply_v).map_err(TickError::Motor)?;
+        let interference = self
+            .motor
+            .interference(&tick.motors, supply_v)
+            .map_err(TickError::Motor)?;
         status.set(Status::MOTOR_CLAMPED, interference.clamped);
         status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
         let gnss = tick.gnss.filter(|g| {
@@ -552,9 +609,9 @@ impl<const N: usize> CompassPipeline<N> {
             .hard_iron
             .field_strength_g()
             .is_some_and(|b| (c.norm() - b).abs() > cfg.field_tolerance * b);
-        let incl_off = self
-            .inclination
-            .is_some_and(|i| wrap_pi(Self::inclination_of(c, tilt) - i).abs() > cfg.inclination_tolerance_rad);
+        let incl_off = self.inclination.is_some_and(|i| {
+            wrap_pi(Self::inclination_of(c, tilt) - i).abs() > cfg.inclination_tolerance_rad
+        });
         strength_off || incl_off
     }
 
