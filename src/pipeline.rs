@@ -18,7 +18,9 @@
 //!    strength and inclination of `c` are compared with their learned values;
 //!    a departure beyond [`DisturbanceConfig`] flags the heading
 //!    [`Status::DEGRADED`] and freezes both learners while it lasts.
-//! 5. **Heading** (eq. 5, corrected): `psi_m = heading(c) + declination`.
+//! 5. **Heading** (eq. 5, corrected): `psi_m = heading(c_f) + declination`,
+//!    where `c_f` is `c` through a gyro-aided filter that removes white compass
+//!    noise without lag ([`PipelineConfig::field_filter_tau_s`]).
 //! 6. **Heading bias** (eq. 27–30): the estimator sees `psi_m` and, on ticks
 //!    with a fresh GNSS sample, learns `rho_hat`; the output heading is
 //!    `psi = wrap(psi_m - rho_hat)`.
@@ -94,6 +96,14 @@ pub struct PipelineConfig {
     pub yaw_bias: YawBiasConfig,
     /// Disturbance detector.
     pub disturbance: DisturbanceConfig,
+    /// Time constant of the gyro-aided field filter in front of the heading,
+    /// s; 0 turns it off. Default 0.1 s. Between ticks the filtered field is
+    /// turned by the gyro (`db/dt = -w x b`, a fixed navigation-frame field
+    /// seen from a rotating body), then pulled toward the measurement: white
+    /// compass noise drops by about `sqrt(dt / 2 tau)` (0.7 deg of heading noise
+    /// to about 0.1 deg at 200 Hz) with no lag in turns, since the gyro carries
+    /// the rotation. Ticks without a gyro reading use the raw field.
+    pub field_filter_tau_s: f32,
     /// Largest tick interval the learners see, s. Default 0.25 s: covers a
     /// 10 Hz magnetometer log with margin; a longer gap is flagged.
     pub max_dt_s: f32,
@@ -110,6 +120,7 @@ impl Default for PipelineConfig {
             hard_iron: HardIronConfig::default(),
             yaw_bias: YawBiasConfig::default(),
             disturbance: DisturbanceConfig::default(),
+            field_filter_tau_s: 0.1,
             max_dt_s: 0.25,
             max_field_g: 8.0,
         }
@@ -151,6 +162,7 @@ impl PipelineConfig {
             1e6,
         )?;
         check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
+        check_range("field_filter_tau_s", self.field_filter_tau_s, 0.0, 10.0)?;
         check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
         check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
         Ok(())
@@ -333,6 +345,7 @@ pub struct CompassPipeline<const N: usize> {
     inclination: Option<f32>,
     disturbed_s: f32,
     last_field: Vec3,
+    filtered_field: Option<Vec3>,
     accepted: u32,
     rejected: u32,
 }
@@ -364,6 +377,7 @@ impl<const N: usize> CompassPipeline<N> {
             inclination: None,
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
+            filtered_field: None,
             accepted: 0,
             rejected: 0,
         };
@@ -485,9 +499,12 @@ impl<const N: usize> CompassPipeline<N> {
         let corrected = self.hard_iron.corrected(motor_free);
         let hi_status = self.hard_iron.status();
         status.set(Status::HARD_IRON_CONVERGED, hi_status.converged);
+        let gap = status.contains(Status::TIME_GAP);
         if spike {
+            self.propagate_field(None, checked.gyro, dt_s, gap);
             return self.output(Err(NoHeading::Spike), status);
         }
+        let smoothed = self.propagate_field(Some(corrected), checked.gyro, dt_s, gap);
         self.last_field = corrected;
         if let Some(dt) = dt_s {
             if hi_status.converged && !disturbed {
@@ -497,7 +514,7 @@ impl<const N: usize> CompassPipeline<N> {
 
         // Eq. 5 with declination, then eq. 27–30.
         let heading = match true_heading(
-            corrected,
+            smoothed,
             &checked.tilt,
             self.config.declination_rad,
             &self.config.heading,
@@ -525,6 +542,38 @@ impl<const N: usize> CompassPipeline<N> {
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
         let out = self.yaw_bias.corrected(heading);
         self.output(Ok(out), status)
+    }
+
+    /// The gyro-aided field filter (see [`PipelineConfig::field_filter_tau_s`]):
+    /// turns the filtered field with the body rate over `dt_s`, then blends in
+    /// `measured` with weight `dt / tau`. Restarts from the measurement on the
+    /// first tick, after a gap, and whenever there is no gyro reading.
+    fn propagate_field(
+        &mut self,
+        measured: Option<Vec3>,
+        gyro: Option<Vec3>,
+        dt_s: Option<f32>,
+        gap: bool,
+    ) -> Vec3 {
+        let tau = self.config.field_filter_tau_s;
+        let next = match (self.filtered_field, gyro, dt_s) {
+            (Some(f), Some(w), Some(dt)) if tau > 0.0 && !gap => {
+                let turned = f - w.cross(f) * dt;
+                match measured {
+                    Some(m) => turned + (m - turned) * (dt / tau).min(1.0),
+                    None => turned,
+                }
+            }
+            _ => measured.unwrap_or(self.last_field),
+        };
+        // A non-finite product (an absurd gyro rate) restarts the filter.
+        let next = if next.is_finite() {
+            next
+        } else {
+            measured.unwrap_or(self.last_field)
+        };
+        self.filtered_field = Some(next);
+        next
     }
 
     fn output(&self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {

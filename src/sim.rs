@@ -671,6 +671,8 @@ pub struct Simulator {
     pitch: f64,
     yaw: f64,
     yaw_rate: f64,
+    roll_rate: f64,
+    pitch_rate: f64,
     vel: [f64; 3],
     vel_int: [f64; 2],
     motor_cur: Vec<f64>,
@@ -721,6 +723,8 @@ impl Simulator {
             pitch: 0.0,
             yaw,
             yaw_rate: 0.0,
+            roll_rate: 0.0,
+            pitch_rate: 0.0,
             vel: [0.0; 3],
             vel_int: [0.0; 2],
             motor_cur: vec![0.0; n],
@@ -884,6 +888,8 @@ impl Simulator {
                     (frac.max(0.0).sqrt() / s).clamp(0.0, 1.0)
                 })
                 .collect();
+            self.roll_rate = roll_rate;
+            self.pitch_rate = pitch_rate;
             self.roll += roll_rate * dt;
             self.pitch = (self.pitch + pitch_rate * dt).clamp(-1.4, 1.4);
             self.yaw_rate += yaw_acc * dt;
@@ -975,12 +981,13 @@ impl Simulator {
         };
 
         // IMU: body rates and specific force.
+        // Euler rates to body rates (Z-Y-X).
         let (sr, cr) = self.roll.sin_cos();
-        let (_, cp) = self.pitch.sin_cos();
+        let (sp, cp) = self.pitch.sin_cos();
         let gyro_body = [
-            -self.yaw_rate * self.pitch.sin(),
-            self.yaw_rate * sr * cp,
-            self.yaw_rate * cr * cp,
+            self.roll_rate - self.yaw_rate * sp,
+            self.pitch_rate * cr + self.yaw_rate * sr * cp,
+            -self.pitch_rate * sr + self.yaw_rate * cr * cp,
         ];
         let sig_g = self.sc.sensors.gyro_noise_rad_s as f64;
         let gyro = [
