@@ -13,7 +13,7 @@ use crate::frame::{Tilt, Vec3};
 use crate::heading::{HeadingConfig, angle_diff, true_heading};
 use crate::motor::MotorModel;
 use crate::motor_fit::{FitError, MotorFit, MotorFitConfig, MotorFitReport};
-use crate::pipeline::{CompassPipeline, Output, PipelineConfig};
+use crate::pipeline::{Calibration, CompassPipeline, Output, PipelineConfig};
 use crate::replay::{ErrorStats, TimeBase, tick_from_row};
 use crate::sim::{Scenario, Simulator, Vehicle};
 
@@ -61,8 +61,8 @@ pub const STAGES: [&str; 4] = [
 ];
 
 /// One simulated flight, tick by tick.
-#[derive(Clone, Debug, Default)]
-pub struct FlightRecord {
+#[derive(Clone, Debug)]
+pub struct FlightRecord<const N: usize> {
     /// Tick times, s.
     pub t_s: Vec<f64>,
     /// Per stage of [`STAGES`], per tick: heading error against the truth, deg
@@ -78,9 +78,29 @@ pub struct FlightRecord {
     pub non_finite: bool,
     /// Length of the flight, s.
     pub duration_s: f64,
+    /// The pipeline's diagnostics at the end of the flight.
+    pub final_diagnostics: Option<crate::pipeline::Diagnostics>,
+    /// What the pipeline had learned at the end of the flight.
+    pub final_calibration: Option<Calibration<N>>,
 }
 
-impl FlightRecord {
+impl<const N: usize> Default for FlightRecord<N> {
+    fn default() -> Self {
+        Self {
+            t_s: Vec::new(),
+            stage_error_deg: Default::default(),
+            hard_iron_error_pct: Vec::new(),
+            yaw_bias_error_deg: Vec::new(),
+            outputs: Vec::new(),
+            non_finite: false,
+            duration_s: 0.0,
+            final_diagnostics: None,
+            final_calibration: None,
+        }
+    }
+}
+
+impl<const N: usize> FlightRecord<N> {
     /// Error statistics of one stage from `from_s` on.
     pub fn stage_stats(&self, stage: usize, from_s: f64) -> ErrorStats {
         let errs = self
@@ -120,24 +140,30 @@ impl FlightRecord {
 }
 
 /// Flies `scenario` with a pipeline holding `model` and default gains.
-pub fn fly<const N: usize>(scenario: &Scenario, model: &MotorModel<N>) -> FlightRecord {
-    fly_with(scenario, model, PipelineConfig::default(), |_, _| {})
+pub fn fly<const N: usize>(scenario: &Scenario, model: &MotorModel<N>) -> FlightRecord<N> {
+    let cal = Calibration {
+        motor: *model,
+        ..Calibration::empty()
+    };
+    fly_with(scenario, &cal, PipelineConfig::default(), |_, _| {})
 }
 
-/// As [`fly`], with a chosen config (its declination is replaced by the
-/// scenario's) and a hook that may alter each tick before the pipeline sees
-/// it (fault injection); the hook gets the tick index.
+/// As [`fly`], starting from a whole calibration (a warm start), with a
+/// chosen config (its declination is replaced by the scenario's) and a hook
+/// that may alter each tick before the pipeline sees it (fault injection); the
+/// hook gets the tick index.
 pub fn fly_with<const N: usize>(
     scenario: &Scenario,
-    model: &MotorModel<N>,
+    cal: &Calibration<N>,
     config: PipelineConfig,
     mut inject: impl FnMut(usize, &mut crate::pipeline::Tick<N>),
-) -> FlightRecord {
+) -> FlightRecord<N> {
     let config = PipelineConfig {
         declination_rad: scenario.env.declination_told_rad,
         ..config
     };
-    let Ok(mut pipeline) = CompassPipeline::<N>::new(config, *model) else {
+    let model = &cal.motor;
+    let Ok(mut pipeline) = CompassPipeline::<N>::with_calibration(config, cal) else {
         return FlightRecord {
             non_finite: true,
             ..FlightRecord::default()
@@ -188,6 +214,8 @@ pub fn fly_with<const N: usize>(
             .push(angle_diff(out.yaw_bias_rad, st.truth.heading_bias_rad).to_degrees() as f64);
         rec.outputs.push(out);
     }
+    rec.final_diagnostics = Some(pipeline.diagnostics());
+    rec.final_calibration = Some(pipeline.calibration());
     rec
 }
 

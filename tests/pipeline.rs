@@ -23,7 +23,7 @@ fn accept<const N: usize>(name: &str, make: fn(u64) -> Scenario, bound: Bound) {
             .unwrap_or_else(|e| panic!("{name} seed {seed}: motor fit failed: {e}"))
             .model;
         for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
-            let rec: FlightRecord = fly(&base.clone().with_steering(steering), &model);
+            let rec: FlightRecord<N> = fly(&base.clone().with_steering(steering), &model);
             assert!(
                 !rec.non_finite,
                 "{name} seed {seed} {steering:?}: non-finite output"

@@ -1,0 +1,173 @@
+//! Pipeline behaviours beyond accuracy: the navigation-frame disturbance
+//! detector, the warm restart from a saved calibration, irregular ticks and
+//! the trig-free attitude forms.
+
+use multirotor_compass::evaluate::{fit_motor_model, fly, fly_with};
+use multirotor_compass::persist;
+use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
+use multirotor_compass::sim::{Scenario, Steering};
+use multirotor_compass::{Attitude, Tilt, Vec3};
+
+const N: usize = 6;
+
+fn scenario(seed: u64) -> (Scenario, Calibration<N>) {
+    let s = Scenario::standard(seed).with_steering(Steering::ClosedLoop);
+    let model = fit_motor_model::<N>(&s.vehicle, seed).expect("fit").model;
+    (
+        s,
+        Calibration {
+            motor: model,
+            ..Calibration::empty()
+        },
+    )
+}
+
+/// A 15 s disturbance of 0.15 G (30 % of the Earth field) late in the flight
+/// is detected on almost every tick, freezes both learners, and there are no
+/// false alarms on the undisturbed converged part.
+#[test]
+fn a_navigation_frame_disturbance_is_flagged_and_freezes_learning() {
+    let (s, cal) = scenario(2);
+    let rate = s.sensors.imu_rate_hz as usize;
+    let (start, end) = (120 * rate, 135 * rate);
+    let rec = fly_with(&s, &cal, PipelineConfig::default(), |i, tick| {
+        if (start..end).contains(&i) {
+            tick.field_g = tick.field_g + Vec3::new(0.09, -0.06, 0.1);
+        }
+    });
+    assert!(!rec.non_finite);
+    let degraded = |r: core::ops::Range<usize>| {
+        let n = r.len();
+        let k = rec.outputs[r]
+            .iter()
+            .filter(|o| o.status.contains(Status::DEGRADED))
+            .count();
+        k as f64 / n as f64
+    };
+    let inside = degraded(start + 1..end);
+    let before = degraded(90 * rate..start);
+    let after = degraded(end + rate..rec.outputs.len());
+    println!(
+        "degraded: {:.1} % inside, {:.2} % before, {:.2} % after",
+        100.0 * inside,
+        100.0 * before,
+        100.0 * after
+    );
+    assert!(
+        inside > 0.99,
+        "only {:.1} % of disturbed ticks flagged",
+        100.0 * inside
+    );
+    assert!(
+        before < 0.01 && after < 0.01,
+        "false alarms: {before:.3} before, {after:.3} after"
+    );
+    // Frozen: the estimates at the end of the window equal those at its start.
+    let (a, b) = (&rec.outputs[start - 1], &rec.outputs[end - 1]);
+    let field = s.env.field_g;
+    let moved = (b.hard_iron_g - a.hard_iron_g).norm();
+    assert!(
+        moved < 0.002 * field,
+        "hard iron moved {moved} G during the disturbance"
+    );
+    assert!(
+        (b.yaw_bias_rad - a.yaw_bias_rad).abs() < 0.1f32.to_radians(),
+        "heading bias moved {:.3} deg during the disturbance",
+        (b.yaw_bias_rad - a.yaw_bias_rad).to_degrees()
+    );
+}
+
+/// What one flight learned, saved as bytes and restored, gives a good heading
+/// from the first seconds of the next flight, where a cold start does not.
+#[test]
+fn a_warm_restart_from_saved_bytes_gives_a_good_heading_at_once() {
+    let (s, cal) = scenario(5);
+    let first = fly(&s, &cal.motor);
+    let learned = first.final_calibration.expect("calibration");
+    let mut buf = [0u8; persist::MAX_LEN];
+    let n = persist::to_bytes(&learned, &mut buf).expect("fits");
+    let restored = persist::from_bytes::<N>(&buf[..n]).expect("valid blob");
+    assert_eq!(restored, learned);
+
+    // Same vehicle, same place, another day: another seed for the flight.
+    let mut next = Scenario::standard(5).with_steering(Steering::ClosedLoop);
+    next.seed = 500;
+    let warm = fly_with(&next, &restored, PipelineConfig::default(), |_, _| {});
+    let cold = fly(&next, &cal.motor);
+    let early = |r: &multirotor_compass::evaluate::FlightRecord<N>| r.stage_stats(3, 0.0);
+    let (w, c) = (early(&warm), early(&cold));
+    // The first 30 s only.
+    let first_30 = |r: &multirotor_compass::evaluate::FlightRecord<N>| {
+        multirotor_compass::replay::ErrorStats::of(
+            r.t_s
+                .iter()
+                .zip(&r.stage_error_deg[3])
+                .filter(|(t, _)| **t < 30.0)
+                .filter_map(|(_, e)| *e),
+        )
+    };
+    let (w30, c30) = (first_30(&warm), first_30(&cold));
+    println!(
+        "first 30 s: warm RMS {:.2} deg, cold RMS {:.2} deg; whole flight warm {:.2}, cold {:.2}",
+        w30.rms, c30.rms, w.rms, c.rms
+    );
+    assert!(
+        w30.rms < 1.5,
+        "warm start RMS {:.2} deg in the first 30 s",
+        w30.rms
+    );
+    assert!(
+        c30.rms > 3.0 * w30.rms,
+        "the cold start should be far worse ({:.2})",
+        c30.rms
+    );
+}
+
+/// Dropping a third of the ticks at random (irregular spacing, as a busy
+/// scheduler or a 10 Hz log gives) still converges.
+#[test]
+fn irregular_ticks_still_converge() {
+    let (s, cal) = scenario(7);
+    let mut state = 0x1234_5678u64;
+    let mut keep = Vec::new();
+    let rec = fly_with(&s, &cal, PipelineConfig::default(), |_, tick| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        // Marking a dropped tick as a repeat of time zero makes the pipeline reject it untouched.
+        let drop = state % 3 == 0;
+        keep.push(!drop);
+        if drop {
+            tick.time_us = 0;
+        }
+    });
+    assert!(!rec.non_finite);
+    let s40 = rec.final_stats(0.4);
+    println!("irregular ticks: RMS {:.2} p95 {:.2} deg", s40.rms, s40.p95);
+    assert!(s40.rms < 1.5, "RMS {:.2}", s40.rms);
+}
+
+/// The three attitude forms give the same heading for the same tilt.
+#[test]
+fn attitude_forms_agree() {
+    let (roll, pitch) = (0.3f32, -0.2f32);
+    let euler = Attitude::Euler { roll, pitch };
+    let tilt = Tilt::from_euler(roll, pitch).unwrap();
+    let down = Attitude::Down(tilt.down());
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (0.8f32 / 2.0).sin_cos();
+    let quat = Attitude::Quaternion([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]);
+    let field = Vec3::new(0.2, 0.1, 0.4);
+    let cfg = multirotor_compass::HeadingConfig::default();
+    let h = |a: Attitude| {
+        multirotor_compass::magnetic_heading(field, &a.tilt().unwrap(), &cfg).unwrap()
+    };
+    assert!((h(euler) - h(down)).abs() < 1e-5);
+    assert!((h(euler) - h(quat)).abs() < 1e-5);
+}
