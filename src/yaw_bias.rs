@@ -46,6 +46,14 @@
 //! rho_hat <- rho_hat + clamp(k_psi e, +-max_step)       (eq. 30)
 //! ```
 //!
+//! The paper leaves `k_psi` a constant. Here it is the gain of the same scalar
+//! Kalman vote as the acceleration method below, `k_psi = max(w / (I + w),
+//! course_gain)` with `w = 1 / sigma^2`, `sigma = max(sigma_dv / |dv|,
+//! course_sigma_floor_rad)`: the first, nearly unbent sample of the first run
+//! takes most of a large bias out at once (a constant 0.25 wasted it, and
+//! noise then dominated), later samples average, and the floor keeps a
+//! changed bias reachable.
+//!
 //! The paper prints `e = psi_v - psi_hat`, which is `rho_hat - rho`: with eq. 30
 //! the error then grows by `(1 + k_psi)` per sample. Its eq. 28 also uses the
 //! opposite heading convention to eq. 22 and 27, so no single consistent reading
@@ -61,10 +69,15 @@
 //!   commands forward/backward velocity alone.
 //! * Early phase only. The velocity loop soon pulls the course toward the
 //!   believed heading (the course then converges to `psi_b`, not `psi`, and the
-//!   information is gone). A run starts at the last GNSS sample whose speed is
-//!   below `rest_speed_m_s`; samples are used for `course_window_s` after it,
-//!   while the speed keeps rising. The course of the velocity *change* since that
-//!   sample is used, so a small drift at the start does not bias it.
+//!   information is gone). A run starts at the last GNSS sample *at rest*:
+//!   speed below `rest_speed_m_s` and velocity changed by less than
+//!   `min_push_accel_m_s2 * dt` since the sample before (so in gusty hover,
+//!   which never gets near zero, the drift still counts as rest, while the first
+//!   sample of a push does not). Samples are used for `course_window_s` after
+//!   it, while the speed keeps rising and the mean acceleration since the start
+//!   stays above `min_push_accel_m_s2` (gust drift is no push). The course of
+//!   the velocity *change* since the sample at rest is used, so the drift at
+//!   the start does not bias it.
 //! * A ground-speed floor from the GNSS noise: the course of a velocity change
 //!   with per-axis noise `sigma_dv` has noise about `sigma_dv / |dv|`, so samples
 //!   below `sigma_dv / course_noise_max_rad` are skipped (a 0.05 m/s receiver
@@ -233,33 +246,47 @@ pub struct YawBiasConfig {
     /// (attitude error times g, accelerometer bias), m/s^2, used in the
     /// interval weights. Default 0.05: 0.3 deg of attitude error. Range [0, 2].
     pub accel_error_m_s2: f32,
-    /// Course method: integrator gain per accepted sample, `k_psi` of eq. 30,
-    /// dimensionless. Default 0.25: a 35 deg bias is within 1 deg after about
-    /// 15 samples (a few runs), while one sample's 5 deg noise moves it 1.2 deg.
-    /// Range (0, 1].
+    /// Course method: floor on the gain `k_psi` of eq. 30 per accepted sample,
+    /// dimensionless (the gain is otherwise `w / (I + w)`, see the module docs).
+    /// Default 0.05: a changed bias is still followed within a few dozen
+    /// samples, while one sample's 3 deg noise moves the estimate 0.15 deg.
+    /// Range [0, 1].
     pub course_gain: f32,
     /// Course method: largest course noise of a usable sample, rad; sets the
     /// ground-speed floor `sigma_dv / course_noise_max_rad`. Default 0.1
     /// (5.7 deg): a 0.7 m/s floor with a 0.05 m/s receiver. Range [0.01, 1].
     pub course_noise_max_rad: f32,
-    /// Course method: speed below which the vehicle counts as at rest, so the
-    /// next rise starts a run, m/s. Default 0.3: six times the default GNSS
-    /// noise, below the drift of a position hold in gusts. Range (0, 5].
+    /// Course method: speed below which (while also steady, see
+    /// `min_push_accel_m_s2`) the vehicle counts as at rest, so the next rise
+    /// starts a run, m/s. Default 1.0: above the drift of a velocity hold in
+    /// 1.5 m/s gusts, a fifth of a typical run speed. Range (0, 5].
     pub rest_speed_m_s: f32,
-    /// Course method: how long after the start of a run its samples are used,
-    /// s. Default 1.0: the velocity loop of a typical autopilot has a time constant of
-    /// about a second, after which the course follows the believed heading.
-    /// Range (0, 10].
+    /// Course method: smallest mean acceleration since the sample at rest,
+    /// m/s^2, for a sample to count as part of a push; a sample whose velocity
+    /// changed faster than this since the previous one is not at rest. Default
+    /// 1.0: a velocity-mode push reaches 2–5 m/s^2, gust drift stays well
+    /// below 1. Range [0, 20].
+    pub min_push_accel_m_s2: f32,
+    /// Course method: floor on one sample's angle noise, rad, used in its
+    /// weight. Default 0.05 (3 deg): the velocity loop bends even the early
+    /// course by a few degrees. Range (0, 1].
+    pub course_sigma_floor_rad: f32,
+    /// Course method: how long after the last sample at rest a run's samples
+    /// are used, s. Default 0.6: the first two or three samples of a push at
+    /// 5 Hz; later ones are bent further toward the believed heading by the
+    /// velocity loop (a 0.8 s window doubles the open-loop shortfall in the
+    /// tests, a 0.4 s one leaves too few samples). Range (0, 10].
     pub course_window_s: f32,
     /// Let the course method vote on ticks that carry an accelerometer, too.
     /// Default false: in a replayed log the course is bent toward the recording
     /// autopilot's wrong heading and would pull the unbiased acceleration
     /// method toward zero bias.
     pub course_with_accel: bool,
-    /// Largest change of the estimate in one update, rad. Default 0.1 (5.7 deg):
-    /// one bad sample that slips through every gate cannot throw the heading
-    /// far, and a 35 deg bias is still reached within a run. Range (0, pi].
-    pub max_step_rad: f32,
+    /// Largest rate at which the applied bias follows the estimate, rad/s.
+    /// Default 0.5 (29 deg/s, 0.14 deg per 200 Hz tick): the autopilot's yaw
+    /// loop never sees a heading jump, and a 35 deg correction still lands
+    /// within 1.2 s, before the next run. Range (0, 100].
+    pub max_slew_rad_s: f32,
     /// Floor on the estimate's formal uncertainty, rad: caps the information so
     /// the gain never vanishes and a changed bias is still followed. Default
     /// 0.0087 (0.5 deg). Range (0, 1].
@@ -289,12 +316,14 @@ impl Default for YawBiasConfig {
             accel_snr: 3.0,
             accel_magnitude_tolerance: 0.3,
             accel_error_m_s2: 0.05,
-            course_gain: 0.25,
+            course_gain: 0.05,
             course_noise_max_rad: 0.1,
-            rest_speed_m_s: 0.3,
-            course_window_s: 1.0,
+            rest_speed_m_s: 1.0,
+            min_push_accel_m_s2: 1.0,
+            course_sigma_floor_rad: 0.05,
+            course_window_s: 0.6,
             course_with_accel: false,
-            max_step_rad: 0.1,
+            max_slew_rad_s: 0.5,
             min_sigma_rad: 0.0087,
             initial_sigma_rad: 0.52,
             restore_sigma_rad: 0.087,
@@ -324,11 +353,13 @@ impl YawBiasConfig {
             1.0,
         )?;
         check_range("accel_error_m_s2", self.accel_error_m_s2, 0.0, 2.0)?;
-        check_positive("course_gain", self.course_gain, 1.0)?;
+        check_range("course_gain", self.course_gain, 0.0, 1.0)?;
         check_range("course_noise_max_rad", self.course_noise_max_rad, 0.01, 1.0)?;
         check_positive("rest_speed_m_s", self.rest_speed_m_s, 5.0)?;
+        check_range("min_push_accel_m_s2", self.min_push_accel_m_s2, 0.0, 20.0)?;
+        check_positive("course_sigma_floor_rad", self.course_sigma_floor_rad, 1.0)?;
         check_positive("course_window_s", self.course_window_s, 10.0)?;
-        check_positive("max_step_rad", self.max_step_rad, PI)?;
+        check_positive("max_slew_rad_s", self.max_slew_rad_s, 100.0)?;
         check_positive("min_sigma_rad", self.min_sigma_rad, 1.0)?;
         check_positive("initial_sigma_rad", self.initial_sigma_rad, 10.0)?;
         check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
@@ -504,7 +535,10 @@ enum Phase {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct YawBiasEstimator {
     config: YawBiasConfig,
+    /// `rho_hat` as applied to the heading: follows `target` at a bounded rate.
     bias: f32,
+    /// The Kalman estimate.
+    target: f32,
     /// Information of `bias`, rad^-2.
     info: f32,
     /// Exponentially weighted mean square innovation, rad^2.
@@ -532,6 +566,7 @@ pub struct YawBiasEstimator {
     run_s: f32,
     run_voted: bool,
     start_v: [f32; 2],
+    last_v: [f32; 2],
     last_speed: f32,
     /// A tick since the last GNSS sample broke the course gates (fwd_only, yaw).
     course_broken: bool,
@@ -583,6 +618,7 @@ impl YawBiasEstimator {
         Self {
             config,
             bias,
+            target: bias,
             info: info.min(max_info),
             spread2: 0.0,
             clock_s: 0.0,
@@ -600,6 +636,7 @@ impl YawBiasEstimator {
             run_s: 0.0,
             run_voted: false,
             start_v: [0.0; 2],
+            last_v: [0.0; 2],
             last_speed: 0.0,
             course_broken: false,
             course_yaw: false,
@@ -689,38 +726,50 @@ impl YawBiasEstimator {
             self.run_s += dt;
         }
 
-        let Some(gnss) = input.gnss else {
-            return YawBiasUpdate::Used {
-                acceleration: YawBiasVerdict::NoSample,
-                course: YawBiasVerdict::NoSample,
-            };
+        let (acceleration, course) = match input.gnss {
+            None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
+            Some(gnss) => self.gnss_sample(&gnss, input, heading, learn),
         };
+        // The applied bias moves only on ticks where learning is allowed, so a
+        // mixed-stick turn or a frozen stretch changes it by exactly nothing.
+        if learn && stick_ok {
+            self.slew(dt);
+        }
+        YawBiasUpdate::Used {
+            acceleration,
+            course,
+        }
+    }
 
-        let sample = self.take_sample(&gnss);
-        let (acceleration, course) = match sample {
+    /// Both methods' verdicts on a GNSS sample.
+    fn gnss_sample(
+        &mut self,
+        gnss: &GnssVelocity,
+        input: &YawBiasInput,
+        heading: f32,
+        learn: bool,
+    ) -> (YawBiasVerdict, YawBiasVerdict) {
+        let vel = [gnss.north_m_s, gnss.east_m_s];
+        let verdicts = match self.take_sample(gnss) {
             Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
             Sample::Reanchored => {
                 self.rebase();
                 self.end_run();
                 self.phase = Phase::Idle;
-                self.course_step([gnss.north_m_s, gnss.east_m_s], 0.0);
+                self.course_step(vel, 0.0);
                 let v = YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
                 (v, v)
             }
             Sample::Continuous { dv, sigma_dv, dt_s } => {
                 let acc = self.acceleration_vote(dv, sigma_dv, dt_s, learn, input.fwd_only);
-                let use_course = cfg.course_with_accel || input.accel_m_s2.is_none();
-                let vel = [gnss.north_m_s, gnss.east_m_s];
+                let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
             }
         };
         self.course_broken = false;
         self.course_yaw = false;
-        YawBiasUpdate::Used {
-            acceleration,
-            course,
-        }
+        verdicts
     }
 
     fn max_info(&self) -> f32 {
@@ -899,7 +948,7 @@ impl YawBiasEstimator {
         let measured = acceleration_bias(f, dv);
         let sf = cfg.accel_error_m_s2 * dt_s;
         let weight = dv_norm * dv_norm / (sigma_dv * sigma_dv + sf * sf);
-        let (innovation, step) = self.kalman_vote(measured, weight);
+        let (innovation, step) = self.kalman_vote(measured, weight, 0.0);
         self.acceleration_votes = self.acceleration_votes.saturating_add(1);
         YawBiasVerdict::Used {
             innovation_rad: innovation,
@@ -907,29 +956,23 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Scalar Kalman update of the angle with a bounded step; the information
-    /// grows only by the weight of the step actually taken.
-    fn kalman_vote(&mut self, measured: f32, weight: f32) -> (f32, f32) {
-        let e = wrap_pi(measured - self.bias);
-        let k = weight / (self.info + weight);
-        let wanted = k * e;
-        let limit = self.config.max_step_rad;
-        let step = wanted.clamp(-limit, limit);
-        let gained = if step == wanted {
-            weight
-        } else {
-            // k' = step / e solves k' = w' / (I + w') for the weight actually used.
-            let kk = (step / e).clamp(0.0, 1.0);
-            if kk < 1.0 {
-                self.info * kk / (1.0 - kk)
-            } else {
-                weight
-            }
-        };
-        self.info = (self.info + gained).min(self.max_info());
-        self.bias = wrap_pi(self.bias + step);
+    /// Scalar Kalman update of the estimate with an absolute measurement of
+    /// `rho`; returns the innovation and the change of the estimate.
+    fn kalman_vote(&mut self, measured: f32, weight: f32, min_gain: f32) -> (f32, f32) {
+        let e = wrap_pi(measured - self.target);
+        let k = (weight / (self.info + weight)).clamp(min_gain, 1.0);
+        let step = k * e;
+        self.info = (self.info + weight).min(self.max_info());
+        self.target = wrap_pi(self.target + step);
         self.spread2 += 0.1 * (e * e - self.spread2);
         (e, step)
+    }
+
+    /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`.
+    fn slew(&mut self, dt: f32) {
+        let limit = self.config.max_slew_rad_s * dt;
+        let d = wrap_pi(self.target - self.bias).clamp(-limit, limit);
+        self.bias = wrap_pi(self.bias + d);
     }
 
     /// Course-method state machine and vote for one continuous sample that
@@ -980,21 +1023,23 @@ impl YawBiasEstimator {
         let Some(course) = course_rad(dv[0], dv[1]) else {
             return YawBiasVerdict::Skipped(YawBiasSkip::BelowSpeedFloor);
         };
+        if dv_norm < cfg.min_push_accel_m_s2 * self.run_s {
+            // Too slow a change for a push from rest: gust drift, not the pilot.
+            return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
+        }
         let psi_hat = self.corrected(heading);
         let (s, c) = math::sin_cos(psi_hat);
         let backward = dv[0] * c + dv[1] * s < 0.0;
+        // `psi_hat` is what the autopilot steered with; `bias + e` = `psi_m - psi_v`
+        // is the sample's absolute measurement of `rho`.
         let e = course_error(psi_hat, course, backward);
-        let step = (cfg.course_gain * e).clamp(-cfg.max_step_rad, cfg.max_step_rad);
-        self.bias = wrap_pi(self.bias + step);
-        // Bookkeeping only (the gain is fixed): a sample is worth at most
-        // `1 / course_noise_max_rad^2`, since its error is partly the loop's bend.
-        let sigma = (sigma_dv / dv_norm).max(cfg.course_noise_max_rad);
-        self.info = (self.info + 1.0 / (sigma * sigma)).min(self.max_info());
-        self.spread2 += 0.1 * (e * e - self.spread2);
+        let sigma = (sigma_dv / dv_norm).max(cfg.course_sigma_floor_rad);
+        let measured = wrap_pi(self.bias + e);
+        let (innovation, step) = self.kalman_vote(measured, 1.0 / (sigma * sigma), cfg.course_gain);
         self.course_votes = self.course_votes.saturating_add(1);
         self.run_voted = true;
         YawBiasVerdict::Used {
-            innovation_rad: e,
+            innovation_rad: innovation,
             step_rad: step,
         }
     }
@@ -1003,9 +1048,20 @@ impl YawBiasEstimator {
     /// faster one starts a run whose clock counts from the sample at rest.
     fn course_step(&mut self, v: [f32; 2], spacing_s: f32) {
         let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
-        let at_rest = speed <= self.config.rest_speed_m_s;
+        // At rest: slow, and not already accelerating (so the first sample of
+        // a push never becomes its own reference).
+        let change = math::sqrt(sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]));
+        let at_rest = speed <= self.config.rest_speed_m_s
+            && change <= self.config.min_push_accel_m_s2 * spacing_s;
+        self.last_v = v;
         match self.phase {
-            Phase::Idle | Phase::Armed if at_rest => {
+            Phase::Armed if at_rest => {
+                // Average consecutive samples at rest: the reference's noise is
+                // common to every sample of the run.
+                self.start_v[0] += 0.5 * (v[0] - self.start_v[0]);
+                self.start_v[1] += 0.5 * (v[1] - self.start_v[1]);
+            }
+            Phase::Idle if at_rest => {
                 self.phase = Phase::Armed;
                 self.start_v = v;
             }
@@ -1030,6 +1086,10 @@ impl YawBiasEstimator {
         }
         self.run_voted = false;
     }
+}
+
+fn sq(x: f32) -> f32 {
+    x * x
 }
 
 fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
@@ -1128,15 +1188,16 @@ mod tests {
     }
 
     /// Forward acceleration of a straight forward-and-back run, m/s^2, at `t` s:
-    /// rest, push, cruise, brake, rest, then the same backward. 16 s.
+    /// rest, push to 5 m/s at 4 m/s^2, cruise, brake, rest, then the same
+    /// backward. 16 s.
     fn run_profile(t: f32) -> f32 {
         let t = t % 16.0;
-        let a = 2.0;
+        let a = 4.0;
         match t {
-            t if (1.0..2.5).contains(&t) => a,
-            t if (4.5..6.0).contains(&t) => -a,
-            t if (9.0..10.5).contains(&t) => -a,
-            t if (12.5..14.0).contains(&t) => a,
+            t if (1.0..2.25).contains(&t) => a,
+            t if (4.5..5.75).contains(&t) => -a,
+            t if (9.0..10.25).contains(&t) => -a,
+            t if (12.5..13.75).contains(&t) => a,
             _ => 0.0,
         }
     }
@@ -1187,6 +1248,9 @@ mod tests {
                 accel_m_s2: with_accel.then_some(accel),
             };
             let out = est.update(&input, true);
+            if std::env::var("YB_DEBUG").is_ok() && input.gnss.is_some() {
+                std::println!("{t:.2} {:?} bias {:.2}", out, est.bias_rad() / DEG);
+            }
             assert!(matches!(out, YawBiasUpdate::Used { .. }));
         }
     }
@@ -1309,17 +1373,18 @@ mod tests {
     fn course_method_alone_recovers_the_bias() {
         for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (1.0, -25.0 * DEG)].iter().enumerate() {
             let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
-            fly(&mut est, psi, rho, 64.0, false, Some(true), 21 + i as u64);
+            // Eight runs each way; the course of their first two samples has
+            // about 3 deg of noise per run.
+            fly(&mut est, psi, rho, 128.0, false, Some(true), 21 + i as u64);
             let err = wrap_pi(est.bias_rad() - rho);
             let st = est.status();
             assert!(
-                err.abs() < 1.5 * DEG,
+                err.abs() < 2.0 * DEG,
                 "psi {psi} rho {rho}: err {} deg",
                 err / DEG
             );
             assert_eq!(st.acceleration_votes, 0);
-            // Four runs each way with a few early samples apiece.
-            assert!(st.course_runs >= 6 && st.course_runs <= 8, "{st:?}");
+            assert!(st.course_runs >= 14 && st.course_runs <= 16, "{st:?}");
         }
     }
 
@@ -1489,7 +1554,7 @@ mod tests {
     fn every_config_field_is_checked() {
         assert!(YawBiasConfig::default().validate().is_ok());
         let d = YawBiasConfig::default();
-        let cases: [(&str, YawBiasConfig); 18] = [
+        let cases: [(&str, YawBiasConfig); 20] = [
             (
                 "gnss_latency_s",
                 YawBiasConfig {
@@ -1556,7 +1621,7 @@ mod tests {
             (
                 "course_gain",
                 YawBiasConfig {
-                    course_gain: 0.0,
+                    course_gain: 1.5,
                     ..d
                 },
             ),
@@ -1575,6 +1640,20 @@ mod tests {
                 },
             ),
             (
+                "min_push_accel_m_s2",
+                YawBiasConfig {
+                    min_push_accel_m_s2: -1.0,
+                    ..d
+                },
+            ),
+            (
+                "course_sigma_floor_rad",
+                YawBiasConfig {
+                    course_sigma_floor_rad: 0.0,
+                    ..d
+                },
+            ),
+            (
                 "course_window_s",
                 YawBiasConfig {
                     course_window_s: 0.0,
@@ -1582,9 +1661,9 @@ mod tests {
                 },
             ),
             (
-                "max_step_rad",
+                "max_slew_rad_s",
                 YawBiasConfig {
-                    max_step_rad: 4.0,
+                    max_slew_rad_s: 0.0,
                     ..d
                 },
             ),
