@@ -43,16 +43,16 @@
 //!
 //! ```text
 //! e = wrap(psi_hat - psi_v) = wrap(rho - rho_hat)       (eq. 29, sign reversed)
-//! rho_hat <- rho_hat + clamp(k_psi e, +-max_step)       (eq. 30)
+//! rho_hat <- rho_hat + k_psi e                          (eq. 30)
 //! ```
 //!
-//! The paper leaves `k_psi` a constant. Here it is the gain of the same scalar
-//! Kalman vote as the acceleration method below, `k_psi = max(w / (I + w),
-//! course_gain)` with `w = 1 / sigma^2`, `sigma = max(sigma_dv / |dv|,
-//! course_sigma_floor_rad)`: the first, nearly unbent sample of the first run
-//! takes most of a large bias out at once (a constant 0.25 wasted it, and
-//! noise then dominated), later samples average, and the floor keeps a
-//! changed bias reachable.
+//! The paper leaves `k_psi` a constant. Here each sample is a vote in the
+//! information sum described under *Estimate* below, which makes
+//! `k_psi = max(w / (I + w), course_gain)` with `w = 1 / sigma^2`,
+//! `sigma = max(sigma_dv / |dv|, course_sigma_floor_rad)`: the first, nearly
+//! unbent sample of the first run takes most of a large bias out at once (a
+//! constant 0.25 wasted it, and noise then dominated), later samples average,
+//! and the floor keeps a changed bias reachable.
 //!
 //! The paper prints `e = psi_v - psi_hat`, which is `rho_hat - rho`: with eq. 30
 //! the error then grows by `(1 + k_psi)` per sample. Its eq. 28 also uses the
@@ -71,7 +71,8 @@
 //!   believed heading (the course then converges to `psi_b`, not `psi`, and the
 //!   information is gone). A run starts at the last GNSS sample *at rest*:
 //!   speed below `rest_speed_m_s` and velocity changed by less than
-//!   `min_push_accel_m_s2 * dt` since the sample before (so in gusty hover,
+//!   `min_push_accel_m_s2 * dt` (plus 3 sigma of noise) since the sample
+//!   before (so in gusty hover,
 //!   which never gets near zero, the drift still counts as rest, while the first
 //!   sample of a push does not). Samples are used for `course_window_s` after
 //!   it, while the speed keeps rising and the mean acceleration since the start
@@ -126,22 +127,38 @@
 //!   the gate, or `fwd_only == Some(false)` is skipped (as is the next, because
 //!   the delayed interval straddles two sample periods).
 //!
-//! Each accepted interval is one vote for `rho` through a scalar Kalman update
-//! on the angle. Its angle noise is about `sigma / |dv|` with
-//! `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`, so its weight is
-//! `w = |dv|^2 / sigma^2` (rad^-2), and with the accumulated information `I`:
+//! Each accepted interval adds `z_F conj(z_v) / sigma^2` to the information
+//! sum below, with `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`: its length
+//! is about `|dv|^2 / sigma^2`, the inverse square of the interval's angle
+//! noise `sigma / |dv|`. Summed as they are (not as angles), the intervals of a
+//! push telescope: `sum F_k conj(N_k - N_{k-1}) = sum (F_k - F_{k+1}) conj(N_k)`
+//! for the velocity noise `N_k`, which nearly vanishes while the acceleration
+//! is steady, so the noise comes mostly from the end points of each push and
+//! the formal `1/sqrt(I)` is conservative. An interval over `m` sample periods
+//! (after a rejected outlier or a dropout) would weigh `m^2` single ones while
+//! replacing only `m`, so its vote is divided by `m` (the period is learnt from
+//! the samples): a lost sample then moves the estimate by hundredths of a degree.
+//!
+//! # Estimate
+//!
+//! Both methods vote into one information vector `S` (a complex number): its
+//! length is the information `I` (rad^-2) and its argument the estimate. A vote
+//! measuring `m` with weight `w` adds `w e^{i m}`, so for small disagreements
 //!
 //! ```text
-//! e = wrap(arg(z_F conj(z_v)) - rho_hat)
-//! rho_hat <- rho_hat + clamp(w / (I + w) e, +-max_step)      I <- min(I + w, 1 / min_sigma^2)
+//! arg(S + w e^{i m}) ~ arg S + w / (I + w) wrap(m - arg S)
 //! ```
 //!
-//! Linearised, this is the weighted mean `arg(sum z_F conj(z_v))` above. Through
-//! a push the velocity noise of the inner samples largely cancels between
-//! neighbouring intervals (the sum telescopes), so the formal `1/sqrt(I)` is
-//! conservative. When the step bound cuts a step, the information grows only
-//! by the weight that step corresponds to, so a bound never leaves a lag
-//! that later votes are too confident to remove.
+//! — a scalar Kalman update of the angle, exact for the acceleration method's
+//! `arg(sum z_F conj(z_v))`. Votes that disagree shorten `S`, so conflicting
+//! data lower the confidence. `S` starts at `e^{i rho_0} / sigma_0^2` (the prior
+//! of [`YawBiasEstimator::new`] or [`YawBiasEstimator::restore`]) and is capped at
+//! `1 / min_sigma_rad^2`, so the gain never vanishes and a changed bias is
+//! still followed. The applied `rho_hat` ([`YawBiasEstimator::bias_rad`])
+//! follows `arg S` at no more than `max_slew_rad_s` (the bounded step), and
+//! only on ticks where learning is allowed: a correction never reaches the
+//! autopilot as a jump, and a mixed-stick or frozen tick changes it by exactly
+//! nothing.
 //!
 //! By default the course method votes only on GNSS ticks that carry no
 //! accelerometer; `course_with_accel` lets both vote (in closed loop that is
@@ -467,9 +484,10 @@ pub enum YawBiasVerdict {
     NoSample,
     /// The sample voted.
     Used {
-        /// The measured bias minus the estimate before the update, rad.
+        /// The measured bias minus the estimate before the vote, rad.
         innovation_rad: f32,
-        /// The change applied to the estimate, rad.
+        /// The change of the estimate, rad (the applied bias follows it at a
+        /// bounded rate).
         step_rad: f32,
     },
     /// The sample did not vote.
@@ -495,9 +513,11 @@ pub enum YawBiasUpdate {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct YawBiasStatus {
-    /// `rho_hat`, rad.
+    /// `rho_hat` as applied, rad.
     pub bias_rad: f32,
-    /// Formal 1-sigma uncertainty of `rho_hat`, `1/sqrt(I)`, rad.
+    /// The estimate `rho_hat` is slewing to, rad (equal once it has caught up).
+    pub estimate_rad: f32,
+    /// Formal 1-sigma uncertainty of the estimate, `1/sqrt(I)`, rad.
     pub sigma_rad: f32,
     /// RMS of the recent innovations (both methods, exponentially weighted over
     /// about ten votes), rad.
@@ -537,10 +557,10 @@ pub struct YawBiasEstimator {
     config: YawBiasConfig,
     /// `rho_hat` as applied to the heading: follows `target` at a bounded rate.
     bias: f32,
-    /// The Kalman estimate.
+    /// The estimate, `arg(sum)`.
     target: f32,
-    /// Information of `bias`, rad^-2.
-    info: f32,
+    /// Information vector: `|sum|` is the information (rad^-2), `arg(sum)` the estimate.
+    sum: [f32; 2],
     /// Exponentially weighted mean square innovation, rad^2.
     spread2: f32,
 
@@ -559,6 +579,8 @@ pub struct YawBiasEstimator {
     ref_v: [f32; 2],
     ref_sigma: f32,
     since_ref_s: f32,
+    /// Typical spacing of GNSS samples, s (0 until learnt).
+    period_s: f32,
     outlier_streak: u8,
 
     // Course method.
@@ -615,11 +637,13 @@ impl YawBiasEstimator {
 
     fn with_prior(config: YawBiasConfig, bias: f32, info: f32) -> Self {
         let max_info = 1.0 / (config.min_sigma_rad * config.min_sigma_rad);
+        let (s, c) = math::sin_cos(bias);
+        let info = info.min(max_info);
         Self {
             config,
             bias,
             target: bias,
-            info: info.min(max_info),
+            sum: [info * c, info * s],
             spread2: 0.0,
             clock_s: 0.0,
             g: [0.0; 2],
@@ -631,6 +655,7 @@ impl YawBiasEstimator {
             ref_v: [0.0; 2],
             ref_sigma: config.gnss_velocity_noise_m_s,
             since_ref_s: 0.0,
+            period_s: 0.0,
             outlier_streak: 0,
             phase: Phase::Idle,
             run_s: 0.0,
@@ -652,7 +677,8 @@ impl YawBiasEstimator {
         &self.config
     }
 
-    /// `rho_hat`, rad, in (-pi, pi].
+    /// `rho_hat` as applied to the heading, rad, in (-pi, pi]: saved to flash
+    /// and passed to [`Self::restore`] at the next power-up.
     pub fn bias_rad(&self) -> f32 {
         self.bias
     }
@@ -664,13 +690,15 @@ impl YawBiasEstimator {
 
     /// Counters, uncertainty and flags.
     pub fn status(&self) -> YawBiasStatus {
-        let sigma = if self.info > 0.0 {
-            1.0 / math::sqrt(self.info)
+        let info = self.information();
+        let sigma = if info > 0.0 {
+            1.0 / math::sqrt(info)
         } else {
             f32::INFINITY
         };
         YawBiasStatus {
             bias_rad: self.bias,
+            estimate_rad: self.target,
             sigma_rad: sigma,
             spread_rad: math::sqrt(self.spread2),
             acceleration_votes: self.acceleration_votes,
@@ -945,10 +973,18 @@ impl YawBiasEstimator {
         if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
         }
-        let measured = acceleration_bias(f, dv);
+        // z_F conj(z_v) / sigma^2: summed as they are, the intervals of a push
+        // telescope (see the module docs).
+        // An interval over `m` sample periods (after a rejected sample or a
+        // dropout) has m^2 times the weight of one, but only the information of
+        // the m it replaces: scaled by 1/m, a lost sample leaves the sum as it
+        // would have been.
+        let periods = self.sample_periods(dt_s);
         let sf = cfg.accel_error_m_s2 * dt_s;
-        let weight = dv_norm * dv_norm / (sigma_dv * sigma_dv + sf * sf);
-        let (innovation, step) = self.kalman_vote(measured, weight, 0.0);
+        let inv = 1.0 / ((sigma_dv * sigma_dv + sf * sf) * periods);
+        let re = (f[0] * dv[0] + f[1] * dv[1]) * inv;
+        let im = (f[1] * dv[0] - f[0] * dv[1]) * inv;
+        let (innovation, step) = self.vote([re, im], 0.0);
         self.acceleration_votes = self.acceleration_votes.saturating_add(1);
         YawBiasVerdict::Used {
             innovation_rad: innovation,
@@ -956,16 +992,51 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Scalar Kalman update of the estimate with an absolute measurement of
-    /// `rho`; returns the innovation and the change of the estimate.
-    fn kalman_vote(&mut self, measured: f32, weight: f32, min_gain: f32) -> (f32, f32) {
-        let e = wrap_pi(measured - self.target);
-        let k = (weight / (self.info + weight)).clamp(min_gain, 1.0);
-        let step = k * e;
-        self.info = (self.info + weight).min(self.max_info());
-        self.target = wrap_pi(self.target + step);
+    /// How many GNSS periods `dt_s` spans (at least 1), learning the period
+    /// from the intervals that span about one.
+    fn sample_periods(&mut self, dt_s: f32) -> f32 {
+        if self.period_s <= 0.0 || dt_s < 0.75 * self.period_s {
+            self.period_s = dt_s;
+        } else if dt_s < 1.5 * self.period_s {
+            self.period_s += 0.1 * (dt_s - self.period_s);
+        }
+        libm::roundf(dt_s / self.period_s).max(1.0)
+    }
+
+    /// `|sum|`, rad^-2.
+    fn information(&self) -> f32 {
+        math::sqrt(sq(self.sum[0]) + sq(self.sum[1]))
+    }
+
+    /// Adds a vote, an information vector `w e^{i m}` for a measurement `m` of
+    /// `rho` with weight `w`, to the sum: the gain is `w / (I + w)`, raised to
+    /// `min_gain` by discounting the past, and the information is capped.
+    /// Returns the innovation `m - rho_hat` and the change of the estimate.
+    fn vote(&mut self, vote: [f32; 2], min_gain: f32) -> (f32, f32) {
+        let w = math::sqrt(sq(vote[0]) + sq(vote[1]));
+        let e = wrap_pi(math::atan2(vote[1], vote[0]) - self.target);
+        if !(w > 0.0 && w.is_finite()) {
+            return (e, 0.0);
+        }
+        let info = self.information();
+        if min_gain > 0.0 && info > 0.0 && w < min_gain * (info + w) {
+            let keep = w * (1.0 - min_gain) / (min_gain * info);
+            self.sum = [self.sum[0] * keep, self.sum[1] * keep];
+        }
+        self.sum = [self.sum[0] + vote[0], self.sum[1] + vote[1]];
+        let info = self.information();
+        let max_info = self.max_info();
+        if info > max_info {
+            let k = max_info / info;
+            self.sum = [self.sum[0] * k, self.sum[1] * k];
+        }
+        let before = self.target;
+        // Votes that cancel leave no direction to speak of: keep the estimate.
+        if info > 1e-6 {
+            self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
+        }
         self.spread2 += 0.1 * (e * e - self.spread2);
-        (e, step)
+        (e, wrap_pi(self.target - before))
     }
 
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`.
@@ -1034,8 +1105,9 @@ impl YawBiasEstimator {
         // is the sample's absolute measurement of `rho`.
         let e = course_error(psi_hat, course, backward);
         let sigma = (sigma_dv / dv_norm).max(cfg.course_sigma_floor_rad);
-        let measured = wrap_pi(self.bias + e);
-        let (innovation, step) = self.kalman_vote(measured, 1.0 / (sigma * sigma), cfg.course_gain);
+        let (sm, cm) = math::sin_cos(wrap_pi(self.bias + e));
+        let w = 1.0 / (sigma * sigma);
+        let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain);
         self.course_votes = self.course_votes.saturating_add(1);
         self.run_voted = true;
         YawBiasVerdict::Used {
@@ -1051,8 +1123,9 @@ impl YawBiasEstimator {
         // At rest: slow, and not already accelerating (so the first sample of
         // a push never becomes its own reference).
         let change = math::sqrt(sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]));
+        let noise = 3.0 * math::sqrt(2.0) * self.ref_sigma;
         let at_rest = speed <= self.config.rest_speed_m_s
-            && change <= self.config.min_push_accel_m_s2 * spacing_s;
+            && change <= self.config.min_push_accel_m_s2 * spacing_s + noise;
         self.last_v = v;
         match self.phase {
             Phase::Armed if at_rest => {
@@ -1248,9 +1321,6 @@ mod tests {
                 accel_m_s2: with_accel.then_some(accel),
             };
             let out = est.update(&input, true);
-            if std::env::var("YB_DEBUG").is_ok() && input.gnss.is_some() {
-                std::println!("{t:.2} {:?} bias {:.2}", out, est.bias_rad() / DEG);
-            }
             assert!(matches!(out, YawBiasUpdate::Used { .. }));
         }
     }
@@ -1726,6 +1796,12 @@ mod tests {
     #[test]
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
-        assert!(size <= 220, "{size} bytes");
+        let config = core::mem::size_of::<YawBiasConfig>();
+        assert!(size <= 224, "{size} bytes");
+        assert!(
+            size - config <= 136,
+            "{} bytes besides the configuration",
+            size - config
+        );
     }
 }
