@@ -179,7 +179,8 @@
 //! A tick with any non-finite number, or `dt_s <= 0`, is refused with
 //! [`YawBiasInputError`] and leaves the state untouched (its specific force is
 //! then missing from the integral; a long run of refused ticks is caught by the
-//! magnitude gate). Absurd but finite values are gated: a velocity above
+//! magnitude gate). A tick longer than `max_gnss_gap_s` (a stalled caller)
+//! breaks continuity like a GNSS gap. Absurd but finite values are gated: a velocity above
 //! [`MAX_SPEED_M_S`] is an outlier, a specific force above [`MAX_ACCEL_M_S2`]
 //! counts as no accelerometer.
 
@@ -726,6 +727,15 @@ impl YawBiasEstimator {
             .is_none_or(|w| w.dot(down).abs() <= cfg.max_yaw_rate_rad_s);
         let stick_ok = input.fwd_only != Some(false);
 
+        if dt > cfg.max_gnss_gap_s {
+            // A stalled caller: nothing before this tick connects to what follows.
+            self.break_continuity();
+            return YawBiasUpdate::Used {
+                acceleration: YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity),
+                course: YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity),
+            };
+        }
+
         // Integrate the specific force rotated with the measured heading.
         let level = input
             .accel_m_s2
@@ -798,6 +808,23 @@ impl YawBiasEstimator {
         self.course_broken = false;
         self.course_yaw = false;
         verdicts
+    }
+
+    /// Forgets the integral, the GNSS reference and any run in progress.
+    fn break_continuity(&mut self) {
+        self.clock_s = 0.0;
+        self.g = [0.0; 2];
+        self.ring_len = 0;
+        self.ring_head = 0;
+        self.push_snapshot();
+        self.taint = 2;
+        self.have_ref = false;
+        self.since_ref_s = 0.0;
+        self.outlier_streak = 0;
+        self.end_run();
+        self.phase = Phase::Idle;
+        self.course_broken = false;
+        self.course_yaw = false;
     }
 
     fn max_info(&self) -> f32 {
@@ -1320,8 +1347,12 @@ mod tests {
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: with_accel.then_some(accel),
             };
+            let before = est.bias_rad();
             let out = est.update(&input, true);
             assert!(matches!(out, YawBiasUpdate::Used { .. }));
+            // The applied bias never steps by more than the slew bound.
+            let step = wrap_pi(est.bias_rad() - before).abs();
+            assert!(step <= est.config().max_slew_rad_s * DT * 1.0001, "{step}");
         }
     }
 
@@ -1557,7 +1588,11 @@ mod tests {
         for k in 0..400 {
             let huge = if k % 2 == 0 { f32::MAX } else { -1e30 };
             let input = YawBiasInput {
-                dt_s: if k % 50 == 0 { 1e6 } else { DT },
+                dt_s: match k % 50 {
+                    0 => 1e6,
+                    25 => f32::MAX,
+                    _ => DT,
+                },
                 heading_rad: huge,
                 tilt: Tilt::LEVEL,
                 gnss: (k % 40 == 0).then_some(GnssVelocity {
@@ -1579,6 +1614,12 @@ mod tests {
             assert!(st.spread_rad.is_finite());
         }
         assert!(est.status().outliers >= 5);
+        // And it still works afterwards.
+        let votes = est.status().acceleration_votes;
+        fly(&mut est, 0.2, 15.0 * DEG, 32.0, true, None, 6);
+        assert!(est.status().acceleration_votes > votes + 10);
+        let err = wrap_pi(est.bias_rad() - 15.0 * DEG);
+        assert!(err.abs() < 1.5 * DEG, "{} deg", err / DEG);
     }
 
     #[test]

@@ -597,3 +597,40 @@ fn course_method_alone_works_in_closed_loop() {
     }
     report_fraction("course only, 20 vehicles, OpenLoop", &rec);
 }
+
+#[test]
+fn both_methods_together() {
+    // `course_with_accel`: in firmware (closed loop) the two agree; in a
+    // replayed log the course votes pull toward zero bias, which is why they
+    // are off by default.
+    let cfg = YawBiasConfig {
+        course_with_accel: true,
+        ..YawBiasConfig::default()
+    };
+    for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
+        let errs: Vec<f64> = (1..=20)
+            .map(|seed| {
+                let mut est = YawBiasEstimator::new(cfg).unwrap();
+                let f = fly_with(
+                    Scenario::standard(seed),
+                    Feed {
+                        steering,
+                        accel: true,
+                    },
+                    &mut est,
+                    |_, _| {},
+                );
+                assert!(f.status.course_votes > 0 && f.status.acceleration_votes > 0);
+                if steering == Steering::ClosedLoop {
+                    assert!(
+                        f.final_err.abs() < 1.5 * DEG,
+                        "seed {seed}: {:.2} deg",
+                        f.final_err / DEG
+                    );
+                }
+                f.final_err
+            })
+            .collect();
+        report(&format!("both methods, 20 vehicles, {steering:?}"), &errs);
+    }
+}
