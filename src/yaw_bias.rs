@@ -436,16 +436,6 @@ impl core::fmt::Display for YawBiasInputError {
     }
 }
 
-/// Which method produced a vote.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum YawBiasMethod {
-    /// GNSS velocity change against the integrated specific force.
-    Acceleration,
-    /// GNSS course early in a forward/backward run (paper eq. 27–30).
-    Course,
-}
-
 /// Why a GNSS sample gave no vote to a method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
