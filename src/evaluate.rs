@@ -124,7 +124,7 @@ impl<const N: usize> FlightRecord<N> {
 
     /// First time after which `series` stays below `bound` (absolute) to the end.
     pub fn settle_time(&self, series: &[f64], bound: f64) -> Option<f64> {
-        match series.iter().rposition(|e| !(e.abs() < bound)) {
+        match series.iter().rposition(|e| e.abs() >= bound || e.is_nan()) {
             None => self.t_s.first().copied(),
             Some(i) => self.t_s.get(i + 1).copied(),
         }

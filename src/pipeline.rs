@@ -506,10 +506,11 @@ impl<const N: usize> CompassPipeline<N> {
         }
         let smoothed = self.propagate_field(Some(corrected), checked.gyro, dt_s, gap);
         self.last_field = corrected;
-        if let Some(dt) = dt_s {
-            if hi_status.converged && !disturbed {
-                self.learn_inclination(corrected, &checked.tilt, dt);
-            }
+        if let Some(dt) = dt_s
+            && hi_status.converged
+            && !disturbed
+        {
+            self.learn_inclination(corrected, &checked.tilt, dt);
         }
 
         // Eq. 5 with declination, then eq. 27–30.
@@ -588,10 +589,8 @@ impl<const N: usize> CompassPipeline<N> {
 
     /// Validates a tick before any state is touched.
     fn check(&self, tick: &Tick<N>, status: &mut Status) -> Result<Checked, TickError> {
-        if let Some(prev) = self.last_time_us {
-            if tick.time_us <= prev {
-                return Err(TickError::TimeNotIncreasing);
-            }
+        if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
+            return Err(TickError::TimeNotIncreasing);
         }
         if !tick.field_g.is_finite() {
             return Err(TickError::NonFiniteField);
