@@ -454,17 +454,19 @@ impl<const N: usize> CompassPipeline<N> {
             }
         };
         self.accepted = self.accepted.saturating_add(1);
-        let dt_s = match self.last_time_us.replace(tick.time_us) {
-            // Above ~71 minutes the u64 difference is clamped anyway.
-            Some(prev) => {
-                let dt = (tick.time_us - prev) as f32 * 1e-6;
-                if dt > self.config.max_dt_s {
-                    status.set(Status::TIME_GAP, true);
-                }
-                Some(dt.min(self.config.max_dt_s))
-            }
-            None => None,
-        };
+        // The interval since the last accepted tick, s, as elapsed. The u64
+        // difference keeps full resolution however long the uptime.
+        let elapsed_s = self
+            .last_time_us
+            .replace(tick.time_us)
+            .map(|prev| (tick.time_us - prev) as f32 * 1e-6);
+        let gap = elapsed_s.is_some_and(|dt| dt > self.config.max_dt_s);
+        status.set(Status::TIME_GAP, gap);
+        // What the time-constant learners see: never more than `max_dt_s`.
+        let dt_s = elapsed_s.map(|dt| dt.min(self.config.max_dt_s));
+        // Nothing is learned across a gap: the pairs and intervals the learners
+        // rely on do not connect through it.
+        let learn = !gap;
 
         // Eq. 8–9.
         let motor_free = tick.field_g - checked.motor_field_g;
@@ -489,7 +491,7 @@ impl<const N: usize> CompassPipeline<N> {
         // Eq. 16–19.
         let mut spike = false;
         if let Some(dt) = dt_s {
-            match self.hard_iron.update(motor_free, dt, !disturbed) {
+            match self.hard_iron.update(motor_free, dt, learn && !disturbed) {
                 HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
                 HardIronUpdate::RejectedSpike => spike = true,
                 _ => {}
@@ -499,7 +501,6 @@ impl<const N: usize> CompassPipeline<N> {
         let corrected = self.hard_iron.corrected(motor_free);
         let hi_status = self.hard_iron.status();
         status.set(Status::HARD_IRON_CONVERGED, hi_status.converged);
-        let gap = status.contains(Status::TIME_GAP);
         if spike {
             self.propagate_field(None, checked.gyro, dt_s, gap);
             return self.output(Err(NoHeading::Spike), status);
@@ -508,6 +509,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.last_field = corrected;
         if let Some(dt) = dt_s
             && hi_status.converged
+            && learn
             && !disturbed
         {
             self.learn_inclination(corrected, &checked.tilt, dt);
@@ -528,7 +530,8 @@ impl<const N: usize> CompassPipeline<N> {
         };
         if let Some(dt) = dt_s {
             let input = YawBiasInput {
-                dt_s: dt,
+                // The estimator detects a stalled caller itself, from the real interval.
+                dt_s: elapsed_s.unwrap_or(dt),
                 heading_rad: heading,
                 tilt: checked.tilt,
                 gnss: checked.gnss,
@@ -537,7 +540,7 @@ impl<const N: usize> CompassPipeline<N> {
                 accel_m_s2: checked.accel,
             };
             let before = self.yaw_bias.bias_rad();
-            self.yaw_bias.update(&input, !disturbed);
+            self.yaw_bias.update(&input, learn && !disturbed);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
