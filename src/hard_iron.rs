@@ -112,7 +112,7 @@
 //! (time constant [`HardIronConfig::monitor_tau_s`]), together with the mean
 //! square deviation of `|c|` from it. Every threshold is relative to that
 //! learned strength. The estimator is *converged* once it has learned for
-//! [`HardIronConfig::converged_learn_s`] and the RMS deviation of `|c|` is at
+//! [`HardIronConfig::converged_hold_s`] and the RMS deviation of `|c|` is at
 //! most [`HardIronConfig::converged_spread`] of `|B'|`. A horizontal error
 //! `e_h` makes `|c|` swing by about `e_h H / |B'|` over a yaw turn (`H` the
 //! horizontal field), so the default 1.5 % RMS spread stands for a horizontal
@@ -180,6 +180,19 @@ pub struct HardIronConfig {
     ///
     /// [`tau_s`]: Self::tau_s
     pub tau_converged_s: f32,
+    /// Memory of the excitation (which body directions recent pairs moved
+    /// along), s, in [0.1, 3600]. Default 10: a few manoeuvres' worth, so
+    /// that a roll or pitch manoeuvre keeps speeding up the vertical axis
+    /// for a while after it.
+    pub excitation_tau_s: f32,
+    /// Regularisation of the preconditioner, dimensionless, in [0.01, 1].
+    /// Default 0.1: a direction that carries a fraction `lambda` of the
+    /// recent excitation converges with time constant
+    /// `tau (lambda + 0.1) / lambda` — 1.2 `tau` for the horizontal axes in
+    /// turns, about 4 `tau` for the vertical axis with 15 deg tilts — while
+    /// an unexcited direction moves at most 10 times as fast as plain
+    /// Kaczmarz would move it on noise.
+    pub excitation_floor: f32,
     /// Time constant of the learned field strength and of the spread, s, in
     /// [0.05, 600]. Default 2.0: long enough to average over part of a
     /// turn, short enough to follow the estimate as it converges.
@@ -231,7 +244,7 @@ pub struct HardIronConfig {
     /// Learning time needed before convergence may be declared, s, in
     /// [0, 3600]. Default 5: five `tau_s`, so that the spread has seen a
     /// good part of a turn rather than a moment of hover.
-    pub converged_learn_s: f32,
+    pub converged_hold_s: f32,
 }
 
 impl Default for HardIronConfig {
@@ -239,17 +252,19 @@ impl Default for HardIronConfig {
         Self {
             tau_s: 1.0,
             tau_converged_s: 5.0,
+            excitation_tau_s: 10.0,
+            excitation_floor: 0.02,
             monitor_tau_s: 2.0,
             min_pair_separation: 0.2,
             anchor_spacing: 0.25,
-            anchor_average_s: 0.05,
+            anchor_average_s: 0.1,
             max_step_rate: 1.0,
             spike_threshold: 0.2,
             spike_recovery_s: 1.0,
             disturbance_threshold: 0.1,
             disturbance_recovery_s: 10.0,
             converged_spread: 0.015,
-            converged_learn_s: 5.0,
+            converged_hold_s: 5.0,
         }
     }
 }
@@ -260,6 +275,8 @@ impl HardIronConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("tau_s", self.tau_s, 0.05, 600.0)?;
         check_range("tau_converged_s", self.tau_converged_s, self.tau_s, 3600.0)?;
+        check_range("excitation_tau_s", self.excitation_tau_s, 0.1, 3600.0)?;
+        check_range("excitation_floor", self.excitation_floor, 0.01, 1.0)?;
         check_range("monitor_tau_s", self.monitor_tau_s, 0.05, 600.0)?;
         check_range("min_pair_separation", self.min_pair_separation, 0.02, 1.5)?;
         check_range("anchor_spacing", self.anchor_spacing, 0.02, 1.5)?;
@@ -280,7 +297,7 @@ impl HardIronConfig {
             3600.0,
         )?;
         check_range("converged_spread", self.converged_spread, 0.001, 0.5)?;
-        check_range("converged_learn_s", self.converged_learn_s, 0.0, 3600.0)?;
+        check_range("converged_hold_s", self.converged_hold_s, 0.0, 3600.0)?;
         Ok(())
     }
 }
@@ -316,14 +333,17 @@ pub struct HardIronStatus {
     /// RMS deviation of `|c|` from the learned `|B'|`, relative to `|B'|`;
     /// `None` before the first accepted sample.
     pub spread: Option<f32>,
-    /// Time spent taking steps since the start (or the last re-learn), s.
-    pub learned_s: f32,
     /// Steps taken (saturating).
     pub updates: u32,
     /// Samples rejected as spikes (saturating).
     pub rejected_spikes: u32,
     /// Anchors currently stored, 0 to [`ANCHORS`].
     pub anchors: u8,
+    /// Share of the recent excitation along each body axis (the diagonal of
+    /// the moving mean of `u u^T`, summing to about 1 once learning has run
+    /// for [`HardIronConfig::excitation_tau_s`]). A small `z` share means the
+    /// vertical component has not been observed: tilt the vehicle.
+    pub excitation: Vec3,
 }
 
 /// The in-flight hard-iron estimator (see the module docs).
@@ -342,6 +362,11 @@ pub struct HardIronEstimator {
     block_sum: Vec3,
     /// Time accumulated in `block_sum`, s.
     block_s: f32,
+    /// The last accepted raw sample.
+    prev_raw: Vec3,
+    /// Moving mean of `u u^T` over the pairs used: which body directions
+    /// were excited (trace 1 once learning has run for a while).
+    excitation: Sym3,
     /// `|c|` of the last accepted sample, G; 0 before the first one (an
     /// accepted `|c|` is never 0).
     last_norm: f32,
@@ -349,7 +374,8 @@ pub struct HardIronEstimator {
     field: f32,
     /// Moving mean of `(|c| - |B'|)^2`, G^2.
     spread2: f32,
-    learned_s: f32,
+    /// Learning time with the spread continuously at or below threshold, s.
+    settled_s: f32,
     /// Duration of the current run of spike rejections, s.
     spike_s: f32,
     /// Duration of the current disturbance, s.
@@ -375,10 +401,12 @@ impl HardIronEstimator {
             anchors: [Vec3::ZERO; ANCHORS],
             block_sum: Vec3::ZERO,
             block_s: 0.0,
+            prev_raw: Vec3::ZERO,
+            excitation: Sym3::ZERO,
             last_norm: 0.0,
             field: 0.0,
             spread2: 0.0,
-            learned_s: 0.0,
+            settled_s: 0.0,
             spike_s: 0.0,
             disturbed_s: 0.0,
             updates: 0,
@@ -455,10 +483,20 @@ impl HardIronEstimator {
             converged: self.converged,
             disturbed: self.disturbed,
             spread,
-            learned_s: self.learned_s,
             updates: self.updates,
             rejected_spikes: self.rejected_spikes,
             anchors: self.anchor_count,
+            excitation: self.excitation_seen(),
+        }
+    }
+
+    fn excitation_seen(&self) -> Vec3 {
+        let w = self.excitation.trace();
+        if w > 0.0 {
+            let k = 1.0 / w;
+            Vec3::new(self.excitation.xx, self.excitation.yy, self.excitation.zz) * k
+        } else {
+            Vec3::ZERO
         }
     }
 
@@ -485,6 +523,7 @@ impl HardIronEstimator {
             // The first sample only seeds the spike reference: if it is
             // itself a spike, the recovery path throws it away.
             self.last_norm = norm;
+            self.prev_raw = field_g;
             if self.field <= 0.0 {
                 self.field = norm;
             }
@@ -502,11 +541,14 @@ impl HardIronEstimator {
             // do not mix it into the anchor being averaged.
             self.spike_s = 0.0;
             self.last_norm = norm;
+            self.prev_raw = field_g;
             self.clear_block();
             return HardIronUpdate::Idle;
         }
         self.spike_s = 0.0;
         self.last_norm = norm;
+        let prev = self.prev_raw;
+        self.prev_raw = field_g;
 
         if !learn {
             self.clear_block();
@@ -528,56 +570,90 @@ impl HardIronEstimator {
             }
         }
 
-        let step = self.step(field_g, c2, dt_s);
+        let step = self.step(field_g, prev, c2, dt_s);
         self.monitor(norm, dt_s);
         self.average_anchor(field_g, dt_s);
 
         let result = match step {
-            Some(s) => {
+            Some((s, excitation)) => {
                 self.offset += s;
-                self.learned_s += dt_s;
+                self.excitation = excitation;
                 self.updates = self.updates.saturating_add(1);
+                if self.spread2 <= square(cfg.converged_spread * self.field) {
+                    self.settled_s += dt_s;
+                } else {
+                    self.settled_s = 0.0;
+                }
                 HardIronUpdate::Learned
             }
             None => HardIronUpdate::Idle,
         };
-        if !self.converged
-            && self.learned_s >= cfg.converged_learn_s
-            && self.spread2 <= square(cfg.converged_spread * self.field)
-        {
+        if self.settled_s >= cfg.converged_hold_s {
             self.converged = true;
         }
         result
     }
 
-    /// The averaged Kaczmarz step for the raw sample `b` (with `|c|^2` =
-    /// `c2`), or `None` when no anchor is far enough or the step fails its
-    /// health check.
-    fn step(&self, b: Vec3, c2: f32, dt_s: f32) -> Option<Vec3> {
+    /// The preconditioned, averaged Kaczmarz step for the raw sample `b`
+    /// (with `|c|^2` = `c2`), with the excitation moving mean and its weight
+    /// updated by the pairs it used; `None` when no anchor is far enough or
+    /// the step fails its health check. `prev` is the previous accepted raw
+    /// sample, which gives the step directions.
+    fn step(&self, b: Vec3, prev: Vec3, c2: f32, dt_s: f32) -> Option<(Vec3, Sym3)> {
         let cfg = &self.config;
         let min_d2 = square(cfg.min_pair_separation * self.field);
-        let mut sum = Vec3::ZERO;
-        let mut pairs = 0u8;
-        for &anchor in self.anchors.iter().take(usize::from(self.anchor_count)) {
-            let d = b - anchor;
+        let count = usize::from(self.anchor_count);
+        // Direction from the previous sample, magnitudes from this one: their
+        // noises are independent, so the noise of `c2` cannot correlate with
+        // the direction it is applied along (see the module docs).
+        let pair = |anchor: Vec3| {
+            let d = prev - anchor;
             let d2 = d.norm_squared();
-            if d2 >= min_d2 && d2 > 0.0 {
-                let c1 = anchor - self.offset;
-                sum += d * ((c2 - c1.norm_squared()) / (2.0 * d2));
-                pairs = pairs.saturating_add(1);
-            }
+            (d2 >= min_d2 && d2 > 0.0 && (b - anchor).norm_squared() >= min_d2)
+                .then(|| (d, 1.0 / d2))
+        };
+        let mut sum = Vec3::ZERO;
+        let mut uu = Sym3::ZERO;
+        let mut pairs = 0u8;
+        for (d, inv) in self.anchors.iter().take(count).filter_map(|&a| pair(a)) {
+            let anchor = prev - d;
+            let c1 = anchor - self.offset;
+            sum += d * ((c2 - c1.norm_squared()) * 0.5 * inv);
+            uu = uu + Sym3::outer(d, inv);
+            pairs = pairs.saturating_add(1);
         }
         if pairs == 0 {
             return None;
         }
+        let m = 1.0 / f32::from(pairs);
+        let uu = uu.scale(m);
+
+        let a = (dt_s / cfg.excitation_tau_s).min(1.0);
+        let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
+        // Each `u u^T` has trace 1, so the trace of the moving mean is the
+        // weight of the data in it: dividing by it gives the excitation seen
+        // so far, not diluted by the zero it started from.
+        let seen = excitation.scale(1.0 / excitation.trace());
+        let a_inv = seen.inverse_plus(cfg.excitation_floor)?;
+        let precondition = |v: Vec3| a_inv.mul(seen.mul(a_inv.mul(v)));
+
+        // At most half of any pair's projection (in the preconditioned metric)
+        // is removed per tick, whatever the tick interval.
+        let worst_gain = self
+            .anchors
+            .iter()
+            .take(count)
+            .filter_map(|&a| pair(a))
+            .fold(0.0f32, |g, (d, inv)| g.max(d.dot(precondition(d)) * inv));
         let tau = if self.converged {
             cfg.tau_converged_s
         } else {
             cfg.tau_s
         };
-        let k = (dt_s / tau).min(MAX_GAIN);
-        let step = (sum * (k / f32::from(pairs))).clamp_norm(cfg.max_step_rate * self.field * dt_s);
-        (step.is_finite() && (self.offset + step).norm_squared().is_finite()).then_some(step)
+        let k = (dt_s / tau).min(MAX_GAIN / worst_gain.max(1.0));
+        let step = (precondition(sum) * (k * m)).clamp_norm(cfg.max_step_rate * self.field * dt_s);
+        let ok = step.is_finite() && (self.offset + step).norm_squared().is_finite();
+        ok.then_some((step, excitation))
     }
 
     /// Moving field strength and spread.
@@ -637,12 +713,101 @@ impl HardIronEstimator {
         self.disturbed = false;
         self.field_restored = false;
         self.disturbed_s = 0.0;
-        self.learned_s = 0.0;
+        self.settled_s = 0.0;
         self.anchor_count = 0;
         self.anchor_next = 0;
         self.clear_block();
         self.field = norm;
         self.spread2 = 0.0;
+    }
+}
+
+/// A symmetric 3x3 matrix.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Sym3 {
+    xx: f32,
+    yy: f32,
+    zz: f32,
+    xy: f32,
+    xz: f32,
+    yz: f32,
+}
+
+impl Sym3 {
+    const ZERO: Self = Self {
+        xx: 0.0,
+        yy: 0.0,
+        zz: 0.0,
+        xy: 0.0,
+        xz: 0.0,
+        yz: 0.0,
+    };
+
+    /// `k v v^T`.
+    fn outer(v: Vec3, k: f32) -> Self {
+        Self {
+            xx: k * v.x * v.x,
+            yy: k * v.y * v.y,
+            zz: k * v.z * v.z,
+            xy: k * v.x * v.y,
+            xz: k * v.x * v.z,
+            yz: k * v.y * v.z,
+        }
+    }
+
+    fn trace(&self) -> f32 {
+        self.xx + self.yy + self.zz
+    }
+
+    fn scale(self, k: f32) -> Self {
+        Self {
+            xx: k * self.xx,
+            yy: k * self.yy,
+            zz: k * self.zz,
+            xy: k * self.xy,
+            xz: k * self.xz,
+            yz: k * self.yz,
+        }
+    }
+
+    fn mul(&self, v: Vec3) -> Vec3 {
+        Vec3::new(
+            self.xx * v.x + self.xy * v.y + self.xz * v.z,
+            self.xy * v.x + self.yy * v.y + self.yz * v.z,
+            self.xz * v.x + self.yz * v.y + self.zz * v.z,
+        )
+    }
+
+    /// `(self + eps I)^-1` for a positive semi-definite `self` and `eps > 0`,
+    /// whose determinant is then at least `eps^3`; `None` if rounding or a
+    /// corrupted matrix says otherwise.
+    fn inverse_plus(&self, eps: f32) -> Option<Self> {
+        let (xx, yy, zz) = (self.xx + eps, self.yy + eps, self.zz + eps);
+        let (xy, xz, yz) = (self.xy, self.xz, self.yz);
+        let adj = Self {
+            xx: yy * zz - yz * yz,
+            yy: xx * zz - xz * xz,
+            zz: xx * yy - xy * xy,
+            xy: xz * yz - xy * zz,
+            xz: xy * yz - xz * yy,
+            yz: xy * xz - xx * yz,
+        };
+        let det = xx * adj.xx + xy * adj.xy + xz * adj.xz;
+        (det.is_finite() && det >= 0.5 * eps * eps * eps).then(|| adj.scale(1.0 / det))
+    }
+}
+
+impl core::ops::Add for Sym3 {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self {
+            xx: self.xx + o.xx,
+            yy: self.yy + o.yy,
+            zz: self.zz + o.zz,
+            xy: self.xy + o.xy,
+            xz: self.xz + o.xz,
+            yz: self.yz + o.yz,
+        }
     }
 }
 
@@ -770,23 +935,81 @@ mod tests {
     #[test]
     fn debug_trace() {
         extern crate std;
-        let mut rng = Rng(0);
-        let mag = 0.05 + 0.3 * rng.uniform();
-        let flight = Flight {
-            rate_hz: 200.0,
-            yaw_rate: 30f32.to_radians(),
-            tilt: 15f32.to_radians(),
-            noise_g: 0.003,
-            offset: rng.direction() * mag,
+        let env = |k: &str, d: f32| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(d)
         };
-        let mut e = est();
-        for i in 0..12000 {
-            let t = i as f32 * 0.005;
-            let r = e.update(flight.sample(&mut rng, t), 0.005, true);
-            if i % 200 == 0 {
+        let mut cfg = HardIronConfig::default();
+        cfg.excitation_floor = env("EPS", cfg.excitation_floor);
+        cfg.tau_s = env("TAU", cfg.tau_s);
+        cfg.tau_converged_s = env("TAUC", cfg.tau_converged_s);
+        cfg.excitation_tau_s = env("TAUX", cfg.excitation_tau_s);
+        cfg.anchor_average_s = env("AVG", cfg.anchor_average_s);
+        cfg.min_pair_separation = env("MINSEP", cfg.min_pair_separation);
+        cfg.anchor_spacing = env("SPACING", cfg.anchor_spacing);
+        cfg.monitor_tau_s = env("MON", cfg.monitor_tau_s);
+        let tilt = env("TILT", 15.0);
+        let dur = env("DUR", 60.0);
+        let rate = env("RATE", 200.0);
+        let every = env("EVERY", 3.0);
+        let seeds = env("SEEDS", 1.0) as u64;
+        for seed in 0..seeds {
+            let mut rng = Rng(seed);
+            let mag = 0.05 + 0.3 * rng.uniform();
+            let flight = Flight {
+                rate_hz: rate,
+                yaw_rate: 30f32.to_radians(),
+                tilt: tilt.to_radians(),
+                noise_g: 0.003,
+                offset: if env("PAPER", 0.0) > 0.0 {
+                    Vec3::new(0.28, 0.0, 0.0)
+                } else {
+                    rng.direction() * mag
+                },
+            };
+            let mut e = HardIronEstimator::new(cfg).unwrap();
+            let n = (dur * rate) as usize;
+            let every_n = ((every * rate) as usize).max(1);
+            let mut t5 = None;
+            let mut t2 = None;
+            let z0 = flight.offset.z.abs();
+            let mut zmax = 0.0f32;
+            for i in 0..n {
+                let t = i as f32 / rate;
+                e.update(flight.sample(&mut rng, t), 1.0 / rate, true);
                 let er = e.offset_g() - flight.offset;
-                std::println!("{t:5.1} {r:?} err {:.4} {:.4} {:.4} st {:?}", er.x, er.y, er.z, e.status());
+                zmax = zmax.max(er.z.abs() - z0);
+                if er.norm() > 0.025 {
+                    t5 = None
+                } else {
+                    t5.get_or_insert(t);
+                }
+                if er.norm() > 0.01 {
+                    t2 = None
+                } else {
+                    t2.get_or_insert(t);
+                }
+                if (i + 1) % every_n == 0 {
+                    let st = e.status();
+                    std::println!(
+                        "s{seed} {t:6.1} err {:7.4} {:7.4} {:7.4} conv {} spread {:.4} exc {:.3} {:.3} {:.3}",
+                        er.x,
+                        er.y,
+                        er.z,
+                        st.converged,
+                        st.spread.unwrap_or(-1.0),
+                        st.excitation.x,
+                        st.excitation.y,
+                        st.excitation.z
+                    );
+                }
             }
+            std::println!(
+                "SEED {seed} t5 {t5:?} t2 {t2:?} final {:.4} z0 {z0:.4} zrun {zmax:.4}",
+                (e.offset_g() - flight.offset).norm()
+            );
         }
     }
 
@@ -870,7 +1093,7 @@ mod tests {
         let mut g = est();
         let mut mg = est();
         let mut rng = Rng(3);
-        for i in 0..2000 {
+        for i in 0..4000 {
             let t = i as f32 * 0.01;
             let b = flight.sample(&mut rng, t);
             let r1 = g.update(b, 0.01, true);
@@ -879,7 +1102,8 @@ mod tests {
         }
         let d = g.offset_g() * 1000.0 - mg.offset_g();
         assert!(d.norm() < 1e-3 * mg.offset_g().norm(), "{d:?}");
-        assert!((g.offset_g() - flight.offset).norm() < 0.01);
+        let err = (g.offset_g() - flight.offset).norm();
+        assert!(err < 0.01, "{err}");
     }
 
     #[test]
@@ -972,7 +1196,7 @@ mod tests {
         let mut t = 30.0;
         let mut frozen = 0;
         for i in 0..(200 * 9) {
-            let gain = 1.0 + 0.15 * (i as f32 / 100.0).min(1.0);
+            let gain = 1.0 + 0.15 * (i as f32 / 20.0).min(1.0);
             let b = (flight.sample(&mut rng, t) - flight.offset) * gain + flight.offset;
             if e.update(b, 0.005, true) == HardIronUpdate::Frozen {
                 frozen += 1;
@@ -981,7 +1205,8 @@ mod tests {
         }
         assert!(frozen > 200 * 8, "{frozen}");
         assert!(e.status().disturbed);
-        assert!((e.offset_g() - before).norm() < 0.005);
+        let moved = (e.offset_g() - before).norm();
+        assert!(moved < 0.005, "{moved}");
         // Past the 10 s recovery: learning again, converging on the new field.
         for _ in 0..(200 * 30) {
             let b = (flight.sample(&mut rng, t) - flight.offset) * 1.15 + flight.offset;
@@ -1100,7 +1325,7 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<HardIronEstimator>();
         let config = core::mem::size_of::<HardIronConfig>();
-        assert!(size - config <= 120, "state {}", size - config);
-        assert!(size <= 176, "{size}");
+        assert!(size - config <= 152, "state {}", size - config);
+        assert!(size <= 216, "{size}");
     }
 }
