@@ -180,6 +180,13 @@ pub struct HardIronConfig {
     ///
     /// [`tau_s`]: Self::tau_s
     pub tau_converged_s: f32,
+    /// Slowest rotation that is learned from, rad/s, in [0, 1]. Default
+    /// 0.087 (5 deg/s): learning runs only while the field is turning in the
+    /// body frame, so that hovering (or a slow drift) does not keep applying
+    /// the same few pairs, and their share of the residual motor field, over
+    /// and over; the anchor-mean noise (about 1 mG per block) stays well
+    /// below the 4 mG a 0.5 G field moves in a 0.1 s block at this rate.
+    pub min_rotation_rate_rad_s: f32,
     /// Memory of the excitation (which body directions recent pairs moved
     /// along), s, in [0.1, 3600]. Default 10: a few manoeuvres' worth, so
     /// that a roll or pitch manoeuvre keeps speeding up the vertical axis
@@ -250,9 +257,10 @@ pub struct HardIronConfig {
 impl Default for HardIronConfig {
     fn default() -> Self {
         Self {
-            tau_s: 1.0,
+            tau_s: 0.5,
             tau_converged_s: 5.0,
-            excitation_tau_s: 10.0,
+            min_rotation_rate_rad_s: 0.087,
+            excitation_tau_s: 3.0,
             excitation_floor: 0.02,
             monitor_tau_s: 2.0,
             min_pair_separation: 0.2,
@@ -275,6 +283,12 @@ impl HardIronConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("tau_s", self.tau_s, 0.05, 600.0)?;
         check_range("tau_converged_s", self.tau_converged_s, self.tau_s, 3600.0)?;
+        check_range(
+            "min_rotation_rate_rad_s",
+            self.min_rotation_rate_rad_s,
+            0.0,
+            1.0,
+        )?;
         check_range("excitation_tau_s", self.excitation_tau_s, 0.1, 3600.0)?;
         check_range("excitation_floor", self.excitation_floor, 0.01, 1.0)?;
         check_range("monitor_tau_s", self.monitor_tau_s, 0.05, 600.0)?;
@@ -362,8 +376,11 @@ pub struct HardIronEstimator {
     block_sum: Vec3,
     /// Time accumulated in `block_sum`, s.
     block_s: f32,
-    /// The last accepted raw sample.
+    /// The previous accepted raw sample: the step direction starts there.
     prev_raw: Vec3,
+    /// Mean of the last completed block of raw samples, to tell rotation
+    /// from hover.
+    last_block: Vec3,
     /// Moving mean of `u u^T` over the pairs used: which body directions
     /// were excited (trace 1 once learning has run for a while).
     excitation: Sym3,
@@ -387,6 +404,13 @@ pub struct HardIronEstimator {
     anchor_next: u8,
     converged: bool,
     disturbed: bool,
+    /// The last two blocks differ by more than the minimum rotation.
+    moving: bool,
+    /// `last_block` holds a block.
+    blocks_seen: bool,
+    /// Every direction has carried at least `excitation_floor` of the
+    /// excitation at some time since the start.
+    observed_3d: bool,
     /// `field` came from [`HardIronEstimator::restore`] and may be reported.
     field_restored: bool,
 }
@@ -402,6 +426,7 @@ impl HardIronEstimator {
             block_sum: Vec3::ZERO,
             block_s: 0.0,
             prev_raw: Vec3::ZERO,
+            last_block: Vec3::ZERO,
             excitation: Sym3::ZERO,
             last_norm: 0.0,
             field: 0.0,
@@ -415,6 +440,9 @@ impl HardIronEstimator {
             anchor_next: 0,
             converged: false,
             disturbed: false,
+            moving: false,
+            blocks_seen: false,
+            observed_3d: false,
             field_restored: false,
         })
     }
@@ -490,6 +518,25 @@ impl HardIronEstimator {
         }
     }
 
+    /// Every direction carries at least `excitation_floor` of the excitation
+    /// seen: the smallest eigenvalue of the normalised moving mean of
+    /// `u u^T` is at least the floor (Sylvester's criterion on the shifted
+    /// matrix, so no eigenvalues are computed).
+    fn fully_excited(&self) -> bool {
+        let w = self.excitation.trace();
+        // Also false for a NaN trace.
+        if w.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
+            return false;
+        }
+        let m = self.excitation.scale(1.0 / w);
+        let eps = self.config.excitation_floor;
+        let (xx, yy, zz) = (m.xx - eps, m.yy - eps, m.zz - eps);
+        let minor2 = xx * yy - m.xy * m.xy;
+        let det = xx * (yy * zz - m.yz * m.yz) - m.xy * (m.xy * zz - m.yz * m.xz)
+            + m.xz * (m.xy * m.yz - yy * m.xz);
+        xx > 0.0 && minor2 > 0.0 && det > 0.0
+    }
+
     fn excitation_seen(&self) -> Vec3 {
         let w = self.excitation.trace();
         if w > 0.0 {
@@ -508,7 +555,8 @@ impl HardIronEstimator {
     /// rejected and leaves the state unchanged.
     pub fn update(&mut self, field_g: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
         let b2 = field_g.norm_squared();
-        if !(b2.is_finite() && b2 > 0.0) || !(dt_s > 0.0 && dt_s <= MAX_DT_S) {
+        let valid = b2.is_finite() && b2 > 0.0 && dt_s > 0.0 && dt_s <= MAX_DT_S;
+        if !valid {
             return HardIronUpdate::RejectedInvalid;
         }
         let c = field_g - self.offset;
@@ -570,7 +618,11 @@ impl HardIronEstimator {
             }
         }
 
-        let step = self.step(field_g, prev, c2, dt_s);
+        let step = if self.moving {
+            self.step(field_g, prev, c2, dt_s)
+        } else {
+            None
+        };
         self.monitor(norm, dt_s);
         self.average_anchor(field_g, dt_s);
 
@@ -579,7 +631,10 @@ impl HardIronEstimator {
                 self.offset += s;
                 self.excitation = excitation;
                 self.updates = self.updates.saturating_add(1);
-                if self.spread2 <= square(cfg.converged_spread * self.field) {
+                if self.fully_excited() {
+                    self.observed_3d = true;
+                }
+                if self.spread2 <= square(cfg.converged_spread * self.field) && self.observed_3d {
                     self.settled_s += dt_s;
                 } else {
                     self.settled_s = 0.0;
@@ -609,24 +664,24 @@ impl HardIronEstimator {
         let pair = |anchor: Vec3| {
             let d = prev - anchor;
             let d2 = d.norm_squared();
-            (d2 >= min_d2 && d2 > 0.0 && (b - anchor).norm_squared() >= min_d2)
-                .then(|| (d, 1.0 / d2))
+            (d2 >= min_d2 && d2 > 0.0 && (b - anchor).norm_squared() >= min_d2).then_some((d, d2))
         };
+        // Pairs weighted by |d|^2, their information: the noise of a pair's
+        // projection, and the noise of its direction, go as 1 / |d|.
         let mut sum = Vec3::ZERO;
-        let mut uu = Sym3::ZERO;
-        let mut pairs = 0u8;
-        for (d, inv) in self.anchors.iter().take(count).filter_map(|&a| pair(a)) {
-            let anchor = prev - d;
-            let c1 = anchor - self.offset;
-            sum += d * ((c2 - c1.norm_squared()) * 0.5 * inv);
-            uu = uu + Sym3::outer(d, inv);
-            pairs = pairs.saturating_add(1);
+        let mut dd = Sym3::ZERO;
+        let mut weight = 0.0f32;
+        for (d, d2) in self.anchors.iter().take(count).filter_map(|&a| pair(a)) {
+            let c1 = prev - d - self.offset;
+            sum += d * ((c2 - c1.norm_squared()) * 0.5);
+            dd = dd + Sym3::outer(d, 1.0);
+            weight += d2;
         }
-        if pairs == 0 {
+        if weight <= 0.0 {
             return None;
         }
-        let m = 1.0 / f32::from(pairs);
-        let uu = uu.scale(m);
+        let m = 1.0 / weight;
+        let uu = dd.scale(m);
 
         let a = (dt_s / cfg.excitation_tau_s).min(1.0);
         let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
@@ -644,7 +699,7 @@ impl HardIronEstimator {
             .iter()
             .take(count)
             .filter_map(|&a| pair(a))
-            .fold(0.0f32, |g, (d, inv)| g.max(d.dot(precondition(d)) * inv));
+            .fold(0.0f32, |g, (d, d2)| g.max(d.dot(precondition(d)) / d2));
         let tau = if self.converged {
             cfg.tau_converged_s
         } else {
@@ -673,10 +728,15 @@ impl HardIronEstimator {
             return;
         }
         let mean = self.block_sum * (1.0 / self.block_s);
+        let min_move = self.config.min_rotation_rate_rad_s * self.block_s * self.field;
         self.clear_block();
         if !mean.is_finite() {
             return;
         }
+        self.moving =
+            self.blocks_seen && (mean - self.last_block).norm_squared() >= square(min_move);
+        self.last_block = mean;
+        self.blocks_seen = true;
         let newest = usize::from(self.anchor_next)
             .checked_sub(1)
             .unwrap_or(ANCHORS - 1);
@@ -716,6 +776,8 @@ impl HardIronEstimator {
         self.settled_s = 0.0;
         self.anchor_count = 0;
         self.anchor_next = 0;
+        self.moving = false;
+        self.blocks_seen = false;
         self.clear_block();
         self.field = norm;
         self.spread2 = 0.0;
@@ -933,87 +995,6 @@ mod tests {
     }
 
     #[test]
-    fn debug_trace() {
-        extern crate std;
-        let env = |k: &str, d: f32| {
-            std::env::var(k)
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(d)
-        };
-        let mut cfg = HardIronConfig::default();
-        cfg.excitation_floor = env("EPS", cfg.excitation_floor);
-        cfg.tau_s = env("TAU", cfg.tau_s);
-        cfg.tau_converged_s = env("TAUC", cfg.tau_converged_s);
-        cfg.excitation_tau_s = env("TAUX", cfg.excitation_tau_s);
-        cfg.anchor_average_s = env("AVG", cfg.anchor_average_s);
-        cfg.min_pair_separation = env("MINSEP", cfg.min_pair_separation);
-        cfg.anchor_spacing = env("SPACING", cfg.anchor_spacing);
-        cfg.monitor_tau_s = env("MON", cfg.monitor_tau_s);
-        let tilt = env("TILT", 15.0);
-        let dur = env("DUR", 60.0);
-        let rate = env("RATE", 200.0);
-        let every = env("EVERY", 3.0);
-        let seeds = env("SEEDS", 1.0) as u64;
-        for seed in 0..seeds {
-            let mut rng = Rng(seed);
-            let mag = 0.05 + 0.3 * rng.uniform();
-            let flight = Flight {
-                rate_hz: rate,
-                yaw_rate: 30f32.to_radians(),
-                tilt: tilt.to_radians(),
-                noise_g: 0.003,
-                offset: if env("PAPER", 0.0) > 0.0 {
-                    Vec3::new(0.28, 0.0, 0.0)
-                } else {
-                    rng.direction() * mag
-                },
-            };
-            let mut e = HardIronEstimator::new(cfg).unwrap();
-            let n = (dur * rate) as usize;
-            let every_n = ((every * rate) as usize).max(1);
-            let mut t5 = None;
-            let mut t2 = None;
-            let z0 = flight.offset.z.abs();
-            let mut zmax = 0.0f32;
-            for i in 0..n {
-                let t = i as f32 / rate;
-                e.update(flight.sample(&mut rng, t), 1.0 / rate, true);
-                let er = e.offset_g() - flight.offset;
-                zmax = zmax.max(er.z.abs() - z0);
-                if er.norm() > 0.025 {
-                    t5 = None
-                } else {
-                    t5.get_or_insert(t);
-                }
-                if er.norm() > 0.01 {
-                    t2 = None
-                } else {
-                    t2.get_or_insert(t);
-                }
-                if (i + 1) % every_n == 0 {
-                    let st = e.status();
-                    std::println!(
-                        "s{seed} {t:6.1} err {:7.4} {:7.4} {:7.4} conv {} spread {:.4} exc {:.3} {:.3} {:.3}",
-                        er.x,
-                        er.y,
-                        er.z,
-                        st.converged,
-                        st.spread.unwrap_or(-1.0),
-                        st.excitation.x,
-                        st.excitation.y,
-                        st.excitation.z
-                    );
-                }
-            }
-            std::println!(
-                "SEED {seed} t5 {t5:?} t2 {t2:?} final {:.4} z0 {z0:.4} zrun {zmax:.4}",
-                (e.offset_g() - flight.offset).norm()
-            );
-        }
-    }
-
-    #[test]
     fn identity_18_is_exact() {
         let mut rng = Rng(1);
         let s = Vec3::new(0.1, -0.2, 0.05);
@@ -1108,24 +1089,39 @@ mod tests {
 
     #[test]
     fn yaw_only_learns_x_and_y_and_leaves_z_alone() {
-        let mut rng = Rng(11);
-        let flight = Flight {
-            rate_hz: 200.0,
-            yaw_rate: 30f32.to_radians(),
-            tilt: 0.0,
-            noise_g: 0.003,
-            offset: Vec3::new(0.2, -0.15, 0.12),
-        };
-        let mut e = est();
-        flight.run(&mut e, &mut rng, 60.0, 0.01);
-        let s = e.offset_g();
-        assert!(
-            (s.x - 0.2).abs() < 0.005 && (s.y + 0.15).abs() < 0.005,
-            "{s:?}"
-        );
-        // z starts 0.12 off and must not move by more than noise.
-        assert!(s.z.abs() < 0.002, "{s:?}");
-        assert!(e.status().converged);
+        for seed in 0..5u64 {
+            let mut rng = Rng(100 + seed);
+            let flight = Flight {
+                rate_hz: 200.0,
+                yaw_rate: 30f32.to_radians(),
+                tilt: 0.0,
+                noise_g: 0.003,
+                offset: rng.direction() * 0.25,
+            };
+            let mut e = est();
+            let z0 = flight.offset.z.abs();
+            let mut grown = 0.0f32;
+            for i in 0..(200 * 90) {
+                e.update(flight.sample(&mut rng, i as f32 * 0.005), 0.005, true);
+                grown = grown.max((e.offset_g().z - flight.offset.z).abs() - z0);
+            }
+            let err = e.offset_g() - flight.offset;
+            // Horizontal: within 1 % of |B| (5 mG).
+            assert!(
+                err.x.abs() < 0.005 && err.y.abs() < 0.005,
+                "seed {seed}: {err:?}"
+            );
+            // Vertical: unobservable. Its error must not grow by more than
+            // 1.5 % of |B| at any time: the noise of the step directions
+            // while the large horizontal error is removed moves it a little
+            // (1.1 % at worst here), and nothing moves it afterwards.
+            assert!(grown < 0.0075, "seed {seed}: z error grew by {grown}");
+            // And the estimator says so.
+            let st = e.status();
+            assert!(!st.converged, "seed {seed}");
+            assert!(st.excitation.z < 0.005, "seed {seed}: {:?}", st.excitation);
+            assert!((st.excitation.x + st.excitation.y - 1.0).abs() < 0.01);
+        }
     }
 
     #[test]
@@ -1276,9 +1272,10 @@ mod tests {
     #[test]
     fn config_is_validated() {
         assert!(HardIronEstimator::new(HardIronConfig::default()).is_ok());
-        let cases: [(&str, fn(&mut HardIronConfig)); 6] = [
+        type Spoil = fn(&mut HardIronConfig);
+        let cases: [(&str, Spoil); 6] = [
             ("tau_s", |c| c.tau_s = 0.0),
-            ("tau_converged_s", |c| c.tau_converged_s = 0.5),
+            ("tau_converged_s", |c| c.tau_converged_s = 0.2),
             ("min_pair_separation", |c| c.min_pair_separation = f32::NAN),
             ("anchor_average_s", |c| c.anchor_average_s = -1.0),
             ("spike_threshold", |c| c.spike_threshold = f32::INFINITY),
@@ -1322,10 +1319,43 @@ mod tests {
     }
 
     #[test]
+    fn preconditioner_algebra() {
+        let mut rng = Rng(4);
+        for _ in 0..50 {
+            let mut m = Sym3::ZERO;
+            for _ in 0..5 {
+                let u = rng.direction();
+                m = m + Sym3::outer(u, 0.2);
+            }
+            let eps = 0.02;
+            let inv = m.inverse_plus(eps).unwrap();
+            for v in [
+                Vec3::new(1.0, 0.0, 0.0),
+                Vec3::new(0.0, 1.0, 0.0),
+                Vec3::new(0.0, 0.0, 1.0),
+            ] {
+                let back = inv.mul(m.mul(v) + v * eps);
+                assert!((back - v).norm() < 1e-4, "{back:?} vs {v:?}");
+            }
+            assert!((m.trace() - 1.0).abs() < 1e-5);
+        }
+        // Excited only in x and y: not fully excited; add z and it is.
+        let mut e = est();
+        e.excitation =
+            Sym3::outer(Vec3::new(1.0, 0.0, 0.0), 0.5) + Sym3::outer(Vec3::new(0.0, 1.0, 0.0), 0.5);
+        assert!(!e.fully_excited());
+        e.excitation = e.excitation + Sym3::outer(Vec3::new(0.0, 0.6, 0.8), 0.05);
+        assert!(e.fully_excited());
+        let tilted = Vec3::new(0.0, 0.6, 0.8);
+        e.excitation = Sym3::outer(Vec3::new(1.0, 0.0, 0.0), 0.5) + Sym3::outer(tilted, 0.5);
+        assert!(!e.fully_excited());
+    }
+
+    #[test]
     fn state_is_small() {
         let size = core::mem::size_of::<HardIronEstimator>();
         let config = core::mem::size_of::<HardIronConfig>();
-        assert!(size - config <= 152, "state {}", size - config);
-        assert!(size <= 216, "{size}");
+        assert!(size - config <= 164, "state {}", size - config);
+        assert!(size <= 228, "{size}");
     }
 }
