@@ -41,8 +41,8 @@
 //!
 //! # The update (eq. 19, normalised)
 //!
-//! Each learning tick moves the estimate by a fraction `k` of that projection,
-//! a relaxed Kaczmarz step on the linear equation (18):
+//! The basic step moves the estimate by a fraction `k` of that projection, a
+//! relaxed Kaczmarz step on the linear equation (18):
 //!
 //! ```text
 //! s_hat += k u (e . u) = k (c2 - c1) (|c2|^2 - |c1|^2) / (2 |c2 - c1|^2)
@@ -55,9 +55,9 @@
 //! difference is mostly noise, get the largest effective gain, which is why
 //! ArduPilot's version of this algorithm needed a 50 mG minimum difference,
 //! a 10 mG step clamp and a 0.01 gain, and then about five minutes at 10 Hz.
-//! Here `k` is dimensionless and set from a time constant, `k = dt / tau`
-//! (clamped to 0.5), so the convergence time does not depend on the tick
-//! rate (200–1000 Hz firmware, 10 Hz logs) nor on the unit of the field.
+//! Here `k` is dimensionless and set from a time constant, `k = dt / tau`,
+//! so the convergence time depends neither on the tick rate (200–1000 Hz
+//! firmware, 10 Hz logs) nor on the unit of the field.
 //!
 //! Where the paper's printed equations are wrong:
 //!
@@ -71,10 +71,47 @@
 //! - The estimate is written `b_Bk` in eq. 19 and `b_Bs` in eq. 14–18 (the
 //!   same quantity), and the gain `k_s` in the equation but `k` in the text.
 //!
-//! Several pairs may be available on one tick (one per stored anchor, below);
-//! their steps are averaged (a Cimmino step), so that `tau` stays the time
-//! constant along each excited direction rather than growing with the number
-//! of anchors.
+//! Three refinements of the basic step, each measured to matter on the
+//! simulator:
+//!
+//! 1. **Several pairs, weighted by their information.** The current sample
+//!    is paired with every stored anchor (below) that is far enough away.
+//!    The noise of a pair's projection, and of its direction, goes as
+//!    `1 / |c2 - c1|`, so pairs are weighted by `|c2 - c1|^2`:
+//!    `g = sum (c2 - c1)(|c2|^2 - |c1|^2) / 2 / sum |c2 - c1|^2`, the
+//!    weighted mean of the single-pair steps.
+//! 2. **Preconditioned by the excitation seen.** A plain Kaczmarz step only
+//!    corrects along the direction just measured and forgets the earlier
+//!    ones, so a yaw turn spirals in (about 9 s for the paper's case on
+//!    synthetic data) and a vertical axis excited by 15 deg tilts converges
+//!    several times slower than the horizontal ones. `M`, the moving mean (time constant
+//!    [`HardIronConfig::excitation_tau_s`]) of `u u^T` over the pairs used,
+//!    normalised by its trace (so it is the excitation seen so far, not
+//!    diluted by the zero it starts from), records which directions were
+//!    measured. The step is
+//!
+//!    ```text
+//!    s_hat += k W g,   W = M (M + eps I)^-2,   eps = excitation_floor
+//!    ```
+//!
+//!    Along an eigenvector of `M` with share `lambda` the error then decays
+//!    with time constant `tau ((lambda + eps) / lambda)^2`: about `tau` for
+//!    every excited direction, like recursive least squares, while a
+//!    direction excited only at the noise level (`lambda` much below `eps`)
+//!    gets a gain of `lambda / eps^2`, close to nothing, rather than the
+//!    `1 / lambda` of a plain inverse. That is the observability hole
+//!    handled without a special case. `k` is further limited so that no
+//!    pair's projection, in the preconditioned metric, is removed by more
+//!    than half per tick.
+//! 3. **Direction and magnitudes from independent noise.** With the same
+//!    sample in `c2 - c1` and in `|c2|^2`, its noise correlates with the
+//!    direction it is applied along: a bias that pulls the estimate towards
+//!    the data and, in an unexcited direction, accumulates without bound
+//!    (measured: 3 mG a minute on the vertical axis in yaw-only flight). The
+//!    direction is therefore taken from the *previous* sample,
+//!    `d = b_prev - b1`, and only the magnitude from the current one:
+//!    `s_hat += k W sum d (|c2|^2 - |c1|^2) / 2 / sum |d|^2`. One tick of
+//!    rotation changes the direction by a fraction of a degree.
 //!
 //! # Anchors
 //!
@@ -86,49 +123,70 @@
 //! estimate moves. A new anchor is stored, replacing the oldest of
 //! [`ANCHORS`], when the mean has moved at least
 //! [`HardIronConfig::anchor_spacing`] (relative to `|B'|`) from the last one.
-//! The current sample is paired with every anchor at least
-//! [`HardIronConfig::min_pair_separation`] away: below that the difference is
-//! mostly noise and the projection poorly conditioned.
+//! A pair is used only when both the current and the previous sample are at
+//! least [`HardIronConfig::min_pair_separation`] from the anchor: below that
+//! the difference is mostly noise and the projection poorly conditioned.
+//!
+//! Learning runs only while the field turns in the body frame at
+//! [`HardIronConfig::min_rotation_rate_rad_s`] or more (judged from
+//! consecutive anchor-averaging blocks). In hover the same few pairs would
+//! otherwise be applied again and again, and the estimate would settle on
+//! whatever those pairs' share of the residual motor field says; without
+//! this gate the worst of the 20 standard-script vehicles was at 2.6 % of
+//! `|B'|` at 60 s and 1.5 % at the end, instead of 1.7 % and 1.1 %.
 //!
 //! # Observability: what the pilot must fly
 //!
 //! A step moves the estimate only along `c2 - c1 = (R2^T - R1^T) B'`, a
-//! direction the rotation actually excited; directions that were never
-//! excited are never touched. In practice:
+//! direction the rotation actually excited. In practice:
 //!
-//! - **yaw turns** (the nose swept through at least 90 deg, a full turn is
-//!   best) excite the two horizontal body axes, x and y. In level yaw-only
-//!   flight the vertical (body z) component of the estimate is not moved at
-//!   all: it is unobservable there, and it is left where it was instead of
-//!   being corrupted by noise;
-//! - **tilts** (roll and pitch of 15 deg or more while yawing) excite body z.
+//! - **yaw turns** (the nose swept through at least 90 deg; the paper's
+//!   30 deg/s turn gets within 5 % of `|B'|` after about 100 deg of yaw)
+//!   excite the two horizontal body axes, x and y. In level yaw-only flight
+//!   the vertical (body z) component is unobservable and is left where it
+//!   was (measured: it moves by at most 0.3 % of `|B'|` over the
+//!   simulator's 90 s yaw-only script);
+//! - **tilts**: roll and pitch of 15 deg or more (attitude manoeuvres, or
+//!   the pitch of accelerating forward and back) excite body z. A few
+//!   seconds of them are enough once the horizontal axes are known.
 //!
-//! The convergence indicator below is blind to unexcited directions too: after
-//! yaw-only flight "converged" means converged horizontally.
+//! [`HardIronStatus::excitation`] shows which body axes have been excited.
 //!
 //! # Field strength and convergence
 //!
 //! While learning, `|B'|` is learned as an exponential moving average of `|c|`
 //! (time constant [`HardIronConfig::monitor_tau_s`]), together with the mean
-//! square deviation of `|c|` from it. Every threshold is relative to that
-//! learned strength. The estimator is *converged* once it has learned for
-//! [`HardIronConfig::converged_hold_s`] and the RMS deviation of `|c|` is at
+//! square deviation of `|c|` from it (the *spread*). Every threshold is
+//! relative to that learned strength. The estimator is *converged* once
+//! every direction has carried at least
+//! [`HardIronConfig::excitation_floor`] of the excitation (smallest
+//! eigenvalue of `M`, checked by Sylvester's criterion on `M - eps I`) at some
+//! time, and it has then been learning for
+//! [`HardIronConfig::converged_hold_s`] with the RMS spread continuously at
 //! most [`HardIronConfig::converged_spread`] of `|B'|`. A horizontal error
 //! `e_h` makes `|c|` swing by about `e_h H / |B'|` over a yaw turn (`H` the
-//! horizontal field), so the default 1.5 % RMS spread stands for a horizontal
-//! error of a few per cent of `|B'|` at mid latitudes, above the 3 mG noise
-//! floor (0.6 % in a 0.5 G field).
+//! horizontal field), so the default 1.5 % RMS spread stands for an error of
+//! a few per cent of `|B'|` at mid latitudes, above the 3 mG noise floor
+//! (0.6 % in a 0.5 G field). Requiring all three axes matters: a
+//! vertical error is invisible in the spread while the vehicle is level and
+//! shows up at the first tilt, which a "converged" estimator (and the
+//! disturbance detectors that trust it) would take for a disturbance.
+//! After convergence the slower [`HardIronConfig::tau_converged_s`] applies.
 //!
 //! # Robustness
 //!
 //! - **Invalid input**: a non-finite or zero field, a field whose square
-//!   overflows, a `dt_s` that is not finite or not in (0, 1] s: rejected
-//!   before any state changes ([`HardIronUpdate::RejectedInvalid`]).
+//!   overflows, a `dt_s` that is not finite or not in (0, [`MAX_DT_S`]] s,
+//!   or a sample equal to the offset: rejected before any state changes
+//!   ([`HardIronUpdate::RejectedInvalid`]).
 //! - **Spikes**: a sample whose `|c|` differs from the previous accepted
 //!   sample's by more than [`HardIronConfig::spike_threshold`] of `|B'|` is
-//!   rejected, and only a counter changes. If rejections last
+//!   rejected, and only a counter changes: the estimator then behaves
+//!   exactly as if the sample had been lost. If rejections last
 //!   [`HardIronConfig::spike_recovery_s`] the new level is accepted as real,
-//!   so rejection cannot starve the estimator.
+//!   so rejection cannot starve the estimator (the recovery counter of the
+//!   Fusion AHRS). The very first sample only seeds that reference, so a
+//!   spike there is thrown away by the same recovery.
 //! - **Step clamp**: one step moves the estimate by at most
 //!   [`HardIronConfig::max_step_rate`] `|B'| dt`.
 //! - **Disturbances**: once converged, a sample whose `|c|` is more than
@@ -136,16 +194,44 @@
 //!   (a steel structure, a power line) freezes learning. If that lasts
 //!   [`HardIronConfig::disturbance_recovery_s`] the environment is taken to
 //!   have changed: the anchors are dropped, `|B'|` is re-learned and the
-//!   estimator starts converging again from its current estimate.
+//!   estimator converges again from its current estimate. A disturbance that
+//!   builds up more slowly than the threshold is partly learned before it
+//!   trips the freeze.
 //! - The caller's own detector can hold learning with `learn = false`.
 //! - A step that fails a numerical health check (not finite) is not applied.
 //!
+//! # Known limit: residual motor field in manoeuvres
+//!
+//! Whatever the motor model leaves (5 % of the motor field in the tests) is
+//! part of the samples. Its hover part is a constant the estimator cannot
+//! tell from hard iron (0.2–0.8 % of `|B'|` for the simulated vehicles); the
+//! part that changes with differential thrust during tilts is seen as a
+//! brief inconsistency and can move the estimate by up to about 4 % of
+//! `|B'|` for a second or two before later data pulls it back (measured on
+//! the simulator's standard script, `cargo test --test hard_iron -- --nocapture`).
+//!
+//! # Measured performance
+//!
+//! `cargo test --test hard_iron -- --nocapture` (seeded simulator, 3 mG
+//! noise, 95 % of the motor field compensated):
+//!
+//! | case | figure (min / median / max over seeds) |
+//! |---|---|
+//! | paper case (0.28 G in 0.5 G, 30 deg/s), time to stay within 5 % | 4.5 / 5.5 / 5.9 s |
+//! | paper case, worst error after 30 s | 0.7 / 0.9 / 1.5 % |
+//! | 20 random vehicles, standard script, error at 60 s | 0.1 / 0.8 / 1.7 % |
+//! | same, error at the end (about 180 s) | 0.2 / 0.5 / 1.1 % |
+//! | yaw only, horizontal error at the end | 0.1 / 0.3 / 0.6 % |
+//! | an hour of hover after a flight, offset moved | 0.008 % |
+//! | one 5 G spike | no effect |
+//!
 //! # Cost and size
 //!
-//! One square root per accepted sample (`|c|`), and for each of the
-//! [`ANCHORS`] anchors two dot products and a division; no trigonometry.
-//! The estimator is plain `Copy` data; its size (configuration copy
-//! included) is checked by a unit test.
+//! One square root per accepted sample (`|c|`); per learning tick a 3x3
+//! symmetric inverse (one division) and, for each of the [`ANCHORS`]
+//! anchors, a handful of dot products; no trigonometry. The estimator is
+//! plain `Copy` data: 164 bytes of state plus a 64-byte copy of its
+//! configuration on a 32-bit target (checked by a unit test).
 
 use crate::error::{ConfigError, check_range};
 use crate::frame::Vec3;
@@ -169,9 +255,9 @@ const MAX_GAIN: f32 = 0.5;
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct HardIronConfig {
     /// Learning time constant before convergence, s, in [0.05, 600].
-    /// Default 1.0: the paper's 0.28 G offset is within 5 % of `|B'|` in
-    /// about 5 s of turning at 30 deg/s, while 3 mG of noise moves the
-    /// estimate by well under 1 mG.
+    /// Default 0.5: the paper's 0.28 G offset stays within 5 % of `|B'|`
+    /// from 6 s at most (1.0 s takes up to 7.6 s), while 3 mG of noise still
+    /// moves the estimate by well under 1 mG.
     pub tau_s: f32,
     /// Learning time constant once converged, s, in [`tau_s`, 3600].
     /// Default 5.0: five times more averaging of noise and of the residual
@@ -188,17 +274,19 @@ pub struct HardIronConfig {
     /// below the 4 mG a 0.5 G field moves in a 0.1 s block at this rate.
     pub min_rotation_rate_rad_s: f32,
     /// Memory of the excitation (which body directions recent pairs moved
-    /// along), s, in [0.1, 3600]. Default 10: a few manoeuvres' worth, so
-    /// that a roll or pitch manoeuvre keeps speeding up the vertical axis
-    /// for a while after it.
+    /// along), s, in [0.1, 3600]. Default 3: about one manoeuvre, so that
+    /// the first tilts after a long yaw-only phase are recognised as new
+    /// information within a second or two (10 s left the worst vehicle of
+    /// the standard script at 5.6 % of `|B'|` at 60 s instead of 1.7 %).
     pub excitation_tau_s: f32,
-    /// Regularisation of the preconditioner, dimensionless, in [0.01, 1].
-    /// Default 0.1: a direction that carries a fraction `lambda` of the
-    /// recent excitation converges with time constant
-    /// `tau (lambda + 0.1) / lambda` — 1.2 `tau` for the horizontal axes in
-    /// turns, about 4 `tau` for the vertical axis with 15 deg tilts — while
-    /// an unexcited direction moves at most 10 times as fast as plain
-    /// Kaczmarz would move it on noise.
+    /// Regularisation of the preconditioner (and the excitation share a
+    /// direction needs to count as observed), dimensionless, in [0.01, 1].
+    /// Default 0.02: a direction carrying a share `lambda` of the excitation
+    /// converges with time constant `tau ((lambda + 0.02) / lambda)^2` —
+    /// 1.1 `tau` for the horizontal axes in turns, about 2 `tau` for the
+    /// vertical axis with 15 deg tilts (`lambda` near 0.05) — while the
+    /// noise-level share of an unexcited axis (below 0.001) gets a gain of a
+    /// few per cent of that.
     pub excitation_floor: f32,
     /// Time constant of the learned field strength and of the spread, s, in
     /// [0.05, 600]. Default 2.0: long enough to average over part of a
@@ -208,22 +296,24 @@ pub struct HardIronConfig {
     /// used, relative to `|B'|`, in [0.02, 1.5]. Default 0.2: 0.1 G in a
     /// 0.5 G field, 30 times the 3 mG noise, so a pair's projection is
     /// measured to a few per cent; a 0.5 G field at 60 deg inclination gets
-    /// there after about 25 deg of yaw.
+    /// there after about 25 deg of yaw, and 15 deg tilts still make pairs
+    /// (0.3 leaves the worst standard-script vehicle at 2.4 % at 60 s
+    /// instead of 1.7 %).
     pub min_pair_separation: f32,
     /// Smallest distance between a new anchor and the last one, relative to
     /// `|B'|`, in [0.02, 1.5]. Default 0.25: anchors a little farther apart
     /// than a usable pair, so consecutive anchors pair with each other's
     /// neighbourhood and the four anchors cover about 90 deg of yaw.
     pub anchor_spacing: f32,
-    /// Time over which raw samples are averaged into one anchor, s, in
-    /// [0, 1]. Default 0.05: ten samples at 200 Hz (noise / 3), while a
-    /// 30 deg/s turn moves only 1.5 deg in that time. 0 makes every sample a
-    /// candidate anchor.
+    /// Time over which raw samples are averaged into one anchor (and over
+    /// which rotation is judged), s, in [0, 1]. Default 0.1: twenty samples
+    /// at 200 Hz (noise / 4.5), while a 30 deg/s turn moves only 3 deg in
+    /// that time. 0 makes every sample a candidate anchor.
     pub anchor_average_s: f32,
     /// Largest rate at which the estimate may move, `|B'|` per second, in
-    /// [0.01, 100]. Default 1.0: the fastest the normal updates need (an
-    /// offset of 0.6 `|B'|` removed with `tau_s` = 1 s) with a margin, and a
-    /// single bad sample at 200 Hz moves the estimate by at most 0.5 %.
+    /// [0.01, 100]. Default 1.0: about what the normal updates need at the
+    /// start (an offset of 0.6 `|B'|` with `tau_s` = 0.5 s), and a single
+    /// bad sample at 200 Hz moves the estimate by at most 0.5 %.
     pub max_step_rate: f32,
     /// Largest jump of `|c|` between two accepted samples, relative to
     /// `|B'|`, in [0.01, 10]. Default 0.2: a turn moves `|c|` by far less
@@ -248,9 +338,11 @@ pub struct HardIronConfig {
     /// a horizontal error of a few per cent of `|B'|`, above the 0.6 % noise
     /// floor of 3 mG in 0.5 G.
     pub converged_spread: f32,
-    /// Learning time needed before convergence may be declared, s, in
-    /// [0, 3600]. Default 5: five `tau_s`, so that the spread has seen a
-    /// good part of a turn rather than a moment of hover.
+    /// Learning time, with every direction observed and the spread
+    /// continuously at or below [`converged_spread`](Self::converged_spread),
+    /// needed before convergence is declared, s, in [0, 3600]. Default 5:
+    /// ten `tau_s`, so that the spread has seen a good part of a turn rather
+    /// than a moment of hover.
     pub converged_hold_s: f32,
 }
 
@@ -322,8 +414,9 @@ impl HardIronConfig {
 pub enum HardIronUpdate {
     /// The estimate took a step.
     Learned,
-    /// Accepted, but no anchor was far enough away to pair with (no
-    /// rotation, the first sample, or the first anchor still being averaged).
+    /// Accepted, nothing learned: the field is not turning (slower than
+    /// [`HardIronConfig::min_rotation_rate_rad_s`]), no anchor is far enough
+    /// away to pair with, or this is the first sample.
     Idle,
     /// Accepted, learning held: by the caller (`learn = false`) or by the
     /// disturbance detector ([`HardIronStatus::disturbed`]).
