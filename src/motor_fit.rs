@@ -8,7 +8,10 @@
 //! stopped again (the *end baseline*). The raw field, commands and, when the
 //! vehicle has it, the supply voltage are pushed tick by tick into
 //! [`MotorFit::push`]; [`MotorFit::solve`] turns what was accumulated into a
-//! [`MotorModel`] and per-motor fit statistics.
+//! [`MotorModel`] and per-motor fit statistics. A sample counts for motor `k`
+//! when `k` is the only motor above [`MotorFitConfig::idle_command`], or the
+//! only one with a non-zero command; it is a baseline sample when every
+//! command is at or below the idle command (and not a lone non-zero one).
 //!
 //! Memory is fixed and does not depend on the number of samples: only sums
 //! (moments) are kept, so firmware can run the procedure on the vehicle
@@ -59,9 +62,11 @@
 //!
 //! # Battery voltage
 //!
-//! When every start-baseline sample carries a supply voltage, its mean is the
-//! reference voltage `V_ref` of the fitted model, and every motor sample must
-//! carry one too. With `s = V / V_ref` the model of [`crate::motor`] is
+//! When every start-baseline sample carries a plausible supply voltage (finite,
+//! in (0, [`MAX_REFERENCE_VOLTAGE_V`]]), its mean is the reference voltage
+//! `V_ref` of the fitted model, and every motor sample must then carry one
+//! too, within the ratios [`crate::motor`] accepts. Otherwise the model has
+//! no reference voltage. With `s = V / V_ref` the model of [`crate::motor`] is
 //! `b_k(u, V) = p_k(u s) / s`, so the fit regresses `s g` on the powers of
 //! `v = u s`. Without voltages `s = 1` and this is the paper's fit.
 //!
@@ -75,14 +80,15 @@
 //! long enough is an error ([`FitError::NoBaseline`]), with the fit left as
 //! it was. At the end ([`FitError`]): a motor never ramped, too few samples,
 //! a command span too narrow, an ill-conditioned ramp, no end baseline.
-//! A rejected sample never changes the sums.
+//! A rejected sample never changes the sums (a well-formed one, such as two
+//! motors on, still counts as a command step for the settling timer).
 
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::error::{ConfigError, check_range};
 use crate::frame::Vec3;
 use crate::math;
-use crate::motor::{MotorModel, motor_number, voltage_ratio};
+use crate::motor::{MAX_REFERENCE_VOLTAGE_V, MotorModel, motor_number, voltage_ratio};
 
 /// Largest field component accepted, gauss: the full scale of the
 /// widest-range magnetometers in use. Anything beyond is a bus error.
@@ -92,9 +98,13 @@ pub const MAX_FIELD_G: f32 = 16.0;
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct MotorFitConfig {
-    /// Command at or below which a motor counts as stopped, dimensionless
-    /// (normalised command), in [0, 0.5]. Default 0.02: below 2 % command a
-    /// motor draws well under 0.1 % of its full-command current.
+    /// Command at or below which a motor counts as stopped when another
+    /// motor runs, dimensionless (normalised command), in [0, 0.5]. A sample
+    /// where every command is at or below it is a baseline sample, unless
+    /// exactly one command is non-zero: that motor is then the only current
+    /// source and the sample belongs to its ramp. Default 0.02: it absorbs
+    /// the jitter of a PWM-to-command conversion on stopped motors, and below
+    /// 2 % command a motor draws well under 0.2 % of its full-command current.
     pub idle_command: f32,
     /// Change of a command between two samples that counts as a step,
     /// dimensionless, in (0, 1]. Default 0.02: a slow ramp changes by far
@@ -395,7 +405,9 @@ impl Baseline {
         self.n += 1;
         self.field.add(field);
         self.time.add(tau);
-        if let Some(v) = supply_v.filter(|v| v.is_finite() && *v > 0.0) {
+        if let Some(v) =
+            supply_v.filter(|v| v.is_finite() && *v > 0.0 && *v <= MAX_REFERENCE_VOLTAGE_V)
+        {
             self.volts.add(v);
             self.n_volts += 1;
         }
@@ -537,7 +549,12 @@ impl<const N: usize> MotorFit<N> {
     /// A fit with this config, or the first parameter out of range.
     pub fn new(config: MotorFitConfig) -> Result<Self, ConfigError> {
         config.validate()?;
-        Ok(Self {
+        Ok(Self::empty(config))
+    }
+
+    /// A fit with no samples, for a config already validated.
+    fn empty(config: MotorFitConfig) -> Self {
+        Self {
             config,
             origin: None,
             last_time_us: None,
@@ -548,7 +565,7 @@ impl<const N: usize> MotorFit<N> {
             trailing: Baseline::default(),
             motors: [MotorSums::default(); N],
             rejected: 0,
-        })
+        }
     }
 
     /// The config in use.
@@ -558,18 +575,7 @@ impl<const N: usize> MotorFit<N> {
 
     /// Forgets every sample (to restart the procedure).
     pub fn reset(&mut self) {
-        *self = Self {
-            config: self.config,
-            origin: None,
-            last_time_us: None,
-            last_commands: [0.0; N],
-            settle_until_us: 0,
-            start: Baseline::default(),
-            frozen: None,
-            trailing: Baseline::default(),
-            motors: [MotorSums::default(); N],
-            rejected: 0,
-        };
+        *self = Self::empty(self.config);
     }
 
     /// Counters of what has been accumulated.
@@ -622,6 +628,15 @@ impl<const N: usize> MotorFit<N> {
             if u > idle {
                 n_running += 1;
                 running = Some((k, u.clamp(0.0, 1.0)));
+            }
+        }
+        if n_running == 0 {
+            // A lone motor below the idle command is still the only current
+            // source: its samples belong to its ramp, not to a baseline.
+            let mut nonzero = commands.iter().enumerate().filter(|&(_, &u)| u > 0.0);
+            if let (Some((k, &u)), None) = (nonzero.next(), nonzero.next()) {
+                n_running = 1;
+                running = Some((k, u.min(1.0)));
             }
         }
         if n_running == 1
@@ -1015,6 +1030,57 @@ mod tests {
         let e = max_error(&r.model, 1);
         std::println!("drift uncorrected, motor 2: max error {e}");
         assert!(e > 2.0e-3, "{e}");
+    }
+
+    #[test]
+    fn voltage_aware_fit_recovers_the_reference_model() {
+        let truth = MotorModel::<2> {
+            coeffs: TRUE,
+            reference_voltage_v: Some(24.0),
+        };
+        let mut fit = MotorFit::<2>::new(MotorFitConfig::default()).unwrap();
+        let cmds = ramp_commands(true);
+        // The baseline reads 24 V, then the pack sags to 20 V (s = 0.83).
+        let n = cmds.len() as f32;
+        let volts = |i: usize| {
+            if i <= 300 {
+                24.0
+            } else {
+                24.0 - 4.0 * i as f32 / n
+            }
+        };
+        let mut missing = 0;
+        for (i, cmd) in cmds.iter().enumerate() {
+            let v = volts(i);
+            let f = BASE + truth.interference(cmd, Some(v)).unwrap().field_g;
+            let t = i as u64 * 10_000;
+            let used = fit.push(t, f, cmd, Some(v)).unwrap();
+            assert!(!matches!(used, SampleUse::Rejected(_)), "{i}: {used:?}");
+            // A motor sample without voltage cannot be used.
+            if i % 500 == 250 && cmd.iter().any(|&u| u > 0.1) {
+                assert_eq!(
+                    fit.push(t + 1, f, cmd, None),
+                    Ok(SampleUse::Rejected(Rejection::MissingVoltage))
+                );
+                missing += 1;
+            }
+        }
+        assert!(missing > 4);
+        let r = fit.solve().unwrap();
+        assert_eq!(r.model.reference_voltage_v, Some(24.0));
+        for k in 0..2 {
+            assert!(max_error(&r.model, k) < 1e-4, "motor {k}");
+        }
+        // The same data fitted as the paper does (no voltages) is biased.
+        let mut paper = MotorFit::<2>::new(MotorFitConfig::default()).unwrap();
+        for (i, cmd) in cmds.iter().enumerate() {
+            let v = volts(i);
+            let f = BASE + truth.interference(cmd, Some(v)).unwrap().field_g;
+            paper.push(i as u64 * 10_000, f, cmd, None).unwrap();
+        }
+        let p = paper.solve().unwrap();
+        assert_eq!(p.model.reference_voltage_v, None);
+        assert!(max_error(&p.model, 1) > 3e-3, "{}", max_error(&p.model, 1));
     }
 
     #[test]
