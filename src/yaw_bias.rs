@@ -43,8 +43,16 @@
 //!
 //! ```text
 //! e = wrap(psi_hat - psi_v) = wrap(rho - rho_hat)       (eq. 29, sign reversed)
-//! rho_hat <- rho_hat + clamp(k_psi e, +-max_step)       (eq. 30)
+//! rho_hat <- rho_hat + k_psi e                          (eq. 30)
 //! ```
+//!
+//! The paper leaves `k_psi` a constant. Here each sample is a vote in the
+//! information sum described under *Estimate* below, which makes
+//! `k_psi = max(w / (I + w), course_gain)` with `w = 1 / sigma^2`,
+//! `sigma = max(sigma_dv / |dv|, course_sigma_floor_rad)`: the first, nearly
+//! unbent sample of the first run takes most of a large bias out at once (a
+//! constant 0.25 wasted it, and noise then dominated), later samples average,
+//! and the floor keeps a changed bias reachable.
 //!
 //! The paper prints `e = psi_v - psi_hat`, which is `rho_hat - rho`: with eq. 30
 //! the error then grows by `(1 + k_psi)` per sample. Its eq. 28 also uses the
@@ -61,10 +69,16 @@
 //!   commands forward/backward velocity alone.
 //! * Early phase only. The velocity loop soon pulls the course toward the
 //!   believed heading (the course then converges to `psi_b`, not `psi`, and the
-//!   information is gone). A run starts at the last GNSS sample whose speed is
-//!   below `rest_speed_m_s`; samples are used for `course_window_s` after it,
-//!   while the speed keeps rising. The course of the velocity *change* since that
-//!   sample is used, so a small drift at the start does not bias it.
+//!   information is gone). A run starts at the last GNSS sample *at rest*:
+//!   speed below `rest_speed_m_s` and velocity changed by less than
+//!   `min_push_accel_m_s2 * dt` (plus 3 sigma of noise) since the sample
+//!   before (so in gusty hover,
+//!   which never gets near zero, the drift still counts as rest, while the first
+//!   sample of a push does not). Samples are used for `course_window_s` after
+//!   it, while the speed keeps rising and the mean acceleration since the start
+//!   stays above `min_push_accel_m_s2` (gust drift is no push). The course of
+//!   the velocity *change* since the sample at rest is used, so the drift at
+//!   the start does not bias it.
 //! * A ground-speed floor from the GNSS noise: the course of a velocity change
 //!   with per-axis noise `sigma_dv` has noise about `sigma_dv / |dv|`, so samples
 //!   below `sigma_dv / course_noise_max_rad` are skipped (a 0.05 m/s receiver
@@ -113,22 +127,38 @@
 //!   the gate, or `fwd_only == Some(false)` is skipped (as is the next, because
 //!   the delayed interval straddles two sample periods).
 //!
-//! Each accepted interval is one vote for `rho` through a scalar Kalman update
-//! on the angle. Its angle noise is about `sigma / |dv|` with
-//! `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`, so its weight is
-//! `w = |dv|^2 / sigma^2` (rad^-2), and with the accumulated information `I`:
+//! Each accepted interval adds `z_F conj(z_v) / sigma^2` to the information
+//! sum below, with `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`: its length
+//! is about `|dv|^2 / sigma^2`, the inverse square of the interval's angle
+//! noise `sigma / |dv|`. Summed as they are (not as angles), the intervals of a
+//! push telescope: `sum F_k conj(N_k - N_{k-1}) = sum (F_k - F_{k+1}) conj(N_k)`
+//! for the velocity noise `N_k`, which nearly vanishes while the acceleration
+//! is steady, so the noise comes mostly from the end points of each push and
+//! the formal `1/sqrt(I)` is conservative. An interval over `m` sample periods
+//! (after a rejected outlier or a dropout) would weigh `m^2` single ones while
+//! replacing only `m`, so its vote is divided by `m` (the period is learnt from
+//! the samples): a lost sample then moves the estimate by hundredths of a degree.
+//!
+//! # Estimate
+//!
+//! Both methods vote into one information vector `S` (a complex number): its
+//! length is the information `I` (rad^-2) and its argument the estimate. A vote
+//! measuring `m` with weight `w` adds `w e^{i m}`, so for small disagreements
 //!
 //! ```text
-//! e = wrap(arg(z_F conj(z_v)) - rho_hat)
-//! rho_hat <- rho_hat + clamp(w / (I + w) e, +-max_step)      I <- min(I + w, 1 / min_sigma^2)
+//! arg(S + w e^{i m}) ~ arg S + w / (I + w) wrap(m - arg S)
 //! ```
 //!
-//! Linearised, this is the weighted mean `arg(sum z_F conj(z_v))` above. Through
-//! a push the velocity noise of the inner samples largely cancels between
-//! neighbouring intervals (the sum telescopes), so the formal `1/sqrt(I)` is
-//! conservative. When the step bound cuts a step, the information grows only
-//! by the weight that step corresponds to, so a bound never leaves a lag
-//! that later votes are too confident to remove.
+//! — a scalar Kalman update of the angle, exact for the acceleration method's
+//! `arg(sum z_F conj(z_v))`. Votes that disagree shorten `S`, so conflicting
+//! data lower the confidence. `S` starts at `e^{i rho_0} / sigma_0^2` (the prior
+//! of [`YawBiasEstimator::new`] or [`YawBiasEstimator::restore`]) and is capped at
+//! `1 / min_sigma_rad^2`, so the gain never vanishes and a changed bias is
+//! still followed. The applied `rho_hat` ([`YawBiasEstimator::bias_rad`])
+//! follows `arg S` at no more than `max_slew_rad_s` (the bounded step), and
+//! only on ticks where learning is allowed: a correction never reaches the
+//! autopilot as a jump, and a mixed-stick or frozen tick changes it by exactly
+//! nothing.
 //!
 //! By default the course method votes only on GNSS ticks that carry no
 //! accelerometer; `course_with_accel` lets both vote (in closed loop that is
@@ -149,7 +179,8 @@
 //! A tick with any non-finite number, or `dt_s <= 0`, is refused with
 //! [`YawBiasInputError`] and leaves the state untouched (its specific force is
 //! then missing from the integral; a long run of refused ticks is caught by the
-//! magnitude gate). Absurd but finite values are gated: a velocity above
+//! magnitude gate). A tick longer than `max_gnss_gap_s` (a stalled caller)
+//! breaks continuity like a GNSS gap. Absurd but finite values are gated: a velocity above
 //! [`MAX_SPEED_M_S`] is an outlier, a specific force above [`MAX_ACCEL_M_S2`]
 //! counts as no accelerometer.
 
@@ -233,33 +264,47 @@ pub struct YawBiasConfig {
     /// (attitude error times g, accelerometer bias), m/s^2, used in the
     /// interval weights. Default 0.05: 0.3 deg of attitude error. Range [0, 2].
     pub accel_error_m_s2: f32,
-    /// Course method: integrator gain per accepted sample, `k_psi` of eq. 30,
-    /// dimensionless. Default 0.25: a 35 deg bias is within 1 deg after about
-    /// 15 samples (a few runs), while one sample's 5 deg noise moves it 1.2 deg.
-    /// Range (0, 1].
+    /// Course method: floor on the gain `k_psi` of eq. 30 per accepted sample,
+    /// dimensionless (the gain is otherwise `w / (I + w)`, see the module docs).
+    /// Default 0.05: a changed bias is still followed within a few dozen
+    /// samples, while one sample's 3 deg noise moves the estimate 0.15 deg.
+    /// Range [0, 1].
     pub course_gain: f32,
     /// Course method: largest course noise of a usable sample, rad; sets the
     /// ground-speed floor `sigma_dv / course_noise_max_rad`. Default 0.1
     /// (5.7 deg): a 0.7 m/s floor with a 0.05 m/s receiver. Range [0.01, 1].
     pub course_noise_max_rad: f32,
-    /// Course method: speed below which the vehicle counts as at rest, so the
-    /// next rise starts a run, m/s. Default 0.3: six times the default GNSS
-    /// noise, below the drift of a position hold in gusts. Range (0, 5].
+    /// Course method: speed below which (while also steady, see
+    /// `min_push_accel_m_s2`) the vehicle counts as at rest, so the next rise
+    /// starts a run, m/s. Default 1.0: above the drift of a velocity hold in
+    /// 1.5 m/s gusts, a fifth of a typical run speed. Range (0, 5].
     pub rest_speed_m_s: f32,
-    /// Course method: how long after the start of a run its samples are used,
-    /// s. Default 1.0: the velocity loop of a typical autopilot has a time constant of
-    /// about a second, after which the course follows the believed heading.
-    /// Range (0, 10].
+    /// Course method: smallest mean acceleration since the sample at rest,
+    /// m/s^2, for a sample to count as part of a push; a sample whose velocity
+    /// changed faster than this since the previous one is not at rest. Default
+    /// 1.0: a velocity-mode push reaches 2–5 m/s^2, gust drift stays well
+    /// below 1. Range [0, 20].
+    pub min_push_accel_m_s2: f32,
+    /// Course method: floor on one sample's angle noise, rad, used in its
+    /// weight. Default 0.05 (3 deg): the velocity loop bends even the early
+    /// course by a few degrees. Range (0, 1].
+    pub course_sigma_floor_rad: f32,
+    /// Course method: how long after the last sample at rest a run's samples
+    /// are used, s. Default 0.6: the first two or three samples of a push at
+    /// 5 Hz; later ones are bent further toward the believed heading by the
+    /// velocity loop (a 0.8 s window doubles the open-loop shortfall in the
+    /// tests, a 0.4 s one leaves too few samples). Range (0, 10].
     pub course_window_s: f32,
     /// Let the course method vote on ticks that carry an accelerometer, too.
     /// Default false: in a replayed log the course is bent toward the recording
     /// autopilot's wrong heading and would pull the unbiased acceleration
     /// method toward zero bias.
     pub course_with_accel: bool,
-    /// Largest change of the estimate in one update, rad. Default 0.1 (5.7 deg):
-    /// one bad sample that slips through every gate cannot throw the heading
-    /// far, and a 35 deg bias is still reached within a run. Range (0, pi].
-    pub max_step_rad: f32,
+    /// Largest rate at which the applied bias follows the estimate, rad/s.
+    /// Default 0.5 (29 deg/s, 0.14 deg per 200 Hz tick): the autopilot's yaw
+    /// loop never sees a heading jump, and a 35 deg correction still lands
+    /// within 1.2 s, before the next run. Range (0, 100].
+    pub max_slew_rad_s: f32,
     /// Floor on the estimate's formal uncertainty, rad: caps the information so
     /// the gain never vanishes and a changed bias is still followed. Default
     /// 0.0087 (0.5 deg). Range (0, 1].
@@ -289,12 +334,14 @@ impl Default for YawBiasConfig {
             accel_snr: 3.0,
             accel_magnitude_tolerance: 0.3,
             accel_error_m_s2: 0.05,
-            course_gain: 0.25,
+            course_gain: 0.05,
             course_noise_max_rad: 0.1,
-            rest_speed_m_s: 0.3,
-            course_window_s: 1.0,
+            rest_speed_m_s: 1.0,
+            min_push_accel_m_s2: 1.0,
+            course_sigma_floor_rad: 0.05,
+            course_window_s: 0.6,
             course_with_accel: false,
-            max_step_rad: 0.1,
+            max_slew_rad_s: 0.5,
             min_sigma_rad: 0.0087,
             initial_sigma_rad: 0.52,
             restore_sigma_rad: 0.087,
@@ -324,11 +371,13 @@ impl YawBiasConfig {
             1.0,
         )?;
         check_range("accel_error_m_s2", self.accel_error_m_s2, 0.0, 2.0)?;
-        check_positive("course_gain", self.course_gain, 1.0)?;
+        check_range("course_gain", self.course_gain, 0.0, 1.0)?;
         check_range("course_noise_max_rad", self.course_noise_max_rad, 0.01, 1.0)?;
         check_positive("rest_speed_m_s", self.rest_speed_m_s, 5.0)?;
+        check_range("min_push_accel_m_s2", self.min_push_accel_m_s2, 0.0, 20.0)?;
+        check_positive("course_sigma_floor_rad", self.course_sigma_floor_rad, 1.0)?;
         check_positive("course_window_s", self.course_window_s, 10.0)?;
-        check_positive("max_step_rad", self.max_step_rad, PI)?;
+        check_positive("max_slew_rad_s", self.max_slew_rad_s, 100.0)?;
         check_positive("min_sigma_rad", self.min_sigma_rad, 1.0)?;
         check_positive("initial_sigma_rad", self.initial_sigma_rad, 10.0)?;
         check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
@@ -387,16 +436,6 @@ impl core::fmt::Display for YawBiasInputError {
     }
 }
 
-/// Which method produced a vote.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum YawBiasMethod {
-    /// GNSS velocity change against the integrated specific force.
-    Acceleration,
-    /// GNSS course early in a forward/backward run (paper eq. 27–30).
-    Course,
-}
-
 /// Why a GNSS sample gave no vote to a method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -436,9 +475,10 @@ pub enum YawBiasVerdict {
     NoSample,
     /// The sample voted.
     Used {
-        /// The measured bias minus the estimate before the update, rad.
+        /// The measured bias minus the estimate before the vote, rad.
         innovation_rad: f32,
-        /// The change applied to the estimate, rad.
+        /// The change of the estimate, rad (the applied bias follows it at a
+        /// bounded rate).
         step_rad: f32,
     },
     /// The sample did not vote.
@@ -464,9 +504,11 @@ pub enum YawBiasUpdate {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct YawBiasStatus {
-    /// `rho_hat`, rad.
+    /// `rho_hat` as applied, rad.
     pub bias_rad: f32,
-    /// Formal 1-sigma uncertainty of `rho_hat`, `1/sqrt(I)`, rad.
+    /// The estimate `rho_hat` is slewing to, rad (equal once it has caught up).
+    pub estimate_rad: f32,
+    /// Formal 1-sigma uncertainty of the estimate, `1/sqrt(I)`, rad.
     pub sigma_rad: f32,
     /// RMS of the recent innovations (both methods, exponentially weighted over
     /// about ten votes), rad.
@@ -504,9 +546,12 @@ enum Phase {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct YawBiasEstimator {
     config: YawBiasConfig,
+    /// `rho_hat` as applied to the heading: follows `target` at a bounded rate.
     bias: f32,
-    /// Information of `bias`, rad^-2.
-    info: f32,
+    /// The estimate, `arg(sum)`.
+    target: f32,
+    /// Information vector: `|sum|` is the information (rad^-2), `arg(sum)` the estimate.
+    sum: [f32; 2],
     /// Exponentially weighted mean square innovation, rad^2.
     spread2: f32,
 
@@ -525,6 +570,8 @@ pub struct YawBiasEstimator {
     ref_v: [f32; 2],
     ref_sigma: f32,
     since_ref_s: f32,
+    /// Typical spacing of GNSS samples, s (0 until learnt).
+    period_s: f32,
     outlier_streak: u8,
 
     // Course method.
@@ -532,6 +579,7 @@ pub struct YawBiasEstimator {
     run_s: f32,
     run_voted: bool,
     start_v: [f32; 2],
+    last_v: [f32; 2],
     last_speed: f32,
     /// A tick since the last GNSS sample broke the course gates (fwd_only, yaw).
     course_broken: bool,
@@ -580,10 +628,13 @@ impl YawBiasEstimator {
 
     fn with_prior(config: YawBiasConfig, bias: f32, info: f32) -> Self {
         let max_info = 1.0 / (config.min_sigma_rad * config.min_sigma_rad);
+        let (s, c) = math::sin_cos(bias);
+        let info = info.min(max_info);
         Self {
             config,
             bias,
-            info: info.min(max_info),
+            target: bias,
+            sum: [info * c, info * s],
             spread2: 0.0,
             clock_s: 0.0,
             g: [0.0; 2],
@@ -595,11 +646,13 @@ impl YawBiasEstimator {
             ref_v: [0.0; 2],
             ref_sigma: config.gnss_velocity_noise_m_s,
             since_ref_s: 0.0,
+            period_s: 0.0,
             outlier_streak: 0,
             phase: Phase::Idle,
             run_s: 0.0,
             run_voted: false,
             start_v: [0.0; 2],
+            last_v: [0.0; 2],
             last_speed: 0.0,
             course_broken: false,
             course_yaw: false,
@@ -615,7 +668,8 @@ impl YawBiasEstimator {
         &self.config
     }
 
-    /// `rho_hat`, rad, in (-pi, pi].
+    /// `rho_hat` as applied to the heading, rad, in (-pi, pi]: saved to flash
+    /// and passed to [`Self::restore`] at the next power-up.
     pub fn bias_rad(&self) -> f32 {
         self.bias
     }
@@ -627,13 +681,15 @@ impl YawBiasEstimator {
 
     /// Counters, uncertainty and flags.
     pub fn status(&self) -> YawBiasStatus {
-        let sigma = if self.info > 0.0 {
-            1.0 / math::sqrt(self.info)
+        let info = self.information();
+        let sigma = if info > 0.0 {
+            1.0 / math::sqrt(info)
         } else {
             f32::INFINITY
         };
         YawBiasStatus {
             bias_rad: self.bias,
+            estimate_rad: self.target,
             sigma_rad: sigma,
             spread_rad: math::sqrt(self.spread2),
             acceleration_votes: self.acceleration_votes,
@@ -660,6 +716,15 @@ impl YawBiasEstimator {
             .gyro_rad_s
             .is_none_or(|w| w.dot(down).abs() <= cfg.max_yaw_rate_rad_s);
         let stick_ok = input.fwd_only != Some(false);
+
+        if dt > cfg.max_gnss_gap_s {
+            // A stalled caller: nothing before this tick connects to what follows.
+            self.break_continuity();
+            return YawBiasUpdate::Used {
+                acceleration: YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity),
+                course: YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity),
+            };
+        }
 
         // Integrate the specific force rotated with the measured heading.
         let level = input
@@ -689,38 +754,67 @@ impl YawBiasEstimator {
             self.run_s += dt;
         }
 
-        let Some(gnss) = input.gnss else {
-            return YawBiasUpdate::Used {
-                acceleration: YawBiasVerdict::NoSample,
-                course: YawBiasVerdict::NoSample,
-            };
+        let (acceleration, course) = match input.gnss {
+            None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
+            Some(gnss) => self.gnss_sample(&gnss, input, heading, learn),
         };
+        // The applied bias moves only on ticks where learning is allowed, so a
+        // mixed-stick turn or a frozen stretch changes it by exactly nothing.
+        if learn && stick_ok {
+            self.slew(dt);
+        }
+        YawBiasUpdate::Used {
+            acceleration,
+            course,
+        }
+    }
 
-        let sample = self.take_sample(&gnss);
-        let (acceleration, course) = match sample {
+    /// Both methods' verdicts on a GNSS sample.
+    fn gnss_sample(
+        &mut self,
+        gnss: &GnssVelocity,
+        input: &YawBiasInput,
+        heading: f32,
+        learn: bool,
+    ) -> (YawBiasVerdict, YawBiasVerdict) {
+        let vel = [gnss.north_m_s, gnss.east_m_s];
+        let verdicts = match self.take_sample(gnss) {
             Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
             Sample::Reanchored => {
                 self.rebase();
                 self.end_run();
                 self.phase = Phase::Idle;
-                self.course_step([gnss.north_m_s, gnss.east_m_s], 0.0);
+                self.course_step(vel, 0.0);
                 let v = YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
                 (v, v)
             }
             Sample::Continuous { dv, sigma_dv, dt_s } => {
                 let acc = self.acceleration_vote(dv, sigma_dv, dt_s, learn, input.fwd_only);
-                let use_course = cfg.course_with_accel || input.accel_m_s2.is_none();
-                let vel = [gnss.north_m_s, gnss.east_m_s];
+                let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
             }
         };
         self.course_broken = false;
         self.course_yaw = false;
-        YawBiasUpdate::Used {
-            acceleration,
-            course,
-        }
+        verdicts
+    }
+
+    /// Forgets the integral, the GNSS reference and any run in progress.
+    fn break_continuity(&mut self) {
+        self.clock_s = 0.0;
+        self.g = [0.0; 2];
+        self.ring_len = 0;
+        self.ring_head = 0;
+        self.push_snapshot();
+        self.taint = 2;
+        self.have_ref = false;
+        self.since_ref_s = 0.0;
+        self.outlier_streak = 0;
+        self.end_run();
+        self.phase = Phase::Idle;
+        self.course_broken = false;
+        self.course_yaw = false;
     }
 
     fn max_info(&self) -> f32 {
@@ -896,10 +990,18 @@ impl YawBiasEstimator {
         if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
         }
-        let measured = acceleration_bias(f, dv);
+        // z_F conj(z_v) / sigma^2: summed as they are, the intervals of a push
+        // telescope (see the module docs).
+        // An interval over `m` sample periods (after a rejected sample or a
+        // dropout) has m^2 times the weight of one, but only the information of
+        // the m it replaces: scaled by 1/m, a lost sample leaves the sum as it
+        // would have been.
+        let periods = self.sample_periods(dt_s);
         let sf = cfg.accel_error_m_s2 * dt_s;
-        let weight = dv_norm * dv_norm / (sigma_dv * sigma_dv + sf * sf);
-        let (innovation, step) = self.kalman_vote(measured, weight);
+        let inv = 1.0 / ((sigma_dv * sigma_dv + sf * sf) * periods);
+        let re = (f[0] * dv[0] + f[1] * dv[1]) * inv;
+        let im = (f[1] * dv[0] - f[0] * dv[1]) * inv;
+        let (innovation, step) = self.vote([re, im], 0.0);
         self.acceleration_votes = self.acceleration_votes.saturating_add(1);
         YawBiasVerdict::Used {
             innovation_rad: innovation,
@@ -907,29 +1009,58 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Scalar Kalman update of the angle with a bounded step; the information
-    /// grows only by the weight of the step actually taken.
-    fn kalman_vote(&mut self, measured: f32, weight: f32) -> (f32, f32) {
-        let e = wrap_pi(measured - self.bias);
-        let k = weight / (self.info + weight);
-        let wanted = k * e;
-        let limit = self.config.max_step_rad;
-        let step = wanted.clamp(-limit, limit);
-        let gained = if step == wanted {
-            weight
-        } else {
-            // k' = step / e solves k' = w' / (I + w') for the weight actually used.
-            let kk = (step / e).clamp(0.0, 1.0);
-            if kk < 1.0 {
-                self.info * kk / (1.0 - kk)
-            } else {
-                weight
-            }
-        };
-        self.info = (self.info + gained).min(self.max_info());
-        self.bias = wrap_pi(self.bias + step);
+    /// How many GNSS periods `dt_s` spans (at least 1), learning the period
+    /// from the intervals that span about one.
+    fn sample_periods(&mut self, dt_s: f32) -> f32 {
+        if self.period_s <= 0.0 || dt_s < 0.75 * self.period_s {
+            self.period_s = dt_s;
+        } else if dt_s < 1.5 * self.period_s {
+            self.period_s += 0.1 * (dt_s - self.period_s);
+        }
+        libm::roundf(dt_s / self.period_s).max(1.0)
+    }
+
+    /// `|sum|`, rad^-2.
+    fn information(&self) -> f32 {
+        math::sqrt(sq(self.sum[0]) + sq(self.sum[1]))
+    }
+
+    /// Adds a vote, an information vector `w e^{i m}` for a measurement `m` of
+    /// `rho` with weight `w`, to the sum: the gain is `w / (I + w)`, raised to
+    /// `min_gain` by discounting the past, and the information is capped.
+    /// Returns the innovation `m - rho_hat` and the change of the estimate.
+    fn vote(&mut self, vote: [f32; 2], min_gain: f32) -> (f32, f32) {
+        let w = math::sqrt(sq(vote[0]) + sq(vote[1]));
+        let e = wrap_pi(math::atan2(vote[1], vote[0]) - self.target);
+        if !(w > 0.0 && w.is_finite()) {
+            return (e, 0.0);
+        }
+        let info = self.information();
+        if min_gain > 0.0 && info > 0.0 && w < min_gain * (info + w) {
+            let keep = w * (1.0 - min_gain) / (min_gain * info);
+            self.sum = [self.sum[0] * keep, self.sum[1] * keep];
+        }
+        self.sum = [self.sum[0] + vote[0], self.sum[1] + vote[1]];
+        let info = self.information();
+        let max_info = self.max_info();
+        if info > max_info {
+            let k = max_info / info;
+            self.sum = [self.sum[0] * k, self.sum[1] * k];
+        }
+        let before = self.target;
+        // Votes that cancel leave no direction to speak of: keep the estimate.
+        if info > 1e-6 {
+            self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
+        }
         self.spread2 += 0.1 * (e * e - self.spread2);
-        (e, step)
+        (e, wrap_pi(self.target - before))
+    }
+
+    /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`.
+    fn slew(&mut self, dt: f32) {
+        let limit = self.config.max_slew_rad_s * dt;
+        let d = wrap_pi(self.target - self.bias).clamp(-limit, limit);
+        self.bias = wrap_pi(self.bias + d);
     }
 
     /// Course-method state machine and vote for one continuous sample that
@@ -980,21 +1111,24 @@ impl YawBiasEstimator {
         let Some(course) = course_rad(dv[0], dv[1]) else {
             return YawBiasVerdict::Skipped(YawBiasSkip::BelowSpeedFloor);
         };
+        if dv_norm < cfg.min_push_accel_m_s2 * self.run_s {
+            // Too slow a change for a push from rest: gust drift, not the pilot.
+            return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
+        }
         let psi_hat = self.corrected(heading);
         let (s, c) = math::sin_cos(psi_hat);
         let backward = dv[0] * c + dv[1] * s < 0.0;
+        // `psi_hat` is what the autopilot steered with; `bias + e` = `psi_m - psi_v`
+        // is the sample's absolute measurement of `rho`.
         let e = course_error(psi_hat, course, backward);
-        let step = (cfg.course_gain * e).clamp(-cfg.max_step_rad, cfg.max_step_rad);
-        self.bias = wrap_pi(self.bias + step);
-        // Bookkeeping only (the gain is fixed): a sample is worth at most
-        // `1 / course_noise_max_rad^2`, since its error is partly the loop's bend.
-        let sigma = (sigma_dv / dv_norm).max(cfg.course_noise_max_rad);
-        self.info = (self.info + 1.0 / (sigma * sigma)).min(self.max_info());
-        self.spread2 += 0.1 * (e * e - self.spread2);
+        let sigma = (sigma_dv / dv_norm).max(cfg.course_sigma_floor_rad);
+        let (sm, cm) = math::sin_cos(wrap_pi(self.bias + e));
+        let w = 1.0 / (sigma * sigma);
+        let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain);
         self.course_votes = self.course_votes.saturating_add(1);
         self.run_voted = true;
         YawBiasVerdict::Used {
-            innovation_rad: e,
+            innovation_rad: innovation,
             step_rad: step,
         }
     }
@@ -1003,9 +1137,21 @@ impl YawBiasEstimator {
     /// faster one starts a run whose clock counts from the sample at rest.
     fn course_step(&mut self, v: [f32; 2], spacing_s: f32) {
         let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
-        let at_rest = speed <= self.config.rest_speed_m_s;
+        // At rest: slow, and not already accelerating (so the first sample of
+        // a push never becomes its own reference).
+        let change = math::sqrt(sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]));
+        let noise = 3.0 * math::sqrt(2.0) * self.ref_sigma;
+        let at_rest = speed <= self.config.rest_speed_m_s
+            && change <= self.config.min_push_accel_m_s2 * spacing_s + noise;
+        self.last_v = v;
         match self.phase {
-            Phase::Idle | Phase::Armed if at_rest => {
+            Phase::Armed if at_rest => {
+                // Average consecutive samples at rest: the reference's noise is
+                // common to every sample of the run.
+                self.start_v[0] += 0.5 * (v[0] - self.start_v[0]);
+                self.start_v[1] += 0.5 * (v[1] - self.start_v[1]);
+            }
+            Phase::Idle if at_rest => {
                 self.phase = Phase::Armed;
                 self.start_v = v;
             }
@@ -1030,6 +1176,10 @@ impl YawBiasEstimator {
         }
         self.run_voted = false;
     }
+}
+
+fn sq(x: f32) -> f32 {
+    x * x
 }
 
 fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
@@ -1128,15 +1278,16 @@ mod tests {
     }
 
     /// Forward acceleration of a straight forward-and-back run, m/s^2, at `t` s:
-    /// rest, push, cruise, brake, rest, then the same backward. 16 s.
+    /// rest, push to 5 m/s at 4 m/s^2, cruise, brake, rest, then the same
+    /// backward. 16 s.
     fn run_profile(t: f32) -> f32 {
         let t = t % 16.0;
-        let a = 2.0;
+        let a = 4.0;
         match t {
-            t if (1.0..2.5).contains(&t) => a,
-            t if (4.5..6.0).contains(&t) => -a,
-            t if (9.0..10.5).contains(&t) => -a,
-            t if (12.5..14.0).contains(&t) => a,
+            t if (1.0..2.25).contains(&t) => a,
+            t if (4.5..5.75).contains(&t) => -a,
+            t if (9.0..10.25).contains(&t) => -a,
+            t if (12.5..13.75).contains(&t) => a,
             _ => 0.0,
         }
     }
@@ -1186,8 +1337,12 @@ mod tests {
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: with_accel.then_some(accel),
             };
+            let before = est.bias_rad();
             let out = est.update(&input, true);
             assert!(matches!(out, YawBiasUpdate::Used { .. }));
+            // The applied bias never steps by more than the slew bound.
+            let step = wrap_pi(est.bias_rad() - before).abs();
+            assert!(step <= est.config().max_slew_rad_s * DT * 1.0001, "{step}");
         }
     }
 
@@ -1309,17 +1464,18 @@ mod tests {
     fn course_method_alone_recovers_the_bias() {
         for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (1.0, -25.0 * DEG)].iter().enumerate() {
             let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
-            fly(&mut est, psi, rho, 64.0, false, Some(true), 21 + i as u64);
+            // Eight runs each way; the course of their first two samples has
+            // about 3 deg of noise per run.
+            fly(&mut est, psi, rho, 128.0, false, Some(true), 21 + i as u64);
             let err = wrap_pi(est.bias_rad() - rho);
             let st = est.status();
             assert!(
-                err.abs() < 1.5 * DEG,
+                err.abs() < 2.0 * DEG,
                 "psi {psi} rho {rho}: err {} deg",
                 err / DEG
             );
             assert_eq!(st.acceleration_votes, 0);
-            // Four runs each way with a few early samples apiece.
-            assert!(st.course_runs >= 6 && st.course_runs <= 8, "{st:?}");
+            assert!(st.course_runs >= 14 && st.course_runs <= 16, "{st:?}");
         }
     }
 
@@ -1422,7 +1578,11 @@ mod tests {
         for k in 0..400 {
             let huge = if k % 2 == 0 { f32::MAX } else { -1e30 };
             let input = YawBiasInput {
-                dt_s: if k % 50 == 0 { 1e6 } else { DT },
+                dt_s: match k % 50 {
+                    0 => 1e6,
+                    25 => f32::MAX,
+                    _ => DT,
+                },
                 heading_rad: huge,
                 tilt: Tilt::LEVEL,
                 gnss: (k % 40 == 0).then_some(GnssVelocity {
@@ -1444,6 +1604,12 @@ mod tests {
             assert!(st.spread_rad.is_finite());
         }
         assert!(est.status().outliers >= 5);
+        // And it still works afterwards.
+        let votes = est.status().acceleration_votes;
+        fly(&mut est, 0.2, 15.0 * DEG, 32.0, true, None, 6);
+        assert!(est.status().acceleration_votes > votes + 10);
+        let err = wrap_pi(est.bias_rad() - 15.0 * DEG);
+        assert!(err.abs() < 1.5 * DEG, "{} deg", err / DEG);
     }
 
     #[test]
@@ -1489,7 +1655,7 @@ mod tests {
     fn every_config_field_is_checked() {
         assert!(YawBiasConfig::default().validate().is_ok());
         let d = YawBiasConfig::default();
-        let cases: [(&str, YawBiasConfig); 18] = [
+        let cases: [(&str, YawBiasConfig); 20] = [
             (
                 "gnss_latency_s",
                 YawBiasConfig {
@@ -1556,7 +1722,7 @@ mod tests {
             (
                 "course_gain",
                 YawBiasConfig {
-                    course_gain: 0.0,
+                    course_gain: 1.5,
                     ..d
                 },
             ),
@@ -1575,6 +1741,20 @@ mod tests {
                 },
             ),
             (
+                "min_push_accel_m_s2",
+                YawBiasConfig {
+                    min_push_accel_m_s2: -1.0,
+                    ..d
+                },
+            ),
+            (
+                "course_sigma_floor_rad",
+                YawBiasConfig {
+                    course_sigma_floor_rad: 0.0,
+                    ..d
+                },
+            ),
+            (
                 "course_window_s",
                 YawBiasConfig {
                     course_window_s: 0.0,
@@ -1582,9 +1762,9 @@ mod tests {
                 },
             ),
             (
-                "max_step_rad",
+                "max_slew_rad_s",
                 YawBiasConfig {
-                    max_step_rad: 4.0,
+                    max_slew_rad_s: 0.0,
                     ..d
                 },
             ),
@@ -1647,6 +1827,12 @@ mod tests {
     #[test]
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
-        assert!(size <= 220, "{size} bytes");
+        let config = core::mem::size_of::<YawBiasConfig>();
+        assert!(size <= 224, "{size} bytes");
+        assert!(
+            size - config <= 136,
+            "{} bytes besides the configuration",
+            size - config
+        );
     }
 }
