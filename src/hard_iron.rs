@@ -189,6 +189,8 @@
 //!   spike there is thrown away by the same recovery.
 //! - **Step clamp**: one step moves the estimate by at most
 //!   [`HardIronConfig::max_step_rate`] `|B'| dt`.
+//! - **Gaps**: a tick longer than [`MAX_LEARN_DT_S`] learns as much as one of
+//!   that length, so a sample after a gap counts as one sample.
 //! - **Disturbances**: once converged, a sample whose `|c|` is more than
 //!   [`HardIronConfig::disturbance_threshold`] of `|B'|` away from `|B'|`
 //!   (a steel structure, a power line) freezes learning. If that lasts
@@ -244,6 +246,11 @@ pub const ANCHORS: usize = 4;
 
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
 pub const MAX_DT_S: f32 = 1.0;
+
+/// Longest tick interval a learning step is weighted with, s: a longer tick
+/// (a gap in the data) learns as much as a 10 Hz tick, so one sample cannot
+/// count for seconds of data.
+pub const MAX_LEARN_DT_S: f32 = 0.1;
 
 /// Largest fraction of the measured projection removed in one step, so that
 /// one long tick cannot overshoot.
@@ -776,6 +783,9 @@ impl HardIronEstimator {
         let m = 1.0 / weight;
         let uu = dd.scale(m);
 
+        // A long tick (a gap, or a log slower than 10 Hz) counts as one
+        // sample, not as seconds of data.
+        let dt_s = dt_s.min(MAX_LEARN_DT_S);
         let a = (dt_s / cfg.excitation_tau_s).min(1.0);
         let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
         // Each `u u^T` has trace 1, so the trace of the moving mean is the
