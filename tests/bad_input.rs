@@ -329,7 +329,7 @@ fn a_spike_is_rejected_and_learns_nothing() {
     let (mut p, ticks) = warm();
     let before = p.calibration();
     let mut t = ticks[0];
-    t.field_g = t.field_g + Vec3::new(5.0, 0.0, 0.0);
+    t.field_g += Vec3::new(5.0, 0.0, 0.0);
     let out = p.step(&t);
     assert_finite(&out, "spike");
     assert!(out.status.contains(Status::SPIKE), "{:?}", out.status);

@@ -32,7 +32,7 @@ fn a_navigation_frame_disturbance_is_flagged_and_freezes_learning() {
     let (start, end) = (120 * rate, 135 * rate);
     let rec = fly_with(&s, &cal, PipelineConfig::default(), |i, tick| {
         if (start..end).contains(&i) {
-            tick.field_g = tick.field_g + Vec3::new(0.09, -0.06, 0.1);
+            tick.field_g += Vec3::new(0.09, -0.06, 0.1);
         }
     });
     assert!(!rec.non_finite);
@@ -135,7 +135,7 @@ fn irregular_ticks_still_converge() {
         state ^= state >> 7;
         state ^= state << 17;
         // Marking a dropped tick as a repeat of time zero makes the pipeline reject it untouched.
-        let drop = state % 3 == 0;
+        let drop = state.is_multiple_of(3);
         keep.push(!drop);
         if drop {
             tick.time_us = 0;
