@@ -160,6 +160,16 @@
 //! autopilot as a jump, and a mixed-stick or frozen tick changes it by exactly
 //! nothing.
 //!
+//! Votes that disagree shorten `S` only slowly (like `sqrt(n)` for votes that
+//! point anywhere), so the formal `1 / sqrt(I)` keeps shrinking even when the
+//! data are noise. The estimator therefore also keeps the total weight `W`
+//! behind `S` and its mean resultant length `R = |S| / W` (circular
+//! statistics: 1 when all votes agree, near 0 when they point anywhere).
+//! Below `min_consistency` the applied bias holds still and the estimate is not
+//! called converged: the estimator "stays put" on data where the method does
+//! not hold, such as recorded logs with the accelerometer averaged over 10 Hz
+//! rows, instead of steering the heading with noise.
+//!
 //! By default the course method votes only on GNSS ticks that carry no
 //! accelerometer; `course_with_accel` lets both vote (in closed loop that is
 //! safe, in a replayed log the course votes pull toward zero bias).
@@ -320,6 +330,14 @@ pub struct YawBiasConfig {
     /// The estimate counts as converged below this formal uncertainty, rad.
     /// Default 0.026 (1.5 deg). Range (0, 1].
     pub converged_sigma_rad: f32,
+    /// Smallest mean resultant length of the (weighted) votes for the
+    /// estimate to be applied or called converged, dimensionless in (0, 1].
+    /// Default 0.9, a weighted circular spread of about 26 deg: simulated
+    /// flights stay above 0.96 in every scenario, while recorded logs whose
+    /// votes scatter (accelerometer averaged over 10 Hz rows, an unknown GNSS
+    /// latency) fall to 0.7–0.9 and then leave the applied bias where it is,
+    /// rather than steering the heading with noise.
+    pub min_consistency: f32,
 }
 
 impl Default for YawBiasConfig {
@@ -346,6 +364,7 @@ impl Default for YawBiasConfig {
             initial_sigma_rad: 0.52,
             restore_sigma_rad: 0.087,
             converged_sigma_rad: 0.026,
+            min_consistency: 0.9,
         }
     }
 }
@@ -382,6 +401,7 @@ impl YawBiasConfig {
         check_positive("initial_sigma_rad", self.initial_sigma_rad, 10.0)?;
         check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
         check_positive("converged_sigma_rad", self.converged_sigma_rad, 1.0)?;
+        check_positive("min_consistency", self.min_consistency, 1.0)?;
         Ok(())
     }
 }
@@ -521,7 +541,9 @@ pub struct YawBiasStatus {
     pub course_runs: u16,
     /// GNSS samples rejected as outliers.
     pub outliers: u16,
-    /// `sigma_rad <= converged_sigma_rad`.
+    /// Mean resultant length of the votes, in [0, 1] (1: all agree).
+    pub consistency: f32,
+    /// `sigma_rad <= converged_sigma_rad` and `consistency >= min_consistency`.
     pub converged: bool,
 }
 
@@ -552,6 +574,9 @@ pub struct YawBiasEstimator {
     target: f32,
     /// Information vector: `|sum|` is the information (rad^-2), `arg(sum)` the estimate.
     sum: [f32; 2],
+    /// Total weight behind `sum`, discounted and capped with it (rad^-2):
+    /// `|sum| / weight` is the mean resultant length of the votes.
+    weight: f32,
     /// Exponentially weighted mean square innovation, rad^2.
     spread2: f32,
 
@@ -635,6 +660,7 @@ impl YawBiasEstimator {
             bias,
             target: bias,
             sum: [info * c, info * s],
+            weight: info,
             spread2: 0.0,
             clock_s: 0.0,
             g: [0.0; 2],
@@ -696,7 +722,9 @@ impl YawBiasEstimator {
             course_votes: self.course_votes,
             course_runs: self.course_runs,
             outliers: self.outliers,
-            converged: sigma <= self.config.converged_sigma_rad,
+            consistency: self.consistency(),
+            converged: sigma <= self.config.converged_sigma_rad
+                && self.consistency() >= self.config.min_consistency,
         }
     }
 
@@ -1039,13 +1067,16 @@ impl YawBiasEstimator {
         if min_gain > 0.0 && info > 0.0 && w < min_gain * (info + w) {
             let keep = w * (1.0 - min_gain) / (min_gain * info);
             self.sum = [self.sum[0] * keep, self.sum[1] * keep];
+            self.weight *= keep;
         }
         self.sum = [self.sum[0] + vote[0], self.sum[1] + vote[1]];
+        self.weight += w;
         let info = self.information();
         let max_info = self.max_info();
         if info > max_info {
             let k = max_info / info;
             self.sum = [self.sum[0] * k, self.sum[1] * k];
+            self.weight *= k;
         }
         let before = self.target;
         // Votes that cancel leave no direction to speak of: keep the estimate.
@@ -1056,8 +1087,23 @@ impl YawBiasEstimator {
         (e, wrap_pi(self.target - before))
     }
 
-    /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`.
+    /// Mean resultant length of the votes (prior included), in [0, 1]: near 1
+    /// when they agree, near 0 when they point anywhere. The formal sigma
+    /// shrinks with every vote whatever the votes say; this does not.
+    fn consistency(&self) -> f32 {
+        if self.weight > 0.0 {
+            (self.information() / self.weight).min(1.0)
+        } else {
+            1.0
+        }
+    }
+
+    /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
+    /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
     fn slew(&mut self, dt: f32) {
+        if self.consistency() < self.config.min_consistency {
+            return;
+        }
         let limit = self.config.max_slew_rad_s * dt;
         let d = wrap_pi(self.target - self.bias).clamp(-limit, limit);
         self.bias = wrap_pi(self.bias + d);

@@ -634,3 +634,73 @@ fn both_methods_together() {
         report(&format!("both methods, 20 vehicles, {steering:?}"), &errs);
     }
 }
+
+/// Votes that point anywhere (specific force unrelated to the GNSS velocity
+/// change, as a recorded log with a broken accelerometer or a wrong latency
+/// gives) must not steer the heading, however many there are: the formal
+/// sigma shrinks with every vote, the consistency check does not.
+#[test]
+fn inconsistent_votes_leave_the_applied_bias_alone() {
+    let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+    let mut state = 0x9E37_79B9u32;
+    let mut rnd = move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        (state as f32 / u32::MAX as f32) * 2.0 - 1.0
+    };
+    let dt = 0.005;
+    let mut v = [0.0f32; 2];
+    let mut accel = multirotor_compass::Vec3::new(0.0, 0.0, -9.81);
+    for i in 0..(200 * 300) {
+        // Every 0.5 s a new, random horizontal push that the velocity does not follow.
+        if i % 100 == 0 {
+            accel = multirotor_compass::Vec3::new(3.0 * rnd(), 3.0 * rnd(), -9.81);
+        }
+        let gnss = if i % 40 == 0 {
+            v = [v[0] + 1.5 * rnd(), v[1] + 1.5 * rnd()];
+            Some(GnssVelocity {
+                north_m_s: v[0],
+                east_m_s: v[1],
+                down_m_s: 0.0,
+                speed_accuracy_m_s: None,
+            })
+        } else {
+            None
+        };
+        let input = YawBiasInput {
+            dt_s: dt,
+            heading_rad: 0.3,
+            tilt: Tilt::LEVEL,
+            gnss,
+            fwd_only: None,
+            gyro_rad_s: Some(multirotor_compass::Vec3::ZERO),
+            accel_m_s2: Some(accel),
+        };
+        est.update(&input, true);
+    }
+    let st = est.status();
+    println!(
+        "random votes: {} acceleration votes, consistency {:.2}, sigma {:.2} deg, estimate {:.1} deg, applied {:.2} deg",
+        st.acceleration_votes,
+        st.consistency,
+        st.sigma_rad.to_degrees(),
+        st.estimate_rad.to_degrees(),
+        st.bias_rad.to_degrees()
+    );
+    assert!(
+        st.acceleration_votes > 50,
+        "the votes must really have been cast"
+    );
+    assert!(
+        st.consistency < 0.9,
+        "random votes agree? {}",
+        st.consistency
+    );
+    assert!(!st.converged);
+    assert!(
+        st.bias_rad.abs() < 0.5f32.to_radians(),
+        "applied {} deg",
+        st.bias_rad.to_degrees()
+    );
+}
