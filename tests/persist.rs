@@ -1,0 +1,479 @@
+//! The flash blob of `persist`: exact round trips, every corruption refused
+//! with the documented error, and a pipeline restored from the bytes that
+//! carries on exactly where the saved one stopped.
+//!
+//! Corrupted blobs with a *correct* checksum are built by recomputing the
+//! CRC-32/ISO-HDLC here with the `crc` crate, independently of the library,
+//! so the value checks behind the checksum are reached.
+
+mod common;
+
+use crc::{CRC_32_ISO_HDLC, Crc};
+use multirotor_compass::Vec3;
+use multirotor_compass::evaluate::fit_motor_model;
+use multirotor_compass::motor::MotorModel;
+use multirotor_compass::persist::{
+    self, MAGIC, MAX_LEN, PersistError, VERSION, blob_len, from_bytes, to_bytes, to_vec,
+};
+use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig, Tick};
+use multirotor_compass::replay::{TimeBase, tick_from_row};
+use multirotor_compass::sim::{Scenario, SimTick, Simulator, Steering};
+
+const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
+
+/// splitmix64: a small seeded generator for synthetic calibrations.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        let u = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+        lo + (hi - lo) * u
+    }
+}
+
+/// Which optional fields a synthetic calibration carries: bit 0 reference
+/// voltage, bit 1 field strength, bit 2 inclination (the blob's flag bits).
+fn synthetic<const N: usize>(seed: u64, optional: u8) -> Calibration<N> {
+    let mut rng = Rng(seed);
+    let mut motor = MotorModel::<N>::zero();
+    for m in motor.coeffs.iter_mut() {
+        for axis in m.iter_mut() {
+            for c in axis.iter_mut() {
+                *c = rng.range(-0.2, 0.2);
+            }
+        }
+    }
+    motor.reference_voltage_v = (optional & 1 != 0).then(|| rng.range(10.0, 60.0));
+    Calibration {
+        motor,
+        hard_iron_g: Vec3::new(
+            rng.range(-0.6, 0.6),
+            rng.range(-0.6, 0.6),
+            rng.range(-0.6, 0.6),
+        ),
+        yaw_bias_rad: rng.range(-3.1, 3.1),
+        field_strength_g: (optional & 2 != 0).then(|| rng.range(0.2, 0.7)),
+        inclination_rad: (optional & 4 != 0).then(|| rng.range(-1.5, 1.5)),
+    }
+}
+
+fn blob<const N: usize>(cal: &Calibration<N>) -> Vec<u8> {
+    let mut buf = vec![0u8; blob_len(N)];
+    assert_eq!(to_bytes(cal, &mut buf), Ok(blob_len(N)));
+    buf
+}
+
+/// Rewrites the trailing CRC so the blob passes the checksum again.
+fn fix_crc(b: &mut [u8]) {
+    let n = b.len() - 4;
+    let crc = CRC.checksum(&b[..n]);
+    b[n..].copy_from_slice(&crc.to_le_bytes());
+}
+
+fn set_f32(b: &mut [u8], offset: usize, v: f32) {
+    b[offset..offset + 4].copy_from_slice(&v.to_le_bytes());
+}
+
+/// Flies `scenario` closed loop with a fresh pipeline for `seconds` and
+/// returns the pipeline, its config and the simulator (to carry on from there).
+fn learn<const N: usize>(
+    scenario: Scenario,
+    seconds: f64,
+) -> (
+    CompassPipeline<N>,
+    PipelineConfig,
+    Simulator,
+    TimeBase,
+    Option<f32>,
+) {
+    let model = fit_motor_model::<N>(&scenario.vehicle, scenario.seed ^ 0xF17)
+        .expect("motor fit")
+        .model;
+    let config = PipelineConfig {
+        declination_rad: scenario.env.declination_told_rad,
+        ..PipelineConfig::default()
+    };
+    let mut p = CompassPipeline::new(config, model).expect("config");
+    let mut sim = Simulator::new(scenario.with_steering(Steering::ClosedLoop));
+    let mut time = TimeBase::default();
+    let mut believed = None;
+    while let Some(st) = sim.step(believed) {
+        let tick = tick_from_row::<N>(&st.row, time.time_us(st.row.t_s));
+        believed = p.step(&tick).heading_rad.ok();
+        if st.row.t_s >= seconds {
+            break;
+        }
+    }
+    (p, config, sim, time, believed)
+}
+
+fn learned<const N: usize>(scenario: Scenario) -> Calibration<N> {
+    let (p, ..) = learn::<N>(scenario, 150.0);
+    let cal = p.calibration();
+    assert!(
+        cal.field_strength_g.is_some() && cal.inclination_rad.is_some(),
+        "the flight should have taught the optional fields: {cal:?}"
+    );
+    cal
+}
+
+/// `from_bytes(to_bytes(cal)) == cal`, and bit-exact: encoding the decoded
+/// calibration gives the same bytes (so no float was rounded or normalised).
+fn assert_round_trip<const N: usize>(cal: &Calibration<N>, what: &str) {
+    let b = blob(cal);
+    assert_eq!(b.len(), blob_len(N), "{what}");
+    let back = from_bytes::<N>(&b).unwrap_or_else(|e| panic!("{what}: {e}"));
+    assert_eq!(&back, cal, "{what}");
+    assert_eq!(blob(&back), b, "{what}: not bit-exact");
+    assert_eq!(to_vec(cal).as_slice(), b.as_slice(), "{what}: to_vec");
+}
+
+fn round_trips_for<const N: usize>() {
+    for optional in 0..8u8 {
+        for seed in 0..16u64 {
+            let cal = synthetic::<N>(seed * 8 + u64::from(optional), optional);
+            assert_round_trip(
+                &cal,
+                &format!("N = {N}, optional {optional:03b}, seed {seed}"),
+            );
+        }
+    }
+    assert_round_trip(&Calibration::<N>::empty(), &format!("N = {N}, empty"));
+}
+
+#[test]
+fn round_trip_is_exact_for_every_motor_count_and_optional_field() {
+    round_trips_for::<1>();
+    round_trips_for::<4>();
+    round_trips_for::<6>();
+    round_trips_for::<8>();
+    round_trips_for::<12>();
+}
+
+#[test]
+fn round_trip_is_exact_for_calibrations_learned_in_flight() {
+    assert_round_trip(&learned::<4>(Scenario::quad(21)), "quad, learned");
+    assert_round_trip(&learned::<6>(Scenario::standard(22)), "hexa, learned");
+    assert_round_trip(&learned::<8>(Scenario::octo(23)), "octo, learned");
+    // Early in a flight nothing optional is known yet.
+    let (p, ..) = learn::<6>(Scenario::standard(24), 1.0);
+    let early = p.calibration();
+    assert_eq!(early.field_strength_g, None);
+    assert_eq!(early.inclination_rad, None);
+    assert_round_trip(&early, "hexa, after 1 s");
+}
+
+/// The error a single-bit flip at `bit` of a valid blob must give.
+fn expected_flip_error(b: &[u8], bit: usize) -> PersistError {
+    let byte = bit / 8;
+    let mut c = b.to_vec();
+    c[byte] ^= 1 << (bit % 8);
+    match byte {
+        0..=3 => PersistError::Magic,
+        4..=5 => PersistError::Version(u16::from_le_bytes([c[4], c[5]])),
+        6..=7 => PersistError::MotorCount(u16::from_le_bytes([c[6], c[7]])),
+        8 if bit % 8 >= 3 => PersistError::Flags(c[8]),
+        _ => PersistError::Checksum,
+    }
+}
+
+fn every_bit_flip_is_rejected_for<const N: usize>(cal: &Calibration<N>) {
+    let b = blob(cal);
+    let mut c = b.clone();
+    for bit in 0..8 * b.len() {
+        c[bit / 8] ^= 1 << (bit % 8);
+        let got = from_bytes::<N>(&c);
+        assert_eq!(
+            got,
+            Err(expected_flip_error(&b, bit)),
+            "N = {N}: flip of bit {bit} (byte {})",
+            bit / 8
+        );
+        c[bit / 8] ^= 1 << (bit % 8);
+    }
+    assert_eq!(c, b);
+}
+
+#[test]
+fn every_single_bit_flip_is_rejected() {
+    every_bit_flip_is_rejected_for(&synthetic::<1>(1, 0b111));
+    every_bit_flip_is_rejected_for(&synthetic::<4>(2, 0b000));
+    every_bit_flip_is_rejected_for(&synthetic::<6>(3, 0b111));
+    every_bit_flip_is_rejected_for(&synthetic::<6>(4, 0b010));
+    every_bit_flip_is_rejected_for(&synthetic::<8>(5, 0b101));
+    every_bit_flip_is_rejected_for(&synthetic::<12>(6, 0b111));
+    every_bit_flip_is_rejected_for(&learned::<6>(Scenario::standard(25)));
+}
+
+fn every_truncation_is_rejected_for<const N: usize>(cal: &Calibration<N>) {
+    let b = blob(cal);
+    let len = blob_len(N);
+    for k in 0..len {
+        assert_eq!(
+            from_bytes::<N>(&b[..k]),
+            Err(PersistError::Length {
+                expected: len,
+                actual: k
+            }),
+            "N = {N}: truncated to {k}"
+        );
+    }
+    for extra in [0u8, 0xFF] {
+        let mut longer = b.clone();
+        longer.push(extra);
+        assert_eq!(
+            from_bytes::<N>(&longer),
+            Err(PersistError::Length {
+                expected: len,
+                actual: len + 1
+            }),
+            "N = {N}: extended by {extra:#04x}"
+        );
+    }
+    assert_eq!(from_bytes::<N>(&b).as_ref(), Ok(cal));
+}
+
+#[test]
+fn every_truncation_and_an_extension_are_rejected() {
+    every_truncation_is_rejected_for(&synthetic::<1>(7, 0b111));
+    every_truncation_is_rejected_for(&synthetic::<4>(8, 0b011));
+    every_truncation_is_rejected_for(&synthetic::<6>(9, 0b111));
+    every_truncation_is_rejected_for(&synthetic::<8>(10, 0b000));
+    every_truncation_is_rejected_for(&synthetic::<12>(11, 0b110));
+}
+
+#[test]
+fn wrong_header_fields_give_their_typed_errors_even_with_a_valid_crc() {
+    let cal = synthetic::<6>(12, 0b111);
+    let b = blob(&cal);
+    assert_eq!(&b[..4], &MAGIC);
+
+    let mut c = b.clone();
+    c[..4].copy_from_slice(b"MCAM");
+    fix_crc(&mut c);
+    assert_eq!(from_bytes::<6>(&c), Err(PersistError::Magic));
+
+    for v in [0u16, VERSION + 1, 0xFFFF] {
+        let mut c = b.clone();
+        c[4..6].copy_from_slice(&v.to_le_bytes());
+        fix_crc(&mut c);
+        assert_eq!(from_bytes::<6>(&c), Err(PersistError::Version(v)), "{v}");
+    }
+
+    for n in [0u16, 5, 7, 0xFFFF] {
+        let mut c = b.clone();
+        c[6..8].copy_from_slice(&n.to_le_bytes());
+        fix_crc(&mut c);
+        assert_eq!(from_bytes::<6>(&c), Err(PersistError::MotorCount(n)), "{n}");
+    }
+
+    for f in [0b1000u8, 0x80, 0xFF] {
+        let mut c = b.clone();
+        c[8] = f;
+        fix_crc(&mut c);
+        assert_eq!(from_bytes::<6>(&c), Err(PersistError::Flags(f)), "{f:#04x}");
+    }
+
+    // A blob for another motor count has another length, so it fails first on that.
+    let quad = blob(&synthetic::<4>(13, 0b111));
+    assert_eq!(
+        from_bytes::<6>(&quad),
+        Err(PersistError::Length {
+            expected: blob_len(6),
+            actual: blob_len(4)
+        })
+    );
+
+    // Checks run in the documented order: a bad magic hides a bad version.
+    let mut c = b.clone();
+    c[0] = 0;
+    c[4] = 9;
+    assert_eq!(from_bytes::<6>(&c), Err(PersistError::Magic));
+}
+
+/// Offsets of the `f32` fields after the motor coefficients.
+struct Layout {
+    vref: usize,
+    hard_iron: usize,
+    yaw_bias: usize,
+    strength: usize,
+    inclination: usize,
+}
+
+fn layout(n: usize) -> Layout {
+    let vref = 9 + 36 * n;
+    Layout {
+        vref,
+        hard_iron: vref + 4,
+        yaw_bias: vref + 16,
+        strength: vref + 20,
+        inclination: vref + 24,
+    }
+}
+
+/// Writes `v` at `offset`, fixes the CRC and expects `Value(name)`.
+fn assert_value_error<const N: usize>(base: &[u8], offset: usize, v: f32, name: &str) {
+    let mut c = base.to_vec();
+    set_f32(&mut c, offset, v);
+    fix_crc(&mut c);
+    assert_eq!(
+        from_bytes::<N>(&c),
+        Err(PersistError::Value(match name {
+            "motor" => "motor",
+            "hard_iron_g" => "hard_iron_g",
+            "yaw_bias_rad" => "yaw_bias_rad",
+            "field_strength_g" => "field_strength_g",
+            _ => "inclination_rad",
+        })),
+        "N = {N}: {v} at offset {offset} should be refused as {name}"
+    );
+}
+
+fn bad_values_are_rejected_for<const N: usize>() {
+    let base = blob(&synthetic::<N>(14, 0b111));
+    let l = layout(N);
+    let non_finite = [f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY];
+    for slot in 0..9 * N {
+        let offset = 9 + 4 * slot;
+        for v in non_finite.into_iter().chain([16.5, -17.0, 1e30]) {
+            assert_value_error::<N>(&base, offset, v, "motor");
+        }
+    }
+    for v in non_finite.into_iter().chain([0.0, -12.0, 1000.5, 1e30]) {
+        assert_value_error::<N>(&base, l.vref, v, "motor");
+    }
+    for axis in 0..3 {
+        for v in non_finite.into_iter().chain([8.5, -9.0, 1e30]) {
+            assert_value_error::<N>(&base, l.hard_iron + 4 * axis, v, "hard_iron_g");
+        }
+    }
+    for v in non_finite.into_iter().chain([3.2, -3.2, 100.0]) {
+        assert_value_error::<N>(&base, l.yaw_bias, v, "yaw_bias_rad");
+    }
+    for v in non_finite.into_iter().chain([0.0, -0.0, -0.5, 8.5]) {
+        assert_value_error::<N>(&base, l.strength, v, "field_strength_g");
+    }
+    for v in non_finite.into_iter().chain([1.6, -1.6, 4.0]) {
+        assert_value_error::<N>(&base, l.inclination, v, "inclination_rad");
+    }
+    // The limits themselves are accepted.
+    let mut c = base.clone();
+    set_f32(&mut c, 9, 16.0);
+    set_f32(&mut c, l.vref, 1000.0);
+    set_f32(&mut c, l.hard_iron, -8.0);
+    set_f32(&mut c, l.yaw_bias, core::f32::consts::PI);
+    set_f32(&mut c, l.strength, 8.0);
+    set_f32(&mut c, l.inclination, -core::f32::consts::FRAC_PI_2);
+    fix_crc(&mut c);
+    let cal = from_bytes::<N>(&c).expect("values at the limits");
+    assert_eq!(cal.motor.coeffs[0][0][0], 16.0);
+    assert_eq!(cal.motor.reference_voltage_v, Some(1000.0));
+    assert_eq!(cal.hard_iron_g.x, -8.0);
+    assert_eq!(cal.field_strength_g, Some(8.0));
+}
+
+#[test]
+fn a_bad_value_behind_a_valid_crc_is_rejected_as_a_value_error() {
+    bad_values_are_rejected_for::<1>();
+    bad_values_are_rejected_for::<6>();
+    bad_values_are_rejected_for::<12>();
+}
+
+#[test]
+fn to_bytes_into_a_short_buffer_is_a_length_error_and_a_long_one_is_fine() {
+    let cal = synthetic::<6>(15, 0b111);
+    let len = blob_len(6);
+    for short in [0, 1, 4, len - 1] {
+        let mut buf = vec![0xA5u8; short];
+        assert_eq!(
+            to_bytes(&cal, &mut buf),
+            Err(PersistError::Length {
+                expected: len,
+                actual: short
+            })
+        );
+        assert!(buf.iter().all(|&x| x == 0xA5), "short buffer was written");
+    }
+    let mut buf = [0xA5u8; MAX_LEN];
+    assert_eq!(to_bytes(&cal, &mut buf), Ok(len));
+    assert!(buf[len..].iter().all(|&x| x == 0xA5), "wrote past the blob");
+    assert_eq!(from_bytes::<6>(&buf[..len]), Ok(cal));
+    assert_eq!(MAX_LEN, persist::blob_len(12));
+    let mut twelve = [0u8; MAX_LEN];
+    assert_eq!(
+        to_bytes(&synthetic::<12>(16, 0b111), &mut twelve),
+        Ok(MAX_LEN)
+    );
+}
+
+/// A pipeline restored from the blob starts with exactly the saved values and
+/// then behaves bit for bit like one restored from the calibration in memory.
+/// On the first tick after the restart its heading is the saved pipeline's
+/// (which takes one learning step on that tick), not a cold start's.
+#[test]
+fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
+    const N: usize = 6;
+    let (mut saved, config, mut sim, mut time, mut believed) =
+        learn::<N>(Scenario::standard(26), 120.0);
+    let cal = saved.calibration();
+    assert!(cal.field_strength_g.is_some() && cal.inclination_rad.is_some());
+    let mut cold = CompassPipeline::<N>::new(config, cal.motor).expect("config");
+
+    let bytes = to_vec(&cal);
+    let read = from_bytes::<N>(&bytes).expect("blob");
+    let mut restored = CompassPipeline::<N>::with_calibration(config, &read).expect("restore");
+    let mut in_memory = CompassPipeline::<N>::with_calibration(config, &cal).expect("restore");
+    assert_eq!(restored.calibration(), cal);
+
+    let mut first = true;
+    let err = |h: f32, truth: f32| common::angle_err(f64::from(h), f64::from(truth)).to_degrees();
+    let (mut sq_restored, mut sq_saved, mut n) = (0.0f64, 0.0f64, 0usize);
+    while let Some(SimTick { row, truth }) = sim.step(believed) {
+        let tick: Tick<N> = tick_from_row(&row, time.time_us(row.t_s));
+        let out = restored.step(&tick);
+        assert_eq!(out, in_memory.step(&tick), "t = {:.3} s", row.t_s);
+        let continuing = saved.step(&tick);
+        if first {
+            // Nothing is learned on the first tick: the output is the saved state.
+            assert_eq!(out.hard_iron_g, cal.hard_iron_g);
+            assert_eq!(out.yaw_bias_rad, cal.yaw_bias_rad);
+            assert_eq!(restored.calibration(), cal);
+            let h = out.heading_rad.expect("heading on the first tick");
+            let h_saved = continuing.heading_rad.expect("heading");
+            let h_cold = cold.step(&tick).heading_rad.expect("heading");
+            let d_saved = common::angle_err(f64::from(h), f64::from(h_saved)).to_degrees();
+            let d_cold = common::angle_err(f64::from(h), f64::from(h_cold)).to_degrees();
+            println!(
+                "first tick: restored - saved {d_saved:.4} deg, restored - cold {d_cold:.2} deg"
+            );
+            assert!(
+                d_saved.abs() < 0.1,
+                "restored vs saved heading {d_saved:.4} deg"
+            );
+            assert!(
+                d_cold.abs() > 5.0,
+                "restored vs cold heading {d_cold:.2} deg"
+            );
+            first = false;
+        }
+        if let (Ok(h), Ok(hs)) = (out.heading_rad, continuing.heading_rad) {
+            sq_restored += err(h, truth.yaw_rad).powi(2);
+            sq_saved += err(hs, truth.yaw_rad).powi(2);
+            n += 1;
+        }
+        believed = out.heading_rad.ok();
+    }
+    assert!(!first && n > 10_000, "{n} headings after the restart");
+    println!(
+        "after the restart: heading RMS restored {:.3} deg, saved pipeline carrying on {:.3} deg, {n} ticks",
+        (sq_restored / n as f64).sqrt(),
+        (sq_saved / n as f64).sqrt()
+    );
+}
