@@ -25,13 +25,22 @@ fn check(bytes: &[u8]) {
     let Ok(cal) = persist::from_bytes::<N>(bytes) else {
         return;
     };
-    let finite = cal.motor.coeffs.iter().flatten().flatten().all(|x| x.is_finite())
+    let finite = cal
+        .motor
+        .coeffs
+        .iter()
+        .flatten()
+        .flatten()
+        .all(|x| x.is_finite())
         && cal.motor.reference_voltage_v.is_none_or(f32::is_finite)
         && cal.hard_iron_g.is_finite()
         && cal.yaw_bias_rad.is_finite()
         && cal.field_strength_g.is_none_or(f32::is_finite)
         && cal.inclination_rad.is_none_or(f32::is_finite);
-    assert!(finite, "from_bytes accepted a non-finite calibration {cal:?}");
+    assert!(
+        finite,
+        "from_bytes accepted a non-finite calibration {cal:?}"
+    );
     let mut p = CompassPipeline::<N>::with_calibration(PipelineConfig::default(), &cal)
         .unwrap_or_else(|e| panic!("with_calibration refused {cal:?}: {e:?}"));
     let out = p.step(&Tick {
@@ -53,7 +62,10 @@ fn check(bytes: &[u8]) {
         "non-finite output {out:?} from {cal:?}"
     );
     if let Ok(h) = out.heading_rad {
-        assert!(h.is_finite() && h > -PI && h <= PI, "heading {h} from {cal:?}");
+        assert!(
+            h.is_finite() && h > -PI && h <= PI,
+            "heading {h} from {cal:?}"
+        );
     }
 }
 

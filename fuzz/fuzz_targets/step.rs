@@ -12,7 +12,9 @@
 use core::f32::consts::PI;
 
 use libfuzzer_sys::fuzz_target;
-use multirotor_compass::pipeline::{Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick};
+use multirotor_compass::pipeline::{
+    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
+};
 use multirotor_compass::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, MotorModel, Vec3};
 
@@ -52,7 +54,11 @@ impl Bytes<'_> {
         }
     }
     fn vec3(&mut self, lo: f32, hi: f32) -> Option<Vec3> {
-        Some(Vec3::new(self.f32(lo, hi)?, self.f32(lo, hi)?, self.f32(lo, hi)?))
+        Some(Vec3::new(
+            self.f32(lo, hi)?,
+            self.f32(lo, hi)?,
+            self.f32(lo, hi)?,
+        ))
     }
 
     fn calibration(&mut self) -> Option<Calibration<N>> {
@@ -68,13 +74,25 @@ impl Bytes<'_> {
                 }
             }
         }
-        motor.reference_voltage_v = if flags & 2 != 0 { Some(self.f32(18.0, 26.0)?) } else { None };
+        motor.reference_voltage_v = if flags & 2 != 0 {
+            Some(self.f32(18.0, 26.0)?)
+        } else {
+            None
+        };
         Some(Calibration {
             motor,
             hard_iron_g: self.vec3(-0.4, 0.4)?,
             yaw_bias_rad: self.f32(-3.0, 3.0)?,
-            field_strength_g: if flags & 4 != 0 { Some(self.f32(0.3, 0.7)?) } else { None },
-            inclination_rad: if flags & 8 != 0 { Some(self.f32(-1.2, 1.2)?) } else { None },
+            field_strength_g: if flags & 4 != 0 {
+                Some(self.f32(0.3, 0.7)?)
+            } else {
+                None
+            },
+            inclination_rad: if flags & 8 != 0 {
+                Some(self.f32(-1.2, 1.2)?)
+            } else {
+                None
+            },
         })
     }
 
@@ -104,20 +122,36 @@ impl Bytes<'_> {
             *m = self.f32(0.0, 1.0)?;
         }
         let opt = self.u8()?;
-        let supply_v = if opt & 1 != 0 { Some(self.f32(18.0, 26.0)?) } else { None };
+        let supply_v = if opt & 1 != 0 {
+            Some(self.f32(18.0, 26.0)?)
+        } else {
+            None
+        };
         let gnss = if opt & 2 != 0 {
             Some(GnssVelocity {
                 north_m_s: self.f32(-10.0, 10.0)?,
                 east_m_s: self.f32(-10.0, 10.0)?,
                 down_m_s: self.f32(-2.0, 2.0)?,
-                speed_accuracy_m_s: if opt & 4 != 0 { Some(self.f32(0.0, 1.0)?) } else { None },
+                speed_accuracy_m_s: if opt & 4 != 0 {
+                    Some(self.f32(0.0, 1.0)?)
+                } else {
+                    None
+                },
             })
         } else {
             None
         };
         let fwd_only = (opt & 8 != 0).then_some(opt & 16 != 0);
-        let gyro_rad_s = if opt & 32 != 0 { Some(self.vec3(-1.0, 1.0)?) } else { None };
-        let accel_m_s2 = if opt & 64 != 0 { Some(self.vec3(-12.0, 12.0)?) } else { None };
+        let gyro_rad_s = if opt & 32 != 0 {
+            Some(self.vec3(-1.0, 1.0)?)
+        } else {
+            None
+        };
+        let accel_m_s2 = if opt & 64 != 0 {
+            Some(self.vec3(-12.0, 12.0)?)
+        } else {
+            None
+        };
         Some(Tick {
             time_us: *now,
             field_g,
@@ -133,7 +167,12 @@ impl Bytes<'_> {
 }
 
 fn cal_is_finite(c: &Calibration<N>) -> bool {
-    c.motor.coeffs.iter().flatten().flatten().all(|x| x.is_finite())
+    c.motor
+        .coeffs
+        .iter()
+        .flatten()
+        .flatten()
+        .all(|x| x.is_finite())
         && c.motor.reference_voltage_v.is_none_or(f32::is_finite)
         && c.hard_iron_g.is_finite()
         && c.yaw_bias_rad.is_finite()
@@ -142,9 +181,21 @@ fn cal_is_finite(c: &Calibration<N>) -> bool {
 }
 
 fn check_output(out: &Output) {
-    assert!(out.field_g.is_finite(), "non-finite field {:?}", out.field_g);
-    assert!(out.hard_iron_g.is_finite(), "non-finite hard iron {:?}", out.hard_iron_g);
-    assert!(out.yaw_bias_rad.is_finite(), "non-finite bias {}", out.yaw_bias_rad);
+    assert!(
+        out.field_g.is_finite(),
+        "non-finite field {:?}",
+        out.field_g
+    );
+    assert!(
+        out.hard_iron_g.is_finite(),
+        "non-finite hard iron {:?}",
+        out.hard_iron_g
+    );
+    assert!(
+        out.yaw_bias_rad.is_finite(),
+        "non-finite bias {}",
+        out.yaw_bias_rad
+    );
     if let Ok(h) = out.heading_rad {
         assert!(h.is_finite() && h > -PI && h <= PI, "heading {h}");
     }
@@ -156,8 +207,9 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     let config = PipelineConfig::default();
-    let mut p = CompassPipeline::<N>::with_calibration(config, &cal)
-        .unwrap_or_else(|_| CompassPipeline::new(config, MotorModel::zero()).expect("default config"));
+    let mut p = CompassPipeline::<N>::with_calibration(config, &cal).unwrap_or_else(|_| {
+        CompassPipeline::new(config, MotorModel::zero()).expect("default config")
+    });
     let mut now = 1_000_000u64;
     for _ in 0..MAX_TICKS {
         let Some(tick) = bytes.tick(&mut now) else {
