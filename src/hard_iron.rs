@@ -273,6 +273,14 @@ pub struct HardIronConfig {
     ///
     /// [`tau_s`]: Self::tau_s
     pub tau_converged_s: f32,
+    /// Longest averaging time constant, s, reached after long flights.
+    /// Default 120 s. Once converged the time constant grows from
+    /// `tau_converged_s` by the learning time seen since convergence, up to
+    /// this: the estimate keeps following a real change (a new payload within
+    /// minutes) but averages its own noise over ever more turns instead of
+    /// wandering within it at a fixed rate (an hour of flight would otherwise
+    /// move it by about 1 % of |B|).
+    pub tau_long_s: f32,
     /// Slowest rotation that is learned from, rad/s, in [0, 1]. Default
     /// 0.087 (5 deg/s): learning runs only while the field is turning in the
     /// body frame, so that hovering (or a slow drift) does not keep applying
@@ -358,6 +366,7 @@ impl Default for HardIronConfig {
         Self {
             tau_s: 0.5,
             tau_converged_s: 5.0,
+            tau_long_s: 120.0,
             min_rotation_rate_rad_s: 0.087,
             excitation_tau_s: 3.0,
             excitation_floor: 0.02,
@@ -382,6 +391,12 @@ impl HardIronConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("tau_s", self.tau_s, 0.05, 600.0)?;
         check_range("tau_converged_s", self.tau_converged_s, self.tau_s, 3600.0)?;
+        check_range(
+            "tau_long_s",
+            self.tau_long_s,
+            self.tau_converged_s,
+            36_000.0,
+        )?;
         check_range(
             "min_rotation_rate_rad_s",
             self.min_rotation_rate_rad_s,
@@ -503,6 +518,8 @@ pub struct HardIronEstimator {
     /// Ring slot written next; the newest anchor is the one before it.
     anchor_next: u8,
     converged: bool,
+    /// Learning time since convergence, s (grows the time constant).
+    learned_converged_s: f32,
     disturbed: bool,
     /// The last two blocks differ by more than the minimum rotation.
     moving: bool,
@@ -539,6 +556,7 @@ impl HardIronEstimator {
             anchor_count: 0,
             anchor_next: 0,
             converged: false,
+            learned_converged_s: 0.0,
             disturbed: false,
             moving: false,
             blocks_seen: false,
@@ -728,6 +746,10 @@ impl HardIronEstimator {
 
         let result = match step {
             Some((s, excitation)) => {
+                if self.converged {
+                    self.learned_converged_s =
+                        (self.learned_converged_s + dt_s).min(cfg.tau_long_s);
+                }
                 self.offset += s;
                 self.excitation = excitation;
                 self.updates = self.updates.saturating_add(1);
@@ -804,7 +826,7 @@ impl HardIronEstimator {
             .filter_map(|&a| pair(a))
             .fold(0.0f32, |g, (d, d2)| g.max(d.dot(precondition(d)) / d2));
         let tau = if self.converged {
-            cfg.tau_converged_s
+            (cfg.tau_converged_s + self.learned_converged_s).min(cfg.tau_long_s)
         } else {
             cfg.tau_s
         };
@@ -873,6 +895,7 @@ impl HardIronEstimator {
     /// forget what depends on the old `|B'|`.
     fn relearn(&mut self, norm: f32) {
         self.converged = false;
+        self.learned_converged_s = 0.0;
         self.disturbed = false;
         self.field_restored = false;
         self.disturbed_s = 0.0;

@@ -11,7 +11,9 @@
 
 use multirotor_compass::Vec3;
 use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
-use multirotor_compass::pipeline::{NoHeading, Output, PipelineConfig, Status, Tick, TickError};
+use multirotor_compass::pipeline::{
+    Calibration, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
+};
 use multirotor_compass::sim::{Scenario, Steering};
 
 const N: usize = 6;
@@ -116,7 +118,7 @@ fn assert_nothing_learned(prev: &Output, out: &Output, what: &str) {
     assert!(!out.status.contains(Status::YAW_BIAS_LEARNED), "{what}");
 }
 
-fn check_glitch_ticks(rec: &FlightRecord, log: &[(usize, Glitch)], seed: u64) {
+fn check_glitch_ticks(rec: &FlightRecord<6>, log: &[(usize, Glitch)], seed: u64) {
     for &(i, g) in log {
         let out = &rec.outputs[i];
         let prev = &rec.outputs[i - 1];
@@ -181,7 +183,11 @@ fn glitches_are_rejected_and_cost_at_most_a_fifth_of_the_heading_accuracy() {
             .model;
         let clean = fly(&scenario, &model);
         let mut inj = Injector::default();
-        let glitched = fly_with(&scenario, &model, PipelineConfig::default(), |i, t| {
+        let cal = Calibration {
+            motor: model,
+            ..Calibration::empty()
+        };
+        let glitched = fly_with(&scenario, &cal, PipelineConfig::default(), |i, t| {
             inj.inject(i, t)
         });
         assert!(!clean.non_finite, "seed {seed}: non-finite output (clean)");
