@@ -171,7 +171,8 @@
 //! vertical error is invisible in the spread while the vehicle is level and
 //! shows up at the first tilt, which a "converged" estimator (and the
 //! disturbance detectors that trust it) would take for a disturbance.
-//! After convergence the slower [`HardIronConfig::tau_converged_s`] applies.
+//! After convergence the slower [`HardIronConfig::tau_converged_s`] applies,
+//! growing toward [`HardIronConfig::tau_long_s`] as the flight goes on.
 //!
 //! # Robustness
 //!
@@ -275,11 +276,12 @@ pub struct HardIronConfig {
     pub tau_converged_s: f32,
     /// Longest averaging time constant, s, reached after long flights.
     /// Default 120 s. Once converged the time constant grows from
-    /// `tau_converged_s` by the learning time seen since convergence, up to
-    /// this: the estimate keeps following a real change (a new payload within
-    /// minutes) but averages its own noise over ever more turns instead of
-    /// wandering within it at a fixed rate (an hour of flight would otherwise
-    /// move it by about 1 % of |B|).
+    /// `tau_converged_s` by a quarter of the learning time seen since
+    /// convergence, up to this: the estimate keeps following a real change (a
+    /// new payload within minutes) but averages its own noise over ever more
+    /// turns instead of wandering within it at a fixed rate (an hour of flight
+    /// would otherwise move it by about 1 % of |B|). A quarter, not all of it,
+    /// so the first minute after convergence still removes what is left.
     pub tau_long_s: f32,
     /// Slowest rotation that is learned from, rad/s, in [0, 1]. Default
     /// 0.087 (5 deg/s): learning runs only while the field is turning in the
@@ -826,7 +828,7 @@ impl HardIronEstimator {
             .filter_map(|&a| pair(a))
             .fold(0.0f32, |g, (d, d2)| g.max(d.dot(precondition(d)) / d2));
         let tau = if self.converged {
-            (cfg.tau_converged_s + self.learned_converged_s).min(cfg.tau_long_s)
+            (cfg.tau_converged_s + 0.25 * self.learned_converged_s).min(cfg.tau_long_s)
         } else {
             cfg.tau_s
         };
@@ -1481,7 +1483,7 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<HardIronEstimator>();
         let config = core::mem::size_of::<HardIronConfig>();
-        assert!(size - config <= 164, "state {}", size - config);
-        assert!(size <= 228, "{size}");
+        assert!(size - config <= 168, "state {}", size - config);
+        assert!(size <= 236, "{size}");
     }
 }

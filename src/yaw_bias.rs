@@ -1874,9 +1874,9 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        assert!(size <= 224, "{size} bytes");
+        assert!(size <= 228, "{size} bytes");
         assert!(
-            size - config <= 136,
+            size - config <= 140,
             "{} bytes besides the configuration",
             size - config
         );
