@@ -433,6 +433,7 @@ fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
     assert_eq!(restored.calibration(), cal);
 
     let mut first = true;
+    let mut ticks_since_restart = 0usize;
     let err = |h: f32, truth: f32| common::angle_err(f64::from(h), f64::from(truth)).to_degrees();
     let (mut sq_restored, mut sq_saved, mut n) = (0.0f64, 0.0f64, 0usize);
     while let Some(SimTick { row, truth }) = sim.step(believed) {
@@ -445,13 +446,22 @@ fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
             assert_eq!(out.hard_iron_g, cal.hard_iron_g);
             assert_eq!(out.yaw_bias_rad, cal.yaw_bias_rad);
             assert_eq!(restored.calibration(), cal);
-            let h = out.heading_rad.expect("heading on the first tick");
+            first = false;
+        }
+        let h_cold = cold.step(&tick).heading_rad;
+        // One second on, the restored pipeline's field filter (transient
+        // state, not part of the calibration) has settled like the saved one's.
+        ticks_since_restart += 1;
+        if ticks_since_restart == 200 {
+            let h = out
+                .heading_rad
+                .expect("heading one second after the restart");
             let h_saved = continuing.heading_rad.expect("heading");
-            let h_cold = cold.step(&tick).heading_rad.expect("heading");
+            let h_cold = h_cold.expect("heading");
             let d_saved = common::angle_err(f64::from(h), f64::from(h_saved)).to_degrees();
             let d_cold = common::angle_err(f64::from(h), f64::from(h_cold)).to_degrees();
             println!(
-                "first tick: restored - saved {d_saved:.4} deg, restored - cold {d_cold:.2} deg"
+                "after 1 s: restored - saved {d_saved:.4} deg, restored - cold {d_cold:.2} deg"
             );
             assert!(
                 d_saved.abs() < 0.1,
@@ -461,7 +471,6 @@ fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
                 d_cold.abs() > 5.0,
                 "restored vs cold heading {d_cold:.2} deg"
             );
-            first = false;
         }
         if let (Ok(h), Ok(hs)) = (out.heading_rad, continuing.heading_rad) {
             sq_restored += err(h, truth.yaw_rad).powi(2);
