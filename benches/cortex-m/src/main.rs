@@ -1,0 +1,489 @@
+//! Instructions per call of the compass on a Cortex-M4F, in QEMU `mps2-an386`.
+//!
+//! Run with `./run.sh` (which installs QEMU if needed). Under `-icount shift=0`
+//! every instruction advances virtual time by exactly 1 ns and the mps2 CPU
+//! clock is 25 MHz, so one SysTick count is 40 instructions. A single call is
+//! timed to within one count; a mean over many calls is exact to well under
+//! one instruction (the rounding of each call's count is unbiased), and the
+//! same binary prints the same numbers on every run.
+//!
+//! Inputs come from the crate's simulator (see `build.rs`): every IMU tick of a
+//! three-minute hexacopter flight, replayed through a cold pipeline with the
+//! motor model fitted from the vehicle's ground ramp, exactly as firmware would
+//! feed it. Each flight is replayed twice: attitude as Euler angles (two
+//! `sin`/`cos` pairs per tick) and as the trig-free down vector.
+//!
+//! With `--features breakdown` the binary instead calls `mark_N()` around a
+//! few chosen steps and stops: run it with QEMU's exec log and
+//! `insn_breakdown.py` for exact per-function counts (`run.sh --breakdown`).
+
+#![no_std]
+#![no_main]
+
+mod flight;
+mod record;
+
+use core::hint::black_box;
+
+use cortex_m::peripheral::{SYST, syst::SystClkSource};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use multirotor_compass::motor::MotorModel;
+use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
+use multirotor_compass::pipeline::{CompassPipeline, Output, PipelineConfig, Status, Tick};
+use multirotor_compass::{HeadingConfig, Tilt, Vec3, magnetic_heading};
+
+use flight::{AttitudeAs, Flight};
+
+/// Instructions per SysTick count: 1 instruction per ns, 25 MHz clock.
+const INSNS_PER_COUNT: u64 = 40;
+
+/// Start of the stretch of the flight whose ticks count as typical, µs: by
+/// then the estimators have settled and every stage runs its steady path.
+const WARM_US: u64 = 60_000_000;
+
+/// Times the first tick of a cold pipeline is repeated (on fresh copies).
+const FIRST_REPS: u32 = 100;
+
+/// Bytes of stack painted below the caller of a measured function.
+const PAINT_BYTES: usize = 4096;
+const PAINT: u32 = 0xC0DE_5AFE;
+
+const N: usize = record::MOTORS;
+
+/// Running statistics of one kind of call, in SysTick counts.
+#[derive(Clone, Copy)]
+struct Stats {
+    n: u64,
+    sum: u64,
+    min: u32,
+    max: u32,
+    stack: usize,
+}
+
+impl Stats {
+    const fn new() -> Self {
+        Self {
+            n: 0,
+            sum: 0,
+            min: u32::MAX,
+            max: 0,
+            stack: 0,
+        }
+    }
+
+    fn add(&mut self, m: Measured) {
+        self.n += 1;
+        self.sum += u64::from(m.counts);
+        self.min = self.min.min(m.counts);
+        self.max = self.max.max(m.counts);
+        self.stack = self.stack.max(m.stack);
+    }
+
+    /// Mean instructions per call, less the measuring overhead.
+    fn mean(&self, overhead: u64) -> u64 {
+        if self.n == 0 {
+            return 0;
+        }
+        let total = self.sum * INSNS_PER_COUNT;
+        (total.saturating_sub(overhead * self.n) + self.n / 2) / self.n
+    }
+
+    fn min_insns(&self, overhead: u64) -> u64 {
+        (u64::from(self.min) * INSNS_PER_COUNT).saturating_sub(overhead)
+    }
+
+    fn max_insns(&self, overhead: u64) -> u64 {
+        (u64::from(self.max) * INSNS_PER_COUNT).saturating_sub(overhead)
+    }
+}
+
+/// What one measured call took.
+#[derive(Clone, Copy)]
+struct Measured {
+    /// SysTick counts.
+    counts: u32,
+    /// Deepest stack below the caller's stack pointer, bytes.
+    stack: usize,
+}
+
+/// SysTick counts elapsed from `start` to `end` (it counts down, 24 bits).
+fn elapsed(start: u32, end: u32) -> u32 {
+    start.wrapping_sub(end) & 0x00FF_FFFF
+}
+
+/// Paints the stack below the caller, runs `f`, and returns its result, the
+/// SysTick counts it took and how deep below the caller's stack pointer it
+/// wrote. Nothing may interrupt: no exception is enabled.
+#[inline(never)]
+fn measure<R>(f: impl FnOnce() -> R) -> (R, Measured) {
+    let sp = cortex_m::register::msp::read() as usize;
+    let bottom = sp - PAINT_BYTES;
+    let mut a = bottom;
+    while a < sp {
+        // SAFETY: the words below the stack pointer are free (nothing else
+        // runs), and writing them is what painting means.
+        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+    let start = SYST::get_current();
+    let r = f();
+    let end = SYST::get_current();
+    let mut a = bottom;
+    // SAFETY: as above, reading back the painted words.
+    while a < sp && unsafe { core::ptr::read_volatile(a as *const u32) } == PAINT {
+        a += 4;
+    }
+    let stack = if a == bottom { usize::MAX } else { sp - a };
+    (
+        r,
+        Measured {
+            counts: elapsed(start, end),
+            stack,
+        },
+    )
+}
+
+#[inline(never)]
+fn nothing(x: u32) -> u32 {
+    black_box(x)
+}
+
+/// Instructions `measure` adds around a call (the SysTick reads and the call
+/// of an empty function), subtracted from every figure.
+fn overhead() -> (u64, usize) {
+    let mut s = Stats::new();
+    for i in 0..1000 {
+        let (_, m) = measure(|| nothing(black_box(i)));
+        s.add(m);
+    }
+    (s.mean(0), s.stack)
+}
+
+#[inline(never)]
+fn step(p: &mut CompassPipeline<N>, t: &Tick<N>) -> Output {
+    p.step(t)
+}
+
+#[inline(never)]
+fn heading_of(field: Vec3, tilt: &Tilt, cfg: &HeadingConfig) -> Option<f32> {
+    magnetic_heading(field, tilt, cfg).ok()
+}
+
+#[inline(never)]
+fn tilt_of(roll: f32, pitch: f32) -> Option<Tilt> {
+    Tilt::from_euler(roll, pitch).ok()
+}
+
+#[inline(never)]
+fn push(fit: &mut MotorFit<N>, s: &flight::RampSample) -> bool {
+    fit.push(s.time_us, s.field_g, &s.motors, s.supply_v)
+        .is_ok()
+}
+
+fn model() -> MotorModel<N> {
+    MotorModel {
+        coeffs: flight::MOTOR_COEFFS,
+        reference_voltage_v: flight::MOTOR_REFERENCE_V,
+    }
+}
+
+fn config() -> PipelineConfig {
+    PipelineConfig {
+        declination_rad: flight::DECLINATION_RAD,
+        ..PipelineConfig::default()
+    }
+}
+
+/// One replay of the flight.
+struct Pass {
+    typical: Stats,
+    gnss: Stats,
+    first: Stats,
+    /// Typical ticks that had a heading, and whose status said both
+    /// estimators had converged.
+    with_heading: u64,
+    converged: u64,
+}
+
+fn replay(attitude: AttitudeAs) -> Pass {
+    let cold = match CompassPipeline::new(config(), model()) {
+        Ok(p) => p,
+        Err(e) => {
+            hprintln!("config refused: {}", e.parameter);
+            stop(debug::EXIT_FAILURE)
+        }
+    };
+    let mut pass = Pass {
+        typical: Stats::new(),
+        gnss: Stats::new(),
+        first: Stats::new(),
+        with_heading: 0,
+        converged: 0,
+    };
+    if let Some(t0) = Flight::new(attitude).next() {
+        for _ in 0..FIRST_REPS {
+            let mut p = cold.clone();
+            let (out, m) = measure(|| step(black_box(&mut p), black_box(&t0)));
+            black_box(out);
+            pass.first.add(m);
+        }
+    }
+    let mut p = cold;
+    let both = Status::HARD_IRON_CONVERGED | Status::YAW_BIAS_CONVERGED;
+    for tick in Flight::new(attitude) {
+        let (out, m) = measure(|| step(black_box(&mut p), black_box(&tick)));
+        let out = black_box(out);
+        if tick.time_us < WARM_US {
+            continue;
+        }
+        if tick.gnss.is_some() {
+            pass.gnss.add(m);
+        } else {
+            pass.typical.add(m);
+            pass.with_heading += u64::from(out.heading_rad.is_ok());
+            pass.converged += u64::from(out.status.contains(both));
+        }
+    }
+    pass
+}
+
+fn print_row(name: &str, down: u64, euler: u64, target: &str, note: core::fmt::Arguments) {
+    hprintln!(
+        "{:<14}{:>8}{:>8}  {:<10}{}",
+        name,
+        down,
+        euler,
+        target,
+        note
+    );
+}
+
+#[cfg(not(feature = "breakdown"))]
+fn run() {
+    let (ovh, ovh_stack) = overhead();
+    let down = replay(flight::down);
+    let euler = replay(flight::euler);
+
+    let cfg = HeadingConfig::default();
+    let mut heading = Stats::new();
+    let mut tilt = Stats::new();
+    for r in Flight::new(flight::euler).rows() {
+        let (t, m) = measure(|| tilt_of(black_box(r.roll), black_box(r.pitch)));
+        tilt.add(m);
+        if let Some(t) = t {
+            let (h, m) = measure(|| heading_of(black_box(r.mag_g), black_box(&t), &cfg));
+            black_box(h);
+            heading.add(m);
+        }
+    }
+    let mut fit_stats = Stats::new();
+    if let Ok(mut fit) = MotorFit::<N>::new(MotorFitConfig::default()) {
+        for s in flight::ramp() {
+            let (ok, m) = measure(|| push(black_box(&mut fit), black_box(&s)));
+            black_box(ok);
+            fit_stats.add(m);
+        }
+    }
+
+    hprintln!("single calls (instructions, mean over the flight; stack bytes):");
+    let one = |name: &str, s: &Stats| {
+        hprintln!(
+            "  {:<28}{:>7}  min {:>5}  max {:>5}  stack {:>4}  calls {}",
+            name,
+            s.mean(ovh),
+            s.min_insns(ovh),
+            s.max_insns(ovh),
+            s.stack.saturating_sub(ovh_stack),
+            s.n
+        );
+    };
+    one("Tilt::from_euler", &tilt);
+    one("magnetic_heading", &heading);
+    one("MotorFit::push (ground ramp)", &fit_stats);
+    hprintln!(
+        "  size_of::<MotorFit<6>>() = {} bytes; measuring overhead {} instructions, {} bytes (subtracted)",
+        core::mem::size_of::<MotorFit<N>>(),
+        ovh,
+        ovh_stack
+    );
+    {
+        use core::mem::size_of;
+        use multirotor_compass::{
+            HardIronConfig, HardIronEstimator, YawBiasConfig, YawBiasEstimator,
+        };
+        hprintln!(
+            "  state parts (bytes): PipelineConfig {} (HardIronConfig {}, YawBiasConfig {}), MotorModel<6> {}, HardIronEstimator {}, YawBiasEstimator {}",
+            size_of::<PipelineConfig>(),
+            size_of::<HardIronConfig>(),
+            size_of::<YawBiasConfig>(),
+            size_of::<MotorModel<N>>(),
+            size_of::<HardIronEstimator>(),
+            size_of::<YawBiasEstimator>()
+        );
+    }
+    hprintln!("");
+    let (d, e) = (&down, &euler);
+    hprintln!(
+        "{:<14}{:>8}{:>8}  {:<10}{}",
+        "",
+        "Down",
+        "Euler",
+        "target",
+        ""
+    );
+    print_row(
+        "typical tick",
+        d.typical.mean(ovh),
+        e.typical.mean(ovh),
+        "<= 600",
+        format_args!(
+            "instructions, mean of {} ticks from t = 60 s without GNSS (Down {}..{}); {} with a heading, {} converged",
+            d.typical.n,
+            d.typical.min_insns(ovh),
+            d.typical.max_insns(ovh),
+            d.with_heading,
+            d.converged
+        ),
+    );
+    print_row(
+        "gnss tick",
+        d.gnss.mean(ovh),
+        e.gnss.mean(ovh),
+        "<= 900",
+        format_args!(
+            "instructions, mean of {} ticks from t = 60 s with a GNSS sample (Down {}..{})",
+            d.gnss.n,
+            d.gnss.min_insns(ovh),
+            d.gnss.max_insns(ovh)
+        ),
+    );
+    print_row(
+        "first tick",
+        d.first.mean(ovh),
+        e.first.mean(ovh),
+        "",
+        format_args!("instructions, first step of a new pipeline (mean of {FIRST_REPS} copies)"),
+    );
+    let deepest = |p: &Pass| p.typical.stack.max(p.gnss.stack).max(p.first.stack);
+    print_row(
+        "stack",
+        deepest(d).saturating_sub(ovh_stack) as u64,
+        deepest(e).saturating_sub(ovh_stack) as u64,
+        "<= 512",
+        format_args!("bytes, deepest of every step of the flight (stack painting)"),
+    );
+    let state = core::mem::size_of::<CompassPipeline<N>>() as u64;
+    print_row(
+        "state",
+        state,
+        state,
+        "<= 400",
+        format_args!("bytes, size_of::<CompassPipeline<6>>()"),
+    );
+}
+
+/// Marker functions for the exec-log method; each has its own number of
+/// `nop`s so the linker cannot fold them into one.
+#[cfg(feature = "breakdown")]
+mod marks {
+    macro_rules! mark {
+        ($name:ident, $nops:literal) => {
+            #[inline(never)]
+            #[unsafe(no_mangle)]
+            pub extern "C" fn $name() {
+                for _ in 0..$nops {
+                    cortex_m::asm::nop();
+                }
+            }
+        };
+    }
+    mark!(mark_1, 1);
+    mark!(mark_2, 2);
+    mark!(mark_3, 3);
+    mark!(mark_4, 4);
+    mark!(mark_5, 5);
+    mark!(mark_6, 6);
+    mark!(mark_7, 7);
+    mark!(mark_8, 8);
+    mark!(mark_9, 9);
+    mark!(mark_10, 10);
+}
+
+/// Steps the flight (Down attitude) and brackets with markers: the first
+/// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4), the first
+/// GNSS tick from then (5 -> 6), and the same two ticks again with Euler
+/// attitude on a copy of the pipeline (7 -> 8, 9 -> 10).
+#[cfg(feature = "breakdown")]
+fn run() {
+    let Ok(mut p) = CompassPipeline::new(config(), model()) else {
+        return;
+    };
+    let mut euler = Flight::new(flight::euler);
+    let (mut first, mut typical, mut gnss) = (true, false, false);
+    for tick in Flight::new(flight::down) {
+        let as_euler = euler.next();
+        let warm = tick.time_us >= WARM_US;
+        let pick_typical = warm && !typical && tick.gnss.is_none();
+        let pick_gnss = warm && !gnss && tick.gnss.is_some();
+        if (pick_typical || pick_gnss)
+            && let Some(te) = as_euler
+        {
+            let mut q = p.clone();
+            let (a, b): (extern "C" fn(), extern "C" fn()) = if pick_typical {
+                (marks::mark_7, marks::mark_8)
+            } else {
+                (marks::mark_9, marks::mark_10)
+            };
+            a();
+            black_box(step(black_box(&mut q), black_box(&te)));
+            b();
+        }
+        let (a, b): (extern "C" fn(), extern "C" fn()) = if first {
+            (marks::mark_1, marks::mark_2)
+        } else if pick_typical {
+            (marks::mark_3, marks::mark_4)
+        } else if pick_gnss {
+            (marks::mark_5, marks::mark_6)
+        } else {
+            black_box(step(black_box(&mut p), black_box(&tick)));
+            continue;
+        };
+        a();
+        black_box(step(black_box(&mut p), black_box(&tick)));
+        b();
+        first = false;
+        typical |= pick_typical;
+        gnss |= pick_gnss;
+        if typical && gnss {
+            break;
+        }
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        stop(debug::EXIT_FAILURE)
+    };
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+    run();
+    stop(debug::EXIT_SUCCESS)
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    stop(debug::EXIT_FAILURE)
+}
+
+/// Ends the QEMU run with `code` as its exit status.
+fn stop(code: debug::ExitStatus) -> ! {
+    debug::exit(code);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
