@@ -1,6 +1,6 @@
 //! Flies the crate's simulator on the host and writes what the firmware replays:
 //! the standard flight of a hexacopter (every IMU tick), its GNSS samples, the
-//! start of its ground ramp, and the calibration firmware would boot with.
+//! start of its ground ramp, and the motor model fitted from the whole ramp.
 //! Also puts `memory.x` where the linker finds it.
 
 #[path = "src/record.rs"]
@@ -12,9 +12,11 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::PathBuf;
 
-use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
+use multirotor_compass::evaluate::fit_motor_model;
+use multirotor_compass::pipeline::Tick;
+use multirotor_compass::replay::{TimeBase, tick_from_row};
 use multirotor_compass::sim::{Scenario, Simulator};
-use multirotor_compass::trace::TraceRow;
+use multirotor_compass::{Attitude, Vec3};
 
 /// Seed of the simulated flight; any seed gives a representative flight.
 const SEED: u64 = 7;
@@ -22,24 +24,28 @@ const SEED: u64 = 7;
 /// baseline and the first motor's ramp.
 const RAMP_TICKS: usize = 5_000;
 
+const N: usize = record::MOTORS;
+
 fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
     for x in v {
         out.extend_from_slice(&x.to_le_bytes());
     }
 }
 
-/// Microseconds from the first row, plus one (the pipeline's time base).
-fn time_us(row: &TraceRow, t0: f64) -> u32 {
-    let us = ((row.t_s - t0) * 1e6).round() as u64 + 1;
-    u32::try_from(us).expect("flight shorter than 71 minutes")
+/// The trace as the pipeline's ticks, converted as the host tools convert them.
+fn ticks(scenario: Scenario) -> (Vec<Tick<N>>, f32) {
+    let trace = Simulator::run(scenario);
+    let mut time = TimeBase::default();
+    let ticks = trace
+        .rows
+        .iter()
+        .map(|row| tick_from_row::<N>(row, time.time_us(row.t_s)))
+        .collect();
+    (ticks, trace.meta.declination_rad as f32)
 }
 
-fn motors(row: &TraceRow) -> [f32; record::MOTORS] {
-    let mut m = [0.0; record::MOTORS];
-    for (d, s) in m.iter_mut().zip(&row.motors) {
-        *d = *s;
-    }
-    m
+fn time_u32(t: &Tick<N>) -> u32 {
+    u32::try_from(t.time_us).expect("a flight shorter than 71 minutes")
 }
 
 fn main() {
@@ -51,76 +57,67 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
 
     let scenario = Scenario::standard(SEED);
-    let vehicle = scenario.vehicle.clone();
-    let flight = Simulator::run(scenario);
-    let t0 = flight.rows.first().map_or(0.0, |r| r.t_s);
-    let mut ticks = Vec::with_capacity(flight.rows.len() * record::FLIGHT_LEN);
+    // The motor model firmware would have fitted on the ground.
+    let model = fit_motor_model::<N>(&scenario.vehicle, SEED)
+        .expect("the simulated ramp fits")
+        .model;
+    let (ramp_ticks, _) = ticks(Scenario::motor_ramp(scenario.vehicle.clone(), SEED));
+    let (flight, declination_rad) = ticks(scenario);
+
+    let mut records = Vec::with_capacity(flight.len() * record::FLIGHT_LEN);
     let mut gnss = Vec::new();
-    for row in &flight.rows {
+    for t in &flight {
         let mut flags = 0;
-        if let (true, Some(v)) = (row.gnss, row.vel_ned_m_s) {
+        if let Some(g) = t.gnss {
             flags |= record::GNSS;
-            put_f32s(&mut gnss, &v);
+            put_f32s(&mut gnss, &[g.north_m_s, g.east_m_s, g.down_m_s]);
         }
-        if let Some(f) = row.fwd_only {
+        if let Some(f) = t.fwd_only {
             flags |= record::FWD_KNOWN | if f { record::FWD_ONLY } else { 0 };
         }
-        let gyro = row
+        let gyro = t
             .gyro_rad_s
             .inspect(|_| flags |= record::GYRO)
             .unwrap_or_default();
-        let accel = row
-            .acc_m_s2
+        let accel = t
+            .accel_m_s2
             .inspect(|_| flags |= record::ACCEL)
             .unwrap_or_default();
-        let supply = row
+        let supply = t
             .supply_v
             .inspect(|_| flags |= record::SUPPLY)
             .unwrap_or_default();
-        ticks.extend_from_slice(&time_us(row, t0).to_le_bytes());
-        ticks.extend_from_slice(&flags.to_le_bytes());
+        let Attitude::Euler { roll, pitch } = t.attitude else {
+            panic!("traces carry roll and pitch");
+        };
+        let Vec3 { x, y, z } = t.field_g;
+        records.extend_from_slice(&time_u32(t).to_le_bytes());
+        records.extend_from_slice(&flags.to_le_bytes());
+        put_f32s(&mut records, &[x, y, z, roll, pitch]);
+        put_f32s(&mut records, &t.motors);
         put_f32s(
-            &mut ticks,
-            &[
-                row.mag_g.x,
-                row.mag_g.y,
-                row.mag_g.z,
-                row.roll_rad,
-                row.pitch_rad,
-            ],
-        );
-        put_f32s(&mut ticks, &motors(row));
-        put_f32s(
-            &mut ticks,
+            &mut records,
             &[gyro.x, gyro.y, gyro.z, accel.x, accel.y, accel.z, supply],
         );
+        let (sr, cr) = f64::from(roll).sin_cos();
+        let (sp, cp) = f64::from(pitch).sin_cos();
+        put_f32s(
+            &mut records,
+            &[-sp as f32, (sr * cp) as f32, (cr * cp) as f32],
+        );
     }
-    assert_eq!(ticks.len(), flight.rows.len() * record::FLIGHT_LEN);
+    assert_eq!(records.len(), flight.len() * record::FLIGHT_LEN);
 
-    let ramp_trace = Simulator::run(Scenario::motor_ramp(vehicle, SEED));
-    let r0 = ramp_trace.rows.first().map_or(0.0, |r| r.t_s);
-    // The motor model firmware would have fitted on the ground.
-    let mut fit =
-        MotorFit::<{ record::MOTORS }>::new(MotorFitConfig::default()).expect("default fit config");
-    for row in &ramp_trace.rows {
-        fit.push(
-            u64::from(time_us(row, r0)),
-            row.mag_g,
-            &motors(row),
-            row.supply_v,
-        )
-        .expect("the simulated ramp starts with a baseline");
-    }
-    let model = fit.solve().expect("the simulated ramp fits").model;
     let mut ramp = Vec::with_capacity(RAMP_TICKS * record::RAMP_LEN);
-    for row in ramp_trace.rows.iter().take(RAMP_TICKS) {
-        ramp.extend_from_slice(&time_us(row, r0).to_le_bytes());
-        put_f32s(&mut ramp, &[row.mag_g.x, row.mag_g.y, row.mag_g.z]);
-        put_f32s(&mut ramp, &motors(row));
-        put_f32s(&mut ramp, &[row.supply_v.unwrap_or_default()]);
+    for t in ramp_ticks.iter().take(RAMP_TICKS) {
+        let Vec3 { x, y, z } = t.field_g;
+        ramp.extend_from_slice(&time_u32(t).to_le_bytes());
+        put_f32s(&mut ramp, &[x, y, z]);
+        put_f32s(&mut ramp, &t.motors);
+        put_f32s(&mut ramp, &[t.supply_v.unwrap_or_default()]);
     }
 
-    fs::write(out.join("flight.bin"), &ticks).expect("write flight.bin");
+    fs::write(out.join("flight.bin"), &records).expect("write flight.bin");
     fs::write(out.join("gnss.bin"), &gnss).expect("write gnss.bin");
     fs::write(out.join("ramp.bin"), &ramp).expect("write ramp.bin");
     let mut consts = String::new();
@@ -128,7 +125,7 @@ fn main() {
     writeln!(
         consts,
         "pub const DECLINATION_RAD: f32 = {:?};",
-        flight.meta.declination_rad as f32
+        declination_rad
     )
     .unwrap();
     writeln!(

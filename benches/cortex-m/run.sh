@@ -3,7 +3,9 @@
 # fat LTO), measured in QEMU mps2-an386 under -icount shift=0.
 #
 #   benches/cortex-m/run.sh              # the cost table, libm and fast-math builds
-#   benches/cortex-m/run.sh --breakdown  # exact instructions per function of a few steps
+#   benches/cortex-m/run.sh --breakdown [fast-math]
+#                                        # exact instructions per function of a few steps
+#                                        # (QEMU's exec log: about 4 minutes)
 #
 # Installs QEMU and the ARM binutils when they are missing (Debian, as root or
 # with sudo). Instructions are not cycles: no pipeline, FPU latency or flash
@@ -54,12 +56,12 @@ qemu=(qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic -monitor non
 text_bytes() { arm-none-eabi-size -A "$1" | awk '$1 == ".text" { print $2 }'; }
 
 if [ "${1:-}" = --breakdown ]; then
-    cargo build --release --quiet --features breakdown --bin compass-cortex-m-bench
+    cargo build --release --quiet --features "breakdown${2:+,$2}" --bin compass-cortex-m-bench
     elf=$elf_dir/compass-cortex-m-bench
     fifo=$(mktemp -u /tmp/compass-exec.XXXXXX)
     mkfifo "$fifo"
     trap 'rm -f "$fifo"' EXIT
-    echo "exact instructions (exec log), N = 6, default maths; markers:"
+    echo "exact instructions (exec log), N = 6, maths: ${2:-libm}; markers:"
     echo "  1->2 first tick (Down), 3->4 typical tick (Down), 5->6 GNSS tick (Down),"
     echo "  7->8 the same typical tick with Euler attitude, 9->10 the same GNSS tick with Euler"
     python3 insn_breakdown.py "$elf" "$fifo" &

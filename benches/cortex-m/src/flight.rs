@@ -3,7 +3,7 @@
 
 use multirotor_compass::pipeline::Tick;
 use multirotor_compass::yaw_bias::GnssVelocity;
-use multirotor_compass::{Attitude, Tilt, Vec3};
+use multirotor_compass::{Attitude, Vec3};
 
 use crate::record::{self, MOTORS};
 
@@ -41,18 +41,18 @@ fn motors_at(b: &[u8], i: usize) -> [f32; MOTORS] {
     m
 }
 
-/// How the attitude reaches the pipeline: from roll and pitch, rad.
-pub type AttitudeAs = fn(f32, f32) -> Attitude;
+/// How the attitude reaches the pipeline, from a record's roll, pitch (rad)
+/// and down vector.
+pub type AttitudeAs = fn(f32, f32, Vec3) -> Attitude;
 
 /// Roll and pitch, as the trace has them.
-pub fn euler(roll: f32, pitch: f32) -> Attitude {
+pub fn euler(roll: f32, pitch: f32, _down: Vec3) -> Attitude {
     Attitude::Euler { roll, pitch }
 }
 
-/// The body-frame down vector (computed here, before the tick, so the
-/// pipeline does no trigonometry).
-pub fn down(roll: f32, pitch: f32) -> Attitude {
-    Tilt::from_euler(roll, pitch).map_or(euler(roll, pitch), |t| Attitude::Down(t.down()))
+/// The body-frame down vector: the pipeline does no trigonometry.
+pub fn down(_roll: f32, _pitch: f32, down: Vec3) -> Attitude {
+    Attitude::Down(down)
 }
 
 /// The raw fields of one flight record.
@@ -113,8 +113,8 @@ impl Iterator for Flight {
         } else {
             None
         };
-        let attitude = (self.attitude)(r.roll, r.pitch);
         let off = 28 + 4 * MOTORS;
+        let attitude = (self.attitude)(r.roll, r.pitch, vec_at(b, off + 28));
         Some(Tick {
             time_us: u64::from(r.time_us),
             field_g: r.mag_g,

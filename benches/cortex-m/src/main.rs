@@ -19,6 +19,8 @@
 
 #![no_std]
 #![no_main]
+// The breakdown build uses only the stepping half of the harness.
+#![cfg_attr(feature = "breakdown", allow(dead_code, unused_imports))]
 
 mod flight;
 mod record;

@@ -11,8 +11,9 @@ pub const MOTORS: usize = 6;
 
 /// Flight record: `time_us: u32, flags: u32, mag_g: [f32; 3], roll_rad,
 /// pitch_rad, motors: [f32; 6], gyro_rad_s: [f32; 3], accel_m_s2: [f32; 3],
-/// supply_v: f32`.
-pub const FLIGHT_LEN: usize = 8 + 4 * (3 + 2 + MOTORS + 3 + 3 + 1);
+/// supply_v: f32, down: [f32; 3]` (the body-frame down vector of that roll
+/// and pitch, computed on the host so that decoding costs no trigonometry).
+pub const FLIGHT_LEN: usize = 8 + 4 * (3 + 2 + MOTORS + 3 + 3 + 1 + 3);
 /// GNSS record: `north, east, down: f32`, m/s.
 pub const GNSS_LEN: usize = 12;
 /// Ramp record: `time_us: u32, mag_g: [f32; 3], motors: [f32; 6], supply_v: f32`.
