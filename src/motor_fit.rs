@@ -516,15 +516,43 @@ fn equilibrate(g: &Matrix3<f32>) -> Option<(Matrix3<f32>, Vector3<f32>)> {
     Some((scaled, inv))
 }
 
+/// Condition number (largest over smallest eigenvalue) of a symmetric
+/// positive semi-definite 3x3 matrix; infinite when singular or not finite.
+///
+/// The eigenvalues come in closed form (the trigonometric solution of the
+/// characteristic cubic) rather than from nalgebra's SVD, whose iteration
+/// carries panic paths that firmware must not link.
 fn condition_number(m: &Matrix3<f32>) -> f32 {
-    let sv = m.singular_values();
-    let max = sv.max();
-    let min = sv.min();
-    if min > 0.0 && max.is_finite() {
-        max / min
+    let (lo, hi) = symmetric_eigen_range(m);
+    if lo > 0.0 && hi.is_finite() {
+        hi / lo
     } else {
         f32::INFINITY
     }
+}
+
+/// Smallest and largest eigenvalue of the symmetric part of `m`.
+fn symmetric_eigen_range(m: &Matrix3<f32>) -> (f32, f32) {
+    let a = |i: usize, j: usize| 0.5 * (m[(i, j)] + m[(j, i)]);
+    let off = a(0, 1) * a(0, 1) + a(0, 2) * a(0, 2) + a(1, 2) * a(1, 2);
+    let q = (a(0, 0) + a(1, 1) + a(2, 2)) / 3.0;
+    let (d0, d1, d2) = (a(0, 0) - q, a(1, 1) - q, a(2, 2) - q);
+    let p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off;
+    if !(p2 > 0.0) {
+        // A multiple of the identity (or not finite).
+        return (q, q);
+    }
+    let p = math::sqrt(p2 / 6.0);
+    // det((A - q I) / p) / 2, in [-1, 1] up to rounding.
+    let b = |i: usize, j: usize| (a(i, j) - if i == j { q } else { 0.0 }) / p;
+    let det = b(0, 0) * (b(1, 1) * b(2, 2) - b(1, 2) * b(1, 2))
+        - b(0, 1) * (b(0, 1) * b(2, 2) - b(1, 2) * b(0, 2))
+        + b(0, 2) * (b(0, 1) * b(1, 2) - b(1, 1) * b(0, 2));
+    let r = (0.5 * det).max(-1.0).min(1.0);
+    let phi = libm::acosf(r) / 3.0;
+    let hi = q + 2.0 * p * libm::cosf(phi);
+    let lo = q + 2.0 * p * libm::cosf(phi + 2.0 * core::f32::consts::FRAC_PI_3);
+    (lo, hi)
 }
 
 /// The streaming ramp fit. See the module docs.
@@ -1364,5 +1392,24 @@ mod tests {
             size_of::<MotorFit<6>>(),
             per_motor
         );
+    }
+
+    #[test]
+    fn closed_form_eigenvalues_match_a_known_spectrum() {
+        // Q diag(4, 2, 0.5) Q^T for a rotation Q: eigenvalues 4, 2, 0.5.
+        let (c, s) = (0.6f32, 0.8f32);
+        let q = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+        let d = Matrix3::from_diagonal(&Vector3::new(4.0, 2.0, 0.5));
+        let m = q * d * q.transpose();
+        let (lo, hi) = symmetric_eigen_range(&m);
+        assert!(
+            (lo - 0.5).abs() < 1e-5 && (hi - 4.0).abs() < 1e-5,
+            "{lo} {hi}"
+        );
+        assert!((condition_number(&m) - 8.0).abs() < 1e-4);
+        assert_eq!(condition_number(&Matrix3::zeros()), f32::INFINITY);
+        assert_eq!(condition_number(&Matrix3::identity()), 1.0);
+        let nan = Matrix3::from_element(f32::NAN);
+        assert_eq!(condition_number(&nan), f32::INFINITY);
     }
 }

@@ -1105,7 +1105,8 @@ impl YawBiasEstimator {
             return;
         }
         let limit = self.config.max_slew_rad_s * dt;
-        let d = wrap_pi(self.target - self.bias).clamp(-limit, limit);
+        // `max`/`min`, not `clamp`: `clamp` carries a panic path for a NaN limit.
+        let d = wrap_pi(self.target - self.bias).max(-limit).min(limit);
         self.bias = wrap_pi(self.bias + d);
     }
 
