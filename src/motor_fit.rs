@@ -532,13 +532,15 @@ fn condition_number(m: &Matrix3<f32>) -> f32 {
 }
 
 /// Smallest and largest eigenvalue of the symmetric part of `m`.
+// `max`/`min` rather than `clamp`: `f32::clamp` links a panic path.
+#[allow(clippy::manual_clamp)]
 fn symmetric_eigen_range(m: &Matrix3<f32>) -> (f32, f32) {
     let a = |i: usize, j: usize| 0.5 * (m[(i, j)] + m[(j, i)]);
     let off = a(0, 1) * a(0, 1) + a(0, 2) * a(0, 2) + a(1, 2) * a(1, 2);
     let q = (a(0, 0) + a(1, 1) + a(2, 2)) / 3.0;
     let (d0, d1, d2) = (a(0, 0) - q, a(1, 1) - q, a(2, 2) - q);
     let p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off;
-    if !(p2 > 0.0) {
+    if p2.is_nan() || p2 <= 0.0 {
         // A multiple of the identity (or not finite).
         return (q, q);
     }

@@ -1100,6 +1100,7 @@ impl YawBiasEstimator {
 
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
     /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
+    #[allow(clippy::manual_clamp)]
     fn slew(&mut self, dt: f32) {
         if self.consistency() < self.config.min_consistency {
             return;
