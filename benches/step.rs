@@ -187,6 +187,7 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
                 fwd_only: t.fwd_only,
                 gyro_rad_s: t.gyro_rad_s,
                 accel_m_s2: t.accel_m_s2,
+                heading_sin_cos: None,
             });
         }
     }

@@ -113,6 +113,12 @@ pub fn magnetic_heading(
     tilt: &Tilt,
     config: &HeadingConfig,
 ) -> Result<f32, HeadingError> {
+    levelled(field, tilt, config).map(|(x, y)| wrap_pi(math::atan2(y, x)))
+}
+
+/// The levelled horizontal field as `(x, y) = |h| cos(theta) (cos psi_m, sin psi_m)`,
+/// after every check of the module docs.
+fn levelled(field: Vec3, tilt: &Tilt, config: &HeadingConfig) -> Result<(f32, f32), HeadingError> {
     let total2 = field.norm_squared();
     if !total2.is_finite() {
         return Err(HeadingError::NonFiniteField);
@@ -133,7 +139,47 @@ pub fn magnetic_heading(
     }
     let y = d.y * field.z - d.z * field.y;
     let x = field.x - field.dot(d) * d.x;
-    Ok(wrap_pi(math::atan2(y, x)))
+    Ok((x, y))
+}
+
+/// A declination with its sine and cosine, computed once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Declination {
+    /// Declination, rad: true = magnetic + declination.
+    pub rad: f32,
+    sin: f32,
+    cos: f32,
+}
+
+impl Declination {
+    /// `None` when `rad` is not finite.
+    pub fn new(rad: f32) -> Option<Self> {
+        rad.is_finite().then(|| {
+            let (sin, cos) = math::sin_cos(rad);
+            Self { rad, sin, cos }
+        })
+    }
+}
+
+/// True heading `psi` with its `(sin psi, cos psi)`, without trigonometry:
+/// the levelled field's direction is the magnetic heading's cosine and sine,
+/// turned by the declination. For callers that rotate vectors by the heading
+/// (the heading-bias stage does, every tick).
+pub fn true_heading_sin_cos(
+    field: Vec3,
+    tilt: &Tilt,
+    declination: &Declination,
+    config: &HeadingConfig,
+) -> Result<(f32, (f32, f32)), HeadingError> {
+    let (x, y) = levelled(field, tilt, config)?;
+    let psi = wrap_pi(math::atan2(y, x) + declination.rad);
+    // `levelled` refused a horizontal part below `min_horizontal_ratio`, so `r > 0`.
+    let r = math::sqrt(x * x + y * y);
+    let (cm, sm) = (x / r, y / r);
+    let sin = sm * declination.cos + cm * declination.sin;
+    let cos = cm * declination.cos - sm * declination.sin;
+    Ok((psi, (sin, cos)))
 }
 
 /// True heading, rad, clockwise from true north, in (-pi, pi]:
@@ -154,4 +200,38 @@ pub fn true_heading(
 #[inline]
 pub fn angle_diff(a: f32, b: f32) -> f32 {
     wrap_pi(a - b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_cos_of_the_true_heading_match_the_angle() {
+        let cfg = HeadingConfig::default();
+        for k in 0..36 {
+            let yaw = k as f32 * 10f32.to_radians() - 3.0;
+            for &decl in &[0.0f32, 0.3, -1.2] {
+                let d = Declination::new(decl).unwrap();
+                let field = Vec3::new(0.25 * (decl - yaw).cos(), 0.25 * (decl - yaw).sin(), 0.4);
+                let tilt = Tilt::LEVEL;
+                let (psi, (s, c)) = true_heading_sin_cos(field, &tilt, &d, &cfg).unwrap();
+                assert!((psi - true_heading(field, &tilt, decl, &cfg).unwrap()).abs() < 1e-6);
+                let tol = if cfg!(feature = "fast-math") {
+                    3e-3
+                } else {
+                    1e-5
+                };
+                assert!(
+                    (s - psi.sin()).abs() < tol && (c - psi.cos()).abs() < tol,
+                    "{psi} {s} {c}"
+                );
+                assert!(
+                    (crate::frame::wrap_pi(psi - yaw)).abs() < 1e-4,
+                    "{psi} vs {yaw}"
+                );
+            }
+        }
+        assert!(Declination::new(f32::NAN).is_none());
+    }
 }

@@ -45,7 +45,7 @@
 use crate::error::{ConfigError, check_range};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
-use crate::heading::{HeadingConfig, HeadingError, true_heading};
+use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos};
 use crate::math;
 use crate::motor::{MotorError, MotorModel};
 use crate::yaw_bias::{GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
@@ -338,6 +338,7 @@ pub struct Diagnostics {
 #[derive(Clone, Debug)]
 pub struct CompassPipeline<const N: usize> {
     config: PipelineConfig,
+    declination: Declination,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
     yaw_bias: YawBiasEstimator,
@@ -368,8 +369,12 @@ impl<const N: usize> CompassPipeline<N> {
         cal: &Calibration<N>,
     ) -> Result<Self, ConfigError> {
         config.validate()?;
+        let declination = Declination::new(config.declination_rad).ok_or(ConfigError {
+            parameter: "declination_rad",
+        })?;
         let mut p = Self {
             config,
+            declination,
             motor: cal.motor,
             hard_iron: HardIronEstimator::new(config.hard_iron)?,
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
@@ -516,10 +521,10 @@ impl<const N: usize> CompassPipeline<N> {
         }
 
         // Eq. 5 with declination, then eq. 27–30.
-        let heading = match true_heading(
+        let (heading, heading_sin_cos) = match true_heading_sin_cos(
             smoothed,
             &checked.tilt,
-            self.config.declination_rad,
+            &self.declination,
             &self.config.heading,
         ) {
             Ok(h) => h,
@@ -538,6 +543,7 @@ impl<const N: usize> CompassPipeline<N> {
                 fwd_only: tick.fwd_only,
                 gyro_rad_s: checked.gyro,
                 accel_m_s2: checked.accel,
+                heading_sin_cos: Some(heading_sin_cos),
             };
             let before = self.yaw_bias.bias_rad();
             self.yaw_bias.update(&input, learn && !disturbed);

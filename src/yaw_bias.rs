@@ -435,6 +435,10 @@ pub struct YawBiasInput {
     pub gyro_rad_s: Option<Vec3>,
     /// Specific force, body FRD, m/s^2 (reads about `(0, 0, -9.81)` level and still).
     pub accel_m_s2: Option<Vec3>,
+    /// `(sin, cos)` of `heading_rad` when the caller already has them (the
+    /// pipeline does, from the heading itself); `None` computes them, which
+    /// with libm costs about 2000 instructions on a Cortex-M4F.
+    pub heading_sin_cos: Option<(f32, f32)>,
 }
 
 /// Why a tick was refused. The state is unchanged.
@@ -760,7 +764,10 @@ impl YawBiasEstimator {
             .filter(|a| a.norm_squared() <= MAX_ACCEL_M_S2 * MAX_ACCEL_M_S2)
             .and_then(|a| input.tilt.level(a));
         if let Some(f) = level {
-            let (s, c) = math::sin_cos(heading);
+            let (s, c) = input
+                .heading_sin_cos
+                .filter(|(s, c)| s.is_finite() && c.is_finite())
+                .unwrap_or_else(|| math::sin_cos(heading));
             let (n, e) = level_to_ne(f.x, f.y, s, c);
             self.g[0] += n * dt;
             self.g[1] += e * dt;
@@ -1384,6 +1391,7 @@ mod tests {
                 fwd_only,
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: with_accel.then_some(accel),
+                heading_sin_cos: None,
             };
             let before = est.bias_rad();
             let out = est.update(&input, true);
@@ -1565,6 +1573,7 @@ mod tests {
             fwd_only: Some(true),
             gyro_rad_s: None,
             accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
+            heading_sin_cos: None,
         };
         for _ in 0..2000 {
             est.update(&input, false);
@@ -1590,6 +1599,7 @@ mod tests {
             fwd_only: Some(true),
             gyro_rad_s: Some(Vec3::ZERO),
             accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
+            heading_sin_cos: None,
         };
         let nan = f32::NAN;
         let inf = f32::INFINITY;
@@ -1642,6 +1652,7 @@ mod tests {
                 fwd_only: None,
                 gyro_rad_s: Some(Vec3::new(huge, huge, huge)),
                 accel_m_s2: Some(Vec3::new(huge, 0.0, huge)),
+                heading_sin_cos: None,
             };
             est.update(&input, true);
             let st = est.status();
@@ -1677,6 +1688,7 @@ mod tests {
                 fwd_only: None,
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: Some(Vec3::new(0.0, 0.0, -9.81)),
+                heading_sin_cos: None,
             };
             let before = est.bias_rad();
             for k in 0..400 {

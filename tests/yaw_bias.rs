@@ -88,6 +88,7 @@ fn fly_with(
             fwd_only: row.fwd_only,
             gyro_rad_s: row.gyro_rad_s,
             accel_m_s2: if feed.accel { row.acc_m_s2 } else { None },
+            heading_sin_cos: None,
         };
         tamper(row.t_s, &mut input);
         est.update(&input, true);
@@ -676,6 +677,7 @@ fn inconsistent_votes_leave_the_applied_bias_alone() {
             fwd_only: None,
             gyro_rad_s: Some(multirotor_compass::Vec3::ZERO),
             accel_m_s2: Some(accel),
+            heading_sin_cos: None,
         };
         est.update(&input, true);
     }
