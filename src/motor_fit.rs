@@ -532,28 +532,43 @@ fn condition_number(m: &Matrix3<f32>) -> f32 {
 }
 
 /// Smallest and largest eigenvalue of the symmetric part of `m`.
+///
+/// The largest from the trigonometric solution; the other two from the
+/// quadratic left after dividing it out, the smaller as `det / (hi mid)` so
+/// that no cancellation eats it (at a condition number of 1e4 it is 1e-4 of
+/// the others). libm throughout, whatever `fast-math` says: the fit runs once,
+/// and an approximate square root would swamp the small eigenvalue.
 // `max`/`min` rather than `clamp`: `f32::clamp` links a panic path.
 #[allow(clippy::manual_clamp)]
 fn symmetric_eigen_range(m: &Matrix3<f32>) -> (f32, f32) {
     let a = |i: usize, j: usize| 0.5 * (m[(i, j)] + m[(j, i)]);
     let off = a(0, 1) * a(0, 1) + a(0, 2) * a(0, 2) + a(1, 2) * a(1, 2);
-    let q = (a(0, 0) + a(1, 1) + a(2, 2)) / 3.0;
+    let trace = a(0, 0) + a(1, 1) + a(2, 2);
+    let q = trace / 3.0;
     let (d0, d1, d2) = (a(0, 0) - q, a(1, 1) - q, a(2, 2) - q);
     let p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off;
     if p2.is_nan() || p2 <= 0.0 {
         // A multiple of the identity (or not finite).
         return (q, q);
     }
-    let p = math::sqrt(p2 / 6.0);
+    let p = libm::sqrtf(p2 / 6.0);
+    let det3 = |b: &dyn Fn(usize, usize) -> f32| {
+        b(0, 0) * (b(1, 1) * b(2, 2) - b(1, 2) * b(1, 2))
+            - b(0, 1) * (b(0, 1) * b(2, 2) - b(1, 2) * b(0, 2))
+            + b(0, 2) * (b(0, 1) * b(1, 2) - b(1, 1) * b(0, 2))
+    };
     // det((A - q I) / p) / 2, in [-1, 1] up to rounding.
-    let b = |i: usize, j: usize| (a(i, j) - if i == j { q } else { 0.0 }) / p;
-    let det = b(0, 0) * (b(1, 1) * b(2, 2) - b(1, 2) * b(1, 2))
-        - b(0, 1) * (b(0, 1) * b(2, 2) - b(1, 2) * b(0, 2))
-        + b(0, 2) * (b(0, 1) * b(1, 2) - b(1, 1) * b(0, 2));
-    let r = (0.5 * det).max(-1.0).min(1.0);
-    let phi = libm::acosf(r) / 3.0;
-    let hi = q + 2.0 * p * libm::cosf(phi);
-    let lo = q + 2.0 * p * libm::cosf(phi + 2.0 * core::f32::consts::FRAC_PI_3);
+    let shifted = |i: usize, j: usize| (a(i, j) - if i == j { q } else { 0.0 }) / p;
+    let r = (0.5 * det3(&shifted)).max(-1.0).min(1.0);
+    let hi = q + 2.0 * p * libm::cosf(libm::acosf(r) / 3.0);
+    let det = det3(&a);
+    if hi.is_nan() || hi <= 0.0 || det.is_nan() || det <= 0.0 {
+        return (det.min(0.0), hi);
+    }
+    let t = trace - hi;
+    let disc = (t * t - 4.0 * det / hi).max(0.0);
+    let mid = 0.5 * (t + libm::sqrtf(disc));
+    let lo = if mid > 0.0 { det / (hi * mid) } else { 0.0 };
     (lo, hi)
 }
 
