@@ -107,10 +107,20 @@ fn report_against_reference(
     if out_err.is_empty() {
         return Ok(());
     }
+    let t_end = trace.rows.last().map_or(0.0, |r| r.t_s);
+    let t_late = trace.rows.first().map_or(0.0, |r| r.t_s) * 0.4 + t_end * 0.6;
     println!("heading against the reference heading   RMS     p95     max  (deg)");
     for (name, e) in [("raw compass", &raw_err), ("pipeline", &out_err)] {
-        let s = ErrorStats::of(e.iter().map(|p| p.1));
-        println!("  {name:<36} {:6.2}  {:6.2}  {:6.2}", s.rms, s.p95, s.max);
+        let all = ErrorStats::of(e.iter().map(|p| p.1));
+        let late = ErrorStats::of(e.iter().filter(|p| p.0 >= t_late).map(|p| p.1));
+        println!(
+            "  {name:<36} {:6.2}  {:6.2}  {:6.2}   whole trace",
+            all.rms, all.p95, all.max
+        );
+        println!(
+            "  {:<36} {:6.2}  {:6.2}  {:6.2}   last 40 %",
+            "", late.rms, late.p95, late.max
+        );
     }
     if let Some(path) = plot {
         let panels = [plot::Panel {

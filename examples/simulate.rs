@@ -3,8 +3,12 @@
 //! stage by stage.
 //!
 //! ```sh
-//! cargo run --release --example simulate -- [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH]
+//! cargo run --release --example simulate -- [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR]
 //! ```
+//!
+//! `--traces DIR` also writes the vehicle's ground test (`DIR/ramp.csv`) and
+//! the flight as a recorded log would have it (`DIR/flight.csv`, open loop) in
+//! the trace format, ready for the `fit` and `replay` examples.
 //!
 //! Scenarios: `standard` (default), `windy`, `battery-sag`, `agricultural`,
 //! `quad`, `octo`, `paper-hard-iron`, `paper-yaw-bias`. Closed loop (default):
@@ -18,7 +22,8 @@ mod plot;
 use std::process::ExitCode;
 
 use multirotor_compass::evaluate::{STAGES, fit_motor_model, fit_table, fly};
-use multirotor_compass::sim::{Scenario, Steering};
+use multirotor_compass::sim::{Scenario, Simulator, Steering};
+use multirotor_compass::trace::write_trace_file;
 use multirotor_compass::with_motor_count;
 
 struct Options {
@@ -26,6 +31,7 @@ struct Options {
     scenario: String,
     steering: Steering,
     svg: String,
+    traces: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -58,6 +64,7 @@ fn parse_args() -> Result<Options, String> {
         scenario: "standard".into(),
         steering: Steering::ClosedLoop,
         svg: "simulate.svg".into(),
+        traces: None,
     };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -75,8 +82,9 @@ fn parse_args() -> Result<Options, String> {
                 }
             }
             "--svg" => o.svg = value()?,
+            "--traces" => o.traces = Some(value()?),
             "-h" | "--help" => {
-                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH]".into());
+                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR]".into());
             }
             other => return Err(format!("unknown argument `{other}`")),
         }
@@ -196,6 +204,25 @@ fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String>
     ];
     plot::write_svg(&opts.svg, "t (s)", &panels)?;
     println!("[3/3] plot written to {}", opts.svg);
+    if let Some(dir) = &opts.traces {
+        write_traces(&scenario, dir)?;
+    }
+    Ok(())
+}
+
+/// The ground test and the open-loop flight, as trace files.
+fn write_traces(scenario: &Scenario, dir: &str) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{dir}: {e}"))?;
+    let ramp = Simulator::run(Scenario::motor_ramp(
+        scenario.vehicle.clone(),
+        scenario.seed ^ 0xF17,
+    ));
+    let flight = Simulator::run(scenario.clone());
+    for (name, trace) in [("ramp.csv", &ramp), ("flight.csv", &flight)] {
+        let path = format!("{dir}/{name}");
+        write_trace_file(&path, trace).map_err(|e| format!("{path}: {e}"))?;
+        println!("      trace written to {path} ({} rows)", trace.rows.len());
+    }
     Ok(())
 }
 
