@@ -80,13 +80,14 @@ fn accept<const N: usize>(name: &str, make: fn(u64) -> Scenario, bound: Bound) {
 
 /// The acceptance bound: every flight within 1.0 deg RMS and 2.0 deg p95.
 ///
-/// Not met: 2 flights of 40 exceed it (worst 1.26 deg RMS). What is left is
+/// Not met: 1 flight of 40 exceeds it (seed 11 closed loop, 1.10 deg RMS,
+/// p95 2.00 deg). What is left is
 /// the simulated AHRS's tilt error (0.3 deg, wandering with a 2 s correlation
 /// time): it biases the heading by `tan(inclination)` times itself and leaks
 /// `g` times itself into the levelled specific force the heading-bias stage
-/// uses. With that error removed the worst flight drops to 0.66 deg.
+/// uses. With that error removed that flight drops to about 0.66 deg.
 #[test]
-#[ignore = "2 of 40 flights exceed 1.0 deg RMS (worst 1.26): the AHRS tilt-error floor"]
+#[ignore = "1 of 40 flights exceeds 1.0 deg RMS (1.10): the AHRS tilt-error floor"]
 fn standard_hexacopter() {
     accept::<6>(
         "standard",
@@ -96,7 +97,7 @@ fn standard_hexacopter() {
 }
 
 /// What the standard scenario does meet, guarded so it cannot regress: at
-/// most 2 of 40 flights beyond 1.0 deg RMS / 2.0 deg p95, none beyond 1.3 deg RMS.
+/// most 1 of 40 flights beyond 1.0 deg RMS / 2.0 deg p95, none beyond 1.2 deg RMS.
 #[test]
 fn standard_hexacopter_measured_envelope() {
     accept::<6>(
@@ -105,8 +106,8 @@ fn standard_hexacopter_measured_envelope() {
         Bound {
             rms_deg: 1.0,
             p95_deg: Some(2.0),
-            exceedances: 2,
-            ceiling_rms_deg: 1.3,
+            exceedances: 1,
+            ceiling_rms_deg: 1.2,
         },
     );
 }
