@@ -12,7 +12,6 @@ use std::vec::Vec;
 use crate::frame::Attitude;
 use crate::pipeline::{Calibration, CompassPipeline, Output, PipelineConfig, Tick};
 use crate::trace::{Trace, TraceRow};
-use crate::yaw_bias::GnssVelocity;
 
 /// Maps a trace's `t` (seconds from any origin, `f64`) to the pipeline's `u64`
 /// microseconds, counted from the first finite time stamp plus one.
@@ -48,16 +47,7 @@ pub fn tick_from_row<const N: usize>(row: &TraceRow, time_us: u64) -> Tick<N> {
     for (m, &u) in motors.iter_mut().zip(&row.motors) {
         *m = u;
     }
-    let gnss = if row.gnss {
-        row.vel_ned_m_s.map(|v| GnssVelocity {
-            north_m_s: v[0],
-            east_m_s: v[1],
-            down_m_s: v[2],
-            speed_accuracy_m_s: None,
-        })
-    } else {
-        None
-    };
+    let gnss = row.gnss_velocity();
     Tick {
         time_us,
         field_g: row.mag_g,

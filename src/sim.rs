@@ -423,6 +423,26 @@ impl Segment {
         }
     }
 
+    /// The opening of the standard flight (43 s): hover, a full yaw turn each
+    /// way at 30 deg/s, then 14 s of +-15 deg roll and pitch manoeuvres with a
+    /// slow yaw, and a short hover.
+    pub fn opening() -> Vec<Self> {
+        let deg = |d: f64| d.to_radians();
+        vec![
+            Self::hover(8.0),
+            Self::turn(deg(360.0), deg(30.0)),
+            Self::hover(4.0),
+            Self::turn(deg(-360.0), deg(30.0)),
+            Self::hover(2.0),
+            Self {
+                wobble_rad: deg(15.0),
+                yaw_rate_rad_s: deg(10.0),
+                ..Self::hover(14.0)
+            },
+            Self::hover(3.0),
+        ]
+    }
+
     /// Forward (`speed` > 0) or backward run with the pitch stick alone.
     pub fn run(speed_m_s: f64, duration_s: f64) -> Self {
         Self {
@@ -589,19 +609,7 @@ impl Scenario {
             ],
             Script::Standard => {
                 let mut rng = Rng::new(self.seed ^ 0x5C21);
-                let mut v = vec![
-                    Segment::hover(8.0),
-                    Segment::turn(deg(360.0), deg(30.0)),
-                    Segment::hover(4.0),
-                    Segment::turn(deg(-360.0), deg(30.0)),
-                    Segment::hover(2.0),
-                    Segment {
-                        wobble_rad: deg(15.0),
-                        yaw_rate_rad_s: deg(10.0),
-                        ..Segment::hover(14.0)
-                    },
-                    Segment::hover(3.0),
-                ];
+                let mut v = Segment::opening();
                 for _ in 0..4 {
                     let turn = rng.range(60.0, 150.0) * rng.sign();
                     v.extend([

@@ -186,6 +186,22 @@ pub struct TraceRow {
     pub ref_yaw_rad: Option<f32>,
 }
 
+impl TraceRow {
+    /// The GNSS velocity this row carries: only on a row flagged `gnss` that
+    /// has all three velocity fields.
+    pub fn gnss_velocity(&self) -> Option<crate::yaw_bias::GnssVelocity> {
+        if !self.gnss {
+            return None;
+        }
+        self.vel_ned_m_s.map(|v| crate::yaw_bias::GnssVelocity {
+            north_m_s: v[0],
+            east_m_s: v[1],
+            down_m_s: v[2],
+            speed_accuracy_m_s: None,
+        })
+    }
+}
+
 /// A whole trace.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Trace {

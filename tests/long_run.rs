@@ -45,19 +45,7 @@ fn hour_script(seed: u64) -> Script {
             Segment::run(0.0, 4.0),
         ]);
     };
-    let mut v = vec![
-        Segment::hover(8.0),
-        Segment::turn(deg(360.0), deg(30.0)),
-        Segment::hover(4.0),
-        Segment::turn(deg(-360.0), deg(30.0)),
-        Segment::hover(2.0),
-        Segment {
-            wobble_rad: deg(15.0),
-            yaw_rate_rad_s: deg(10.0),
-            ..Segment::hover(14.0)
-        },
-        Segment::hover(3.0),
-    ];
+    let mut v = Segment::opening();
     for _ in 0..2 {
         v.push(Segment::turn(
             deg(rng.range(60.0, 150.0) * rng.sign()),

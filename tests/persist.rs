@@ -17,50 +17,38 @@ use multirotor_compass::persist::{
 };
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::replay::{TimeBase, tick_from_row};
-use multirotor_compass::sim::{Scenario, SimTick, Simulator, Steering};
+use multirotor_compass::sim::{Rng, Scenario, SimTick, Simulator, Steering};
 
 const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
 
-/// splitmix64: a small seeded generator for synthetic calibrations.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        let u = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
-        lo + (hi - lo) * u
-    }
+/// Uniform `f32` in [lo, hi) from the simulator's seeded generator.
+fn range(rng: &mut Rng, lo: f32, hi: f32) -> f32 {
+    rng.range(f64::from(lo), f64::from(hi)) as f32
 }
 
 /// Which optional fields a synthetic calibration carries: bit 0 reference
 /// voltage, bit 1 field strength, bit 2 inclination (the blob's flag bits).
 fn synthetic<const N: usize>(seed: u64, optional: u8) -> Calibration<N> {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::new(seed);
     let mut motor = MotorModel::<N>::zero();
     for m in motor.coeffs.iter_mut() {
         for axis in m.iter_mut() {
             for c in axis.iter_mut() {
-                *c = rng.range(-0.2, 0.2);
+                *c = range(&mut rng, -0.2, 0.2);
             }
         }
     }
-    motor.reference_voltage_v = (optional & 1 != 0).then(|| rng.range(10.0, 60.0));
+    motor.reference_voltage_v = (optional & 1 != 0).then(|| range(&mut rng, 10.0, 60.0));
     Calibration {
         motor,
         hard_iron_g: Vec3::new(
-            rng.range(-0.6, 0.6),
-            rng.range(-0.6, 0.6),
-            rng.range(-0.6, 0.6),
+            range(&mut rng, -0.6, 0.6),
+            range(&mut rng, -0.6, 0.6),
+            range(&mut rng, -0.6, 0.6),
         ),
-        yaw_bias_rad: rng.range(-3.1, 3.1),
-        field_strength_g: (optional & 2 != 0).then(|| rng.range(0.2, 0.7)),
-        inclination_rad: (optional & 4 != 0).then(|| rng.range(-1.5, 1.5)),
+        yaw_bias_rad: range(&mut rng, -3.1, 3.1),
+        field_strength_g: (optional & 2 != 0).then(|| range(&mut rng, 0.2, 0.7)),
+        inclination_rad: (optional & 4 != 0).then(|| range(&mut rng, -1.5, 1.5)),
     }
 }
 

@@ -70,16 +70,7 @@ fn fly_with(
         let psi_m = true_heading(field, &tilt, decl, &HeadingConfig::default()).unwrap();
         let dt = last_t.map_or(dt0, |t| row.t_s - t);
         last_t = Some(row.t_s);
-        let gnss = if row.gnss {
-            row.vel_ned_m_s.map(|v| GnssVelocity {
-                north_m_s: v[0],
-                east_m_s: v[1],
-                down_m_s: v[2],
-                speed_accuracy_m_s: None,
-            })
-        } else {
-            None
-        };
+        let gnss = row.gnss_velocity();
         let mut input = YawBiasInput {
             dt_s: dt as f32,
             heading_rad: psi_m,
