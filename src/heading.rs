@@ -226,8 +226,14 @@ mod tests {
                     (s - psi.sin()).abs() < tol && (c - psi.cos()).abs() < tol,
                     "{psi} {s} {c}"
                 );
+                // micromath's atan2 is good to about 3e-3 rad.
+                let tol_psi = if cfg!(feature = "fast-math") {
+                    5e-3
+                } else {
+                    1e-4
+                };
                 assert!(
-                    (crate::frame::wrap_pi(psi - yaw)).abs() < 1e-4,
+                    (crate::frame::wrap_pi(psi - yaw)).abs() < tol_psi,
                     "{psi} vs {yaw}"
                 );
             }
