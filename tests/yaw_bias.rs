@@ -323,31 +323,35 @@ fn glitch_effect(seed: u64, feed: Feed, glitch_s: f64, dropout_s: f64) -> (f64, 
     (d, tampered.status.outliers - clean.status.outliers)
 }
 
-#[test]
-fn gnss_outlier_and_dropout_move_it_less_than_0p2_deg() {
-    // Both events early in a push, where the votes are (the first forward push
-    // starts at 5 s, the first backward one at 15 s).
+/// Over ten seeds in both modes: an outlier at 5.5 s and a dropout at 15.4 s
+/// (early in a push, where the votes are) move the final estimate by less
+/// than `bound_deg`, and exactly one outlier more is counted. `also` runs
+/// extra checks per seed and mode.
+fn glitches_in_pushes(
+    accel: bool,
+    bound_deg: f64,
+    mut also: impl FnMut(u64, Steering),
+) -> Vec<f64> {
     let mut diffs = Vec::new();
     for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
         for seed in 1..=10 {
-            let (d, extra) = glitch_effect(
-                seed,
-                Feed {
-                    steering,
-                    accel: true,
-                },
-                5.5,
-                15.4,
-            );
+            let (d, extra) = glitch_effect(seed, Feed { steering, accel }, 5.5, 15.4);
             assert_eq!(extra, 1);
             assert!(
-                d.abs() < 0.2 * DEG,
+                d.abs() < bound_deg * DEG,
                 "{steering:?} seed {seed}: {:.3} deg",
                 d / DEG
             );
             diffs.push(d);
+            also(seed, steering);
         }
     }
+    diffs
+}
+
+#[test]
+fn gnss_outlier_and_dropout_move_it_less_than_0p2_deg() {
+    let diffs = glitches_in_pushes(true, 0.2, |_, _| {});
     report("outlier + dropout, change of the final estimate", &diffs);
 }
 
@@ -355,38 +359,19 @@ fn gnss_outlier_and_dropout_move_it_less_than_0p2_deg() {
 fn course_method_alone_loses_only_the_samples_hit() {
     // Without the accelerometer the glitch is rejected just the same, but each
     // hit sample is one of the two or three a run gives the course method.
-    let mut diffs = Vec::new();
-    for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
-        for seed in 1..=10 {
-            let (d, extra) = glitch_effect(
-                seed,
-                Feed {
-                    steering,
-                    accel: false,
-                },
-                5.5,
-                15.4,
-            );
-            assert_eq!(extra, 1);
-            assert!(
-                d.abs() < 1.0 * DEG,
-                "{steering:?} seed {seed}: {:.3} deg",
-                d / DEG
-            );
-            diffs.push(d);
-            // The same events while the vehicle cruises (no course votes then).
-            let (d, _) = glitch_effect(
-                seed,
-                Feed {
-                    steering,
-                    accel: false,
-                },
-                8.0,
-                18.0,
-            );
-            assert_eq!(d, 0.0, "{steering:?} seed {seed}");
-        }
-    }
+    let diffs = glitches_in_pushes(false, 1.0, |seed, steering| {
+        // The same events while the vehicle cruises (no course votes then).
+        let (d, _) = glitch_effect(
+            seed,
+            Feed {
+                steering,
+                accel: false,
+            },
+            8.0,
+            18.0,
+        );
+        assert_eq!(d, 0.0, "{steering:?} seed {seed}");
+    });
     report(
         "course only: outlier + dropout in a push, change of the final estimate",
         &diffs,
