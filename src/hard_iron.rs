@@ -623,6 +623,11 @@ impl HardIronEstimator {
         ((self.converged || self.field_restored) && self.field > 0.0).then_some(self.field)
     }
 
+    /// `status().converged`, without building the rest of the status.
+    pub fn is_converged(&self) -> bool {
+        self.converged
+    }
+
     /// Flags and internal figures.
     pub fn status(&self) -> HardIronStatus {
         let spread = (self.field > 0.0 && self.last_norm > 0.0)

@@ -504,8 +504,8 @@ impl<const N: usize> CompassPipeline<N> {
         }
         status.set(Status::SPIKE, spike);
         let corrected = self.hard_iron.corrected(motor_free);
-        let hi_status = self.hard_iron.status();
-        status.set(Status::HARD_IRON_CONVERGED, hi_status.converged);
+        let hi_converged = self.hard_iron.is_converged();
+        status.set(Status::HARD_IRON_CONVERGED, hi_converged);
         if spike {
             self.propagate_field(None, checked.gyro, dt_s, gap);
             return self.output(Err(NoHeading::Spike), status);
@@ -513,7 +513,7 @@ impl<const N: usize> CompassPipeline<N> {
         let smoothed = self.propagate_field(Some(corrected), checked.gyro, dt_s, gap);
         self.last_field = corrected;
         if let Some(dt) = dt_s
-            && hi_status.converged
+            && hi_converged
             && learn
             && !disturbed
         {
@@ -529,7 +529,7 @@ impl<const N: usize> CompassPipeline<N> {
         ) {
             Ok(h) => h,
             Err(e) => {
-                status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
+                status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
                 return self.output(Err(NoHeading::Heading(e)), status);
             }
         };
@@ -549,7 +549,7 @@ impl<const N: usize> CompassPipeline<N> {
             self.yaw_bias.update(&input, learn && !disturbed);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
-        status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.status().converged);
+        status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
         let out = self.yaw_bias.corrected(heading);
         self.output(Ok(out), status)
     }
@@ -658,7 +658,7 @@ impl<const N: usize> CompassPipeline<N> {
     }
 
     fn disturbed(&self, c: Vec3, tilt: &Tilt) -> bool {
-        if !self.hard_iron.status().converged {
+        if !self.hard_iron.is_converged() {
             return false;
         }
         let cfg = &self.config.disturbance;

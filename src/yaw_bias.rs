@@ -709,14 +709,28 @@ impl YawBiasEstimator {
         wrap_pi(heading_rad - self.bias)
     }
 
-    /// Counters, uncertainty and flags.
-    pub fn status(&self) -> YawBiasStatus {
+    /// `status().converged`, without building the rest of the status.
+    pub fn is_converged(&self) -> bool {
+        self.converged_with(self.sigma())
+    }
+
+    fn sigma(&self) -> f32 {
         let info = self.information();
-        let sigma = if info > 0.0 {
+        if info > 0.0 {
             1.0 / math::sqrt(info)
         } else {
             f32::INFINITY
-        };
+        }
+    }
+
+    fn converged_with(&self, sigma: f32) -> bool {
+        sigma <= self.config.converged_sigma_rad
+            && self.consistency() >= self.config.min_consistency
+    }
+
+    /// Counters, uncertainty and flags.
+    pub fn status(&self) -> YawBiasStatus {
+        let sigma = self.sigma();
         YawBiasStatus {
             bias_rad: self.bias,
             estimate_rad: self.target,
@@ -727,8 +741,7 @@ impl YawBiasEstimator {
             course_runs: self.course_runs,
             outliers: self.outliers,
             consistency: self.consistency(),
-            converged: sigma <= self.config.converged_sigma_rad
-                && self.consistency() >= self.config.min_consistency,
+            converged: self.converged_with(sigma),
         }
     }
 
