@@ -149,17 +149,22 @@ fn both_modes(
     })
 }
 
+/// The `i`-th flight (seed `i + 1`) ends within `bound_deg` of the true bias.
+fn assert_final_within(f: &Flight, i: usize, bound_deg: f64, what: &str) {
+    assert!(
+        f.final_err.abs() < bound_deg * DEG,
+        "{what} seed {}: {:.2} deg",
+        i + 1,
+        f.final_err / DEG
+    );
+}
+
 #[test]
 fn paper_case_two_runs_within_2_deg() {
     for (steering, flights) in both_modes("paper case", 1..=10, Scenario::paper_yaw_bias, true) {
         for (i, f) in flights.iter().enumerate() {
             assert!((f.rho - 30.0 * DEG).abs() < 1e-3, "the paper's 30 deg bias");
-            assert!(
-                f.final_err.abs() < 2.0 * DEG,
-                "{steering:?} seed {}: {:.2} deg",
-                i + 1,
-                f.final_err / DEG
-            );
+            assert_final_within(f, i, 2.0, &format!("{steering:?}"));
             assert!(
                 f.status.acceleration_votes >= 20 && f.status.course_votes == 0,
                 "{:?}",
@@ -179,12 +184,7 @@ fn twenty_random_vehicles_within_1p5_deg_and_95_percent() {
                 "{}",
                 f.rho / DEG
             );
-            assert!(
-                f.final_err.abs() < 1.5 * DEG,
-                "{steering:?} seed {}: {:.2} deg",
-                i + 1,
-                f.final_err / DEG
-            );
+            assert_final_within(f, i, 1.5, &format!("{steering:?}"));
             let recovered = 1.0 + f.final_err / f.rho;
             assert!(
                 (0.95..=1.05).contains(&recovered),
@@ -202,12 +202,7 @@ fn twenty_random_vehicles_within_1p5_deg_and_95_percent() {
 fn crosswind_6_m_s_below_3_deg_and_never_diverging() {
     for (steering, flights) in both_modes("6 m/s crosswind", 1..=10, Scenario::windy, true) {
         for (i, f) in flights.iter().enumerate() {
-            assert!(
-                f.final_err.abs() < 3.0 * DEG,
-                "{steering:?} seed {}: {:.2} deg",
-                i + 1,
-                f.final_err / DEG
-            );
+            assert_final_within(f, i, 3.0, &format!("{steering:?}"));
             // Never further from the truth than where it started.
             assert!(
                 f.max_err <= f.rho.abs() + 0.5 * DEG,
@@ -523,12 +518,7 @@ fn course_method_alone_works_in_closed_loop() {
         false,
     );
     for (i, f) in closed.iter().enumerate() {
-        assert!(
-            f.final_err.abs() < 3.0 * DEG,
-            "seed {}: {:.2} deg",
-            i + 1,
-            f.final_err / DEG
-        );
+        assert_final_within(f, i, 3.0, "");
         assert!(
             f.status.course_votes >= 8 && f.status.acceleration_votes == 0,
             "{:?}",
@@ -542,12 +532,7 @@ fn course_method_alone_works_in_closed_loop() {
         false,
     );
     for (i, f) in paper_closed.iter().enumerate() {
-        assert!(
-            f.final_err.abs() < 3.0 * DEG,
-            "seed {}: {:.2} deg",
-            i + 1,
-            f.final_err / DEG
-        );
+        assert_final_within(f, i, 3.0, "");
     }
     // Gusts bend each run's early course by a few degrees, and a flight has
     // only eight runs: 4 deg here, against the estimator's 3 deg with the
@@ -559,12 +544,7 @@ fn course_method_alone_works_in_closed_loop() {
         false,
     );
     for (i, f) in windy_closed.iter().enumerate() {
-        assert!(
-            f.final_err.abs() < 4.0 * DEG,
-            "seed {}: {:.2} deg",
-            i + 1,
-            f.final_err / DEG
-        );
+        assert_final_within(f, i, 4.0, "");
     }
     // In a replayed log the loop bends the course toward the recording
     // autopilot's wrong heading: most, not all, of the bias is recovered.
