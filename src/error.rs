@@ -21,7 +21,6 @@ impl core::fmt::Display for ConfigError {
 }
 
 /// `Ok(())` when `value` is finite and inside `[lo, hi]`, else the error naming `parameter`.
-#[allow(dead_code)]
 pub(crate) fn check_range(
     parameter: &'static str,
     value: f32,
