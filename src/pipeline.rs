@@ -533,10 +533,10 @@ impl<const N: usize> CompassPipeline<N> {
                 return self.output(Err(NoHeading::Heading(e)), status);
             }
         };
-        if let Some(dt) = dt_s {
+        // The estimator detects a stalled caller itself, from the real interval.
+        if let Some(elapsed) = elapsed_s {
             let input = YawBiasInput {
-                // The estimator detects a stalled caller itself, from the real interval.
-                dt_s: elapsed_s.unwrap_or(dt),
+                dt_s: elapsed,
                 heading_rad: heading,
                 tilt: checked.tilt,
                 gnss: checked.gnss,
