@@ -755,7 +755,7 @@ impl HardIronEstimator {
             Some((s, excitation)) => {
                 if self.converged {
                     self.learned_converged_s =
-                        (self.learned_converged_s + dt_s).min(cfg.tau_long_s);
+                        math::min(self.learned_converged_s + dt_s, cfg.tau_long_s);
                 }
                 self.offset += s;
                 self.excitation = excitation;
@@ -814,8 +814,8 @@ impl HardIronEstimator {
 
         // A long tick (a gap, or a log slower than 10 Hz) counts as one
         // sample, not as seconds of data.
-        let dt_s = dt_s.min(MAX_LEARN_DT_S);
-        let a = (dt_s / cfg.excitation_tau_s).min(1.0);
+        let dt_s = math::min(dt_s, MAX_LEARN_DT_S);
+        let a = math::min(dt_s / cfg.excitation_tau_s, 1.0);
         let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
         // Each `u u^T` has trace 1, so the trace of the moving mean is the
         // weight of the data in it: dividing by it gives the excitation seen
@@ -831,13 +831,18 @@ impl HardIronEstimator {
             .iter()
             .take(count)
             .filter_map(|&a| pair(a))
-            .fold(0.0f32, |g, (d, d2)| g.max(d.dot(precondition(d)) / d2));
+            .fold(0.0f32, |g, (d, d2)| {
+                math::max(g, d.dot(precondition(d)) / d2)
+            });
         let tau = if self.converged {
-            (cfg.tau_converged_s + 0.25 * self.learned_converged_s).min(cfg.tau_long_s)
+            math::min(
+                cfg.tau_converged_s + 0.25 * self.learned_converged_s,
+                cfg.tau_long_s,
+            )
         } else {
             cfg.tau_s
         };
-        let k = (dt_s / tau).min(MAX_GAIN / worst_gain.max(1.0));
+        let k = math::min(dt_s / tau, MAX_GAIN / math::max(worst_gain, 1.0));
         let step = (precondition(sum) * (k * m)).clamp_norm(cfg.max_step_rate * self.field * dt_s);
         let ok = step.is_finite() && (self.offset + step).norm_squared().is_finite();
         ok.then_some((step, excitation))
@@ -845,7 +850,7 @@ impl HardIronEstimator {
 
     /// Moving field strength and spread.
     fn monitor(&mut self, norm: f32, dt_s: f32) {
-        let a = (dt_s / self.config.monitor_tau_s).min(1.0);
+        let a = math::min(dt_s / self.config.monitor_tau_s, 1.0);
         let dev = norm - self.field;
         self.spread2 += a * (dev * dev - self.spread2);
         self.field += a * dev;

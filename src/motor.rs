@@ -73,6 +73,7 @@
 //! model that skipped validation.
 
 use crate::frame::Vec3;
+use crate::math;
 
 /// Largest magnitude accepted for a single coefficient, gauss.
 ///
@@ -189,6 +190,25 @@ pub fn motor_field(coeffs: &[[f32; 3]; 3], u: f32) -> Vec3 {
     Vec3::new(axis(&coeffs[0]), axis(&coeffs[1]), axis(&coeffs[2]))
 }
 
+/// One motor's term for a finite command `u`, clamped to [0, 1], and with the
+/// voltage ratio `s` applied as `poly(min(u s, 1)) / s`; `true` when a clamp
+/// changed the command.
+#[inline]
+fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> (Vec3, bool) {
+    let u_clamped = u.clamp(0.0, 1.0);
+    match ratio {
+        Some(s) => {
+            let us = u_clamped * s;
+            let us_clamped = math::min(us, 1.0);
+            (
+                motor_field(coeffs, us_clamped) * (1.0 / s),
+                u_clamped != u || us_clamped != us,
+            )
+        }
+        None => (motor_field(coeffs, u_clamped), u_clamped != u),
+    }
+}
+
 /// The voltage ratio `s = V / V_ref` when both are usable, else `None`.
 #[inline]
 pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) -> Option<f32> {
@@ -235,37 +255,33 @@ impl<const N: usize> MotorModel<N> {
                     motor: motor_number(k),
                 });
             }
-            let u_clamped = u.clamp(0.0, 1.0);
-            clamped |= u_clamped != u;
-            let term = match ratio {
-                Some(s) => {
-                    let us = u_clamped * s;
-                    let us_clamped = us.min(1.0);
-                    clamped |= us_clamped != us;
-                    motor_field(c, us_clamped) * (1.0 / s)
-                }
-                None => motor_field(c, u_clamped),
-            };
-            if !term.is_finite() {
-                return Err(bad_term(k, c));
-            }
+            let (term, clipped) = scaled_term(c, u, ratio);
+            clamped |= clipped;
             field += term;
         }
+        // One check for the sum instead of one a motor: a non-finite term
+        // makes the sum non-finite, and only then is the culprit looked for.
         if !field.is_finite() {
-            // Only reachable when the sum of finite terms overflows, i.e.
-            // with coefficients far out of range: name the first such motor.
-            let k = self
-                .coeffs
-                .iter()
-                .position(|c| check_motor(0, c).is_err())
-                .unwrap_or(0);
-            return Err(bad_term(k, self.coeffs.get(k).unwrap_or(&[[0.0; 3]; 3])));
+            return Err(self.first_bad_term(commands, ratio));
         }
         Ok(Interference {
             field_g: field,
             clamped,
             voltage_scaled: ratio.is_some(),
         })
+    }
+
+    /// The error for a non-finite sum: the first motor whose own term is not
+    /// finite, else (finite terms whose sum overflows, only possible with
+    /// coefficients out of range) the first motor out of range.
+    #[cold]
+    fn first_bad_term(&self, commands: &[f32; N], ratio: Option<f32>) -> MotorError {
+        let mut motors = commands.iter().zip(self.coeffs.iter());
+        let k = motors
+            .position(|(&u, c)| !scaled_term(c, u, ratio).0.is_finite())
+            .or_else(|| self.coeffs.iter().position(|c| check_motor(0, c).is_err()))
+            .unwrap_or(0);
+        bad_term(k, self.coeffs.get(k).unwrap_or(&[[0.0; 3]; 3]))
     }
 
     /// Checks that every coefficient is finite and at most

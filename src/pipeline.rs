@@ -43,7 +43,7 @@
 //! back to [`CompassPipeline::restore`] after a restart.
 
 use crate::error::{ConfigError, check_range};
-use crate::frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
+use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos};
 use crate::math;
@@ -343,7 +343,10 @@ pub struct CompassPipeline<const N: usize> {
     hard_iron: HardIronEstimator,
     yaw_bias: YawBiasEstimator,
     last_time_us: Option<u64>,
-    inclination: Option<f32>,
+    inclination: Option<Inclination>,
+    /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
+    /// when the tolerance is pi or more), so the per-tick test needs no angle.
+    inclination_tolerance_cos: f32,
     disturbed_s: f32,
     last_field: Vec3,
     filtered_field: Option<Vec3>,
@@ -380,6 +383,7 @@ impl<const N: usize> CompassPipeline<N> {
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
             last_time_us: None,
             inclination: None,
+            inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
             filtered_field: None,
@@ -414,7 +418,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
         self.yaw_bias = yaw_bias;
-        self.inclination = cal.inclination_rad;
+        self.inclination = cal.inclination_rad.map(Inclination::new);
         self.disturbed_s = 0.0;
         Ok(())
     }
@@ -426,7 +430,7 @@ impl<const N: usize> CompassPipeline<N> {
             hard_iron_g: self.hard_iron.offset_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_strength_g: self.hard_iron.field_strength_g(),
-            inclination_rad: self.inclination,
+            inclination_rad: self.inclination.map(|i| i.rad),
         }
     }
 
@@ -440,7 +444,7 @@ impl<const N: usize> CompassPipeline<N> {
         Diagnostics {
             hard_iron: self.hard_iron.status(),
             yaw_bias: self.yaw_bias.status(),
-            inclination_rad: self.inclination,
+            inclination_rad: self.inclination.map(|i| i.rad),
             disturbed_s: self.disturbed_s,
             ticks_accepted: self.accepted,
             ticks_rejected: self.rejected,
@@ -468,7 +472,7 @@ impl<const N: usize> CompassPipeline<N> {
         let gap = elapsed_s.is_some_and(|dt| dt > self.config.max_dt_s);
         status.set(Status::TIME_GAP, gap);
         // What the time-constant learners see: never more than `max_dt_s`.
-        let dt_s = elapsed_s.map(|dt| dt.min(self.config.max_dt_s));
+        let dt_s = elapsed_s.map(|dt| math::min(dt, self.config.max_dt_s));
         // Nothing is learned across a gap: the pairs and intervals the learners
         // rely on do not connect through it.
         let learn = !gap;
@@ -476,9 +480,11 @@ impl<const N: usize> CompassPipeline<N> {
         // Eq. 8–9.
         let motor_free = tick.field_g - checked.motor_field_g;
 
-        // Disturbance check against what was learned before this tick.
-        let corrected_before = self.hard_iron.corrected(motor_free);
-        let disturbed = self.disturbed(corrected_before, &checked.tilt);
+        // Disturbance check against what was learned before this tick. The
+        // same probe feeds the inclination learner below: one hard-iron step
+        // later the sample differs by far less than that learner averages.
+        let probe = Probe::new(self.hard_iron.corrected(motor_free), &checked.tilt);
+        let disturbed = self.disturbed(&probe);
         status.set(Status::DEGRADED, disturbed);
         if let Some(dt) = dt_s {
             self.disturbed_s = if disturbed {
@@ -517,7 +523,7 @@ impl<const N: usize> CompassPipeline<N> {
             && learn
             && !disturbed
         {
-            self.learn_inclination(corrected, &checked.tilt, dt);
+            self.learn_inclination(&probe, dt);
         }
 
         // Eq. 5 with declination, then eq. 27–30.
@@ -570,7 +576,7 @@ impl<const N: usize> CompassPipeline<N> {
             (Some(f), Some(w), Some(dt)) if tau > 0.0 && !gap => {
                 let turned = f - w.cross(f) * dt;
                 match measured {
-                    Some(m) => turned + (m - turned) * (dt / tau).min(1.0),
+                    Some(m) => turned + (m - turned) * math::min(dt / tau, 1.0),
                     None => turned,
                 }
             }
@@ -650,14 +656,7 @@ impl<const N: usize> CompassPipeline<N> {
         })
     }
 
-    /// Inclination of `c`: the angle below the horizon, `asin(c . d / |c|)`,
-    /// computed as `atan2(c . d, |d x c|)` to stay accurate near the poles.
-    fn inclination_of(c: Vec3, tilt: &Tilt) -> f32 {
-        let d = tilt.down();
-        math::atan2(c.dot(d), d.cross(c).norm())
-    }
-
-    fn disturbed(&self, c: Vec3, tilt: &Tilt) -> bool {
+    fn disturbed(&self, probe: &Probe) -> bool {
         if !self.hard_iron.is_converged() {
             return false;
         }
@@ -665,20 +664,85 @@ impl<const N: usize> CompassPipeline<N> {
         let strength_off = self
             .hard_iron
             .field_strength_g()
-            .is_some_and(|b| (c.norm() - b).abs() > cfg.field_tolerance * b);
-        let incl_off = self.inclination.is_some_and(|i| {
-            wrap_pi(Self::inclination_of(c, tilt) - i).abs() > cfg.inclination_tolerance_rad
-        });
+            .is_some_and(|b| (probe.norm - b).abs() > cfg.field_tolerance * b);
+        // |angle| > tolerance as cos(angle) < cos(tolerance), both scaled by |c|.
+        let incl_off = self
+            .inclination
+            .is_some_and(|i| probe.cos_from(&i) < self.inclination_tolerance_cos * probe.norm);
         strength_off || incl_off
     }
 
-    fn learn_inclination(&mut self, c: Vec3, tilt: &Tilt, dt_s: f32) {
-        let now = Self::inclination_of(c, tilt);
-        let k = (dt_s / self.config.disturbance.inclination_tau_s).min(1.0);
+    fn learn_inclination(&mut self, probe: &Probe, dt_s: f32) {
+        let k = math::min(dt_s / self.config.disturbance.inclination_tau_s, 1.0);
         self.inclination = Some(match self.inclination {
-            Some(i) => i + k * (now - i),
-            None => now,
+            // Learning runs only while undisturbed, |angle| <= the tolerance,
+            // where its sine stands for it (0.2 % short at the 0.1 rad default).
+            Some(i) if probe.norm > 0.0 => {
+                Inclination::new(i.rad + k * probe.sin_from(&i) / probe.norm)
+            }
+            Some(i) => i,
+            None => Inclination::new(math::atan2(probe.vertical, probe.horizontal)),
         });
+    }
+}
+
+/// `cos(tolerance)`, or below -1 (nothing is out of tolerance) from pi on.
+fn tolerance_cos(tolerance_rad: f32) -> f32 {
+    if tolerance_rad >= core::f32::consts::PI {
+        -2.0
+    } else {
+        math::sin_cos_small(tolerance_rad).1
+    }
+}
+
+/// A learned inclination (rad, positive down) with its sine and cosine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Inclination {
+    rad: f32,
+    cos: f32,
+    sin: f32,
+}
+
+impl Inclination {
+    /// Kept within [-pi/2, pi/2], the range [`CompassPipeline::restore`]
+    /// accepts, whatever the rounding of the moving mean.
+    fn new(rad: f32) -> Self {
+        let rad = rad.clamp(-core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2);
+        let (sin, cos) = math::sin_cos_small(rad);
+        Self { rad, cos, sin }
+    }
+}
+
+/// The corrected field `c` split along and across the body's down vector:
+/// the inclination `atan2(vertical, horizontal)` without computing the angle.
+struct Probe {
+    /// `|c|`, G.
+    norm: f32,
+    /// `c . down`, G.
+    vertical: f32,
+    /// `|c - (c . down) down|`, G.
+    horizontal: f32,
+}
+
+impl Probe {
+    fn new(c: Vec3, tilt: &Tilt) -> Self {
+        let n2 = c.norm_squared();
+        let vertical = c.dot(tilt.down());
+        Self {
+            norm: math::sqrt(n2),
+            vertical,
+            horizontal: math::sqrt(math::max(n2 - vertical * vertical, 0.0)),
+        }
+    }
+
+    /// `|c| cos(inclination of c - i)`.
+    fn cos_from(&self, i: &Inclination) -> f32 {
+        self.horizontal * i.cos + self.vertical * i.sin
+    }
+
+    /// `|c| sin(inclination of c - i)`.
+    fn sin_from(&self, i: &Inclination) -> f32 {
+        self.vertical * i.cos - self.horizontal * i.sin
     }
 }
 
