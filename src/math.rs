@@ -36,7 +36,7 @@ pub fn sqrt(x: f32) -> f32 {
 /// only the rounding of the last operations is left. Zero, negative,
 /// subnormal and non-finite arguments go to libm, which handles them exactly.
 pub fn sqrt_newton(x: f32) -> f32 {
-    if !(x >= f32::MIN_POSITIVE && x <= f32::MAX) {
+    if !(f32::MIN_POSITIVE..=f32::MAX).contains(&x) {
         return libm::sqrtf(x);
     }
     let mut y = f32::from_bits(0x5f37_5a86 - (x.to_bits() >> 1));
