@@ -491,10 +491,11 @@ pub struct HardIronEstimator {
     anchors: [Vec3; ANCHORS],
     /// dt-weighted sum of the raw samples of the anchor being averaged, G s.
     block_sum: Vec3,
-    /// Time accumulated in `block_sum`, s.
+    /// Learning time of the block being averaged, s, spike-rejected ticks
+    /// included, so that a lost sample does not shift later blocks.
     block_s: f32,
-    /// The previous accepted raw sample: the step direction starts there.
-    prev_raw: Vec3,
+    /// Weight of the samples in `block_sum`, s.
+    block_w: f32,
     /// Mean of the last completed block of raw samples, to tell rotation
     /// from hover.
     last_block: Vec3,
@@ -523,8 +524,6 @@ pub struct HardIronEstimator {
     /// Learning time since convergence, s (grows the time constant).
     learned_converged_s: f32,
     disturbed: bool,
-    /// The last two blocks differ by more than the minimum rotation.
-    moving: bool,
     /// `last_block` holds a block.
     blocks_seen: bool,
     /// Every direction has carried at least `excitation_floor` of the
@@ -544,7 +543,7 @@ impl HardIronEstimator {
             anchors: [Vec3::ZERO; ANCHORS],
             block_sum: Vec3::ZERO,
             block_s: 0.0,
-            prev_raw: Vec3::ZERO,
+            block_w: 0.0,
             last_block: Vec3::ZERO,
             excitation: Sym3::ZERO,
             last_norm: 0.0,
@@ -560,7 +559,6 @@ impl HardIronEstimator {
             converged: false,
             learned_converged_s: 0.0,
             disturbed: false,
-            moving: false,
             blocks_seen: false,
             observed_3d: false,
             field_restored: false,
@@ -696,35 +694,32 @@ impl HardIronEstimator {
             // The first sample only seeds the spike reference: if it is
             // itself a spike, the recovery path throws it away.
             self.last_norm = norm;
-            self.prev_raw = field_g;
             if self.field <= 0.0 {
                 self.field = norm;
             }
             return HardIronUpdate::Idle;
         }
 
-        let cfg = self.config;
+        let cfg = &self.config;
         if abs(norm - self.last_norm) > cfg.spike_threshold * self.field {
             self.spike_s += dt_s;
             if self.spike_s < cfg.spike_recovery_s {
                 self.rejected_spikes = self.rejected_spikes.saturating_add(1);
+                self.block_s += math::min(dt_s, MAX_LEARN_DT_S);
                 return HardIronUpdate::RejectedSpike;
             }
             // Persistent: a real change of level. Start again from it, and
-            // do not mix it into the anchor being averaged.
+            // do not mix it into the block being averaged.
             self.spike_s = 0.0;
             self.last_norm = norm;
-            self.prev_raw = field_g;
-            self.clear_block();
+            self.break_blocks();
             return HardIronUpdate::Idle;
         }
         self.spike_s = 0.0;
         self.last_norm = norm;
-        let prev = self.prev_raw;
-        self.prev_raw = field_g;
 
         if !learn {
-            self.clear_block();
+            self.break_blocks();
             return HardIronUpdate::Frozen;
         }
 
@@ -733,7 +728,7 @@ impl HardIronEstimator {
                 self.disturbed_s += dt_s;
                 if self.disturbed_s < cfg.disturbance_recovery_s {
                     self.disturbed = true;
-                    self.clear_block();
+                    self.break_blocks();
                     return HardIronUpdate::Frozen;
                 }
                 self.relearn(norm);
@@ -743,14 +738,44 @@ impl HardIronEstimator {
             }
         }
 
-        let step = if self.moving {
-            self.step(field_g, prev, c2, dt_s)
+        // A long tick (a gap, or a log slower than 10 Hz) counts as one
+        // sample, not as seconds of data.
+        let learn_s = math::min(dt_s, MAX_LEARN_DT_S);
+        self.block_sum += field_g * learn_s;
+        self.block_w += learn_s;
+        self.block_s += learn_s;
+        if self.block_s < self.config.anchor_average_s {
+            return HardIronUpdate::Idle;
+        }
+        self.learn_block()
+    }
+
+    /// The learning step, once per completed block: the block mean is the
+    /// sample, the previous block mean gives the step directions, and the
+    /// block's duration is the step's weight.
+    fn learn_block(&mut self) -> HardIronUpdate {
+        let dt_s = self.block_s;
+        let mean = self.block_sum * (1.0 / self.block_w);
+        self.clear_block();
+        let c2 = (mean - self.offset).norm_squared();
+        if !(mean.is_finite() && c2.is_finite() && c2 > 0.0) {
+            return HardIronUpdate::Idle;
+        }
+        let prev = self.last_block;
+        let min_move = self.config.min_rotation_rate_rad_s * dt_s * self.field;
+        let moving = self.blocks_seen && (mean - prev).norm_squared() >= square(min_move);
+        self.last_block = mean;
+        self.blocks_seen = true;
+
+        let step = if moving {
+            self.step(mean, prev, c2, dt_s)
         } else {
             None
         };
-        self.monitor(norm, dt_s);
-        self.average_anchor(field_g, dt_s);
+        self.monitor(math::sqrt(c2), dt_s);
+        self.store_anchor(mean);
 
+        let cfg = &self.config;
         let result = match step {
             Some((s, excitation)) => {
                 if self.converged {
@@ -778,16 +803,16 @@ impl HardIronEstimator {
         result
     }
 
-    /// The preconditioned, averaged Kaczmarz step for the raw sample `b`
+    /// The preconditioned, averaged Kaczmarz step for the raw block mean `b`
     /// (with `|c|^2` = `c2`), with the excitation moving mean and its weight
     /// updated by the pairs it used; `None` when no anchor is far enough or
-    /// the step fails its health check. `prev` is the previous accepted raw
-    /// sample, which gives the step directions.
+    /// the step fails its health check. `prev` is the previous block mean,
+    /// which gives the step directions; `dt_s` the learning time of the block.
     fn step(&self, b: Vec3, prev: Vec3, c2: f32, dt_s: f32) -> Option<(Vec3, Sym3)> {
         let cfg = &self.config;
         let min_d2 = square(cfg.min_pair_separation * self.field);
         let count = usize::from(self.anchor_count);
-        // Direction from the previous sample, magnitudes from this one: their
+        // Direction from the previous block, magnitudes from this one: their
         // noises are independent, so the noise of `c2` cannot correlate with
         // the direction it is applied along (see the module docs).
         let pair = |anchor: Vec3| {
@@ -812,9 +837,6 @@ impl HardIronEstimator {
         let m = 1.0 / weight;
         let uu = dd.scale(m);
 
-        // A long tick (a gap, or a log slower than 10 Hz) counts as one
-        // sample, not as seconds of data.
-        let dt_s = math::min(dt_s, MAX_LEARN_DT_S);
         let a = math::min(dt_s / cfg.excitation_tau_s, 1.0);
         let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
         // Each `u u^T` has trace 1, so the trace of the moving mean is the
@@ -825,7 +847,7 @@ impl HardIronEstimator {
         let precondition = |v: Vec3| a_inv.mul(seen.mul(a_inv.mul(v)));
 
         // At most half of any pair's projection (in the preconditioned metric)
-        // is removed per tick, whatever the tick interval.
+        // is removed per step, whatever the block length.
         let worst_gain = self
             .anchors
             .iter()
@@ -856,24 +878,9 @@ impl HardIronEstimator {
         self.field += a * dev;
     }
 
-    /// Averages raw samples into a candidate anchor and stores it when it is
-    /// far enough from the newest anchor.
-    fn average_anchor(&mut self, b: Vec3, dt_s: f32) {
-        self.block_sum += b * dt_s;
-        self.block_s += dt_s;
-        if self.block_s < self.config.anchor_average_s {
-            return;
-        }
-        let mean = self.block_sum * (1.0 / self.block_s);
-        let min_move = self.config.min_rotation_rate_rad_s * self.block_s * self.field;
-        self.clear_block();
-        if !mean.is_finite() {
-            return;
-        }
-        self.moving =
-            self.blocks_seen && (mean - self.last_block).norm_squared() >= square(min_move);
-        self.last_block = mean;
-        self.blocks_seen = true;
+    /// Stores the block mean as a new anchor when it is far enough from the
+    /// newest one.
+    fn store_anchor(&mut self, mean: Vec3) {
         let newest = usize::from(self.anchor_next)
             .checked_sub(1)
             .unwrap_or(ANCHORS - 1);
@@ -901,6 +908,15 @@ impl HardIronEstimator {
     fn clear_block(&mut self) {
         self.block_sum = Vec3::ZERO;
         self.block_s = 0.0;
+        self.block_w = 0.0;
+    }
+
+    /// A break in the stream of learning samples (a freeze, a change of
+    /// level): the block being averaged is dropped and the next block does
+    /// not take its step direction from one before the break.
+    fn break_blocks(&mut self) {
+        self.clear_block();
+        self.blocks_seen = false;
     }
 
     /// A lasting disturbance: the environment changed. Keep the offset,
@@ -914,9 +930,7 @@ impl HardIronEstimator {
         self.settled_s = 0.0;
         self.anchor_count = 0;
         self.anchor_next = 0;
-        self.moving = false;
-        self.blocks_seen = false;
-        self.clear_block();
+        self.break_blocks();
         self.field = norm;
         self.spread2 = 0.0;
     }

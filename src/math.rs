@@ -5,7 +5,7 @@
 //! |---|---|---|
 //! | `sqrt` | within 1 ulp ([`sqrt_newton`]) | relative error about 5e-4 |
 //! | `atan2` | within 1 ulp | absolute error about 0.003 rad (see the README for the heading error) |
-//! | `sin_cos` | within 5e-7 for `\|x\| <= 4` (8.2e-8 measured), libm beyond | absolute error about 1e-3 |
+//! | `sin_cos` | within 5e-7 for `\|x\| <= 4` (8.2e-8 measured), 1e-6 up to 1e4 rad (2.1e-7 measured) | absolute error about 1e-3 |
 //!
 //! The README's cost table gives what each choice measures on a Cortex-M4F.
 
@@ -78,10 +78,14 @@ pub fn atan2(y: f32, x: f32) -> f32 {
 
 /// `(sin x, cos x)`.
 ///
-/// Without `fast-math`: for `|x| <= 4` (every roll and pitch) a short `f32`
-/// evaluation, [`sin_cos_small`], within 5e-7 of the exact values; beyond,
-/// libm's `sincosf`, which is exact but computes in software `f64` (about
-/// 1300 instructions and 800 bytes of stack on a Cortex-M4F).
+/// Without `fast-math`: [`sin_cos_small`] for `|x| <= 4` (every roll, pitch
+/// and wrapped heading), within 5e-7 of the exact values; larger arguments
+/// are first reduced by the nearest multiple of `2 pi` (Cody–Waite, `2 pi`
+/// in three parts), which keeps 1e-6 up to `|x|` of 1e4 rad (the unit tests
+/// check it) and beyond that is as good as the argument's own rounding. No
+/// `f64` and no tables: libm's `sincosf` computes in software `f64` (about
+/// 1300 instructions, 800 bytes of stack and 9 KiB of code on a Cortex-M4F).
+/// A non-finite `x` gives NaN.
 #[inline]
 pub fn sin_cos(x: f32) -> (f32, f32) {
     #[cfg(feature = "fast-math")]
@@ -93,9 +97,38 @@ pub fn sin_cos(x: f32) -> (f32, f32) {
         if x.abs() <= 4.0 {
             sin_cos_small(x)
         } else {
-            libm::sincosf(x)
+            sin_cos_small(reduce_2pi(x))
         }
     }
+}
+
+/// `x` minus the nearest multiple of `2 pi`, for `|x| > 4`; NaN for a
+/// non-finite `x`.
+#[cold]
+#[cfg_attr(feature = "fast-math", allow(dead_code))]
+fn reduce_2pi(x: f32) -> f32 {
+    // 2 pi = TWO_PI_HI + TWO_PI_MID + TWO_PI_LO, TWO_PI_HI with eight
+    // significant bits so that k * TWO_PI_HI is exact for |k| < 2^16.
+    const TWO_PI_HI: f32 = 6.281_25;
+    const TWO_PI_MID: f32 = 1.935_307_2e-3;
+    const TWO_PI_LO: f32 = 1.025_313_2e-11;
+    if !x.is_finite() {
+        return f32::NAN;
+    }
+    if x.abs() > 8.0e6 {
+        // Spacing of f32 beyond 1 rad here: the angle carries no information,
+        // only a finite unit (sin, cos) pair is owed. fmod is exact.
+        let r = libm::fmodf(x, core::f32::consts::TAU);
+        return if r > core::f32::consts::PI {
+            r - core::f32::consts::TAU
+        } else if r < -core::f32::consts::PI {
+            r + core::f32::consts::TAU
+        } else {
+            r
+        };
+    }
+    let k = libm::roundf(x * (0.5 * core::f32::consts::FRAC_1_PI));
+    ((x - k * TWO_PI_HI) - k * TWO_PI_MID) - k * TWO_PI_LO
 }
 
 /// `(sin x, cos x)` for `|x| <= 4`, in `f32` without tables, within 5e-7
@@ -204,11 +237,31 @@ mod tests {
     }
 
     #[test]
-    fn sin_cos_hands_large_arguments_to_libm() {
-        let (s, c) = sin_cos(100.0);
-        assert!((f64::from(s) - 100f64.sin()).abs() < 1e-6 || cfg!(feature = "fast-math"));
-        assert!((f64::from(c) - 100f64.cos()).abs() < 1e-6 || cfg!(feature = "fast-math"));
-        let (s, c) = sin_cos(f32::NAN);
-        assert!(s.is_nan() && c.is_nan());
+    #[cfg(not(feature = "fast-math"))]
+    fn sin_cos_reduces_large_arguments() {
+        let mut worst = 0.0f64;
+        let n = 400_000;
+        for i in 0..=n {
+            // Both signs, 4 to 1e4 rad, spaced so that every reduction
+            // multiple up to about 1600 is met many times.
+            let t = i as f64 / n as f64;
+            let x = (4.0 * (2500f64).powf(t) * if i % 2 == 0 { 1.0 } else { -1.0 }) as f32;
+            let (s, c) = sin_cos(x);
+            let xd = f64::from(x);
+            worst = worst
+                .max((f64::from(s) - xd.sin()).abs())
+                .max((f64::from(c) - xd.cos()).abs());
+        }
+        std::println!("sin_cos: worst absolute error {worst:e} on 4 <= |x| <= 1e4");
+        assert!(worst < 1e-6, "worst {worst:e}");
+        assert!(worst > 0.0);
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let (s, c) = sin_cos(bad);
+            assert!(s.is_nan() && c.is_nan());
+        }
+        for huge in [f32::MAX, -3e30, 9e6] {
+            let (s, c) = sin_cos(huge);
+            assert!((s * s + c * c - 1.0).abs() < 1e-5, "{huge}");
+        }
     }
 }

@@ -677,9 +677,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.inclination = Some(match self.inclination {
             // Learning runs only while undisturbed, |angle| <= the tolerance,
             // where its sine stands for it (0.2 % short at the 0.1 rad default).
-            Some(i) if probe.norm > 0.0 => {
-                Inclination::new(i.rad + k * probe.sin_from(&i) / probe.norm)
-            }
+            Some(i) if probe.norm > 0.0 => i.turned(k * probe.sin_from(&i) / probe.norm),
             Some(i) => i,
             None => Inclination::new(math::atan2(probe.vertical, probe.horizontal)),
         });
@@ -710,6 +708,25 @@ impl Inclination {
         let rad = rad.clamp(-core::f32::consts::FRAC_PI_2, core::f32::consts::FRAC_PI_2);
         let (sin, cos) = math::sin_cos_small(rad);
         Self { rad, cos, sin }
+    }
+
+    /// Turned by a small angle `delta` (rad) without trigonometry: the
+    /// first-order rotation, renormalised to first order, errs by about
+    /// `delta^3`, far below `f32` rounding at the learner's steps of 1e-5 rad.
+    /// At the poles the angle is held at pi/2 with its exact sine and cosine.
+    fn turned(self, delta: f32) -> Self {
+        let rad = self.rad + delta;
+        if !(-core::f32::consts::FRAC_PI_2..=core::f32::consts::FRAC_PI_2).contains(&rad) {
+            return Self::new(rad);
+        }
+        let cos = self.cos - delta * self.sin;
+        let sin = self.sin + delta * self.cos;
+        let k = 1.5 - 0.5 * (cos * cos + sin * sin);
+        Self {
+            rad,
+            cos: cos * k,
+            sin: sin * k,
+        }
     }
 }
 

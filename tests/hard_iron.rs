@@ -46,12 +46,14 @@ fn fly_with(
     let mut last_t: Option<f64> = None;
     let mut i = 0;
     while let Some(tick) = sim.step(None) {
-        // A sample the tamper drops is lost: the next one still comes one
-        // tick after its predecessor, as a sensor read error would leave it.
-        if let (Some(t0), Some(b)) = (last_t, tamper(i, sample(&tick))) {
-            seen(i, est.update(b, (tick.row.t_s - t0) as f32, true));
+        // A sample the tamper drops is lost: the next one's interval, taken
+        // from the time stamps as firmware does, spans the gap.
+        if let Some(b) = tamper(i, sample(&tick)) {
+            if let Some(t0) = last_t {
+                seen(i, est.update(b, (tick.row.t_s - t0) as f32, true));
+            }
+            last_t = Some(tick.row.t_s);
         }
-        last_t = Some(tick.row.t_s);
         out.push(Point {
             t_s: tick.row.t_s,
             err_g: est.offset_g() - tick.truth.hard_iron_g,
