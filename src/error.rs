@@ -21,6 +21,7 @@ impl core::fmt::Display for ConfigError {
 }
 
 /// `Ok(())` when `value` is finite and inside `[lo, hi]`, else the error naming `parameter`.
+#[inline(never)]
 pub(crate) fn check_range(
     parameter: &'static str,
     value: f32,

@@ -337,7 +337,9 @@ pub struct Diagnostics {
 /// The whole compass: motor model, hard iron, heading, heading bias.
 #[derive(Clone, Debug)]
 pub struct CompassPipeline<const N: usize> {
-    config: PipelineConfig,
+    /// The pipeline's own settings; the estimators keep theirs, so nothing is
+    /// stored twice.
+    config: Settings,
     declination: Declination,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
@@ -376,7 +378,13 @@ impl<const N: usize> CompassPipeline<N> {
             parameter: "declination_rad",
         })?;
         let mut p = Self {
-            config,
+            config: Settings {
+                heading: config.heading,
+                disturbance: config.disturbance,
+                field_filter_tau_s: config.field_filter_tau_s,
+                max_dt_s: config.max_dt_s,
+                max_field_g: config.max_field_g,
+            },
             declination,
             motor: cal.motor,
             hard_iron: HardIronEstimator::new(config.hard_iron)?,
@@ -402,11 +410,11 @@ impl<const N: usize> CompassPipeline<N> {
             parameter: "calibration.motor",
         })?;
         let hard_iron = HardIronEstimator::restore(
-            self.config.hard_iron,
+            *self.hard_iron.config(),
             cal.hard_iron_g,
             cal.field_strength_g,
         )?;
-        let yaw_bias = YawBiasEstimator::restore(self.config.yaw_bias, cal.yaw_bias_rad)?;
+        let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)?;
         if let Some(i) = cal.inclination_rad {
             check_range(
                 "calibration.inclination_rad",
@@ -435,8 +443,18 @@ impl<const N: usize> CompassPipeline<N> {
     }
 
     /// The configuration in force.
-    pub fn config(&self) -> &PipelineConfig {
-        &self.config
+    pub fn config(&self) -> PipelineConfig {
+        let c = &self.config;
+        PipelineConfig {
+            declination_rad: self.declination.rad,
+            heading: c.heading,
+            hard_iron: *self.hard_iron.config(),
+            yaw_bias: *self.yaw_bias.config(),
+            disturbance: c.disturbance,
+            field_filter_tau_s: c.field_filter_tau_s,
+            max_dt_s: c.max_dt_s,
+            max_field_g: c.max_field_g,
+        }
     }
 
     /// A view of every stage's internal state.
@@ -468,7 +486,7 @@ impl<const N: usize> CompassPipeline<N> {
         let elapsed_s = self
             .last_time_us
             .replace(tick.time_us)
-            .map(|prev| (tick.time_us - prev) as f32 * 1e-6);
+            .map(|prev| micros_to_s(tick.time_us - prev));
         let gap = elapsed_s.is_some_and(|dt| dt > self.config.max_dt_s);
         status.set(Status::TIME_GAP, gap);
         // What the time-constant learners see: never more than `max_dt_s`.
@@ -684,6 +702,16 @@ impl<const N: usize> CompassPipeline<N> {
     }
 }
 
+/// `us` microseconds in seconds. Intervals that fit in 32 bits (71 minutes)
+/// take the FPU's own conversion instead of the 64-bit software one.
+fn micros_to_s(us: u64) -> f32 {
+    let s = match u32::try_from(us) {
+        Ok(small) => small as f32,
+        Err(_) => us as f32,
+    };
+    s * 1e-6
+}
+
 /// `cos(tolerance)`, or below -1 (nothing is out of tolerance) from pi on.
 fn tolerance_cos(tolerance_rad: f32) -> f32 {
     if tolerance_rad >= core::f32::consts::PI {
@@ -761,6 +789,16 @@ impl Probe {
     fn sin_from(&self, i: &Inclination) -> f32 {
         self.vertical * i.cos - self.horizontal * i.sin
     }
+}
+
+/// The part of [`PipelineConfig`] the pipeline itself uses.
+#[derive(Clone, Copy, Debug)]
+struct Settings {
+    heading: HeadingConfig,
+    disturbance: DisturbanceConfig,
+    field_filter_tau_s: f32,
+    max_dt_s: f32,
+    max_field_g: f32,
 }
 
 struct Checked {
