@@ -250,14 +250,30 @@ impl<const N: usize> MotorModel<N> {
         let mut field = Vec3::ZERO;
         let mut clamped = false;
         for (k, (&u, c)) in commands.iter().zip(self.coeffs.iter()).enumerate() {
-            if !u.is_finite() {
+            // One range test in the common case; NaN fails it too.
+            let u = if (0.0..=1.0).contains(&u) {
+                u
+            } else if u.is_finite() {
+                clamped = true;
+                u.clamp(0.0, 1.0)
+            } else {
                 return Err(MotorError::NonFiniteCommand {
                     motor: motor_number(k),
                 });
-            }
-            let (term, clipped) = scaled_term(c, u, ratio);
-            clamped |= clipped;
-            field += term;
+            };
+            let x = match ratio {
+                Some(s) if u * s > 1.0 => {
+                    clamped = true;
+                    1.0
+                }
+                Some(s) => u * s,
+                None => u,
+            };
+            field += motor_field(c, x);
+        }
+        // poly(u s) / s: one division for all motors.
+        if let Some(s) = ratio {
+            field = field * (1.0 / s);
         }
         // One check for the sum instead of one a motor: a non-finite term
         // makes the sum non-finite, and only then is the culprit looked for.

@@ -413,7 +413,8 @@ mod marks {
 }
 
 /// Steps the flight (Down attitude) and brackets with markers: the first
-/// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4), the first
+/// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4: no GNSS, no
+/// hard-iron step), the first
 /// GNSS tick from then (5 -> 6), and the same two ticks again with Euler
 /// attitude on a copy of the pipeline (7 -> 8, 9 -> 10).
 #[cfg(feature = "breakdown")]
@@ -426,7 +427,14 @@ fn run() {
     for tick in Flight::new(flight::down) {
         let as_euler = euler.next();
         let warm = tick.time_us >= WARM_US;
-        let pick_typical = warm && !typical && tick.gnss.is_none();
+        // Typical: no GNSS sample and no hard-iron step (19 ticks in 20 at
+        // 200 Hz; the step runs once per averaged block), checked on a copy.
+        let pick_typical = warm
+            && !typical
+            && tick.gnss.is_none()
+            && !step(&mut p.clone(), &tick)
+                .status
+                .contains(multirotor_compass::pipeline::Status::HARD_IRON_LEARNED);
         let pick_gnss = warm && !gnss && tick.gnss.is_some();
         if (pick_typical || pick_gnss)
             && let Some(te) = as_euler
