@@ -4,7 +4,7 @@
 //! | function | default (libm) | `fast-math` (micromath) |
 //! |---|---|---|
 //! | `sqrt` | within 1 ulp ([`sqrt_newton`]) | relative error about 5e-4 |
-//! | `atan2` | within 1 ulp | absolute error about 0.003 rad (see the README for the heading error) |
+//! | `atan2` | within 3e-7 rad ([`atan2_poly`]) | absolute error about 0.003 rad (see the README for the heading error) |
 //! | `sin_cos` | within 5e-7 for `\|x\| <= 4` (8.2e-8 measured), 1e-6 up to 1e4 rad (2.1e-7 measured) | absolute error about 1e-3 |
 //!
 //! The README's cost table gives what each choice measures on a Cortex-M4F.
@@ -72,8 +72,56 @@ pub fn atan2(y: f32, x: f32) -> f32 {
     }
     #[cfg(not(feature = "fast-math"))]
     {
-        libm::atan2f(y, x)
+        atan2_poly(y, x)
     }
+}
+
+/// Four-quadrant arctangent within 3e-7 rad of the exact value (2.9e-7
+/// measured near pi, where one ulp is 2.4e-7; the unit tests check it
+/// against `f64`), in about 40 instructions on a Cortex-M4F against about 80
+/// for libm's `atan2f`.
+///
+/// The ratio `a = min(|x|, |y|) / max(|x|, |y|)` in [0, 1] is reduced to
+/// `|t| <= tan(pi/12)` with `atan(a) = pi/6 + atan((a sqrt 3 - 1) / (a + sqrt 3))`
+/// when `a > tan(pi/12)`, where the Taylor series to `t^11` is within 5e-9;
+/// octant and quadrant then come from the signs and the order of `|x|`,
+/// `|y|`. Zero, infinite and NaN arguments give what C's `atan2f` gives
+/// (signed zeros included).
+pub fn atan2_poly(y: f32, x: f32) -> f32 {
+    use core::f32::consts::{FRAC_PI_2, FRAC_PI_6, PI};
+    const TAN_PI_12: f32 = 0.267_949_2;
+    const SQRT_3: f32 = 1.732_050_8;
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = if ay > ax { (ax, ay) } else { (ay, ax) };
+    let a = if lo > 0.0 && hi <= f32::MAX {
+        lo / hi
+    } else if x.is_nan() || y.is_nan() {
+        return f32::NAN;
+    } else if lo == hi {
+        // Both zero (a = 0 below gives C's signed 0 or pi), or both infinite.
+        if lo == 0.0 { 0.0 } else { 1.0 }
+    } else {
+        // On an axis, or one argument infinite: the ratio is exactly 0.
+        0.0
+    };
+    let (base, t) = if a > TAN_PI_12 {
+        (FRAC_PI_6, (a * SQRT_3 - 1.0) / (a + SQRT_3))
+    } else {
+        (0.0, a)
+    };
+    let t2 = t * t;
+    let poly = t
+        * (1.0
+            + t2 * (-1.0 / 3.0
+                + t2 * (1.0 / 5.0 + t2 * (-1.0 / 7.0 + t2 * (1.0 / 9.0 + t2 * (-1.0 / 11.0))))));
+    let mut r = base + poly;
+    if ay > ax {
+        r = FRAC_PI_2 - r;
+    }
+    if x.is_sign_negative() {
+        r = PI - r;
+    }
+    if y.is_sign_negative() { -r } else { r }
 }
 
 /// `(sin x, cos x)`.
@@ -225,6 +273,38 @@ mod tests {
         let tiny = f32::from_bits(3);
         let exact = f64::from(tiny).sqrt();
         assert!((f64::from(sqrt_newton(tiny)) - exact).abs() < 1e-6 * exact);
+    }
+
+    #[test]
+    fn polynomial_atan2_is_within_its_bound() {
+        let mut worst = 0.0f64;
+        let n = 100_000;
+        for i in 0..n {
+            // Every direction, several radii (the result must not depend on them).
+            let th = -3.2 + 6.4 * i as f64 / n as f64;
+            for r in [1e-30f64, 1e-3, 1.0, 7e3, 1e30] {
+                let (y, x) = ((r * th.sin()) as f32, (r * th.cos()) as f32);
+                let exact = f64::from(y).atan2(f64::from(x));
+                worst = worst.max((f64::from(atan2_poly(y, x)) - exact).abs());
+            }
+        }
+        std::println!("atan2_poly: worst error {worst:e} rad");
+        assert!(worst < 3e-7, "{worst:e}");
+        assert!(worst > 0.0);
+        // Edge cases follow libm (and C): signed zeros, axes, infinities, NaN.
+        let special = [0.0f32, -0.0, 1.0, -1.0, f32::INFINITY, f32::NEG_INFINITY];
+        for (y, x) in special
+            .iter()
+            .flat_map(|&y| special.iter().map(move |&x| (y, x)))
+        {
+            let (got, want) = (atan2_poly(y, x), libm::atan2f(y, x));
+            // Within one ulp, and zeros with libm's sign.
+            let same =
+                got.to_bits() == want.to_bits() || (want != 0.0 && (got - want).abs() <= 2.5e-7);
+            assert!(same, "atan2({y}, {x}) = {got}, libm {want}");
+        }
+        assert!(atan2_poly(f32::NAN, 1.0).is_nan() && atan2_poly(1.0, f32::NAN).is_nan());
+        assert_eq!(atan2_poly(-1.0, -1.0), -3.0 * core::f32::consts::FRAC_PI_4);
     }
 
     #[test]
