@@ -195,12 +195,16 @@ pub fn wrap_pi(a: f32) -> f32 {
     }
     let mut w = a;
     if !(-PI..=PI).contains(&w) {
-        // fmodf is exact; after the sign fix-up `w` is in [0, 2 pi).
-        w = libm::fmodf(w + PI, TAU);
-        if w < 0.0 {
+        // The nearest multiple of 2 pi off, then one fix-up for rounding at
+        // the ends; beyond 8e6 rad (where f32 spacing exceeds 1 rad) only the
+        // range is owed, and the clamp keeps it.
+        w = math::reduce_2pi(w);
+        if w > PI {
+            w -= TAU;
+        } else if w < -PI {
             w += TAU;
         }
-        w -= PI;
+        w = w.clamp(-PI, PI);
     }
     if w <= -PI { w + TAU } else { w }
 }
@@ -386,6 +390,10 @@ mod tests {
             assert!(w > -PI && w <= PI, "{a} -> {w}");
             let back = (a - w) / TAU;
             assert!((back - libm::roundf(back)).abs() < 1e-4, "{a} -> {w}");
+        }
+        for huge in [1e4f32, -3.3e5, 8.1e6, -1e9, 3e38, f32::MAX, f32::MIN] {
+            let w = wrap_pi(huge);
+            assert!(w > -PI && w <= PI, "{huge} -> {w}");
         }
         assert_eq!(wrap_pi(-PI), PI);
         assert_eq!(wrap_pi(PI), PI);

@@ -145,16 +145,19 @@ pub fn sin_cos(x: f32) -> (f32, f32) {
         if x.abs() <= 4.0 {
             sin_cos_small(x)
         } else {
-            sin_cos_small(reduce_2pi(x))
+            // Near +-pi after the reduction, inside the |x| <= 4 range.
+            sin_cos_small(reduce_2pi(x).clamp(-4.0, 4.0))
         }
     }
 }
 
-/// `x` minus the nearest multiple of `2 pi`, for `|x| > 4`; NaN for a
-/// non-finite `x`.
+/// `x` minus the nearest multiple of `2 pi`, in [-pi, pi] up to rounding,
+/// for finite `|x|` up to 8e6 rad; NaN for a non-finite `x`. Within a few
+/// `f32` roundings up to 1e4 rad, as good as the argument's own rounding
+/// beyond. From 8e6 rad on `f32` spacing exceeds 1 rad, the angle carries no
+/// information and only a finite result is owed (callers clamp it).
 #[cold]
-#[cfg_attr(feature = "fast-math", allow(dead_code))]
-fn reduce_2pi(x: f32) -> f32 {
+pub fn reduce_2pi(x: f32) -> f32 {
     // 2 pi = TWO_PI_HI + TWO_PI_MID + TWO_PI_LO, TWO_PI_HI with eight
     // significant bits so that k * TWO_PI_HI is exact for |k| < 2^16.
     const TWO_PI_HI: f32 = 6.281_25;
@@ -163,20 +166,14 @@ fn reduce_2pi(x: f32) -> f32 {
     if !x.is_finite() {
         return f32::NAN;
     }
-    if x.abs() > 8.0e6 {
-        // Spacing of f32 beyond 1 rad here: the angle carries no information,
-        // only a finite unit (sin, cos) pair is owed. fmod is exact.
-        let r = libm::fmodf(x, core::f32::consts::TAU);
-        return if r > core::f32::consts::PI {
-            r - core::f32::consts::TAU
-        } else if r < -core::f32::consts::PI {
-            r + core::f32::consts::TAU
-        } else {
-            r
-        };
-    }
     let k = libm::roundf(x * (0.5 * core::f32::consts::FRAC_1_PI));
-    ((x - k * TWO_PI_HI) - k * TWO_PI_MID) - k * TWO_PI_LO
+    let r = ((x - k * TWO_PI_HI) - k * TWO_PI_MID) - k * TWO_PI_LO;
+    if x.abs() > 8.0e6 {
+        // k * TWO_PI_HI rounds here; a second pass narrows what is left.
+        let k = libm::roundf(r * (0.5 * core::f32::consts::FRAC_1_PI));
+        return (r - k * TWO_PI_HI) - k * TWO_PI_MID;
+    }
+    r
 }
 
 /// `(sin x, cos x)` for `|x| <= 4`, in `f32` without tables, within 5e-7
