@@ -338,6 +338,15 @@ pub struct YawBiasConfig {
     /// latency) fall to 0.7–0.9 and then leave the applied bias where it is,
     /// rather than steering the heading with noise.
     pub min_consistency: f32,
+    /// The prior (the saved bias of [`YawBiasEstimator::restore`], or the
+    /// zero of [`YawBiasEstimator::new`]) is dropped from the estimate once
+    /// this flight's votes alone carry at least its information and disagree
+    /// with it by more than this many combined standard deviations,
+    /// dimensionless (see *Prior* in the module docs). Default 3: the usual
+    /// outlier threshold; a prior that is right is dropped by mistake about
+    /// once in 400 tests, and then only costs at most half the information
+    /// at that moment. Range [1, 100].
+    pub prior_conflict_sigmas: f32,
 }
 
 impl Default for YawBiasConfig {
@@ -365,6 +374,7 @@ impl Default for YawBiasConfig {
             restore_sigma_rad: 0.087,
             converged_sigma_rad: 0.026,
             min_consistency: 0.9,
+            prior_conflict_sigmas: 3.0,
         }
     }
 }
@@ -402,6 +412,12 @@ impl YawBiasConfig {
         check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
         check_positive("converged_sigma_rad", self.converged_sigma_rad, 1.0)?;
         check_positive("min_consistency", self.min_consistency, 1.0)?;
+        check_range(
+            "prior_conflict_sigmas",
+            self.prior_conflict_sigmas,
+            1.0,
+            100.0,
+        )?;
         Ok(())
     }
 }
@@ -549,6 +565,11 @@ pub struct YawBiasStatus {
     pub consistency: f32,
     /// `sigma_rad <= converged_sigma_rad` and `consistency >= min_consistency`.
     pub converged: bool,
+    /// The prior no longer counts: it conflicted with this flight's votes and
+    /// was dropped (a restored bias that was stale, say after flying somewhere
+    /// else), or a very long flight discounted it away. The estimate rests on
+    /// this flight's data alone.
+    pub prior_dropped: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -583,6 +604,9 @@ pub struct YawBiasEstimator {
     weight: f32,
     /// Exponentially weighted mean square innovation, rad^2.
     spread2: f32,
+    /// The prior's share of `sum`, discounted and capped with it; exactly
+    /// zero once dropped (scaling never makes it zero otherwise).
+    prior: [f32; 2],
 
     // Acceleration method. Times are seconds since the delayed time of the
     // last GNSS sample; `g` is the cumulative rotated specific force since then.
@@ -666,6 +690,7 @@ impl YawBiasEstimator {
             sum: [info * c, info * s],
             weight: info,
             spread2: 0.0,
+            prior: [info * c, info * s],
             clock_s: 0.0,
             g: [0.0; 2],
             ring: [Snapshot::default(); SNAPSHOTS],
@@ -742,6 +767,7 @@ impl YawBiasEstimator {
             outliers: self.outliers,
             consistency: self.consistency(),
             converged: self.converged_with(sigma),
+            prior_dropped: self.prior == [0.0; 2],
         }
     }
 
@@ -1087,6 +1113,7 @@ impl YawBiasEstimator {
         if min_gain > 0.0 && info > 0.0 && w < min_gain * (info + w) {
             let keep = w * (1.0 - min_gain) / (min_gain * info);
             self.sum = [self.sum[0] * keep, self.sum[1] * keep];
+            self.prior = [self.prior[0] * keep, self.prior[1] * keep];
             self.weight *= keep;
         }
         self.sum = [self.sum[0] + vote[0], self.sum[1] + vote[1]];
@@ -1096,8 +1123,11 @@ impl YawBiasEstimator {
         if info > max_info {
             let k = max_info / info;
             self.sum = [self.sum[0] * k, self.sum[1] * k];
+            self.prior = [self.prior[0] * k, self.prior[1] * k];
             self.weight *= k;
         }
+        self.test_prior();
+        let info = self.information();
         let before = self.target;
         // Votes that cancel leave no direction to speak of: keep the estimate.
         if info > 1e-6 {
@@ -1105,6 +1135,36 @@ impl YawBiasEstimator {
         }
         self.spread2 += 0.1 * (e * e - self.spread2);
         (e, wrap_pi(self.target - before))
+    }
+
+    /// Drops the prior when this flight's votes, on their own, would count as
+    /// converged and disagree with it by more than `prior_conflict_sigmas`
+    /// combined standard deviations (see *Prior* in the module docs). Runs on
+    /// votes only, never on a tick without GNSS.
+    fn test_prior(&mut self) {
+        let cfg = &self.config;
+        let p = self.prior;
+        let d = [self.sum[0] - p[0], self.sum[1] - p[1]];
+        let info_p = math::sqrt(sq(p[0]) + sq(p[1]));
+        let info_d = math::sqrt(sq(d[0]) + sq(d[1]));
+        let weight_d = self.weight - info_p;
+        // Only data that are trustworthy on their own judge the prior: the
+        // formal sigma of a single vote, or of votes that scatter, says
+        // nothing about a conflict.
+        let trusted =
+            info_d * sq(cfg.converged_sigma_rad) >= 1.0 && info_d >= cfg.min_consistency * weight_d;
+        if !(info_p > 0.0 && trusted) {
+            return;
+        }
+        // The angle between the two, arg(d conj(p)).
+        let gap = math::atan2(d[1] * p[0] - d[0] * p[1], d[0] * p[0] + d[1] * p[1]);
+        let k = cfg.prior_conflict_sigmas;
+        // gap^2 > k^2 (sigma_p^2 + sigma_d^2), with sigma^2 = 1 / information.
+        if gap * gap * info_p * info_d > k * k * (info_p + info_d) {
+            self.sum = d;
+            self.weight = (self.weight - info_p).max(info_d);
+            self.prior = [0.0; 2];
+        }
     }
 
     /// Mean resultant length of the votes (prior included), in [0, 1]: near 1
@@ -1728,7 +1788,7 @@ mod tests {
     fn every_config_field_is_checked() {
         assert!(YawBiasConfig::default().validate().is_ok());
         let d = YawBiasConfig::default();
-        let cases: [(&str, YawBiasConfig); 20] = [
+        let cases: [(&str, YawBiasConfig); 22] = [
             (
                 "gnss_latency_s",
                 YawBiasConfig {
@@ -1869,6 +1929,20 @@ mod tests {
                     ..d
                 },
             ),
+            (
+                "min_consistency",
+                YawBiasConfig {
+                    min_consistency: 1.5,
+                    ..d
+                },
+            ),
+            (
+                "prior_conflict_sigmas",
+                YawBiasConfig {
+                    prior_conflict_sigmas: 0.5,
+                    ..d
+                },
+            ),
         ];
         for (name, cfg) in cases {
             assert_eq!(
@@ -1901,9 +1975,9 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        assert!(size <= 228, "{size} bytes");
+        assert!(size <= 240, "{size} bytes");
         assert!(
-            size - config <= 140,
+            size - config <= 148,
             "{} bytes besides the configuration",
             size - config
         );
