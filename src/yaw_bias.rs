@@ -174,6 +174,80 @@
 //! accelerometer; `course_with_accel` lets both vote (in closed loop that is
 //! safe, in a replayed log the course votes pull toward zero bias).
 //!
+//! # Prior
+//!
+//! The prior `P = e^{i rho_0} / sigma_0^2` stays in `S` as one more vote, and
+//! a stale one never leaves: a bias restored from another site (or a
+//! calibration's zero) 20 deg off with `restore_sigma_rad` = 5 deg adds
+//! 132 rad^-2 to the roughly 8000 of a standard flight's votes and holds the
+//! estimate back by `|P| sin(20 deg) / |S|`, about 0.35 deg, to the end. In the
+//! pipeline's acceptance flights (which start from a calibration whose bias
+//! is 0, with `rho` 15–32 deg) that pull was 0.3–0.6 deg (median 0.4 deg over
+//! 40 standard flights, true heading fed in, averaged over the scored last
+//! 40 %): the largest part of the heading-bias error, and the part that made
+//! seed 11 (closed loop) miss 1.0 deg RMS.
+//!
+//! So the prior's share of `S` is kept (discounted and capped with it), and
+//! on every vote the votes alone, `D = S - P`, judge it once they are
+//! trustworthy on their own (`1/sqrt|D| <= converged_sigma_rad` and
+//! `|D| / W_D >= min_consistency`; the formal sigma of one vote, or of votes
+//! that scatter, says nothing about a conflict). If the angle between them
+//! exceeds `prior_conflict_sigmas` combined standard deviations,
+//!
+//! ```text
+//! arg(D conj(P))^2 > k^2 (1/|P| + 1/|D|)
+//! ```
+//!
+//! the prior is dropped (`S <- D`, `W <- W - |P|`, [`YawBiasStatus::prior_dropped`])
+//! and the estimate rests on this flight alone; a consistent prior stays and
+//! keeps its (small) information. With the 5 deg restore prior the test
+//! reaches a conflict of about 15 deg; a smaller one stays in and pulls by
+//! less than `|P| sin(15 deg) / |S|`, 0.25 deg. The zero prior of
+//! [`YawBiasEstimator::new`] (30 deg, 3.7 rad^-2) is dropped only by a
+//! conflict beyond 90 deg, and pulls by at most `|P| / |S|`, 0.03 deg at the
+//! end of a standard flight.
+//!
+//! # The AHRS tilt error (what is left)
+//!
+//! An attitude error `delta` of the roll and pitch the estimator is given
+//! (a real AHRS: a few tenths of a degree, wandering over seconds) does two
+//! things here:
+//!
+//! * the heading `psi_m` is off by about `tan(inclination) delta`, so each
+//!   vote measures `rho` plus that error at its own time (0.3 deg of tilt
+//!   error gives 0.5 deg at 60 deg inclination);
+//! * the levelled specific force gets `g delta` of gravity: `F` over an
+//!   interval gains `g delta T`, whose part across `dv` turns the vote by
+//!   `g delta_perp / a` for a horizontal acceleration `a`.
+//!
+//! The leak's angle error falls as `1/a`, like the GNSS noise's
+//! (`sigma_dv / |dv|`), so the weights `|dv|^2 / sigma^2` already rank votes
+//! by it: weighting by acceleration against `g delta` would change nothing
+//! between acceleration votes. What the weights cannot do is average the leak
+//! within a push: `delta` stays put for its correlation time (2 s in the
+//! simulator), longer than a push, so each push carries one draw of
+//! `g delta_perp / a_push` whatever its number of intervals, and only the
+//! number of pushes averages it. Nor can the GNSS see it: over a quiet
+//! stretch of length `D` before a push the leak is measured with noise
+//! `sqrt(2) sigma_v / D`, 0.07 m/s^2 for one second, more than `g delta`
+//! (0.05 m/s^2) itself.
+//!
+//! Measured on the simulator's standard flight, fed the true heading
+//! (`tests/yaw_bias.rs` setting): the error of one push's votes is 0.9 deg
+//! RMS with no attitude error (the GNSS noise at the push's end points,
+//! `sqrt(2) sigma_v / |dv_push|` = 0.8 deg for a 5 m/s push) and 1.3 deg with
+//! the simulator's 0.3 deg; over a flight's 16 pushes that leaves the
+//! estimate 0.0–0.6 deg off over the scored last 40 % (median 0.13 deg, 40
+//! flights; seed 11: 0.59 deg closed loop, 0.04 deg with the attitude error
+//! switched off). In the pipeline the heading's own errors during the pushes
+//! (hard-iron and motor-model residuals, the tilt error's heading term) move
+//! it by another -0.3 to +0.4 deg (median 0.07 deg). Seed 11 closed loop, the
+//! worst standard flight, has 0.50 deg of heading-bias error in the scored
+//! window (0.90 deg before the prior test) and 0.86 deg heading RMS (1.10
+//! before; 0.66 deg with the true bias). That is the
+//! floor of this estimator on that script; more pushes, harder pushes or a
+//! better AHRS lower it.
+//!
 //! # GNSS samples
 //!
 //! Shared by both methods: a sample whose reported speed accuracy exceeds
@@ -1956,6 +2030,44 @@ mod tests {
                 parameter: "bias_rad"
             })
         );
+    }
+
+    #[test]
+    fn a_stale_restored_bias_is_dropped_a_good_one_kept() {
+        let rho = 25.0 * DEG;
+        let cfg = YawBiasConfig::default();
+        let fly_from = |saved: f32, cfg: YawBiasConfig| {
+            let mut est = YawBiasEstimator::restore(cfg, saved).unwrap();
+            fly(&mut est, 0.7, rho, 64.0, true, None, 31);
+            (wrap_pi(est.bias_rad() - rho) / DEG, est.status())
+        };
+        let (fresh, _) = {
+            let mut est = YawBiasEstimator::new(cfg).unwrap();
+            fly(&mut est, 0.7, rho, 64.0, true, None, 31);
+            (wrap_pi(est.bias_rad() - rho) / DEG, est.status())
+        };
+        // Saved 25 deg off (another site): dropped, as if never restored.
+        let (stale, st) = fly_from(0.0, cfg);
+        // The same, with the conflict test disabled in effect.
+        let kept_cfg = YawBiasConfig {
+            prior_conflict_sigmas: 100.0,
+            ..cfg
+        };
+        let (pulled, kept) = fly_from(0.0, kept_cfg);
+        // Saved 1 deg off: consistent with the votes, kept.
+        let (good, good_st) = fly_from(rho + 1.0 * DEG, cfg);
+        assert!(st.prior_dropped && st.converged, "{st:?}");
+        assert!(
+            (stale - fresh).abs() < 0.03,
+            "dropped: {stale:.3} deg, fresh: {fresh:.3} deg"
+        );
+        // Kept, the stale prior's 132 rad^-2 against about 12000 of votes
+        // pulls by about 132 sin(25 deg) / 12000 rad, 0.27 deg.
+        assert!(!kept.prior_dropped, "{kept:?}");
+        let pull = fresh - pulled;
+        assert!((0.15..0.4).contains(&pull), "pull {pull:.3} deg");
+        assert!(!good_st.prior_dropped, "{good_st:?}");
+        assert!(good.abs() < 0.5, "{good:.3} deg");
     }
 
     #[test]

@@ -80,35 +80,18 @@ fn accept<const N: usize>(name: &str, make: fn(u64) -> Scenario, bound: Bound) {
 
 /// The acceptance bound: every flight within 1.0 deg RMS and 2.0 deg p95.
 ///
-/// Not met: 1 flight of 40 exceeds it (seed 11 closed loop, 1.10 deg RMS,
-/// p95 2.00 deg). What is left is
-/// the simulated AHRS's tilt error (0.3 deg, wandering with a 2 s correlation
-/// time): it biases the heading by `tan(inclination)` times itself and leaks
-/// `g` times itself into the levelled specific force the heading-bias stage
-/// uses. With that error removed that flight drops to about 0.66 deg.
+/// Measured: worst 0.86 deg RMS, 1.63 deg p95 (seed 11 closed loop). What is
+/// left is mostly the simulated AHRS's tilt error (0.3 deg, wandering with a
+/// 2 s correlation time): it biases the heading by `tan(inclination)` times
+/// itself (about 0.5-0.7 deg RMS with a perfect heading bias) and, leaked as
+/// `g` times itself into the levelled specific force, leaves the
+/// heading-bias estimate up to 0.6 deg off (see the `yaw_bias` module docs).
 #[test]
-#[ignore = "1 of 40 flights exceeds 1.0 deg RMS (1.10): the AHRS tilt-error floor"]
 fn standard_hexacopter() {
     accept::<6>(
         "standard",
         Scenario::standard,
         Bound::strict(1.0, Some(2.0)),
-    );
-}
-
-/// What the standard scenario does meet, guarded so it cannot regress: at
-/// most 1 of 40 flights beyond 1.0 deg RMS / 2.0 deg p95, none beyond 1.2 deg RMS.
-#[test]
-fn standard_hexacopter_measured_envelope() {
-    accept::<6>(
-        "standard",
-        Scenario::standard,
-        Bound {
-            rms_deg: 1.0,
-            p95_deg: Some(2.0),
-            exceedances: 1,
-            ceiling_rms_deg: 1.2,
-        },
     );
 }
 

@@ -662,3 +662,50 @@ fn inconsistent_votes_leave_the_applied_bias_alone() {
         st.bias_rad.to_degrees()
     );
 }
+
+/// A restored bias from somewhere else (saved as 0 where `rho` is 10–35 deg):
+/// once this flight's votes alone are converged and contradict it, it is
+/// dropped, and the flight ends where a fresh estimator does, instead of
+/// 0.2–0.5 deg short of `rho`. A bias within the test's reach (3 combined
+/// sigmas, about 16 deg for the 5 deg restore prior) may be kept.
+#[test]
+fn a_stale_restored_bias_does_not_hold_the_estimate_back() {
+    for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
+        let feed = Feed {
+            steering,
+            accel: true,
+        };
+        let mut diffs = Vec::new();
+        for seed in 1..=20 {
+            let fresh = fly(Scenario::standard(seed), feed);
+            let mut est = YawBiasEstimator::restore(YawBiasConfig::default(), 0.0).unwrap();
+            let stale = fly_with(Scenario::standard(seed), feed, &mut est, |_, _| {});
+            println!(
+                "seed {seed} {steering:?}: rho {:.1} deg, fresh {:+.3} restored {:+.3} deg, dropped {}",
+                stale.rho / DEG,
+                fresh.final_err / DEG,
+                stale.final_err / DEG,
+                stale.status.prior_dropped
+            );
+            let diff = stale.final_err - fresh.final_err;
+            diffs.push(diff);
+            // The test needs 3 * sqrt(5^2 + sigma_votes^2), about 15-16 deg.
+            if stale.rho.abs() >= 17.0 * DEG {
+                assert!(
+                    stale.status.prior_dropped,
+                    "seed {seed}: {:?}",
+                    stale.status
+                );
+            }
+            if stale.status.prior_dropped {
+                assert!(
+                    diff.abs() < 0.1 * DEG,
+                    "seed {seed} {steering:?}: {:.3} deg from the fresh estimate",
+                    diff / DEG
+                );
+            }
+            assert_final_within(&stale, seed as usize - 1, 1.5, &format!("{steering:?}"));
+        }
+        report(&format!("restored 0, minus fresh, {steering:?}"), &diffs);
+    }
+}
