@@ -744,7 +744,10 @@ impl HardIronEstimator {
         self.block_sum += field_g * learn_s;
         self.block_w += learn_s;
         self.block_s += learn_s;
-        if self.block_s < self.config.anchor_average_s {
+        // Done when nearer to full length than one more tick would get it:
+        // a 10 Hz log whose stamps fall a hair short of 0.1 s still learns
+        // on every sample rather than on every second one.
+        if self.block_s + 0.5 * learn_s < self.config.anchor_average_s {
             return HardIronUpdate::Idle;
         }
         self.learn_block()
