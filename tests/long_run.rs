@@ -279,12 +279,12 @@ fn one_hour_hard_iron_drifts_less_than_half_a_percent() {
 }
 
 /// The literal bound: the estimate moves by less than 0.5 deg from ten
-/// minutes to the end. Not met on seed 33 (1.0 deg), because the estimate is
-/// still converging there: its error goes from +1.10 deg at ten minutes to
-/// +0.10 deg at the end. `one_hour_heading_bias_converges_and_never_drifts_away`
+/// minutes to the end. Not met on seed 33 (0.57 deg), because the estimate is
+/// still converging there: its error goes from +0.50 deg at ten minutes to
+/// -0.07 deg at the end. `one_hour_heading_bias_converges_and_never_drifts_away`
 /// asserts the property that matters.
 #[test]
-#[ignore = "seed 33 moves 1.0 deg after ten minutes, toward the truth (error +1.10 -> +0.10 deg)"]
+#[ignore = "seed 33 moves 0.57 deg after ten minutes, toward the truth (error +0.50 -> -0.07 deg)"]
 fn one_hour_heading_bias_drifts_less_than_half_a_degree() {
     let drifts: Vec<(u64, f64)> = HOUR_SEEDS
         .map(|seed| (seed, fly_hour(seed).bias_drift_deg))
