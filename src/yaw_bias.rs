@@ -810,7 +810,16 @@ impl YawBiasEstimator {
 
     /// `status().converged`, without building the rest of the status.
     pub fn is_converged(&self) -> bool {
-        self.converged_with(self.sigma())
+        // sigma = 1 / sqrt(I) <= converged_sigma, squared twice: no root, no
+        // division on this every-tick path.
+        let s2 = sq(self.config.converged_sigma_rad);
+        self.information2() * sq(s2) >= 1.0 && self.is_consistent()
+    }
+
+    /// `consistency() >= min_consistency` without a root or a division
+    /// (`min_consistency` is at most 1, so the cap at 1 does not matter).
+    fn is_consistent(&self) -> bool {
+        self.weight <= 0.0 || self.information2() >= sq(self.config.min_consistency * self.weight)
     }
 
     fn sigma(&self) -> f32 {
@@ -822,10 +831,6 @@ impl YawBiasEstimator {
         }
     }
 
-    fn converged_with(&self, sigma: f32) -> bool {
-        sigma <= self.config.converged_sigma_rad
-            && self.consistency() >= self.config.min_consistency
-    }
 
     /// Counters, uncertainty and flags.
     pub fn status(&self) -> YawBiasStatus {
@@ -840,7 +845,7 @@ impl YawBiasEstimator {
             course_runs: self.course_runs,
             outliers: self.outliers,
             consistency: self.consistency(),
-            converged: self.converged_with(sigma),
+            converged: self.is_converged(),
             prior_dropped: self.prior == [0.0; 2],
         }
     }
@@ -1170,7 +1175,11 @@ impl YawBiasEstimator {
 
     /// `|sum|`, rad^-2.
     fn information(&self) -> f32 {
-        math::sqrt(sq(self.sum[0]) + sq(self.sum[1]))
+        math::sqrt(self.information2())
+    }
+
+    fn information2(&self) -> f32 {
+        sq(self.sum[0]) + sq(self.sum[1])
     }
 
     /// Adds a vote, an information vector `w e^{i m}` for a measurement `m` of
@@ -1254,14 +1263,14 @@ impl YawBiasEstimator {
 
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
     /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
-    #[allow(clippy::manual_clamp)]
     fn slew(&mut self, dt: f32) {
-        if self.consistency() < self.config.min_consistency {
+        if !self.is_consistent() {
             return;
         }
         let limit = self.config.max_slew_rad_s * dt;
-        // `max`/`min`, not `clamp`: `clamp` carries a panic path for a NaN limit.
-        let d = wrap_pi(self.target - self.bias).max(-limit).min(limit);
+        // Comparisons, not `clamp` (a panic path for a NaN limit) nor
+        // `f32::min`/`max` (calls on a Cortex-M4F).
+        let d = math::min(math::max(wrap_pi(self.target - self.bias), -limit), limit);
         self.bias = wrap_pi(self.bias + d);
     }
 
