@@ -705,9 +705,14 @@ impl<const N: usize> CompassPipeline<N> {
 /// `us` microseconds in seconds. Intervals that fit in 32 bits (71 minutes)
 /// take the FPU's own conversion instead of the 64-bit software one.
 fn micros_to_s(us: u64) -> f32 {
-    let s = match u32::try_from(us) {
-        Ok(small) => small as f32,
-        Err(_) => us as f32,
+    // Split by hand: written as a `try_from` match, the compiler folds both
+    // arms back into the one 64-bit conversion. Beyond 32 bits the two
+    // roundings differ from one by at most an ulp.
+    let (hi, lo) = ((us >> 32) as u32, us as u32);
+    let s = if hi == 0 {
+        lo as f32
+    } else {
+        hi as f32 * 4_294_967_296.0 + lo as f32
     };
     s * 1e-6
 }

@@ -831,7 +831,6 @@ impl YawBiasEstimator {
         }
     }
 
-
     /// Counters, uncertainty and flags.
     pub fn status(&self) -> YawBiasStatus {
         let sigma = self.sigma();
@@ -857,17 +856,17 @@ impl YawBiasEstimator {
         if let Err(e) = check_input(input) {
             return YawBiasUpdate::Rejected(e);
         }
-        let cfg = self.config;
         let dt = input.dt_s;
         let heading = wrap_pi(input.heading_rad);
         let down = input.tilt.down();
 
+        let max_yaw_rate = self.config.max_yaw_rate_rad_s;
         let yaw_ok = input
             .gyro_rad_s
-            .is_none_or(|w| w.dot(down).abs() <= cfg.max_yaw_rate_rad_s);
+            .is_none_or(|w| w.dot(down).abs() <= max_yaw_rate);
         let stick_ok = input.fwd_only != Some(false);
 
-        if dt > cfg.max_gnss_gap_s {
+        if dt > self.config.max_gnss_gap_s {
             // A stalled caller: nothing before this tick connects to what follows.
             self.break_continuity();
             return YawBiasUpdate::Used {
