@@ -108,10 +108,12 @@
 //!    direction it is applied along: a bias that pulls the estimate towards
 //!    the data and, in an unexcited direction, accumulates without bound
 //!    (measured: 3 mG a minute on the vertical axis in yaw-only flight). The
-//!    direction is therefore taken from the *previous* sample,
+//!    direction is therefore taken from the *previous* block mean (below),
 //!    `d = b_prev - b1`, and only the magnitude from the current one:
-//!    `s_hat += k W sum d (|c2|^2 - |c1|^2) / 2 / sum |d|^2`. One tick of
-//!    rotation changes the direction by a fraction of a degree.
+//!    `s_hat += k W sum d (|c2|^2 - |c1|^2) / 2 / sum |d|^2`. One block of
+//!    a 30 deg/s turn changes the direction by 3 deg; at the fixed point
+//!    (`|c2| = |c1|`) the step is zero whatever its direction, so this only
+//!    perturbs the path, never the answer.
 //!
 //! # Anchors
 //!
@@ -123,7 +125,25 @@
 //! estimate moves. A new anchor is stored, replacing the oldest of
 //! [`ANCHORS`], when the mean has moved at least
 //! [`HardIronConfig::anchor_spacing`] (relative to `|B'|`) from the last one.
-//! A pair is used only when both the current and the previous sample are at
+//! # One step per block
+//!
+//! The samples are averaged over blocks of [`HardIronConfig::anchor_average_s`]
+//! (0.1 s: twenty ticks at 200 Hz), and the step above runs once per block,
+//! on the block mean as `b` with the previous block mean as `b_prev` and the
+//! block's duration as the step's `dt`. Consecutive ticks at 200–1000 Hz are
+//! nearly the same sample, so stepping on each of them bought nothing but
+//! cost: the mean has a fifth of one sample's noise, and the step's
+//! preconditioner and pairs (about 900 instructions on a Cortex-M4F) now run
+//! on one tick in twenty instead of every tick. The time constants are in
+//! seconds, so convergence is the same at any tick rate (checked down to
+//! 10 Hz logs, where every sample is its own block). Per tick there is only
+//! the validation, the spike and disturbance checks and the running sum. A
+//! spike-rejected tick still counts toward the block's time, so a lost
+//! sample does not shift every later block; a freeze, a change of level or
+//! a caller's `learn = false` drops the block being averaged and starts the
+//! next one without a direction from before the break.
+//!
+//! A pair is used only when both the current and the previous block mean are at
 //! least [`HardIronConfig::min_pair_separation`] from the anchor: below that
 //! the difference is mostly noise and the projection poorly conditioned.
 //!
@@ -209,7 +229,7 @@
 //! part of the samples. Its hover part is a constant the estimator cannot
 //! tell from hard iron (0.2–0.8 % of `|B'|` for the simulated vehicles); the
 //! part that changes with differential thrust during tilts is seen as a
-//! brief inconsistency and can move the estimate by up to about 4 % of
+//! brief inconsistency and can move the estimate by up to about 2 % of
 //! `|B'|` for a second or two before later data pulls it back (measured on
 //! the simulator's standard script, `cargo test --test hard_iron -- --nocapture`).
 //!
@@ -220,20 +240,21 @@
 //!
 //! | case | figure (min / median / max over seeds) |
 //! |---|---|
-//! | paper case (0.28 G in 0.5 G, 30 deg/s), time to stay within 5 % | 4.5 / 5.5 / 5.9 s |
-//! | paper case, worst error after 30 s | 0.7 / 0.9 / 1.5 % |
-//! | 20 random vehicles, standard script, error at 60 s | 0.1 / 0.8 / 1.7 % |
-//! | same, error at the end (about 180 s) | 0.2 / 0.5 / 1.1 % |
+//! | paper case (0.28 G in 0.5 G, 30 deg/s), time to stay within 5 % | 3.4 / 6.1 / 6.5 s |
+//! | paper case, worst error after 30 s | 0.6 / 0.9 / 1.2 % |
+//! | 20 random vehicles, standard script, error at 60 s | 0.3 / 0.9 / 2.0 % |
+//! | same, worst error after 60 s | 0.4 / 1.0 / 2.2 % |
+//! | same, error at the end (about 180 s) | 0.2 / 0.5 / 0.9 % |
 //! | yaw only, horizontal error at the end | 0.1 / 0.3 / 0.6 % |
-//! | an hour of hover after a flight, offset moved | 0.008 % |
+//! | an hour of hover after a flight, offset moved | 0.001 % |
 //! | one 5 G spike | no effect |
 //!
 //! # Cost and size
 //!
-//! One square root per accepted sample (`|c|`); per learning tick a 3x3
+//! One square root per accepted sample (`|c|`); per block a 3x3
 //! symmetric inverse (one division) and, for each of the [`ANCHORS`]
 //! anchors, a handful of dot products; no trigonometry. The estimator is
-//! plain `Copy` data: 164 bytes of state plus a 64-byte copy of its
+//! plain `Copy` data: 160 bytes of state plus a 68-byte copy of its
 //! configuration on a 32-bit target (checked by a unit test).
 
 use crate::error::{ConfigError, check_range};
@@ -1510,7 +1531,7 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<HardIronEstimator>();
         let config = core::mem::size_of::<HardIronConfig>();
-        assert!(size - config <= 168, "state {}", size - config);
-        assert!(size <= 236, "{size}");
+        assert!(size - config <= 160, "state {}", size - config);
+        assert!(size <= 228, "{size}");
     }
 }
