@@ -1,28 +1,22 @@
 //! The few scalar functions the firmware path needs, in one place so that the
 //! `fast-math` feature can swap them for micromath's approximations.
 //!
-//! | function | default (libm) | `fast-math` (micromath) |
+//! | function | default | `fast-math` (micromath) |
 //! |---|---|---|
-//! | `sqrt` | within 1 ulp ([`sqrt_newton`]) | relative error about 5e-4 |
+//! | `sqrt` | within 1 ulp ([`sqrt_newton`]) | the same (micromath's is too coarse for the hard iron) |
 //! | `atan2` | within 3e-7 rad ([`atan2_poly`]) | absolute error about 0.003 rad (see the README for the heading error) |
 //! | `sin_cos` | within 5e-7 for `\|x\| <= 4` (8.2e-8 measured), 1e-6 up to 1e4 rad (2.1e-7 measured) | absolute error about 1e-3 |
 //!
 //! The README's cost table gives what each choice measures on a Cortex-M4F.
 
-/// Square root. `sqrt(negative)` is NaN, as for `f32::sqrt`.
+/// Square root, [`sqrt_newton`] with or without `fast-math`: micromath's
+/// (relative error about 5e-4) is too coarse for the hard-iron estimator,
+/// whose pair projections are differences of squared norms, and the Newton
+/// root costs only about 20 instructions. `sqrt(negative)` is NaN, as for
+/// `f32::sqrt`.
 #[inline]
 pub fn sqrt(x: f32) -> f32 {
-    #[cfg(feature = "fast-math")]
-    {
-        if x < 0.0 {
-            return f32::NAN;
-        }
-        micromath::F32Ext::sqrt(x)
-    }
-    #[cfg(not(feature = "fast-math"))]
-    {
-        sqrt_newton(x)
-    }
+    sqrt_newton(x)
 }
 
 /// Square root within 1 ulp of the exact value (0.74 ulp measured) (the unit tests check it

@@ -1616,7 +1616,13 @@ mod tests {
             // F = e^{i rho} dv.
             let f = [dv[0] * c - dv[1] * s, dv[0] * s + dv[1] * c];
             let got = acceleration_bias(f, dv);
-            assert!(wrap_pi(got - rho).abs() < 1e-4, "{rho} -> {got}");
+            // micromath's atan2 errs by up to about 3e-3 rad.
+            let tol = if cfg!(feature = "fast-math") {
+                5e-3
+            } else {
+                1e-4
+            };
+            assert!(wrap_pi(got - rho).abs() < tol, "{rho} -> {got}");
         }
     }
 

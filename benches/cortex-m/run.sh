@@ -2,7 +2,7 @@
 # Cost of multirotor-compass on a Cortex-M4F (thumbv7em-none-eabihf, opt-level 3,
 # fat LTO), measured in QEMU mps2-an386 under -icount shift=0.
 #
-#   benches/cortex-m/run.sh              # the cost table, libm and fast-math builds
+#   benches/cortex-m/run.sh              # the cost table, default and fast-math builds
 #   benches/cortex-m/run.sh --breakdown [fast-math]
 #                                        # exact instructions per function of a few steps
 #                                        # (QEMU's exec log: about 4 minutes)
@@ -61,7 +61,7 @@ if [ "${1:-}" = --breakdown ]; then
     fifo=$(mktemp -u /tmp/compass-exec.XXXXXX)
     mkfifo "$fifo"
     trap 'rm -f "$fifo"' EXIT
-    echo "exact instructions (exec log), N = 6, maths: ${2:-libm}; markers:"
+    echo "exact instructions (exec log), N = 6, maths: ${2:-default}; markers:"
     echo "  1->2 first tick (Down), 3->4 typical tick (Down), 5->6 GNSS tick (Down),"
     echo "  7->8 the same typical tick with Euler attitude, 9->10 the same GNSS tick with Euler"
     python3 insn_breakdown.py "$elf" "$fifo" &
@@ -80,7 +80,7 @@ for features in "" fast-math; do
     cargo build --release --quiet --features "baseline${features:+,$features}" --bin size-probe
     without=$(text_bytes "$elf_dir/size-probe")
     echo
-    echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), maths: ${features:-libm}"
+    echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), maths: ${features:-default}"
     "${qemu[@]}" -kernel "$elf_dir/compass-cortex-m-bench"
     printf '%-14s%8d%8s  %-10s%s\n' text $((with - without)) "" "<= 12288" \
         "bytes of .text that CompassPipeline::new + step add to a firmware ($with with, $without without: size-probe)"
