@@ -290,8 +290,9 @@ impl Tilt {
         if !(-PI..=PI).contains(&roll) || !(-PI / 2.0..=PI / 2.0).contains(&pitch) {
             return Err(AttitudeError::OutOfRange);
         }
-        let (sr, cr) = math::sin_cos(roll);
-        let (sp, cp) = math::sin_cos(pitch);
+        // Both within [-pi, pi] here.
+        let (sr, cr) = math::sin_cos_bounded(roll);
+        let (sp, cp) = math::sin_cos_bounded(pitch);
         Ok(Self {
             down: Vec3::new(-sp, sr * cp, cr * cp),
         })

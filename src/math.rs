@@ -145,6 +145,23 @@ pub fn sin_cos(x: f32) -> (f32, f32) {
     }
 }
 
+/// `(sin x, cos x)` for an angle the caller has already bounded to
+/// `|x| <= 4` (a validated roll or pitch, a wrapped heading): [`sin_cos`]
+/// without its large-argument branch, whose call would cost the caller
+/// registers and stack; outside that range the result is finite but
+/// inaccurate. With `fast-math`, micromath's.
+#[inline]
+pub fn sin_cos_bounded(x: f32) -> (f32, f32) {
+    #[cfg(feature = "fast-math")]
+    {
+        (micromath::F32Ext::sin(x), micromath::F32Ext::cos(x))
+    }
+    #[cfg(not(feature = "fast-math"))]
+    {
+        sin_cos_small(x)
+    }
+}
+
 /// `x` minus the nearest multiple of `2 pi`, in [-pi, pi] up to rounding,
 /// for finite `|x|` up to 8e6 rad; NaN for a non-finite `x`. Within a few
 /// `f32` roundings up to 1e4 rad, as good as the argument's own rounding
@@ -160,7 +177,9 @@ pub fn reduce_2pi(x: f32) -> f32 {
     if !x.is_finite() {
         return f32::NAN;
     }
-    let k = libm::roundf(x * (0.5 * core::f32::consts::FRAC_1_PI));
+    let q = x * (0.5 * core::f32::consts::FRAC_1_PI);
+    // `as i32` saturates beyond 2^31 turns, where the second pass below takes over.
+    let k = (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32;
     let r = ((x - k * TWO_PI_HI) - k * TWO_PI_MID) - k * TWO_PI_LO;
     if x.abs() > 8.0e6 {
         // k * TWO_PI_HI rounds here; a second pass narrows what is left.
@@ -186,7 +205,11 @@ pub fn sin_cos_small(x: f32) -> (f32, f32) {
     // k * PIO2_HI is exact for |k| <= 3.
     const PIO2_HI: f32 = 1.570_312_5;
     const PIO2_LO: f32 = 4.838_268e-4;
-    let k = libm::roundf(x * FRAC_2_PI);
+    // Round half away from zero, as `roundf`, by the FPU's truncating
+    // conversion: |x| <= 4 keeps it far inside i32 (and NaN gives 0, whose
+    // result is still NaN). A call here would cost registers and stack.
+    let q = x * FRAC_2_PI;
+    let k = (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32;
     let r = (x - k * PIO2_HI) - k * PIO2_LO;
     let r2 = r * r;
     let s = r

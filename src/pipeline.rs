@@ -621,6 +621,7 @@ impl<const N: usize> CompassPipeline<N> {
     }
 
     /// Validates a tick before any state is touched.
+    #[inline(never)]
     fn check(&self, tick: &Tick<N>, status: &mut Status) -> Result<Checked, TickError> {
         if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
             return Err(TickError::TimeNotIncreasing);
