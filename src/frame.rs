@@ -341,7 +341,7 @@ impl Tilt {
     /// `cos(pitch)`: the horizontal length of the body nose axis.
     #[inline]
     pub fn nose_horizontal(&self) -> f32 {
-        math::sqrt((1.0 - self.down.x * self.down.x).max(0.0))
+        math::sqrt(math::max(1.0 - self.down.x * self.down.x, 0.0))
     }
 
     /// `v` in the levelled frame (see the module docs). Returns the unscaled
@@ -362,7 +362,8 @@ impl Tilt {
             return None;
         }
         let (x, y, z) = self.level_scaled(v);
-        Some(Vec3::new(x / c, y / c, z))
+        let k = 1.0 / c;
+        Some(Vec3::new(x * k, y * k, z))
     }
 }
 

@@ -570,7 +570,8 @@ impl<const N: usize> CompassPipeline<N> {
                 heading_sin_cos: Some(heading_sin_cos),
             };
             let before = self.yaw_bias.bias_rad();
-            self.yaw_bias.update(&input, learn && !disturbed);
+            // `check` validated every input the estimator would check again.
+            self.yaw_bias.update_valid(&input, learn && !disturbed);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());

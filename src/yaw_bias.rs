@@ -856,6 +856,13 @@ impl YawBiasEstimator {
         if let Err(e) = check_input(input) {
             return YawBiasUpdate::Rejected(e);
         }
+        self.update_valid(input, learn)
+    }
+
+    /// [`update`](Self::update) for input the caller has already validated
+    /// as `check_input` does (the pipeline has: it drops non-finite optional
+    /// inputs and guarantees a finite heading and a positive interval).
+    pub(crate) fn update_valid(&mut self, input: &YawBiasInput, learn: bool) -> YawBiasUpdate {
         let dt = input.dt_s;
         let heading = wrap_pi(input.heading_rad);
         let down = input.tilt.down();
@@ -1263,7 +1270,9 @@ impl YawBiasEstimator {
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
     /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
     fn slew(&mut self, dt: f32) {
-        if !self.is_consistent() {
+        // Most ticks: the output has reached the estimate and stays there
+        // (exactly what the full step below would leave).
+        if self.bias == self.target || !self.is_consistent() {
             return;
         }
         let limit = self.config.max_slew_rad_s * dt;
