@@ -301,12 +301,14 @@ impl Tilt {
     /// From a unit quaternion `[w, x, y, z]` (body to NED).
     pub fn from_quaternion(q: [f32; 4]) -> Result<Self, AttitudeError> {
         let [w, x, y, z] = q;
-        if !(w.is_finite() && x.is_finite() && y.is_finite() && z.is_finite()) {
-            return Err(AttitudeError::NonFinite);
-        }
         let n2 = w * w + x * x + y * y + z * z;
+        // As in `from_down`: non-finite components fail the unit test first.
         if !unit_enough(n2) {
-            return Err(AttitudeError::NotUnit);
+            return Err(if q.iter().all(|c| c.is_finite()) {
+                AttitudeError::NotUnit
+            } else {
+                AttitudeError::NonFinite
+            });
         }
         // Third row of R(q): the NED z axis seen in the body frame.
         let inv = 1.0 / n2;
@@ -321,12 +323,15 @@ impl Tilt {
 
     /// From a body-frame down vector (need not be exactly unit length).
     pub fn from_down(d: Vec3) -> Result<Self, AttitudeError> {
-        if !d.is_finite() {
-            return Err(AttitudeError::NonFinite);
-        }
         let n2 = d.norm_squared();
+        // A NaN or infinite component fails the unit test too; only then is
+        // it worth telling the two apart.
         if !unit_enough(n2) {
-            return Err(AttitudeError::NotUnit);
+            return Err(if d.is_finite() {
+                AttitudeError::NotUnit
+            } else {
+                AttitudeError::NonFinite
+            });
         }
         Ok(Self {
             down: d * (1.0 / math::sqrt(n2)),

@@ -472,7 +472,11 @@ impl<const N: usize> CompassPipeline<N> {
     /// Processes one IMU tick. See the module docs for the order of operations.
     pub fn step(&mut self, tick: &Tick<N>) -> Output {
         let mut status = Status::default();
-        let checked = match self.check(tick, &mut status) {
+        // The attitude is converted here rather than inside `check`, so that
+        // its frame does not sit on top of `check`'s (the deepest stack of a
+        // tick); `check` still reports its error in the documented order.
+        let tilt = tick.attitude.tilt();
+        let checked = match self.check(tick, tilt, &mut status) {
             Ok(c) => c,
             Err(e) => {
                 self.rejected = self.rejected.saturating_add(1);
@@ -623,19 +627,26 @@ impl<const N: usize> CompassPipeline<N> {
 
     /// Validates a tick before any state is touched.
     #[inline(never)]
-    fn check(&self, tick: &Tick<N>, status: &mut Status) -> Result<Checked, TickError> {
+    fn check(
+        &self,
+        tick: &Tick<N>,
+        tilt: Result<Tilt, AttitudeError>,
+        status: &mut Status,
+    ) -> Result<Checked, TickError> {
         if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
             return Err(TickError::TimeNotIncreasing);
         }
-        if !tick.field_g.is_finite() {
-            return Err(TickError::NonFiniteField);
-        }
         let n2 = tick.field_g.norm_squared();
         let max = self.config.max_field_g;
+        // A NaN or infinite component fails the range test too.
         if !(n2 > 0.0 && n2 <= max * max) {
-            return Err(TickError::FieldOutOfRange);
+            return Err(if tick.field_g.is_finite() {
+                TickError::FieldOutOfRange
+            } else {
+                TickError::NonFiniteField
+            });
         }
-        let tilt = tick.attitude.tilt().map_err(TickError::Attitude)?;
+        let tilt = tilt.map_err(TickError::Attitude)?;
         let mut dropped = false;
         let supply_v = match tick.supply_v {
             Some(v) if !v.is_finite() => {
