@@ -698,18 +698,26 @@ impl HardIronEstimator {
     /// A non-finite or zero field, or a `dt_s` not in (0, [`MAX_DT_S`]], is
     /// rejected and leaves the state unchanged.
     pub fn update(&mut self, field_g: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
+        let c2 = self.corrected(field_g).norm_squared();
+        self.update_with_norm(field_g, math::sqrt(c2), dt_s, learn)
+    }
+
+    /// [`update`](Self::update) with `norm = |field_g - offset_g()|` already
+    /// computed by the caller (the pipeline's disturbance check needs it too).
+    pub(crate) fn update_with_norm(
+        &mut self,
+        field_g: Vec3,
+        norm: f32,
+        dt_s: f32,
+        learn: bool,
+    ) -> HardIronUpdate {
         let b2 = field_g.norm_squared();
         let valid = b2.is_finite() && b2 > 0.0 && dt_s > 0.0 && dt_s <= MAX_DT_S;
-        if !valid {
+        // A zero norm: the sample equals the offset, no direction; a
+        // non-finite one: the difference overflows.
+        if !(valid && norm.is_finite() && norm > 0.0) {
             return HardIronUpdate::RejectedInvalid;
         }
-        let c = field_g - self.offset;
-        let c2 = c.norm_squared();
-        if !(c2.is_finite() && c2 > 0.0) {
-            // The sample equals the offset (or the sum overflows): no direction.
-            return HardIronUpdate::RejectedInvalid;
-        }
-        let norm = math::sqrt(c2);
 
         if self.last_norm <= 0.0 {
             // The first sample only seeds the spike reference: if it is

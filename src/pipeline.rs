@@ -524,7 +524,10 @@ impl<const N: usize> CompassPipeline<N> {
         // Eq. 16–19.
         let mut spike = false;
         if let Some(dt) = dt_s {
-            match self.hard_iron.update(motor_free, dt, learn && !disturbed) {
+            match self
+                .hard_iron
+                .update_with_norm(motor_free, probe.norm, dt, learn && !disturbed)
+            {
                 HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
                 HardIronUpdate::RejectedSpike => spike = true,
                 _ => {}
