@@ -526,8 +526,8 @@ pub struct YawBiasInput {
     /// Specific force, body FRD, m/s^2 (reads about `(0, 0, -9.81)` level and still).
     pub accel_m_s2: Option<Vec3>,
     /// `(sin, cos)` of `heading_rad` when the caller already has them (the
-    /// pipeline does, from the heading itself); `None` computes them, which
-    /// with libm costs about 2000 instructions on a Cortex-M4F.
+    /// pipeline does, from the heading itself); `None` computes them (about
+    /// 60 instructions on a Cortex-M4F, [`math::sin_cos`](crate::math::sin_cos)).
     pub heading_sin_cos: Option<(f32, f32)>,
 }
 
