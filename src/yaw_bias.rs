@@ -527,7 +527,7 @@ pub struct YawBiasInput {
     pub accel_m_s2: Option<Vec3>,
     /// `(sin, cos)` of `heading_rad` when the caller already has them (the
     /// pipeline does, from the heading itself); `None` computes them (about
-    /// 60 instructions on a Cortex-M4F, [`math::sin_cos`](crate::math::sin_cos)).
+    /// 60 instructions on a Cortex-M4F, [`math::sin_cos`]).
     pub heading_sin_cos: Option<(f32, f32)>,
 }
 
