@@ -113,7 +113,10 @@ impl Vec3 {
     /// `true` when every component is finite (neither NaN nor infinite).
     #[inline]
     pub fn is_finite(self) -> bool {
-        self.x.is_finite() && self.y.is_finite() && self.z.is_finite()
+        // A finite `v * 0` is a signed zero; an infinite or NaN one is NaN,
+        // and NaN survives the sum. Three multiplications and one compare on
+        // the FPU instead of three bit tests through the integer unit.
+        self.x * 0.0 + self.y * 0.0 + self.z * 0.0 == 0.0
     }
 
     /// Component `i` (0, 1 or 2); any other index gives `z`, so this never panics.
@@ -388,6 +391,30 @@ pub fn level_to_ne(x_l: f32, y_l: f32, sin_psi: f32, cos_psi: f32) -> (f32, f32)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn is_finite_means_every_component_is() {
+        let specials = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -3e38,
+            f32::MAX,
+            f32::MIN_POSITIVE,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        for &x in &specials {
+            for &y in &specials {
+                for &z in &specials {
+                    let v = Vec3::new(x, y, z);
+                    let want = x.is_finite() && y.is_finite() && z.is_finite();
+                    assert_eq!(v.is_finite(), want, "{v:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn wrap_lands_in_half_open_interval() {
