@@ -786,15 +786,18 @@ impl HardIronEstimator {
     /// sample, the previous block mean gives the step directions, and the
     /// block's duration is the step's weight.
     fn learn_block(&mut self) -> HardIronUpdate {
-        let dt_s = self.block_s;
-        let mean = self.block_sum * (1.0 / self.block_w);
+        // The block's span judges rotation; only its accepted samples weigh
+        // the step, so a burst of rejected spikes adds no weight.
+        let span_s = self.block_s;
+        let dt_s = self.block_w;
+        let mean = self.block_sum * (1.0 / dt_s);
         self.clear_block();
         let c2 = (mean - self.offset).norm_squared();
         if !(mean.is_finite() && c2.is_finite() && c2 > 0.0) {
             return HardIronUpdate::Idle;
         }
         let prev = self.last_block;
-        let min_move = self.config.min_rotation_rate_rad_s * dt_s * self.field;
+        let min_move = self.config.min_rotation_rate_rad_s * span_s * self.field;
         let moving = self.blocks_seen && (mean - prev).norm_squared() >= square(min_move);
         self.last_block = mean;
         self.blocks_seen = true;
