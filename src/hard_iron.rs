@@ -130,7 +130,7 @@
 //! The samples are averaged over blocks of [`HardIronConfig::anchor_average_s`]
 //! (0.1 s: twenty ticks at 200 Hz), and the step above runs once per block,
 //! on the block mean as `b` with the previous block mean as `b_prev` and the
-//! block's duration as the step's `dt`. Consecutive ticks at 200–1000 Hz are
+//! time its accepted samples cover as the step's `dt`. Consecutive ticks at 200–1000 Hz are
 //! nearly the same sample, so stepping on each of them bought nothing but
 //! cost: the mean has a fifth of one sample's noise, and the step's
 //! preconditioner and pairs (about 900 instructions on a Cortex-M4F) now run
@@ -138,8 +138,8 @@
 //! seconds, so convergence is the same at any tick rate (checked down to
 //! 10 Hz logs, where every sample is its own block). Per tick there is only
 //! the validation, the spike and disturbance checks and the running sum. A
-//! spike-rejected tick still counts toward the block's time, so a lost
-//! sample does not shift every later block; a freeze, a change of level or
+//! spike-rejected tick still counts toward the block's span (but not its
+//! weight), so a lost sample does not shift every later block; a freeze, a change of level or
 //! a caller's `learn = false` drops the block being averaged and starts the
 //! next one without a direction from before the break.
 //!
