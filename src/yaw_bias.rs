@@ -1061,9 +1061,11 @@ impl YawBiasEstimator {
     }
 
     fn sample_sigma(&self, gnss: &GnssVelocity) -> f32 {
-        gnss.speed_accuracy_m_s
-            .unwrap_or(self.config.gnss_velocity_noise_m_s)
-            .max(MIN_SIGMA_M_S)
+        math::max(
+            gnss.speed_accuracy_m_s
+                .unwrap_or(self.config.gnss_velocity_noise_m_s),
+            MIN_SIGMA_M_S,
+        )
     }
 
     /// Outlier, accuracy and gap checks shared by both methods; moves the reference.
@@ -1145,7 +1147,7 @@ impl YawBiasEstimator {
             return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
         }
         let f_norm = math::sqrt(f[0] * f[0] + f[1] * f[1]);
-        let big = dv_norm.max(f_norm);
+        let big = math::max(dv_norm, f_norm);
         if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
         }
@@ -1176,7 +1178,7 @@ impl YawBiasEstimator {
         } else if dt_s < 1.5 * self.period_s {
             self.period_s += 0.1 * (dt_s - self.period_s);
         }
-        libm::roundf(dt_s / self.period_s).max(1.0)
+        math::max(libm::roundf(dt_s / self.period_s), 1.0)
     }
 
     /// `|sum|`, rad^-2.
@@ -1251,7 +1253,7 @@ impl YawBiasEstimator {
         // gap^2 > k^2 (sigma_p^2 + sigma_d^2), with sigma^2 = 1 / information.
         if gap * gap * info_p * info_d > k * k * (info_p + info_d) {
             self.sum = d;
-            self.weight = (self.weight - info_p).max(info_d);
+            self.weight = math::max(self.weight - info_p, info_d);
             self.prior = [0.0; 2];
         }
     }
@@ -1261,7 +1263,7 @@ impl YawBiasEstimator {
     /// shrinks with every vote whatever the votes say; this does not.
     fn consistency(&self) -> f32 {
         if self.weight > 0.0 {
-            (self.information() / self.weight).min(1.0)
+            math::min(self.information() / self.weight, 1.0)
         } else {
             1.0
         }
@@ -1340,7 +1342,7 @@ impl YawBiasEstimator {
         // `psi_hat` is what the autopilot steered with; `bias + e` = `psi_m - psi_v`
         // is the sample's absolute measurement of `rho`.
         let e = course_error(psi_hat, course, backward);
-        let sigma = (sigma_dv / dv_norm).max(cfg.course_sigma_floor_rad);
+        let sigma = math::max(sigma_dv / dv_norm, cfg.course_sigma_floor_rad);
         let (sm, cm) = math::sin_cos(wrap_pi(self.bias + e));
         let w = 1.0 / (sigma * sigma);
         let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain);
