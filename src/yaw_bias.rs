@@ -1233,6 +1233,10 @@ impl YawBiasEstimator {
     /// combined standard deviations (see *Prior* in the module docs). Runs on
     /// votes only, never on a tick without GNSS.
     fn test_prior(&mut self) {
+        // Dropped already (or never there): nothing to test.
+        if self.prior == [0.0; 2] {
+            return;
+        }
         let cfg = &self.config;
         let p = self.prior;
         let d = [self.sum[0] - p[0], self.sum[1] - p[1]];
