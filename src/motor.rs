@@ -247,6 +247,40 @@ impl<const N: usize> MotorModel<N> {
         supply_v: Option<f32>,
     ) -> Result<Interference, MotorError> {
         let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
+        // One loop for each case rather than a test of `ratio` per motor.
+        let (field, clamped) = match ratio {
+            Some(s) => self.sum_terms(commands, |u| {
+                let us = u * s;
+                if us > 1.0 { (1.0, true) } else { (us, false) }
+            }),
+            None => self.sum_terms(commands, |u| (u, false)),
+        }?;
+        // poly(u s) / s: one division for all motors.
+        let field = match ratio {
+            Some(s) => field * (1.0 / s),
+            None => field,
+        };
+        // One check for the sum instead of one a motor: a non-finite term
+        // makes the sum non-finite, and only then is the culprit looked for.
+        if !field.is_finite() {
+            return Err(self.first_bad_term(commands, ratio));
+        }
+        Ok(Interference {
+            field_g: field,
+            clamped,
+            voltage_scaled: ratio.is_some(),
+        })
+    }
+
+    /// `sum poly_k(arg(u_k))` over the motors, `arg` mapping a command in
+    /// [0, 1] to the polynomial's argument (and whether it clamped); commands
+    /// outside [0, 1] are clamped first, a non-finite one is refused.
+    #[inline(always)]
+    fn sum_terms(
+        &self,
+        commands: &[f32; N],
+        arg: impl Fn(f32) -> (f32, bool),
+    ) -> Result<(Vec3, bool), MotorError> {
         let mut field = Vec3::ZERO;
         let mut clamped = false;
         for (k, (&u, c)) in commands.iter().zip(self.coeffs.iter()).enumerate() {
@@ -261,30 +295,11 @@ impl<const N: usize> MotorModel<N> {
                     motor: motor_number(k),
                 });
             };
-            let x = match ratio {
-                Some(s) if u * s > 1.0 => {
-                    clamped = true;
-                    1.0
-                }
-                Some(s) => u * s,
-                None => u,
-            };
+            let (x, clipped) = arg(u);
+            clamped |= clipped;
             field += motor_field(c, x);
         }
-        // poly(u s) / s: one division for all motors.
-        if let Some(s) = ratio {
-            field = field * (1.0 / s);
-        }
-        // One check for the sum instead of one a motor: a non-finite term
-        // makes the sum non-finite, and only then is the culprit looked for.
-        if !field.is_finite() {
-            return Err(self.first_bad_term(commands, ratio));
-        }
-        Ok(Interference {
-            field_g: field,
-            clamped,
-            voltage_scaled: ratio.is_some(),
-        })
+        Ok((field, clamped))
     }
 
     /// The error for a non-finite sum: the first motor whose own term is not
