@@ -349,6 +349,8 @@ pub struct CompassPipeline<const N: usize> {
     /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
     /// when the tolerance is pi or more), so the per-tick test needs no angle.
     inclination_tolerance_cos: f32,
+    /// Learning time since the inclination learner last ran, s.
+    inclination_pending_s: f32,
     disturbed_s: f32,
     last_field: Vec3,
     filtered_field: Option<Vec3>,
@@ -392,6 +394,7 @@ impl<const N: usize> CompassPipeline<N> {
             last_time_us: None,
             inclination: None,
             inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
+            inclination_pending_s: 0.0,
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
             filtered_field: None,
@@ -427,6 +430,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.hard_iron = hard_iron;
         self.yaw_bias = yaw_bias;
         self.inclination = cal.inclination_rad.map(Inclination::new);
+        self.inclination_pending_s = 0.0;
         self.disturbed_s = 0.0;
         Ok(())
     }
@@ -548,7 +552,13 @@ impl<const N: usize> CompassPipeline<N> {
             && learn
             && !disturbed
         {
-            self.learn_inclination(&probe, dt);
+            // A 20 s moving mean gains nothing from 200 samples a second:
+            // it takes one every INCLINATION_STEP_S with their summed weight.
+            self.inclination_pending_s += dt;
+            if self.inclination.is_none() || self.inclination_pending_s >= INCLINATION_STEP_S {
+                self.learn_inclination(&probe, self.inclination_pending_s);
+                self.inclination_pending_s = 0.0;
+            }
         }
 
         // Eq. 5 with declination, then eq. 27–30.
@@ -718,6 +728,9 @@ impl<const N: usize> CompassPipeline<N> {
     }
 }
 
+/// Interval of the inclination learner's samples, s.
+const INCLINATION_STEP_S: f32 = 0.1;
+
 /// `us` microseconds in seconds. Intervals that fit in 32 bits (71 minutes)
 /// take the FPU's own conversion instead of the 64-bit software one.
 fn micros_to_s(us: u64) -> f32 {
@@ -761,7 +774,8 @@ impl Inclination {
 
     /// Turned by a small angle `delta` (rad) without trigonometry: the
     /// first-order rotation, renormalised to first order, errs by about
-    /// `delta^3`, far below `f32` rounding at the learner's steps of 1e-5 rad.
+    /// `delta^3`, far below `f32` rounding for the learner's steps (at most
+    /// 5e-4 rad: 0.1 s of a 20 s mean, within the 0.1 rad tolerance).
     /// At the poles the angle is held at pi/2 with its exact sine and cosine.
     fn turned(self, delta: f32) -> Self {
         let rad = self.rad + delta;
