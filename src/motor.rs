@@ -190,22 +190,16 @@ pub fn motor_field(coeffs: &[[f32; 3]; 3], u: f32) -> Vec3 {
     Vec3::new(axis(&coeffs[0]), axis(&coeffs[1]), axis(&coeffs[2]))
 }
 
-/// One motor's term for a finite command `u`, clamped to [0, 1], and with the
-/// voltage ratio `s` applied as `poly(min(u s, 1)) / s`; `true` when a clamp
-/// changed the command.
-#[inline]
-fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> (Vec3, bool) {
-    let u_clamped = u.clamp(0.0, 1.0);
+/// One motor's term for a finite command `u`, clamped to [0, 1], with the
+/// voltage ratio `s` applied as `poly(min(u s, 1)) / s`: the reference the
+/// cold error path uses to name a culprit. [`MotorModel::interference`]
+/// computes the same in two specialised loops (with and without `s`) and
+/// divides by `s` once for all motors.
+fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> Vec3 {
+    let u = u.clamp(0.0, 1.0);
     match ratio {
-        Some(s) => {
-            let us = u_clamped * s;
-            let us_clamped = math::min(us, 1.0);
-            (
-                motor_field(coeffs, us_clamped) * (1.0 / s),
-                u_clamped != u || us_clamped != us,
-            )
-        }
-        None => (motor_field(coeffs, u_clamped), u_clamped != u),
+        Some(s) => motor_field(coeffs, math::min(u * s, 1.0)) * (1.0 / s),
+        None => motor_field(coeffs, u),
     }
 }
 
@@ -309,7 +303,7 @@ impl<const N: usize> MotorModel<N> {
     fn first_bad_term(&self, commands: &[f32; N], ratio: Option<f32>) -> MotorError {
         let mut motors = commands.iter().zip(self.coeffs.iter());
         let k = motors
-            .position(|(&u, c)| !scaled_term(c, u, ratio).0.is_finite())
+            .position(|(&u, c)| !scaled_term(c, u, ratio).is_finite())
             .or_else(|| self.coeffs.iter().position(|c| check_motor(0, c).is_err()))
             .unwrap_or(0);
         bad_term(k, self.coeffs.get(k).unwrap_or(&[[0.0; 3]; 3]))
