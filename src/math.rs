@@ -177,9 +177,8 @@ pub fn reduce_2pi(x: f32) -> f32 {
     if !x.is_finite() {
         return f32::NAN;
     }
-    let q = x * (0.5 * core::f32::consts::FRAC_1_PI);
-    // `as i32` saturates beyond 2^31 turns, where the second pass below takes over.
-    let k = (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32;
+    // `round_small` saturates beyond 2^31 turns, where the second pass takes over.
+    let k = round_small(x * (0.5 * core::f32::consts::FRAC_1_PI));
     let r = ((x - k * TWO_PI_HI) - k * TWO_PI_MID) - k * TWO_PI_LO;
     if x.abs() > 8.0e6 {
         // k * TWO_PI_HI rounds here; a second pass narrows what is left.
@@ -187,6 +186,14 @@ pub fn reduce_2pi(x: f32) -> f32 {
         return (r - k * TWO_PI_HI) - k * TWO_PI_MID;
     }
     r
+}
+
+/// `q` rounded half away from zero, as `roundf`, by the FPU's truncating
+/// conversion: a call to `roundf` would cost its callers registers and
+/// stack. Exact for `|q| < 2^31`; beyond, it saturates (NaN gives 0).
+#[inline]
+fn round_small(q: f32) -> f32 {
+    (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32
 }
 
 /// `(sin x, cos x)` for `|x| <= 4`, in `f32` without tables, within 5e-7
@@ -205,11 +212,9 @@ pub fn sin_cos_small(x: f32) -> (f32, f32) {
     // k * PIO2_HI is exact for |k| <= 3.
     const PIO2_HI: f32 = 1.570_312_5;
     const PIO2_LO: f32 = 4.838_268e-4;
-    // Round half away from zero, as `roundf`, by the FPU's truncating
-    // conversion: |x| <= 4 keeps it far inside i32 (and NaN gives 0, whose
-    // result is still NaN). A call here would cost registers and stack.
-    let q = x * FRAC_2_PI;
-    let k = (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32;
+    // |x| <= 4 keeps the quadrant far inside i32; NaN gives 0, whose result
+    // is still NaN.
+    let k = round_small(x * FRAC_2_PI);
     let r = (x - k * PIO2_HI) - k * PIO2_LO;
     let r2 = r * r;
     let s = r
