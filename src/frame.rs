@@ -193,22 +193,35 @@ impl Mul<f32> for Vec3 {
 /// Non-finite input is returned unchanged (callers validate before).
 #[inline]
 pub fn wrap_pi(a: f32) -> f32 {
+    // Nearly every call already has its angle in range (a heading), or one
+    // turn off (the sum or difference of two): a few comparisons and at most
+    // one exact subtraction (Sterbenz: `a` is within a factor two of `TAU`).
+    if a > -PI && a <= PI {
+        return a;
+    }
+    let w = if a > PI { a - TAU } else { a + TAU };
+    if w > -PI && w <= PI {
+        return w;
+    }
+    wrap_far(a)
+}
+
+/// [`wrap_pi`] for angles more than a turn out of range, or not finite.
+#[inline(never)]
+fn wrap_far(a: f32) -> f32 {
     if !a.is_finite() {
         return a;
     }
-    let mut w = a;
-    if !(-PI..=PI).contains(&w) {
-        // The nearest multiple of 2 pi off, then one fix-up for rounding at
-        // the ends; beyond 8e6 rad (where f32 spacing exceeds 1 rad) only the
-        // range is owed, and the clamp keeps it.
-        w = math::reduce_2pi(w);
-        if w > PI {
-            w -= TAU;
-        } else if w < -PI {
-            w += TAU;
-        }
-        w = w.clamp(-PI, PI);
+    // The nearest multiple of 2 pi off, then one fix-up for rounding at the
+    // ends; beyond 8e6 rad (where f32 spacing exceeds 1 rad) only the range
+    // is owed, and the clamp keeps it.
+    let mut w = math::reduce_2pi(a);
+    if w > PI {
+        w -= TAU;
+    } else if w < -PI {
+        w += TAU;
     }
+    w = w.clamp(-PI, PI);
     if w <= -PI { w + TAU } else { w }
 }
 

@@ -208,13 +208,11 @@ fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> Vec3 {
 pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) -> Option<f32> {
     let v_ref = reference_voltage_v?;
     let v = supply_v?;
-    if !(v_ref.is_finite() && v_ref > 0.0 && v.is_finite() && v > 0.0) {
-        return None;
-    }
     let s = v / v_ref;
-    (MIN_VOLTAGE_RATIO..=MAX_VOLTAGE_RATIO)
-        .contains(&s)
-        .then_some(s)
+    // With `v > 0`, the range test on `s` is the whole check: it fails for a
+    // NaN or infinite `s`, which is what a NaN, infinite, zero or negative
+    // `v_ref`, or an infinite `v`, gives (and `v_ref = v / s > 0` follows).
+    (v > 0.0 && (MIN_VOLTAGE_RATIO..=MAX_VOLTAGE_RATIO).contains(&s)).then_some(s)
 }
 
 impl<const N: usize> MotorModel<N> {
@@ -248,7 +246,7 @@ impl<const N: usize> MotorModel<N> {
                 if us > 1.0 { (1.0, true) } else { (us, false) }
             }),
             None => self.sum_terms(commands, |u| (u, false)),
-        }?;
+        };
         // poly(u s) / s: one division for all motors.
         let field = match ratio {
             Some(s) => field * (1.0 / s),
@@ -267,40 +265,40 @@ impl<const N: usize> MotorModel<N> {
     }
 
     /// `sum poly_k(arg(u_k))` over the motors, `arg` mapping a command in
-    /// [0, 1] to the polynomial's argument (and whether it clamped); commands
-    /// outside [0, 1] are clamped first, a non-finite one is refused.
+    /// [0, 1] to the polynomial's argument (and whether it clamped), with
+    /// commands outside [0, 1] clamped first. No branch a motor: a NaN or
+    /// infinite command is only noticed by the caller, from a sum that is
+    /// not finite, and then named by the cold path.
     #[inline(always)]
-    fn sum_terms(
-        &self,
-        commands: &[f32; N],
-        arg: impl Fn(f32) -> (f32, bool),
-    ) -> Result<(Vec3, bool), MotorError> {
+    fn sum_terms(&self, commands: &[f32; N], arg: impl Fn(f32) -> (f32, bool)) -> (Vec3, bool) {
         let mut field = Vec3::ZERO;
         let mut clamped = false;
-        for (k, (&u, c)) in commands.iter().zip(self.coeffs.iter()).enumerate() {
-            // One range test in the common case; NaN fails it too.
-            let u = if (0.0..=1.0).contains(&u) {
-                u
-            } else if u.is_finite() {
-                clamped = true;
-                u.clamp(0.0, 1.0)
-            } else {
-                return Err(MotorError::NonFiniteCommand {
-                    motor: motor_number(k),
-                });
-            };
-            let (x, clipped) = arg(u);
+        // `u * 0` is zero for a finite command and NaN otherwise; the sum
+        // carries it into the field's single finiteness check. Clamping alone
+        // would turn an infinite command into a finite 1.
+        let mut poison = 0.0;
+        for (&u, c) in commands.iter().zip(self.coeffs.iter()) {
+            poison += u * 0.0;
+            let x = math::min(math::max(u, 0.0), 1.0);
+            clamped |= x != u;
+            let (x, clipped) = arg(x);
             clamped |= clipped;
             field += motor_field(c, x);
         }
-        Ok((field, clamped))
+        field.x += poison;
+        (field, clamped)
     }
 
-    /// The error for a non-finite sum: the first motor whose own term is not
-    /// finite, else (finite terms whose sum overflows, only possible with
+    /// The error for a non-finite sum: the first motor whose command is not
+    /// finite, else the first whose own term is not finite, else (finite terms whose sum overflows, only possible with
     /// coefficients out of range) the first motor out of range.
     #[cold]
     fn first_bad_term(&self, commands: &[f32; N], ratio: Option<f32>) -> MotorError {
+        if let Some(k) = commands.iter().position(|u| !u.is_finite()) {
+            return MotorError::NonFiniteCommand {
+                motor: motor_number(k),
+            };
+        }
         let mut motors = commands.iter().zip(self.coeffs.iter());
         let k = motors
             .position(|(&u, c)| !scaled_term(c, u, ratio).is_finite())

@@ -856,15 +856,23 @@ impl YawBiasEstimator {
         if let Err(e) = check_input(input) {
             return YawBiasUpdate::Rejected(e);
         }
-        self.update_valid(input, learn)
+        let input = YawBiasInput {
+            heading_rad: wrap_pi(input.heading_rad),
+            heading_sin_cos: input
+                .heading_sin_cos
+                .filter(|(s, c)| s.is_finite() && c.is_finite()),
+            ..*input
+        };
+        self.update_valid(&input, learn)
     }
 
     /// [`update`](Self::update) for input the caller has already validated
-    /// as `check_input` does (the pipeline has: it drops non-finite optional
-    /// inputs and guarantees a finite heading and a positive interval).
+    /// as `check_input` does, with the heading wrapped to (-pi, pi] and its
+    /// `(sin, cos)`, if given, finite (the pipeline's is: it drops non-finite
+    /// optional inputs, and its heading and interval are good by construction).
     pub(crate) fn update_valid(&mut self, input: &YawBiasInput, learn: bool) -> YawBiasUpdate {
         let dt = input.dt_s;
-        let heading = wrap_pi(input.heading_rad);
+        let heading = input.heading_rad;
         let down = input.tilt.down();
 
         let max_yaw_rate = self.config.max_yaw_rate_rad_s;
@@ -890,7 +898,6 @@ impl YawBiasEstimator {
         if let Some(f) = level {
             let (s, c) = input
                 .heading_sin_cos
-                .filter(|(s, c)| s.is_finite() && c.is_finite())
                 .unwrap_or_else(|| math::sin_cos(heading));
             let (n, e) = level_to_ne(f.x, f.y, s, c);
             self.g[0] += n * dt;
