@@ -193,8 +193,8 @@ pub fn motor_field(coeffs: &[[f32; 3]; 3], u: f32) -> Vec3 {
 /// One motor's term for a finite command `u`, clamped to [0, 1], with the
 /// voltage ratio `s` applied as `poly(min(u s, 1)) / s`: the reference the
 /// cold error path uses to name a culprit. [`MotorModel::interference`]
-/// computes the same in two specialised loops (with and without `s`) and
-/// divides by `s` once for all motors.
+/// computes the same (up to rounding) in two specialised loops, with and
+/// without `s`, and divides by `s` once for all motors.
 fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> Vec3 {
     let u = u.clamp(0.0, 1.0);
     match ratio {
@@ -240,12 +240,11 @@ impl<const N: usize> MotorModel<N> {
     ) -> Result<Interference, MotorError> {
         let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
         // One loop for each case rather than a test of `ratio` per motor.
+        // With the ratio, the command is clamped to [0, min(1, 1/s)], which
+        // is the clamp of `u s` to [0, 1] done before the product.
         let (field, clamped) = match ratio {
-            Some(s) => self.sum_terms(commands, |u| {
-                let us = u * s;
-                if us > 1.0 { (1.0, true) } else { (us, false) }
-            }),
-            None => self.sum_terms(commands, |u| (u, false)),
+            Some(s) => self.sum_terms(commands, math::min(1.0, 1.0 / s), |u| u * s),
+            None => self.sum_terms(commands, 1.0, |u| u),
         };
         // poly(u s) / s: one division for all motors.
         let field = match ratio {
@@ -264,29 +263,28 @@ impl<const N: usize> MotorModel<N> {
         })
     }
 
-    /// `sum poly_k(arg(u_k))` over the motors, `arg` mapping a command in
-    /// [0, 1] to the polynomial's argument (and whether it clamped), with
-    /// commands outside [0, 1] clamped first. No branch a motor: a NaN or
+    /// `sum poly_k(arg(u_k))` over the motors, with each command clamped to
+    /// [0, `hi`] first, and whether any was. No branch a motor: a NaN or
     /// infinite command is only noticed by the caller, from a sum that is
     /// not finite, and then named by the cold path.
     #[inline(always)]
-    fn sum_terms(&self, commands: &[f32; N], arg: impl Fn(f32) -> (f32, bool)) -> (Vec3, bool) {
+    fn sum_terms(&self, commands: &[f32; N], hi: f32, arg: impl Fn(f32) -> f32) -> (Vec3, bool) {
         let mut field = Vec3::ZERO;
-        let mut clamped = false;
         // `u * 0` is zero for a finite command and NaN otherwise; the sum
         // carries it into the field's single finiteness check. Clamping alone
-        // would turn an infinite command into a finite 1.
+        // would turn an infinite command into a finite `hi`.
         let mut poison = 0.0;
+        // How far the commands were moved, summed: positive when any was
+        // clamped (arithmetic, where a flag would take a compare a motor).
+        let mut moved = 0.0;
         for (&u, c) in commands.iter().zip(self.coeffs.iter()) {
             poison += u * 0.0;
-            let x = math::min(math::max(u, 0.0), 1.0);
-            clamped |= x != u;
-            let (x, clipped) = arg(x);
-            clamped |= clipped;
-            field += motor_field(c, x);
+            let x = math::min(math::max(u, 0.0), hi);
+            moved += (u - x).abs();
+            field += motor_field(c, arg(x));
         }
         field.x += poison;
-        (field, clamped)
+        (field, moved > 0.0)
     }
 
     /// The error for a non-finite sum: the first motor whose command is not

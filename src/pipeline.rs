@@ -712,7 +712,7 @@ impl<const N: usize> CompassPipeline<N> {
         // |angle| > tolerance as cos(angle) < cos(tolerance), both scaled by |c|.
         let incl_off = self
             .inclination
-            .is_some_and(|i| probe.cos_from(&i) < self.inclination_tolerance_cos * probe.norm);
+            .is_some_and(|i| probe.cos_from_below(&i, self.inclination_tolerance_cos * probe.norm));
         strength_off || incl_off
     }
 
@@ -723,7 +723,7 @@ impl<const N: usize> CompassPipeline<N> {
             // where its sine stands for it (0.2 % short at the 0.1 rad default).
             Some(i) if probe.norm > 0.0 => i.turned(k * probe.sin_from(&i) / probe.norm),
             Some(i) => i,
-            None => Inclination::new(math::atan2(probe.vertical, probe.horizontal)),
+            None => Inclination::new(math::atan2(probe.vertical, probe.horizontal())),
         });
     }
 }
@@ -800,8 +800,9 @@ struct Probe {
     norm: f32,
     /// `c . down`, G.
     vertical: f32,
-    /// `|c - (c . down) down|`, G.
-    horizontal: f32,
+    /// `|c - (c . down) down|^2`, G^2: its root is taken only by the learner,
+    /// a few times a second; the per-tick test needs none.
+    horizontal2: f32,
 }
 
 impl Probe {
@@ -811,18 +812,27 @@ impl Probe {
         Self {
             norm: math::sqrt(n2),
             vertical,
-            horizontal: math::sqrt(math::max(n2 - vertical * vertical, 0.0)),
+            horizontal2: math::max(n2 - vertical * vertical, 0.0),
         }
     }
 
-    /// `|c| cos(inclination of c - i)`.
-    fn cos_from(&self, i: &Inclination) -> f32 {
-        self.horizontal * i.cos + self.vertical * i.sin
+    /// `|c - (c . down) down|`, G.
+    fn horizontal(&self) -> f32 {
+        math::sqrt(self.horizontal2)
+    }
+
+    /// `|c| cos(inclination of c - i) < k`, without a root: with `h >= 0`
+    /// and `cos i >= 0` (the inclination is within +-pi/2), `h cos i < k - v
+    /// sin i` holds exactly when the right side is positive and exceeds the
+    /// left in square.
+    fn cos_from_below(&self, i: &Inclination, k: f32) -> bool {
+        let r = k - self.vertical * i.sin;
+        r > 0.0 && self.horizontal2 * (i.cos * i.cos) < r * r
     }
 
     /// `|c| sin(inclination of c - i)`.
     fn sin_from(&self, i: &Inclination) -> f32 {
-        self.vertical * i.cos - self.horizontal * i.sin
+        self.vertical * i.cos - self.horizontal() * i.sin
     }
 }
 
