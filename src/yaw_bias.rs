@@ -716,6 +716,10 @@ pub struct YawBiasEstimator {
     course_votes: u32,
     course_runs: u16,
     outliers: u16,
+    /// [`Self::is_consistent`], as of the last change of `sum` or `weight`.
+    consistent: bool,
+    /// [`Self::is_converged`], likewise.
+    converged: bool,
 }
 
 /// What a GNSS sample did to the shared reference.
@@ -757,7 +761,7 @@ impl YawBiasEstimator {
         let max_info = 1.0 / (config.min_sigma_rad * config.min_sigma_rad);
         let (s, c) = math::sin_cos(bias);
         let info = info.min(max_info);
-        Self {
+        let mut estimator = Self {
             config,
             bias,
             target: bias,
@@ -789,7 +793,25 @@ impl YawBiasEstimator {
             course_votes: 0,
             course_runs: 0,
             outliers: 0,
-        }
+            consistent: true,
+            converged: false,
+        };
+        estimator.refresh_flags();
+        estimator
+    }
+
+    /// Recomputes [`Self::is_converged`] and [`Self::is_consistent`] from the
+    /// sum and weight, which change only here and in [`Self::vote`]: the
+    /// every-tick callers then read two flags.
+    fn refresh_flags(&mut self) {
+        // sigma = 1 / sqrt(I) <= converged_sigma, squared twice; consistency
+        // >= min_consistency, squared (`min_consistency` is at most 1, so
+        // the cap of the consistency at 1 does not matter). No root, no
+        // division.
+        let info2 = self.information2();
+        self.consistent =
+            self.weight <= 0.0 || info2 >= sq(self.config.min_consistency * self.weight);
+        self.converged = info2 * sq(sq(self.config.converged_sigma_rad)) >= 1.0 && self.consistent;
     }
 
     /// The configuration in use.
@@ -810,16 +832,12 @@ impl YawBiasEstimator {
 
     /// `status().converged`, without building the rest of the status.
     pub fn is_converged(&self) -> bool {
-        // sigma = 1 / sqrt(I) <= converged_sigma, squared twice: no root, no
-        // division on this every-tick path.
-        let s2 = sq(self.config.converged_sigma_rad);
-        self.information2() * sq(s2) >= 1.0 && self.is_consistent()
+        self.converged
     }
 
-    /// `consistency() >= min_consistency` without a root or a division
-    /// (`min_consistency` is at most 1, so the cap at 1 does not matter).
+    /// `consistency() >= min_consistency`.
     fn is_consistent(&self) -> bool {
-        self.weight <= 0.0 || self.information2() >= sq(self.config.min_consistency * self.weight)
+        self.consistent
     }
 
     fn sigma(&self) -> f32 {
@@ -1232,6 +1250,7 @@ impl YawBiasEstimator {
             self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
         }
         self.spread2 += 0.1 * (e * e - self.spread2);
+        self.refresh_flags();
         (e, wrap_pi(self.target - before))
     }
 
