@@ -192,7 +192,7 @@ pub fn reduce_2pi(x: f32) -> f32 {
 /// conversion: a call to `roundf` would cost its callers registers and
 /// stack. Exact for `|q| < 2^31`; beyond, it saturates (NaN gives 0).
 #[inline]
-fn round_small(q: f32) -> f32 {
+pub(crate) fn round_small(q: f32) -> f32 {
     (q + if q < 0.0 { -0.5 } else { 0.5 }) as i32 as f32
 }
 

@@ -1060,7 +1060,13 @@ impl YawBiasEstimator {
     /// that just arrived, so the next interval starts there; when the history
     /// does not reach back that far it starts afresh.
     fn rebase(&mut self) {
-        match self.delayed() {
+        let delayed = self.delayed();
+        self.rebase_to(delayed);
+    }
+
+    /// [`Self::rebase`] with [`Self::delayed`] already at hand.
+    fn rebase_to(&mut self, delayed: Option<(f32, [f32; 2])>) {
+        match delayed {
             Some((tau, g0)) => {
                 self.clock_s -= tau;
                 self.g[0] -= g0[0];
@@ -1150,7 +1156,7 @@ impl YawBiasEstimator {
         let delayed = self.delayed();
         let tainted = self.taint > 0;
         self.taint = self.taint.saturating_sub(1);
-        self.rebase();
+        self.rebase_to(delayed);
         let Some((_, f)) = delayed else {
             return YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
         };
@@ -1203,7 +1209,8 @@ impl YawBiasEstimator {
         } else if dt_s < 1.5 * self.period_s {
             self.period_s += 0.1 * (dt_s - self.period_s);
         }
-        math::max(libm::roundf(dt_s / self.period_s), 1.0)
+        // `round_small` saturates beyond 2^31 periods, far past any gap gate.
+        math::max(math::round_small(dt_s / self.period_s), 1.0)
     }
 
     /// `|sum|`, rad^-2.
@@ -1225,28 +1232,32 @@ impl YawBiasEstimator {
         if !(w > 0.0 && w.is_finite()) {
             return (e, 0.0);
         }
-        let info = self.information();
-        if min_gain > 0.0 && info > 0.0 && w < min_gain * (info + w) {
-            let keep = w * (1.0 - min_gain) / (min_gain * info);
-            self.sum = [self.sum[0] * keep, self.sum[1] * keep];
-            self.prior = [self.prior[0] * keep, self.prior[1] * keep];
-            self.weight *= keep;
+        // Roots only where a ratio of informations needs one; the tests
+        // compare squares.
+        if min_gain > 0.0 {
+            let info = self.information();
+            if info > 0.0 && w < min_gain * (info + w) {
+                let keep = w * (1.0 - min_gain) / (min_gain * info);
+                self.sum = [self.sum[0] * keep, self.sum[1] * keep];
+                self.prior = [self.prior[0] * keep, self.prior[1] * keep];
+                self.weight *= keep;
+            }
         }
         self.sum = [self.sum[0] + vote[0], self.sum[1] + vote[1]];
         self.weight += w;
-        let info = self.information();
+        let info2 = self.information2();
         let max_info = self.max_info();
-        if info > max_info {
-            let k = max_info / info;
+        if info2 > max_info * max_info {
+            let k = max_info / math::sqrt(info2);
             self.sum = [self.sum[0] * k, self.sum[1] * k];
             self.prior = [self.prior[0] * k, self.prior[1] * k];
             self.weight *= k;
         }
         self.test_prior();
-        let info = self.information();
         let before = self.target;
-        // Votes that cancel leave no direction to speak of: keep the estimate.
-        if info > 1e-6 {
+        // Votes that cancel leave no direction to speak of (information at
+        // most 1e-6): keep the estimate.
+        if self.information2() > 1e-12 {
             self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
         }
         self.spread2 += 0.1 * (e * e - self.spread2);
@@ -1390,10 +1401,11 @@ impl YawBiasEstimator {
         let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
         // At rest: slow, and not already accelerating (so the first sample of
         // a push never becomes its own reference).
-        let change = math::sqrt(sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]));
-        let noise = 3.0 * math::sqrt(2.0) * self.ref_sigma;
+        // |change| <= limit, compared in square (the limit is not negative).
+        let change2 = sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]);
+        let noise = 3.0 * core::f32::consts::SQRT_2 * self.ref_sigma;
         let at_rest = speed <= self.config.rest_speed_m_s
-            && change <= self.config.min_push_accel_m_s2 * spacing_s + noise;
+            && change2 <= sq(self.config.min_push_accel_m_s2 * spacing_s + noise);
         self.last_v = v;
         match self.phase {
             Phase::Armed if at_rest => {
