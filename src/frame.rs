@@ -350,7 +350,7 @@ impl Tilt {
             });
         }
         Ok(Self {
-            down: d * (1.0 / math::sqrt(n2)),
+            down: d * rsqrt_near_one(n2),
         })
     }
 
@@ -388,6 +388,19 @@ impl Tilt {
     }
 }
 
+/// `1 / sqrt(n2)` for `n2` within the unit test's range, without a root or
+/// a division: the Taylor series to second order (within 0.3 % there), then
+/// two Newton steps, each squaring the relative error (about 1e-10 left,
+/// below `f32` rounding).
+#[inline]
+fn rsqrt_near_one(n2: f32) -> f32 {
+    let e = n2 - 1.0;
+    let mut y = 1.0 + e * (-0.5 + 0.375 * e);
+    let half = 0.5 * n2;
+    y *= 1.5 - half * y * y;
+    y * (1.5 - half * y * y)
+}
+
 fn unit_enough(n2: f32) -> bool {
     let lo = (1.0 - UNIT_TOLERANCE) * (1.0 - UNIT_TOLERANCE);
     let hi = (1.0 + UNIT_TOLERANCE) * (1.0 + UNIT_TOLERANCE);
@@ -404,6 +417,20 @@ pub fn level_to_ne(x_l: f32, y_l: f32, sin_psi: f32, cos_psi: f32) -> (f32, f32)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rsqrt_near_one_is_exact_to_rounding_over_the_unit_range() {
+        let lo = (1.0 - UNIT_TOLERANCE) * (1.0 - UNIT_TOLERANCE);
+        let hi = (1.0 + UNIT_TOLERANCE) * (1.0 + UNIT_TOLERANCE);
+        let mut worst = 0.0f64;
+        for k in 0..=100_000 {
+            let n2 = lo + (hi - lo) * k as f32 / 100_000.0;
+            let want = 1.0 / f64::from(n2).sqrt();
+            worst = worst.max((f64::from(rsqrt_near_one(n2)) - want).abs() / want);
+        }
+        // Two ulps of f32 at most.
+        assert!(worst < 2.4e-7, "relative error {worst:e}");
+    }
 
     #[test]
     fn is_finite_means_every_component_is() {

@@ -675,12 +675,8 @@ impl<const N: usize> CompassPipeline<N> {
         status.set(Status::MOTOR_CLAMPED, interference.clamped);
         status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
         let gnss = tick.gnss.filter(|g| {
-            let ok = g.north_m_s.is_finite()
-                && g.east_m_s.is_finite()
-                && g.down_m_s.is_finite()
-                && g.speed_accuracy_m_s.is_none_or(f32::is_finite);
-            dropped |= !ok;
-            ok
+            dropped |= !g.is_finite();
+            g.is_finite()
         });
         let gyro = tick.gyro_rad_s.filter(|g| {
             dropped |= !g.is_finite();

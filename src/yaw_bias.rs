@@ -309,6 +309,16 @@ pub struct GnssVelocity {
     pub speed_accuracy_m_s: Option<f32>,
 }
 
+impl GnssVelocity {
+    /// `true` when every value present is finite.
+    #[inline]
+    pub fn is_finite(&self) -> bool {
+        // As `Vec3::is_finite`: on the FPU, one compare for all four.
+        let acc = self.speed_accuracy_m_s.unwrap_or(0.0);
+        Vec3::new(self.north_m_s, self.east_m_s, self.down_m_s).is_finite() && acc * 0.0 == 0.0
+    }
+}
+
 /// Tuning of [`YawBiasEstimator`]. Validated once by [`YawBiasConfig::validate`]
 /// (called by the constructors).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -1448,12 +1458,7 @@ fn sq(x: f32) -> f32 {
 fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
     let finite = input.dt_s.is_finite()
         && input.heading_rad.is_finite()
-        && input.gnss.is_none_or(|g| {
-            g.north_m_s.is_finite()
-                && g.east_m_s.is_finite()
-                && g.down_m_s.is_finite()
-                && g.speed_accuracy_m_s.is_none_or(f32::is_finite)
-        })
+        && input.gnss.is_none_or(|g| g.is_finite())
         && input.gyro_rad_s.is_none_or(Vec3::is_finite)
         && input.accel_m_s2.is_none_or(Vec3::is_finite);
     if !finite {
