@@ -697,6 +697,9 @@ pub struct YawBiasEstimator {
     clock_s: f32,
     g: [f32; 2],
     ring: [Snapshot; SNAPSHOTS],
+    /// Clock time from which the next snapshot is taken (half a latency
+    /// after the newest), s.
+    next_snapshot_s: f32,
     ring_len: u8,
     ring_head: u8,
     /// GNSS samples whose interval is still tainted by a bad tick.
@@ -782,6 +785,7 @@ impl YawBiasEstimator {
             clock_s: 0.0,
             g: [0.0; 2],
             ring: [Snapshot::default(); SNAPSHOTS],
+            next_snapshot_s: 0.0,
             ring_len: 0,
             ring_head: 0,
             taint: 0,
@@ -1016,11 +1020,12 @@ impl YawBiasEstimator {
     }
 
     fn push_snapshot(&mut self) {
-        let spacing = 0.5 * self.config.gnss_latency_s;
-        let newest = self.newest_snapshot();
-        if newest.is_some_and(|s| self.clock_s - s.t_s < spacing) {
+        // Every tick comes here: one comparison with a stored due time rather
+        // than a look into the ring.
+        if self.ring_len > 0 && self.clock_s < self.next_snapshot_s {
             return;
         }
+        self.next_snapshot_s = self.clock_s + 0.5 * self.config.gnss_latency_s;
         let snap = Snapshot {
             t_s: self.clock_s,
             n: self.g[0],
@@ -1032,14 +1037,6 @@ impl YawBiasEstimator {
         }
         self.ring_head = ((head + 1) % SNAPSHOTS) as u8;
         self.ring_len = (self.ring_len.saturating_add(1)).min(SNAPSHOTS as u8);
-    }
-
-    fn newest_snapshot(&self) -> Option<Snapshot> {
-        if self.ring_len == 0 {
-            return None;
-        }
-        let idx = (usize::from(self.ring_head) + SNAPSHOTS - 1) % SNAPSHOTS;
-        self.ring.get(idx).copied()
     }
 
     /// Snapshots oldest first, then the current state.
@@ -1079,6 +1076,7 @@ impl YawBiasEstimator {
         match delayed {
             Some((tau, g0)) => {
                 self.clock_s -= tau;
+                self.next_snapshot_s -= tau;
                 self.g[0] -= g0[0];
                 self.g[1] -= g0[1];
                 for s in self.ring.iter_mut() {
@@ -1298,11 +1296,18 @@ impl YawBiasEstimator {
         if !(info_p > 0.0 && trusted) {
             return;
         }
-        // The angle between the two, arg(d conj(p)).
-        let gap = math::atan2(d[1] * p[0] - d[0] * p[1], d[0] * p[0] + d[1] * p[1]);
+        // The angle between the two is gap = arg(d conj(p)); the prior goes
+        // when gap^2 > k^2 (sigma_p^2 + sigma_d^2), sigma^2 = 1 / information.
+        let (cross, dot) = (d[1] * p[0] - d[0] * p[1], d[0] * p[0] + d[1] * p[1]);
         let k = cfg.prior_conflict_sigmas;
-        // gap^2 > k^2 (sigma_p^2 + sigma_d^2), with sigma^2 = 1 / information.
-        if gap * gap * info_p * info_d > k * k * (info_p + info_d) {
+        let limit2 = k * k * (info_p + info_d) / (info_p * info_d);
+        // Within a quarter turn |gap| <= |tan gap|: a tangent inside the limit
+        // keeps the prior without computing the angle (the usual case).
+        if dot > 0.0 && sq(cross) <= limit2 * sq(dot) {
+            return;
+        }
+        let gap = math::atan2(cross, dot);
+        if gap * gap > limit2 {
             self.sum = d;
             self.weight = math::max(self.weight - info_p, info_d);
             self.prior = [0.0; 2];
@@ -2159,9 +2164,9 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        assert!(size <= 240, "{size} bytes");
+        assert!(size <= 244, "{size} bytes");
         assert!(
-            size - config <= 148,
+            size - config <= 152,
             "{} bytes besides the configuration",
             size - config
         );
