@@ -172,11 +172,40 @@ pub fn true_heading_sin_cos(
     declination: &Declination,
     config: &HeadingConfig,
 ) -> Result<(f32, (f32, f32)), HeadingError> {
+    heading_and_rotation(field, tilt, declination, config, 1.0)
+}
+
+/// [`true_heading_sin_cos`] with the sine and cosine divided by the nose's
+/// horizontal length `c = sqrt(1 - d_x^2)` (`cos(pitch)`): the factor that
+/// [`Tilt::level`] divides by. A caller that rotates levelled vectors by the
+/// heading can then take [`Tilt::level_scaled`] and skip that root and
+/// division; here `c` shares the heading's root. `c >= min_nose_horizontal`
+/// on success.
+pub(crate) fn true_heading_sin_cos_per_nose(
+    field: Vec3,
+    tilt: &Tilt,
+    declination: &Declination,
+    config: &HeadingConfig,
+) -> Result<(f32, (f32, f32)), HeadingError> {
+    let d = tilt.down();
+    heading_and_rotation(field, tilt, declination, config, 1.0 - d.x * d.x)
+}
+
+/// The heading and its `(sin, cos) / sqrt(c2)`.
+#[inline(always)]
+fn heading_and_rotation(
+    field: Vec3,
+    tilt: &Tilt,
+    declination: &Declination,
+    config: &HeadingConfig,
+    c2: f32,
+) -> Result<(f32, (f32, f32)), HeadingError> {
     let (x, y) = levelled(field, tilt, config)?;
     let psi = wrap_pi(math::atan2(y, x) + declination.rad);
-    // `levelled` refused a horizontal part below `min_horizontal_ratio`, so `r > 0`.
-    let r = math::sqrt(x * x + y * y);
-    let (cm, sm) = (x / r, y / r);
+    // `levelled` refused a horizontal part below `min_horizontal_ratio`, and
+    // a nose within `min_nose_horizontal` of vertical, so the root is > 0.
+    let k = 1.0 / math::sqrt((x * x + y * y) * c2);
+    let (cm, sm) = (x * k, y * k);
     let sin = sm * declination.cos + cm * declination.sin;
     let cos = cm * declination.cos - sm * declination.sin;
     Ok((psi, (sin, cos)))
@@ -240,5 +269,27 @@ mod tests {
             }
         }
         assert!(Declination::new(f32::NAN).is_none());
+    }
+
+    #[test]
+    fn per_nose_sin_cos_are_the_sin_cos_over_cos_pitch() {
+        let cfg = HeadingConfig::default();
+        let d = Declination::new(0.2).unwrap();
+        let field = Vec3::new(0.2, -0.1, 0.45);
+        for &(roll, pitch) in &[(0.0f32, 0.0f32), (0.3, -0.4), (-0.7, 0.9), (1.2, 1.3)] {
+            let tilt = Tilt::from_euler(roll, pitch).unwrap();
+            let (psi, (s, c)) = true_heading_sin_cos(field, &tilt, &d, &cfg).unwrap();
+            let (psi_n, (sn, cn)) = true_heading_sin_cos_per_nose(field, &tilt, &d, &cfg).unwrap();
+            let cp = pitch.cos();
+            assert_eq!(psi, psi_n);
+            assert!((sn * cp - s).abs() < 2e-6 && (cn * cp - c).abs() < 2e-6);
+            // What the levelled product gives: the same rotation either way.
+            let a = Vec3::new(1.0, -2.0, -9.0);
+            let l = tilt.level(a).unwrap();
+            let (x, y, _) = tilt.level_scaled(a);
+            let direct = crate::frame::level_to_ne(l.x, l.y, s, c);
+            let shared = crate::frame::level_to_ne(x, y, sn, cn);
+            assert!((direct.0 - shared.0).abs() < 1e-5 && (direct.1 - shared.1).abs() < 1e-5);
+        }
     }
 }

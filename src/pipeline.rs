@@ -45,7 +45,7 @@
 use crate::error::{ConfigError, check_range};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
-use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos};
+use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos_per_nose};
 use crate::math;
 use crate::motor::{MotorError, MotorModel};
 use crate::yaw_bias::{GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
@@ -562,7 +562,7 @@ impl<const N: usize> CompassPipeline<N> {
         }
 
         // Eq. 5 with declination, then eq. 27–30.
-        let (heading, heading_sin_cos) = match true_heading_sin_cos(
+        let (heading, heading_sin_cos) = match true_heading_sin_cos_per_nose(
             smoothed,
             &checked.tilt,
             &self.declination,
@@ -587,8 +587,10 @@ impl<const N: usize> CompassPipeline<N> {
                 heading_sin_cos: Some(heading_sin_cos),
             };
             let before = self.yaw_bias.bias_rad();
-            // `check` validated every input the estimator would check again.
-            self.yaw_bias.update_valid(&input, learn && !disturbed);
+            // `check` validated every input the estimator would check again;
+            // the sine and cosine are per nose length (`per_nose`).
+            self.yaw_bias
+                .update_valid(&input, learn && !disturbed, true);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());

@@ -895,14 +895,24 @@ impl YawBiasEstimator {
                 .filter(|(s, c)| s.is_finite() && c.is_finite()),
             ..*input
         };
-        self.update_valid(&input, learn)
+        self.update_valid(&input, learn, false)
     }
 
     /// [`update`](Self::update) for input the caller has already validated
     /// as `check_input` does, with the heading wrapped to (-pi, pi] and its
     /// `(sin, cos)`, if given, finite (the pipeline's is: it drops non-finite
     /// optional inputs, and its heading and interval are good by construction).
-    pub(crate) fn update_valid(&mut self, input: &YawBiasInput, learn: bool) -> YawBiasUpdate {
+    ///
+    /// With `per_nose`, `heading_sin_cos` is given and divided by the nose's
+    /// horizontal length `c` (see `heading::true_heading_sin_cos_per_nose`),
+    /// and the specific force is levelled without dividing by `c`: the same
+    /// product, without a root and a division a tick.
+    pub(crate) fn update_valid(
+        &mut self,
+        input: &YawBiasInput,
+        learn: bool,
+        per_nose: bool,
+    ) -> YawBiasUpdate {
         let dt = input.dt_s;
         let heading = input.heading_rad;
         let down = input.tilt.down();
@@ -926,7 +936,14 @@ impl YawBiasEstimator {
         let level = input
             .accel_m_s2
             .filter(|a| a.norm_squared() <= MAX_ACCEL_M_S2 * MAX_ACCEL_M_S2)
-            .and_then(|a| input.tilt.level(a));
+            .and_then(|a| {
+                if per_nose {
+                    let (x, y, z) = input.tilt.level_scaled(a);
+                    Some(Vec3::new(x, y, z))
+                } else {
+                    input.tilt.level(a)
+                }
+            });
         if let Some(f) = level {
             let (s, c) = input
                 .heading_sin_cos
