@@ -280,7 +280,7 @@ mod tests {
             let tilt = Tilt::from_euler(roll, pitch).unwrap();
             let (psi, (s, c)) = true_heading_sin_cos(field, &tilt, &d, &cfg).unwrap();
             let (psi_n, (sn, cn)) = true_heading_sin_cos_per_nose(field, &tilt, &d, &cfg).unwrap();
-            let cp = pitch.cos();
+            let cp = tilt.nose_horizontal();
             assert_eq!(psi, psi_n);
             assert!((sn * cp - s).abs() < 2e-6 && (cn * cp - c).abs() < 2e-6);
             // What the levelled product gives: the same rotation either way.
