@@ -737,9 +737,11 @@ pub struct YawBiasEstimator {
 
 /// What a GNSS sample did to the shared reference.
 enum Sample {
-    /// Continuous with the last one: velocity change, its per-axis noise and the time since.
+    /// Continuous with the last one: velocity change, its length, its per-axis
+    /// noise and the time since.
     Continuous {
         dv: [f32; 2],
+        dv_norm: f32,
         sigma_dv: f32,
         dt_s: f32,
     },
@@ -999,12 +1001,18 @@ impl YawBiasEstimator {
                 self.rebase();
                 self.end_run();
                 self.phase = Phase::Idle;
-                self.course_step(vel, 0.0);
+                self.course_step(vel, speed_of(vel), 0.0);
                 let v = YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
                 (v, v)
             }
-            Sample::Continuous { dv, sigma_dv, dt_s } => {
-                let acc = self.acceleration_vote(dv, sigma_dv, dt_s, learn, input.fwd_only);
+            Sample::Continuous {
+                dv,
+                dv_norm,
+                sigma_dv,
+                dt_s,
+            } => {
+                let acc =
+                    self.acceleration_vote(dv, dv_norm, sigma_dv, dt_s, learn, input.fwd_only);
                 let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
@@ -1146,7 +1154,7 @@ impl YawBiasEstimator {
         }
         let dv = [v[0] - self.ref_v[0], v[1] - self.ref_v[1]];
         let sigma_dv = math::sqrt(sigma * sigma + self.ref_sigma * self.ref_sigma);
-        let jump = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
+        let jump = speed_of(dv);
         if jump > cfg.max_accel_m_s2 * self.since_ref_s + 6.0 * sigma_dv {
             self.outliers = self.outliers.saturating_add(1);
             self.outlier_streak = self.outlier_streak.saturating_add(1);
@@ -1158,7 +1166,12 @@ impl YawBiasEstimator {
         }
         let dt_s = self.since_ref_s;
         self.set_ref(v, sigma);
-        Sample::Continuous { dv, sigma_dv, dt_s }
+        Sample::Continuous {
+            dv,
+            dv_norm: jump,
+            sigma_dv,
+            dt_s,
+        }
     }
 
     fn set_ref(&mut self, v: [f32; 2], sigma: f32) {
@@ -1172,6 +1185,7 @@ impl YawBiasEstimator {
     fn acceleration_vote(
         &mut self,
         dv: [f32; 2],
+        dv_norm: f32,
         sigma_dv: f32,
         dt_s: f32,
         learn: bool,
@@ -1198,11 +1212,10 @@ impl YawBiasEstimator {
         if !learn {
             return YawBiasVerdict::Skipped(YawBiasSkip::Frozen);
         }
-        let dv_norm = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
         if dv_norm < cfg.accel_snr * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
         }
-        let f_norm = math::sqrt(f[0] * f[0] + f[1] * f[1]);
+        let f_norm = speed_of(f);
         let big = math::max(dv_norm, f_norm);
         if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
@@ -1369,13 +1382,13 @@ impl YawBiasEstimator {
     ) -> YawBiasVerdict {
         let cfg = self.config;
         let broken = self.course_broken;
-        let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
+        let speed = speed_of(v);
         let last_speed = self.last_speed;
         if broken {
             self.end_run();
             self.phase = Phase::Idle;
         }
-        self.course_step(v, spacing_s);
+        self.course_step(v, speed, spacing_s);
         if broken {
             return YawBiasVerdict::Skipped(YawBiasSkip::NotForwardOnly);
         }
@@ -1398,7 +1411,7 @@ impl YawBiasEstimator {
             return YawBiasVerdict::Skipped(YawBiasSkip::Frozen);
         }
         let dv = [v[0] - self.start_v[0], v[1] - self.start_v[1]];
-        let dv_norm = math::sqrt(dv[0] * dv[0] + dv[1] * dv[1]);
+        let dv_norm = speed_of(dv);
         if dv_norm * cfg.course_noise_max_rad < sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::BelowSpeedFloor);
         }
@@ -1429,8 +1442,8 @@ impl YawBiasEstimator {
 
     /// Phase transitions on a sample's speed: a sample at rest arms, the next
     /// faster one starts a run whose clock counts from the sample at rest.
-    fn course_step(&mut self, v: [f32; 2], spacing_s: f32) {
-        let speed = math::sqrt(v[0] * v[0] + v[1] * v[1]);
+    /// `speed` is `|v|`, which the caller has at hand.
+    fn course_step(&mut self, v: [f32; 2], speed: f32, spacing_s: f32) {
         // At rest: slow, and not already accelerating (so the first sample of
         // a push never becomes its own reference).
         // |change| <= limit, compared in square (the limit is not negative).
@@ -1471,6 +1484,11 @@ impl YawBiasEstimator {
         }
         self.run_voted = false;
     }
+}
+
+/// The length of a north/east pair.
+fn speed_of(v: [f32; 2]) -> f32 {
+    math::sqrt(sq(v[0]) + sq(v[1]))
 }
 
 fn sq(x: f32) -> f32 {

@@ -13,10 +13,11 @@ and the markers' own instructions are left out.
 Code the optimiser inlined into `CompassPipeline::step` has no symbol of its
 own; for it a second table attributes each instruction, from the debug line
 information (`arm-none-eabi-addr2line -i`), to the function that `step`'s code
-was inlined from, two levels deep.
+was inlined from, two levels deep (`BREAKDOWN_DEPTH` in the environment changes it).
 """
 import bisect
 import collections
+import os
 import re
 import subprocess
 import sys
@@ -66,12 +67,15 @@ def inlined(pcs):
     return frames
 
 
+DEPTH = int(os.environ.get("BREAKDOWN_DEPTH", "2"))
+
+
 def stage(chain):
-    # The frames below CompassPipeline::step, outermost first, two levels deep.
+    # The frames below CompassPipeline::step, outermost first, DEPTH levels deep.
     names = [short(f) for f in chain]
     for k, n in enumerate(names):
         if n.endswith("pipeline::CompassPipeline::step"):
-            below = names[:k][::-1][:2]
+            below = names[:k][::-1][:DEPTH]
             return " / ".join(below) if below else "(step itself)"
     return None
 
