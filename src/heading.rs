@@ -134,7 +134,9 @@ fn levelled(field: Vec3, tilt: &Tilt, config: &HeadingConfig) -> Result<(f32, f3
     }
     let horizontal2 = d.cross(field).norm_squared();
     let min_h = config.min_horizontal_ratio;
-    if horizontal2 < min_h * min_h * total2 {
+    // `<=`: with a ratio of 0, a field with no horizontal part at all still
+    // has no heading.
+    if horizontal2 <= min_h * min_h * total2 {
         return Err(HeadingError::WeakHorizontalField);
     }
     let y = d.y * field.z - d.z * field.y;
@@ -205,6 +207,11 @@ fn heading_and_rotation(
     // `levelled` refused a horizontal part below `min_horizontal_ratio`, and
     // a nose within `min_nose_horizontal` of vertical, so the root is > 0.
     let k = 1.0 / math::sqrt((x * x + y * y) * c2);
+    // Only a zero `min_horizontal_ratio` lets a horizontal part so small
+    // that its square underflows through to here.
+    if !(k < f32::INFINITY) {
+        return Err(HeadingError::WeakHorizontalField);
+    }
     let (cm, sm) = (x * k, y * k);
     let sin = sm * declination.cos + cm * declination.sin;
     let cos = cm * declination.cos - sm * declination.sin;
@@ -269,6 +276,26 @@ mod tests {
             }
         }
         assert!(Declination::new(f32::NAN).is_none());
+    }
+
+    #[test]
+    fn a_vertical_field_has_no_heading_even_with_no_ratio_limit() {
+        let cfg = HeadingConfig {
+            min_horizontal_ratio: 0.0,
+            ..HeadingConfig::default()
+        };
+        let d = Declination::new(0.0).unwrap();
+        for field in [Vec3::new(0.0, 0.0, 0.5), Vec3::new(1e-30, 0.0, 0.5)] {
+            assert_eq!(
+                true_heading_sin_cos(field, &Tilt::LEVEL, &d, &cfg),
+                Err(HeadingError::WeakHorizontalField),
+                "{field:?}"
+            );
+        }
+        // A weak but representable horizontal part still gives a heading.
+        let (_, (s, c)) =
+            true_heading_sin_cos(Vec3::new(1e-6, 0.0, 0.5), &Tilt::LEVEL, &d, &cfg).unwrap();
+        assert!(s.abs() < 1e-6 && (c - 1.0).abs() < 1e-6);
     }
 
     #[test]
