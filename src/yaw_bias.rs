@@ -1364,9 +1364,16 @@ impl YawBiasEstimator {
             return;
         }
         let limit = self.config.max_slew_rad_s * dt;
+        let gap = wrap_pi(self.target - self.bias);
+        // Within reach: land on the estimate exactly, so that the test above
+        // holds from the next tick on (`bias + gap` may round off it).
+        if gap.abs() <= limit {
+            self.bias = self.target;
+            return;
+        }
         // Comparisons, not `clamp` (a panic path for a NaN limit) nor
         // `f32::min`/`max` (calls on a Cortex-M4F).
-        let d = math::min(math::max(wrap_pi(self.target - self.bias), -limit), limit);
+        let d = math::min(math::max(gap, -limit), limit);
         self.bias = wrap_pi(self.bias + d);
     }
 
