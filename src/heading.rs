@@ -209,7 +209,7 @@ fn heading_and_rotation(
     let k = 1.0 / math::sqrt((x * x + y * y) * c2);
     // Only a zero `min_horizontal_ratio` lets a horizontal part so small
     // that its square underflows through to here.
-    if !(k < f32::INFINITY) {
+    if !k.is_finite() {
         return Err(HeadingError::WeakHorizontalField);
     }
     let (cm, sm) = (x * k, y * k);
