@@ -28,11 +28,36 @@ pub fn sqrt(x: f32) -> f32 {
 /// two Newton steps on `1/sqrt(x)` (relative error 2e-3, then 5e-6), and one
 /// Newton step on `sqrt(x)` itself, which squares that error away so that
 /// only the rounding of the last operations is left. Zero, negative,
-/// subnormal and non-finite arguments go to libm, which handles them exactly.
+/// subnormal and non-finite arguments take a cold path: zeros and infinity
+/// are their own roots, negatives and NaN give NaN, and a subnormal is scaled
+/// into the normal range first (which keeps libm's `sqrtf` and its table out
+/// of the firmware).
 pub fn sqrt_newton(x: f32) -> f32 {
     if !(f32::MIN_POSITIVE..=f32::MAX).contains(&x) {
-        return libm::sqrtf(x);
+        return sqrt_special(x);
     }
+    sqrt_normal(x)
+}
+
+#[cold]
+#[inline(never)]
+fn sqrt_special(x: f32) -> f32 {
+    // 2^48, so that the smallest subnormal, 2^-149, becomes the normal 2^-101;
+    // its root is then exactly 2^24 times too large.
+    const SCALE: f32 = 281_474_976_710_656.0;
+    const UNSCALE: f32 = 1.0 / 16_777_216.0;
+    if x == 0.0 || x == f32::INFINITY {
+        x
+    } else if x > 0.0 {
+        sqrt_normal(x * SCALE) * UNSCALE
+    } else {
+        f32::NAN
+    }
+}
+
+/// [`sqrt_newton`] for a normal, positive, finite `x`.
+#[inline(always)]
+fn sqrt_normal(x: f32) -> f32 {
     let mut y = f32::from_bits(0x5f37_5a86 - (x.to_bits() >> 1));
     let half = 0.5 * x;
     y *= 1.5 - half * y * y;
@@ -289,9 +314,17 @@ mod tests {
         assert_eq!(sqrt_newton(4.0), 2.0);
         assert!(sqrt_newton(-1.0).is_nan() && sqrt_newton(f32::NAN).is_nan());
         assert_eq!(sqrt_newton(f32::INFINITY), f32::INFINITY);
-        let tiny = f32::from_bits(3);
-        let exact = f64::from(tiny).sqrt();
-        assert!((f64::from(sqrt_newton(tiny)) - exact).abs() < 1e-6 * exact);
+        assert!(sqrt_newton(f32::NEG_INFINITY).is_nan());
+        assert!(sqrt_newton(-0.0) == 0.0 && sqrt_newton(-0.0).is_sign_negative());
+        // Subnormals, from the smallest to the largest, within 1 ulp as well.
+        let mut bits = 1u32;
+        while bits < f32::MIN_POSITIVE.to_bits() {
+            let x = f32::from_bits(bits);
+            let exact = f64::from(x).sqrt();
+            let ulp = f64::from(f32::EPSILON) * exact;
+            assert!((f64::from(sqrt_newton(x)) - exact).abs() <= ulp, "{x:e}");
+            bits = bits * 3 + 1;
+        }
     }
 
     #[test]
