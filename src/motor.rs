@@ -190,19 +190,6 @@ pub fn motor_field(coeffs: &[[f32; 3]; 3], u: f32) -> Vec3 {
     Vec3::new(axis(&coeffs[0]), axis(&coeffs[1]), axis(&coeffs[2]))
 }
 
-/// One motor's term for a finite command `u`, clamped to [0, 1], with the
-/// voltage ratio `s` applied as `poly(min(u s, 1)) / s`: the reference the
-/// cold error path uses to name a culprit. [`MotorModel::interference`]
-/// computes the same (up to rounding) in two specialised loops, with and
-/// without `s`, and divides by `s` once for all motors.
-fn scaled_term(coeffs: &[[f32; 3]; 3], u: f32, ratio: Option<f32>) -> Vec3 {
-    let u = u.clamp(0.0, 1.0);
-    match ratio {
-        Some(s) => motor_field(coeffs, math::min(u * s, 1.0)) * (1.0 / s),
-        None => motor_field(coeffs, u),
-    }
-}
-
 /// The voltage ratio `s = V / V_ref` when both are usable, else `None`.
 #[inline]
 pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) -> Option<f32> {
@@ -230,9 +217,10 @@ impl<const N: usize> MotorModel<N> {
     /// Commands outside [0, 1] are clamped (reported in
     /// [`Interference::clamped`]); see the module docs for the voltage
     /// extension and when the voltage is ignored. Never allocates, never
-    /// panics, never returns a non-finite field: a model whose coefficients are
-    /// not finite (one that skipped [`validate`](Self::validate)) gives
-    /// [`MotorError::NonFiniteCoefficient`].
+    /// panics, never returns a non-finite field: a model that skipped
+    /// [`validate`](Self::validate) and whose sum is not finite (a NaN or
+    /// infinite coefficient, or one far out of range) gives the error that
+    /// `validate` gives.
     pub fn interference(
         &self,
         commands: &[f32; N],
@@ -254,7 +242,7 @@ impl<const N: usize> MotorModel<N> {
         // One check for the sum instead of one a motor: a non-finite term
         // makes the sum non-finite, and only then is the culprit looked for.
         if !field.is_finite() {
-            return Err(self.first_bad_term(commands, ratio));
+            return Err(self.first_bad_term(commands));
         }
         Ok(Interference {
             field_g: field,
@@ -288,21 +276,19 @@ impl<const N: usize> MotorModel<N> {
     }
 
     /// The error for a non-finite sum: the first motor whose command is not
-    /// finite, else the first whose own term is not finite, else (finite terms whose sum overflows, only possible with
-    /// coefficients out of range) the first motor out of range.
+    /// finite, else what [`validate`](Self::validate) finds (finite
+    /// coefficients within range cannot give a non-finite sum, so it finds
+    /// one; the fallback names motor 1 rather than panic).
     #[cold]
-    fn first_bad_term(&self, commands: &[f32; N], ratio: Option<f32>) -> MotorError {
+    fn first_bad_term(&self, commands: &[f32; N]) -> MotorError {
         if let Some(k) = commands.iter().position(|u| !u.is_finite()) {
             return MotorError::NonFiniteCommand {
                 motor: motor_number(k),
             };
         }
-        let mut motors = commands.iter().zip(self.coeffs.iter());
-        let k = motors
-            .position(|(&u, c)| !scaled_term(c, u, ratio).is_finite())
-            .or_else(|| self.coeffs.iter().position(|c| check_motor(0, c).is_err()))
-            .unwrap_or(0);
-        bad_term(k, self.coeffs.get(k).unwrap_or(&[[0.0; 3]; 3]))
+        self.validate()
+            .err()
+            .unwrap_or(MotorError::CoefficientOutOfRange { motor: 1, axis: 0 })
     }
 
     /// Checks that every coefficient is finite and at most
@@ -346,18 +332,6 @@ fn check_motor(k: usize, motor: &[[f32; 3]; 3]) -> Result<(), MotorError> {
         }
     }
     Ok(())
-}
-
-/// The error for a motor whose evaluated field is not finite.
-fn bad_term(k: usize, motor: &[[f32; 3]; 3]) -> MotorError {
-    match check_motor(k, motor) {
-        Err(e) => e,
-        // Finite coefficients cannot overflow unless they are out of range.
-        Ok(()) => MotorError::CoefficientOutOfRange {
-            motor: motor_number(k),
-            axis: 0,
-        },
-    }
 }
 
 #[cfg(test)]
@@ -430,6 +404,39 @@ mod tests {
             m.interference(&[f32::INFINITY, 0.1], None),
             Err(MotorError::NonFiniteCommand { motor: 1 })
         );
+    }
+
+    #[test]
+    fn an_unvalidated_model_names_its_worst_fault() {
+        let mut m = MotorModel::<3>::zero();
+        m.coeffs[0][1] = [40.0, 0.0, 0.0];
+        m.coeffs[2][2] = [0.0, f32::NAN, 0.0];
+        // A bad command first, then what `validate` says.
+        assert_eq!(
+            m.interference(&[0.5, f32::NEG_INFINITY, 0.5], None),
+            Err(MotorError::NonFiniteCommand { motor: 2 })
+        );
+        let err = m.interference(&[0.5, 0.5, 0.0], Some(12.0));
+        assert_eq!(
+            err,
+            Err(MotorError::CoefficientOutOfRange { motor: 1, axis: 1 })
+        );
+        assert_eq!(err.err(), m.validate().err());
+        m.coeffs[0][1] = [4.0, 0.0, 0.0];
+        assert_eq!(
+            m.interference(&[0.5, 0.5, 0.0], None),
+            Err(MotorError::NonFiniteCoefficient { motor: 3, axis: 2 })
+        );
+        // Finite terms whose sum overflows: the first coefficient out of range.
+        let mut m = MotorModel::<2>::zero();
+        m.coeffs[0][0] = [f32::MAX, 0.0, 0.0];
+        m.coeffs[1][0] = [f32::MAX, 0.0, 0.0];
+        assert_eq!(
+            m.interference(&[1.0, 1.0], None),
+            Err(MotorError::CoefficientOutOfRange { motor: 1, axis: 0 })
+        );
+        // The same model is fine while the terms stay finite.
+        assert!(m.interference(&[0.0, 0.0], None).is_ok());
     }
 
     #[test]
