@@ -203,7 +203,7 @@ fn heading_and_rotation(
     c2: f32,
 ) -> Result<(f32, (f32, f32)), HeadingError> {
     let (x, y) = levelled(field, tilt, config)?;
-    let psi = wrap_pi(math::atan2(y, x) + declination.rad);
+    let psi = wrap_pi(math::atan2_inline(y, x) + declination.rad);
     // `levelled` refused a horizontal part below `min_horizontal_ratio`, and
     // a nose within `min_nose_horizontal` of vertical, so the root is > 0.
     let k = 1.0 / math::sqrt((x * x + y * y) * c2);

@@ -95,6 +95,22 @@ pub fn atan2(y: f32, x: f32) -> f32 {
     }
 }
 
+/// [`atan2`] written out in the caller: for the one `atan2` of every tick,
+/// the heading's, where a call would cost about 25 instructions in saved
+/// registers. The others (GNSS votes, the inclination learner) call one
+/// shared copy, which keeps 1.4 KiB of code out of the firmware.
+#[inline(always)]
+pub(crate) fn atan2_inline(y: f32, x: f32) -> f32 {
+    #[cfg(feature = "fast-math")]
+    {
+        micromath::F32Ext::atan2(y, x)
+    }
+    #[cfg(not(feature = "fast-math"))]
+    {
+        atan2_body(y, x)
+    }
+}
+
 /// Four-quadrant arctangent within 3e-7 rad of the exact value (2.9e-7
 /// measured near pi, where one ulp is 2.4e-7; the unit tests check it
 /// against `f64`), in about 40 instructions on a Cortex-M4F against about 80
@@ -106,7 +122,13 @@ pub fn atan2(y: f32, x: f32) -> f32 {
 /// octant and quadrant then come from the signs and the order of `|x|`,
 /// `|y|`. Zero, infinite and NaN arguments give what C's `atan2f` gives
 /// (signed zeros included).
+#[inline(never)]
 pub fn atan2_poly(y: f32, x: f32) -> f32 {
+    atan2_body(y, x)
+}
+
+#[inline(always)]
+fn atan2_body(y: f32, x: f32) -> f32 {
     use core::f32::consts::{FRAC_PI_2, FRAC_PI_6, PI};
     const TAN_PI_12: f32 = 0.267_949_2;
     const SQRT_3: f32 = 1.732_050_8;
