@@ -98,7 +98,7 @@ pub fn atan2(y: f32, x: f32) -> f32 {
 /// [`atan2`] written out in the caller: for the one `atan2` of every tick,
 /// the heading's, where a call would cost about 25 instructions in saved
 /// registers. The others (GNSS votes, the inclination learner) call one
-/// shared copy, which keeps 1.4 KiB of code out of the firmware.
+/// shared copy, which keeps 1.2 KiB of code out of the firmware.
 #[inline(always)]
 pub(crate) fn atan2_inline(y: f32, x: f32) -> f32 {
     #[cfg(feature = "fast-math")]

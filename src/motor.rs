@@ -242,7 +242,7 @@ impl<const N: usize> MotorModel<N> {
         // One check for the sum instead of one a motor: a non-finite term
         // makes the sum non-finite, and only then is the culprit looked for.
         if !field.is_finite() {
-            return Err(self.first_bad_term(commands));
+            return Err(self.non_finite_sum_error(commands));
         }
         Ok(Interference {
             field_g: field,
@@ -280,7 +280,7 @@ impl<const N: usize> MotorModel<N> {
     /// coefficients within range cannot give a non-finite sum, so it finds
     /// one; the fallback names motor 1 rather than panic).
     #[cold]
-    fn first_bad_term(&self, commands: &[f32; N]) -> MotorError {
+    fn non_finite_sum_error(&self, commands: &[f32; N]) -> MotorError {
         if let Some(k) = commands.iter().position(|u| !u.is_finite()) {
             return MotorError::NonFiniteCommand {
                 motor: motor_number(k),

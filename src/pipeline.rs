@@ -677,8 +677,9 @@ impl<const N: usize> CompassPipeline<N> {
         status.set(Status::MOTOR_CLAMPED, interference.clamped);
         status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
         let gnss = tick.gnss.filter(|g| {
-            dropped |= !g.is_finite();
-            g.is_finite()
+            let ok = g.is_finite();
+            dropped |= !ok;
+            ok
         });
         let gyro = tick.gyro_rad_s.filter(|g| {
             dropped |= !g.is_finite();
