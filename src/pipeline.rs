@@ -480,12 +480,15 @@ impl<const N: usize> CompassPipeline<N> {
         // its frame does not sit on top of `check`'s (the deepest stack of a
         // tick); `check` still reports its error in the documented order.
         let tilt = tick.attitude.tilt();
-        let checked = match self.check(tick, tilt, &mut status) {
+        // Matched by reference: moving the checked inputs out of the
+        // `Result` would copy them.
+        let checked = self.check(tick, tilt, &mut status);
+        let checked = match &checked {
             Ok(c) => c,
             Err(e) => {
                 self.rejected = self.rejected.saturating_add(1);
                 status.set(Status::REJECTED, true);
-                return self.output(Err(NoHeading::Rejected(e)), status);
+                return self.output(Err(NoHeading::Rejected(*e)), status);
             }
         };
         self.accepted = self.accepted.saturating_add(1);
