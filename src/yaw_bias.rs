@@ -1783,6 +1783,68 @@ mod tests {
     }
 
     #[test]
+    fn the_per_nose_path_learns_what_the_public_one_does() {
+        // Pitched and rolled so far that the nose's horizontal length is
+        // about 0.5: a levelled force off by that factor fails the magnitude
+        // test, and the votes would differ.
+        let (roll, pitch) = (0.25f32, -1.05f32);
+        let tilt = Tilt::from_euler(roll, pitch).unwrap();
+        let c = tilt.nose_horizontal();
+        assert!(c < 0.55);
+        let (psi, rho) = (1.2f32, 12.0 * DEG);
+        let (sp, cp) = libm::sincosf(psi);
+        let (st, ct) = libm::sincosf(pitch);
+        let (sr, cr) = libm::sincosf(roll);
+        let mut public = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        let mut shared = public;
+        let mut rng = Rng(5);
+        let mut v_hist = [0.0f32; 64];
+        let mut v = 0.0f32;
+        for k in 0..(64.0 / DT) as usize {
+            let a = run_profile(k as f32 * DT);
+            v += a * DT;
+            v_hist[k % 64] = v;
+            let gnss = (k % 40 == 39).then(|| {
+                let old = v_hist[(k + 64 - 20) % 64];
+                GnssVelocity {
+                    north_m_s: old * cp + 0.05 * rng.gauss(),
+                    east_m_s: old * sp + 0.05 * rng.gauss(),
+                    down_m_s: 0.0,
+                    speed_accuracy_m_s: None,
+                }
+            });
+            // The levelled specific force (forward push, gravity) into the body.
+            let (fx, fy, fz) = (a + 0.05 * rng.gauss(), 0.05 * rng.gauss(), -9.81f32);
+            let (gx, gz) = (ct * fx - st * fz, st * fx + ct * fz);
+            let accel = Vec3::new(gx, cr * fy + sr * gz, -sr * fy + cr * gz);
+            let heading = wrap_pi(psi + rho + 0.01 * rng.gauss());
+            let input = YawBiasInput {
+                dt_s: DT,
+                heading_rad: heading,
+                tilt,
+                gnss,
+                fwd_only: None,
+                gyro_rad_s: Some(Vec3::ZERO),
+                accel_m_s2: Some(accel),
+                heading_sin_cos: None,
+            };
+            public.update(&input, true);
+            // What the public path computes itself.
+            let (s, co) = math::sin_cos(heading);
+            let per_nose = YawBiasInput {
+                heading_sin_cos: Some((s / c, co / c)),
+                ..input
+            };
+            shared.update_valid(&per_nose, true, true);
+        }
+        let (a, b) = (public.status(), shared.status());
+        assert!(a.acceleration_votes >= 20, "{a:?}");
+        assert_eq!(a.acceleration_votes, b.acceleration_votes);
+        assert!(wrap_pi(a.bias_rad - rho).abs() < 1.0 * DEG, "{a:?}");
+        assert!(wrap_pi(a.bias_rad - b.bias_rad).abs() < 1e-4, "{a:?} {b:?}");
+    }
+
+    #[test]
     fn course_method_alone_recovers_the_bias() {
         for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (1.0, -25.0 * DEG)].iter().enumerate() {
             let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
