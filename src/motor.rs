@@ -230,9 +230,21 @@ impl<const N: usize> MotorModel<N> {
         // One loop for each case rather than a test of `ratio` per motor.
         // With the ratio, the command is clamped to [0, min(1, 1/s)], which
         // is the clamp of `u s` to [0, 1] done before the product.
-        let (field, clamped) = match ratio {
-            Some(s) => self.sum_terms(commands, math::min(1.0, 1.0 / s), |u| u * s),
-            None => self.sum_terms(commands, 1.0, |u| u),
+        let hi = match ratio {
+            Some(s) => math::min(1.0, 1.0 / s),
+            None => 1.0,
+        };
+        // Nearly every tick has every command within [0, hi]: tested on the
+        // bits (non-negative floats order as their bit patterns; -0, negatives,
+        // NaN and infinities all compare above), that tick needs no clamp.
+        let hi_bits = hi.to_bits();
+        let in_range = commands
+            .iter()
+            .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits));
+        let (field, clamped) = match (in_range, ratio) {
+            (true, Some(s)) => (self.sum_unclamped(commands, |u| u * s), false),
+            (true, None) => (self.sum_unclamped(commands, |u| u), false),
+            (false, _) => self.sum_clamped(commands, hi, ratio.unwrap_or(1.0)),
         };
         // poly(u s) / s: one division for all motors.
         let field = match ratio {
@@ -251,12 +263,24 @@ impl<const N: usize> MotorModel<N> {
         })
     }
 
-    /// `sum poly_k(arg(u_k))` over the motors, with each command clamped to
-    /// [0, `hi`] first, and whether any was. No branch a motor: a NaN or
-    /// infinite command is only noticed by the caller, from a sum that is
-    /// not finite, and then named by the cold path.
+    /// `sum poly_k(arg(u_k))` over the motors, for commands already known to
+    /// be within [0, `hi`].
     #[inline(always)]
-    fn sum_terms(&self, commands: &[f32; N], hi: f32, arg: impl Fn(f32) -> f32) -> (Vec3, bool) {
+    fn sum_unclamped(&self, commands: &[f32; N], arg: impl Fn(f32) -> f32) -> Vec3 {
+        let mut field = Vec3::ZERO;
+        for (&u, c) in commands.iter().zip(self.coeffs.iter()) {
+            field += motor_field(c, arg(u));
+        }
+        field
+    }
+
+    /// `sum poly_k(s x_k)` over the motors, with each command clamped to
+    /// [0, `hi`] first as `x_k`, and whether any was. No branch a motor: a NaN
+    /// or infinite command is only noticed by the caller, from a sum that is
+    /// not finite, and then named by the cold path. Out of line: only ticks
+    /// with a command out of range come here.
+    #[inline(never)]
+    fn sum_clamped(&self, commands: &[f32; N], hi: f32, s: f32) -> (Vec3, bool) {
         let mut field = Vec3::ZERO;
         // `u * 0` is zero for a finite command and NaN otherwise; the sum
         // carries it into the field's single finiteness check. Clamping alone
@@ -269,7 +293,7 @@ impl<const N: usize> MotorModel<N> {
             poison += u * 0.0;
             let x = math::min(math::max(u, 0.0), hi);
             moved += (u - x).abs();
-            field += motor_field(c, arg(x));
+            field += motor_field(c, x * s);
         }
         field.x += poison;
         (field, moved > 0.0)
@@ -404,6 +428,32 @@ mod tests {
             m.interference(&[f32::INFINITY, 0.1], None),
             Err(MotorError::NonFiniteCommand { motor: 1 })
         );
+    }
+
+    #[test]
+    fn the_in_range_path_and_the_clamping_path_agree() {
+        let mut m = model();
+        m.reference_voltage_v = Some(16.0);
+        let grid = [0.0f32, 0.1, 0.37, 0.5, 0.66, 0.83, 0.95, 1.0];
+        for &supply in &[None, Some(12.8), Some(16.0), Some(19.2)] {
+            let ratio = voltage_ratio(m.reference_voltage_v, supply);
+            let (hi, s) = match ratio {
+                Some(s) => (math::min(1.0, 1.0 / s), s),
+                None => (1.0, 1.0),
+            };
+            for &a in &grid {
+                for &b in &grid {
+                    let got = m.interference(&[a, b], supply).unwrap();
+                    let (field, clamped) = m.sum_clamped(&[a, b], hi, s);
+                    let want = field * (1.0 / s);
+                    assert!((got.field_g - want).norm() < 1e-7, "{a} {b} {supply:?}");
+                    assert_eq!(got.clamped, clamped, "{a} {b} {supply:?}");
+                }
+            }
+        }
+        // At 19.2 V (s = 1.2), commands above 1/1.2 are clamped, on either path.
+        assert!(m.interference(&[0.95, 0.1], Some(19.2)).unwrap().clamped);
+        assert!(!m.interference(&[0.8, 0.1], Some(19.2)).unwrap().clamped);
     }
 
     #[test]
