@@ -300,11 +300,14 @@ impl Tilt {
 
     /// From roll and pitch, radians.
     pub fn from_euler(roll: f32, pitch: f32) -> Result<Self, AttitudeError> {
-        if !roll.is_finite() || !pitch.is_finite() {
-            return Err(AttitudeError::NonFinite);
-        }
+        // The range tests fail for NaN and infinities too; only then is it
+        // worth telling the two faults apart.
         if !(-PI..=PI).contains(&roll) || !(-PI / 2.0..=PI / 2.0).contains(&pitch) {
-            return Err(AttitudeError::OutOfRange);
+            return Err(if roll.is_finite() && pitch.is_finite() {
+                AttitudeError::OutOfRange
+            } else {
+                AttitudeError::NonFinite
+            });
         }
         // Both within [-pi, pi] here.
         let (sr, cr) = math::sin_cos_bounded(roll);

@@ -712,10 +712,12 @@ impl HardIronEstimator {
         learn: bool,
     ) -> HardIronUpdate {
         let b2 = field_g.norm_squared();
-        let valid = b2.is_finite() && b2 > 0.0 && dt_s > 0.0 && dt_s <= MAX_DT_S;
-        // A zero norm: the sample equals the offset, no direction; a
-        // non-finite one: the difference overflows.
-        if !(valid && norm.is_finite() && norm > 0.0) {
+        // Range tests, which NaN fails too: `x <= f32::MAX` is finiteness for
+        // a positive `x`. A zero norm: the sample equals the offset, no
+        // direction; a non-finite one: the difference overflows.
+        let positive_finite = |x: f32| x > 0.0 && x <= f32::MAX;
+        let valid = positive_finite(b2) && dt_s > 0.0 && dt_s <= MAX_DT_S;
+        if !(valid && positive_finite(norm)) {
             return HardIronUpdate::RejectedInvalid;
         }
 

@@ -120,11 +120,14 @@ pub fn magnetic_heading(
 /// after every check of the module docs.
 fn levelled(field: Vec3, tilt: &Tilt, config: &HeadingConfig) -> Result<(f32, f32), HeadingError> {
     let total2 = field.norm_squared();
-    if !total2.is_finite() {
-        return Err(HeadingError::NonFiniteField);
-    }
-    if total2 <= f32::MIN_POSITIVE {
-        return Err(HeadingError::ZeroField);
+    // One range test in the common case (NaN fails it too); only then is
+    // it worth telling the two faults apart.
+    if !(total2 > f32::MIN_POSITIVE && total2 <= f32::MAX) {
+        return Err(if total2 <= f32::MIN_POSITIVE {
+            HeadingError::ZeroField
+        } else {
+            HeadingError::NonFiniteField
+        });
     }
     let d = tilt.down();
     let nose2 = 1.0 - d.x * d.x;
@@ -209,7 +212,7 @@ fn heading_and_rotation(
     let k = 1.0 / math::sqrt((x * x + y * y) * c2);
     // Only a zero `min_horizontal_ratio` lets a horizontal part so small
     // that its square underflows through to here.
-    if !k.is_finite() {
+    if k > f32::MAX {
         return Err(HeadingError::WeakHorizontalField);
     }
     let (cm, sm) = (x * k, y * k);

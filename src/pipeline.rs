@@ -667,11 +667,13 @@ impl<const N: usize> CompassPipeline<N> {
         let tilt = tilt.map_err(TickError::Attitude)?;
         let mut dropped = false;
         let supply_v = match tick.supply_v {
-            Some(v) if !v.is_finite() => {
+            // `abs <= MAX`: finiteness as one comparison (NaN fails it).
+            Some(v) if v.abs() <= f32::MAX => Some(v),
+            Some(_) => {
                 dropped = true;
                 None
             }
-            other => other,
+            None => None,
         };
         let interference = self
             .motor
