@@ -1267,7 +1267,8 @@ impl YawBiasEstimator {
     fn vote(&mut self, vote: [f32; 2], min_gain: f32) -> (f32, f32) {
         let w = math::sqrt(sq(vote[0]) + sq(vote[1]));
         let e = wrap_pi(math::atan2(vote[1], vote[0]) - self.target);
-        if !(w > 0.0 && w.is_finite()) {
+        // `w <= MAX` is finiteness for a positive `w`, as a comparison.
+        if !(w > 0.0 && w <= f32::MAX) {
             return (e, 0.0);
         }
         // Roots only where a ratio of informations needs one; the tests
