@@ -125,27 +125,28 @@
 //! estimate moves. A new anchor is stored, replacing the oldest of
 //! [`ANCHORS`], when the mean has moved at least
 //! [`HardIronConfig::anchor_spacing`] (relative to `|B'|`) from the last one.
-//! # One step per block
-//!
-//! The samples are averaged over blocks of [`HardIronConfig::anchor_average_s`]
-//! (0.1 s: twenty ticks at 200 Hz), and the step above runs once per block,
-//! on the block mean as `b` with the previous block mean as `b_prev` and the
-//! time its accepted samples cover as the step's `dt`. Consecutive ticks at 200–1000 Hz are
-//! nearly the same sample, so stepping on each of them bought nothing but
-//! cost: the mean has a fifth of one sample's noise, and the step's
-//! preconditioner and pairs (about 900 instructions on a Cortex-M4F) now run
-//! on one tick in twenty instead of every tick. The time constants are in
-//! seconds, so convergence is the same at any tick rate (checked down to
-//! 10 Hz logs, where every sample is its own block). Per tick there is only
-//! the validation, the spike and disturbance checks and the running sum. A
-//! spike-rejected tick still counts toward the block's span (but not its
-//! weight), so a lost sample does not shift every later block; a freeze, a change of level or
-//! a caller's `learn = false` drops the block being averaged and starts the
-//! next one without a direction from before the break.
 //!
 //! A pair is used only when both the current and the previous block mean are at
 //! least [`HardIronConfig::min_pair_separation`] from the anchor: below that
 //! the difference is mostly noise and the projection poorly conditioned.
+//!
+//! # One step per block
+//!
+//! The samples are averaged over blocks of [`HardIronConfig::anchor_average_s`]
+//! (0.1 s: twenty ticks at 200 Hz), and the step above runs once per block, on
+//! the block mean as `b` with the previous block mean as `b_prev` and the time
+//! its accepted samples cover as the step's `dt`. Consecutive ticks at
+//! 200–1000 Hz are nearly the same sample, so stepping on each of them bought nothing
+//! but cost: the mean has a fifth of one sample's noise, and the step's
+//! preconditioner and pairs (about 900 instructions on a Cortex-M4F) now run on
+//! one tick in twenty instead of every tick. The time constants are in seconds,
+//! so convergence is the same at any tick rate (checked down to 10 Hz logs,
+//! where every sample is its own block). Per tick there is only the validation,
+//! the spike and disturbance checks and the running sum. A spike-rejected tick
+//! still counts toward the block's span (but not its weight), so a lost sample
+//! does not shift every later block; a freeze, a change of level or a caller's
+//! `learn = false` drops the block being averaged and starts the next one
+//! without a direction from before the break.
 //!
 //! Learning runs only while the field turns in the body frame at
 //! [`HardIronConfig::min_rotation_rate_rad_s`] or more (judged from
