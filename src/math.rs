@@ -66,6 +66,13 @@ fn sqrt_normal(x: f32) -> f32 {
     r + 0.5 * y * (x - r * r)
 }
 
+/// `x` is neither NaN nor infinite, as one comparison: `f32::is_finite` tests
+/// the bits through the integer unit, several instructions on a Cortex-M4F.
+#[inline]
+pub fn is_finite(x: f32) -> bool {
+    x.abs() <= f32::MAX
+}
+
 /// The smaller of `a` and `b` for ordered arguments (with a NaN, `a`).
 ///
 /// `f32::min` must return the non-NaN argument, which costs a call to
@@ -313,6 +320,24 @@ mod tests {
         ] {
             let (s, c) = sin_cos_small(x);
             assert!((s * s + c * c - 1.0).abs() < 1e-6, "{x}");
+        }
+    }
+
+    #[test]
+    fn is_finite_agrees_with_the_bit_test() {
+        for x in [
+            0.0f32,
+            -0.0,
+            1.0,
+            -7.5e-39,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+        ] {
+            assert_eq!(is_finite(x), x.is_finite(), "{x}");
         }
     }
 

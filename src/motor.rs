@@ -202,6 +202,14 @@ pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) ->
     (v > 0.0 && (MIN_VOLTAGE_RATIO..=MAX_VOLTAGE_RATIO).contains(&s)).then_some(s)
 }
 
+/// The largest command the model is evaluated at, `min(1, 1/s)` (1 without
+/// a ratio): clamping the command to [0, `min(1, 1/s)`] is clamping `u s` to
+/// [0, 1], done before the product.
+#[inline(always)]
+fn command_limit(ratio: Option<f32>) -> f32 {
+    ratio.map_or(1.0, |s| math::min(1.0, 1.0 / s))
+}
+
 impl<const N: usize> MotorModel<N> {
     /// No interference at all (every coefficient zero, no reference voltage).
     pub const fn zero() -> Self {
@@ -227,13 +235,7 @@ impl<const N: usize> MotorModel<N> {
         supply_v: Option<f32>,
     ) -> Result<Interference, MotorError> {
         let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
-        // One loop for each case rather than a test of `ratio` per motor.
-        // With the ratio, the command is clamped to [0, min(1, 1/s)], which
-        // is the clamp of `u s` to [0, 1] done before the product.
-        let hi = match ratio {
-            Some(s) => math::min(1.0, 1.0 / s),
-            None => 1.0,
-        };
+        let hi = command_limit(ratio);
         // Nearly every tick has every command within [0, hi]: tested on the
         // bits (non-negative floats order as their bit patterns; -0, negatives,
         // NaN and infinities all compare above), that tick needs no clamp.
@@ -241,6 +243,7 @@ impl<const N: usize> MotorModel<N> {
         let in_range = commands
             .iter()
             .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits));
+        // One loop for each case rather than a test of `ratio` per motor.
         let (field, clamped) = match (in_range, ratio) {
             (true, Some(s)) => (self.sum_unclamped(commands, |u| u * s), false),
             (true, None) => (self.sum_unclamped(commands, |u| u), false),
@@ -437,10 +440,8 @@ mod tests {
         let grid = [0.0f32, 0.1, 0.37, 0.5, 0.66, 0.83, 0.95, 1.0];
         for &supply in &[None, Some(12.8), Some(16.0), Some(19.2)] {
             let ratio = voltage_ratio(m.reference_voltage_v, supply);
-            let (hi, s) = match ratio {
-                Some(s) => (math::min(1.0, 1.0 / s), s),
-                None => (1.0, 1.0),
-            };
+            let hi = command_limit(ratio);
+            let s = ratio.unwrap_or(1.0);
             for &a in &grid {
                 for &b in &grid {
                     let got = m.interference(&[a, b], supply).unwrap();

@@ -666,34 +666,16 @@ impl<const N: usize> CompassPipeline<N> {
         }
         let tilt = tilt.map_err(TickError::Attitude)?;
         let mut dropped = false;
-        let supply_v = match tick.supply_v {
-            // `abs <= MAX`: finiteness as one comparison (NaN fails it).
-            Some(v) if v.abs() <= f32::MAX => Some(v),
-            Some(_) => {
-                dropped = true;
-                None
-            }
-            None => None,
-        };
+        let supply_v = keep_finite(tick.supply_v, |&v| math::is_finite(v), &mut dropped);
         let interference = self
             .motor
             .interference(&tick.motors, supply_v)
             .map_err(TickError::Motor)?;
         status.set(Status::MOTOR_CLAMPED, interference.clamped);
         status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
-        let gnss = tick.gnss.filter(|g| {
-            let ok = g.is_finite();
-            dropped |= !ok;
-            ok
-        });
-        let gyro = tick.gyro_rad_s.filter(|g| {
-            dropped |= !g.is_finite();
-            g.is_finite()
-        });
-        let accel = tick.accel_m_s2.filter(|a| {
-            dropped |= !a.is_finite();
-            a.is_finite()
-        });
+        let gnss = keep_finite(tick.gnss, GnssVelocity::is_finite, &mut dropped);
+        let gyro = keep_finite(tick.gyro_rad_s, |g| g.is_finite(), &mut dropped);
+        let accel = keep_finite(tick.accel_m_s2, |a| a.is_finite(), &mut dropped);
         status.set(Status::INPUT_DROPPED, dropped);
         Ok(Checked {
             tilt,
@@ -730,6 +712,17 @@ impl<const N: usize> CompassPipeline<N> {
             None => Inclination::new(math::atan2(probe.vertical, probe.horizontal())),
         });
     }
+}
+
+/// An optional input kept when `finite` says so, else dropped (treated as
+/// absent) with `dropped` set.
+#[inline(always)]
+fn keep_finite<T>(v: Option<T>, finite: impl Fn(&T) -> bool, dropped: &mut bool) -> Option<T> {
+    v.filter(|x| {
+        let ok = finite(x);
+        *dropped |= !ok;
+        ok
+    })
 }
 
 /// Interval of the inclination learner's samples, s.

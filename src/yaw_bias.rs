@@ -313,9 +313,8 @@ impl GnssVelocity {
     /// `true` when every value present is finite.
     #[inline]
     pub fn is_finite(&self) -> bool {
-        // As `Vec3::is_finite`: on the FPU, one compare for all four.
-        let acc = self.speed_accuracy_m_s.unwrap_or(0.0);
-        Vec3::new(self.north_m_s, self.east_m_s, self.down_m_s).is_finite() && acc * 0.0 == 0.0
+        Vec3::new(self.north_m_s, self.east_m_s, self.down_m_s).is_finite()
+            && self.speed_accuracy_m_s.is_none_or(math::is_finite)
     }
 }
 
