@@ -1055,7 +1055,7 @@ impl Simulator {
             true_yaw_rad: Some(truth.yaw_rad),
             true_hard_iron_g: Some(hi),
             true_motor_g: Some(truth.motor_g),
-            ref_yaw_rad: None,
+            ..TraceRow::default()
         };
         Some(SimTick { row, truth })
     }

@@ -36,7 +36,8 @@
 //! | `vel_n`, `vel_e`, `vel_d` | no | `vel_ned_m_s` |
 //! | `fwd_only` | no, `0` or `1` (empty = not known) | `fwd_only` |
 //! | `supply_v` | no | `supply_v` (this crate's extension, see below) |
-//! | `true_yaw`, `true_hard_iron_x/_y/_z`, `true_motor_x/_y/_z`, `ref_yaw` | no | reference fields |
+//! | `lat_deg`, `lon_deg`, `alt_m` | no, on GNSS rows | `lat_deg`, `lon_deg`, `alt_m` |
+//! | `true_yaw`, `true_hard_iron_x/_y/_z`, `true_motor_x/_y/_z`, `ref_yaw`, `ap_mag_x/_y/_z`, `armed` | no | reference fields |
 //!
 //! A 3-vector column group is `Some` on a row only when all three of its fields
 //! are there; with one or two of them empty it is `None`.
@@ -184,9 +185,27 @@ pub struct TraceRow {
     pub true_motor_g: Option<Vec3>,
     /// `ref_yaw`, rad (reference only).
     pub ref_yaw_rad: Option<f32>,
+    /// `lat_deg`, WGS-84 degrees, on GNSS rows.
+    pub lat_deg: Option<f64>,
+    /// `lon_deg`, WGS-84 degrees, on GNSS rows.
+    pub lon_deg: Option<f64>,
+    /// `alt_m`, m (reference in the `alt_reference` metadata), on GNSS rows.
+    pub alt_m: Option<f32>,
+    /// `ap_mag_x..z`: the field as the recording autopilot corrected it with
+    /// its own ground calibration, body FRD, gauss (reference only).
+    pub ap_mag_g: Option<Vec3>,
+    /// `armed`: the recording autopilot's armed state, when logged
+    /// (reference only).
+    pub armed: Option<bool>,
 }
 
 impl TraceRow {
+    /// The GNSS position this row carries: latitude and longitude, degrees,
+    /// and the altitude, m, when all three are there.
+    pub fn position(&self) -> Option<(f64, f64, f32)> {
+        Some((self.lat_deg?, self.lon_deg?, self.alt_m?))
+    }
+
     /// The GNSS velocity this row carries: only on a row flagged `gnss` that
     /// has all three velocity fields.
     pub fn gnss_velocity(&self) -> Option<crate::yaw_bias::GnssVelocity> {
@@ -199,6 +218,41 @@ impl TraceRow {
             down_m_s: v[2],
             speed_accuracy_m_s: None,
         })
+    }
+}
+
+impl TraceMeta {
+    /// The value of an extra metadata key, as written.
+    pub fn value(&self, key: &str) -> Option<&str> {
+        self.extra
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// `date`: the UTC date of the flight as (year, month, day), when present
+    /// and of the form `YYYY-MM-DD`.
+    pub fn date(&self) -> Option<(i32, u8, u8)> {
+        let mut it = self.value("date")?.trim().splitn(3, '-');
+        let y = it.next()?.parse().ok()?;
+        let m = it.next()?.parse().ok()?;
+        let d = it.next()?.parse().ok()?;
+        ((1..=12).contains(&m) && (1..=31).contains(&d)).then_some((y, m, d))
+    }
+
+    /// `autopilot_hard_iron_g`: the hard iron, body FRD, gauss, that the
+    /// recording autopilot's own ground calibration implies (a yardstick,
+    /// never an input).
+    pub fn autopilot_hard_iron_g(&self) -> Option<Vec3> {
+        let v: Vec<f32> = self
+            .value("autopilot_hard_iron_g")?
+            .split(',')
+            .map(|x| x.trim().parse().ok())
+            .collect::<Option<_>>()?;
+        match v.as_slice() {
+            [x, y, z] => Some(Vec3::new(*x, *y, *z)),
+            _ => None,
+        }
     }
 }
 
@@ -295,6 +349,11 @@ struct Columns {
     true_hard_iron: [Option<usize>; 3],
     true_motor: [Option<usize>; 3],
     ref_yaw: Option<usize>,
+    lat: Option<usize>,
+    lon: Option<usize>,
+    alt: Option<usize>,
+    ap_mag: [Option<usize>; 3],
+    armed: Option<usize>,
 }
 
 /// `Some(k)` for a motor column name `mK`: `m` then decimal digits.
@@ -394,6 +453,11 @@ impl Columns {
             true_hard_iron: group("true_hard_iron_", ["x", "y", "z"]),
             true_motor: group("true_motor_", ["x", "y", "z"]),
             ref_yaw: find("ref_yaw"),
+            lat: find("lat_deg"),
+            lon: find("lon_deg"),
+            alt: find("alt_m"),
+            ap_mag: group("ap_mag_", ["x", "y", "z"]),
+            armed: find("armed"),
         })
     }
 }
@@ -472,6 +536,11 @@ impl RowFields<'_> {
             true_hard_iron_g: self.vec3(c.true_hard_iron)?.map(Vec3::from_array),
             true_motor_g: self.vec3(c.true_motor)?.map(Vec3::from_array),
             ref_yaw_rad: self.opt(c.ref_yaw)?,
+            lat_deg: self.opt(c.lat)?,
+            lon_deg: self.opt(c.lon)?,
+            alt_m: self.opt(c.alt)?,
+            ap_mag_g: self.vec3(c.ap_mag)?.map(Vec3::from_array),
+            armed: self.flag(c.armed)?,
         })
     }
 }
@@ -632,6 +701,9 @@ struct Present {
     true_hard_iron: bool,
     true_motor: bool,
     ref_yaw: bool,
+    position: bool,
+    ap_mag: bool,
+    armed: bool,
 }
 
 impl Present {
@@ -647,6 +719,9 @@ impl Present {
             true_hard_iron: any(|r| r.true_hard_iron_g.is_some()),
             true_motor: any(|r| r.true_motor_g.is_some()),
             ref_yaw: any(|r| r.ref_yaw_rad.is_some()),
+            position: any(|r| r.lat_deg.is_some() || r.lon_deg.is_some() || r.alt_m.is_some()),
+            ap_mag: any(|r| r.ap_mag_g.is_some()),
+            armed: any(|r| r.armed.is_some()),
         }
     }
 }
@@ -733,6 +808,9 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
         &["true_motor_x", "true_motor_y", "true_motor_z"],
     );
     names(&mut line, p.ref_yaw, &["ref_yaw"]);
+    names(&mut line, p.position, &["lat_deg", "lon_deg", "alt_m"]);
+    names(&mut line, p.ap_mag, &["ap_mag_x", "ap_mag_y", "ap_mag_z"]);
+    names(&mut line, p.armed, &["armed"]);
     writeln!(w, "{line}")?;
 
     for r in rows {
@@ -772,6 +850,17 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
         }
         if p.ref_yaw {
             opt_field(&mut line, r.ref_yaw_rad);
+        }
+        if p.position {
+            opt_field(&mut line, r.lat_deg);
+            opt_field(&mut line, r.lon_deg);
+            opt_field(&mut line, r.alt_m);
+        }
+        if p.ap_mag {
+            opt_group(&mut line, r.ap_mag_g.map(Vec3::to_array));
+        }
+        if p.armed {
+            opt_field(&mut line, r.armed.map(u8::from));
         }
         writeln!(w, "{line}")?;
     }

@@ -75,6 +75,11 @@ fn full_trace() -> Trace {
                 true_hard_iron_g: (i > 0).then(|| v(3)),
                 true_motor_g: (i % 9 != 0).then(|| v(4)),
                 ref_yaw_rad: (i % 2 == 1).then(|| at(i + 8)),
+                lat_deg: (i % 4 == 0).then_some(-35.363_261_5 + i as f64 * 1e-7),
+                lon_deg: (i % 4 == 0).then_some(149.165_230_8 - i as f64 * 1e-7),
+                alt_m: (i % 4 == 0).then(|| 584.25 + at(i)),
+                ap_mag_g: (i % 3 == 2).then(|| v(5)),
+                armed: (i > 2).then_some(i % 11 != 0),
             }
         })
         .collect();
@@ -87,10 +92,32 @@ fn full_trace() -> Trace {
                 ("vehicle".into(), "hexa, 6 motors = 1 battery".into()),
                 ("seed".into(), "42".into()),
                 ("empty".into(), String::new()),
+                ("date".into(), "2015-07-14".into()),
+                ("autopilot_hard_iron_g".into(), "0.019,-0.25,1e-3".into()),
             ],
         },
         rows,
     }
+}
+
+#[test]
+fn typed_metadata() {
+    let t = full_trace();
+    assert_eq!(t.meta.date(), Some((2015, 7, 14)));
+    assert_eq!(
+        t.meta.autopilot_hard_iron_g(),
+        Some(Vec3::new(0.019, -0.25, 0.001))
+    );
+    assert_eq!(t.meta.value("seed"), Some("42"));
+    let mut m = t.meta.clone();
+    m.extra = vec![
+        ("date".into(), "2015-13-01".into()),
+        ("autopilot_hard_iron_g".into(), "1,2".into()),
+    ];
+    assert_eq!(m.date(), None);
+    assert_eq!(m.autopilot_hard_iron_g(), None);
+    assert_eq!(t.rows[0].position().map(|p| p.2), t.rows[0].alt_m);
+    assert!(t.rows[1].position().is_none());
 }
 
 #[test]
@@ -122,13 +149,19 @@ fn writer_header_and_metadata() {
     assert_eq!(lines.next(), Some("# vehicle=hexa, 6 motors = 1 battery"));
     assert_eq!(lines.next(), Some("# seed=42"));
     assert_eq!(lines.next(), Some("# empty="));
+    assert_eq!(lines.next(), Some("# date=2015-07-14"));
+    assert_eq!(
+        lines.next(),
+        Some("# autopilot_hard_iron_g=0.019,-0.25,1e-3")
+    );
     assert_eq!(
         lines.next(),
         Some(
             "t,mag_x,mag_y,mag_z,roll,pitch,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z,\
              m1,m2,m3,m4,m5,m6,gnss,vel_n,vel_e,vel_d,fwd_only,supply_v,true_yaw,\
              true_hard_iron_x,true_hard_iron_y,true_hard_iron_z,\
-             true_motor_x,true_motor_y,true_motor_z,ref_yaw"
+             true_motor_x,true_motor_y,true_motor_z,ref_yaw,\
+             lat_deg,lon_deg,alt_m,ap_mag_x,ap_mag_y,ap_mag_z,armed"
         )
     );
     assert_eq!(lines.count(), 40);
