@@ -6,6 +6,7 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod earth_field;
 pub mod error;
 pub mod frame;
 pub mod hard_iron;
