@@ -64,7 +64,7 @@ fn data<const N: usize>(scenario: Scenario) -> Data<N> {
         .model;
     let ramp = ticks::<N>(Scenario::motor_ramp(scenario.vehicle.clone(), SEED));
     let config = PipelineConfig {
-        declination_rad: scenario.env.declination_told_rad,
+        declination_rad: Some(scenario.env.declination_told_rad),
         ..PipelineConfig::default()
     };
     Data {

@@ -11,11 +11,16 @@
 //! error model. The body-frame compass of a level vehicle facing north reads
 //! `(F cos I, 0, F sin I)`, plus hard iron.
 //!
-//! The pipeline uses it three ways ([`crate::pipeline`]): the declination
-//! (unless the configuration fixes one), the strength and the vertical
-//! component `F sin I` as priors of the hard-iron estimator
-//! ([`crate::hard_iron`]), which is what makes the vertical hard iron
-//! observable in level flight, and the disturbance check against the model.
+//! The pipeline takes its declination from it (unless the configuration
+//! fixes one), and keeps it for the diagnostics.
+//!
+//! Measured on the shared recorded flights, and why a hard-iron estimator
+//! must not take the model's strength as a prior: the magnitude of the
+//! autopilot-calibrated field differs from the WMM strength by -41 % to
+//! +7 % (the Erle PXF's internal compass reads 18–41 % weak, a CubeOrange
+//! 11–13 % weak): sensor gains are that far off. The inclination, a ratio,
+//! agrees far better (2–3 deg on most flights, 5–8 deg on the worst), so it
+//! is the model quantity an estimator can lean on.
 //!
 //! # Outside the model's dates
 //!
@@ -34,8 +39,8 @@
 //! The WMM is a model of the core field: the crust, buildings and the ground
 //! add a local anomaly, typically a few hundred nT in the open and up to a
 //! few per cent of `F` near steel or over magnetic rock. The model's
-//! uncertainty does not include it; the hard-iron estimator adds its own
-//! allowance ([`crate::hard_iron::HardIronConfig::local_anomaly`]).
+//! uncertainty does not include it: a user of the strength or inclination
+//! must allow for it.
 //!
 //! # Cost
 //!

@@ -159,7 +159,7 @@ pub fn fly_with<const N: usize>(
     mut inject: impl FnMut(usize, &mut crate::pipeline::Tick<N>),
 ) -> FlightRecord<N> {
     let config = PipelineConfig {
-        declination_rad: scenario.env.declination_told_rad,
+        declination_rad: Some(scenario.env.declination_told_rad),
         ..config
     };
     let model = &cal.motor;
@@ -176,7 +176,7 @@ pub fn fly_with<const N: usize>(
         ..FlightRecord::default()
     };
     let hc = HeadingConfig::default();
-    let decl = config.declination_rad;
+    let decl = config.declination_rad.unwrap_or(0.0);
     let mut time = TimeBase::default();
     let mut believed = None;
     let mut index = 0;

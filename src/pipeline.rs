@@ -42,6 +42,7 @@
 //! as a [`Calibration`] that firmware saves (see [`crate::persist`]) and hands
 //! back to [`CompassPipeline::restore`] after a restart.
 
+use crate::earth_field::EarthField;
 use crate::error::{ConfigError, check_range};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
@@ -86,8 +87,17 @@ impl Default for DisturbanceConfig {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PipelineConfig {
-    /// Magnetic declination, rad: true = magnetic + declination. Default 0.
-    pub declination_rad: f32,
+    /// Magnetic declination, rad: true = magnetic + declination. `None`
+    /// (the default): the World Magnetic Model's, once
+    /// [`CompassPipeline::set_earth_field`] has been given one, and 0 until
+    /// then. `Some` fixes it whatever the model says.
+    pub declination_rad: Option<f32>,
+    /// Smallest mean motor command at which the learners run, in [0, 1].
+    /// Default 0.1: on the ground with the motors stopped or idling the
+    /// vehicle neither turns nor carries the motor field it flies with, so
+    /// its samples would only tie the estimate to a field it will not see
+    /// again. 0 learns always (a bench, or a vehicle with a motor model).
+    pub learn_min_command: f32,
     /// Heading limits.
     pub heading: HeadingConfig,
     /// Hard-iron estimator.
@@ -115,7 +125,8 @@ pub struct PipelineConfig {
 impl Default for PipelineConfig {
     fn default() -> Self {
         Self {
-            declination_rad: 0.0,
+            declination_rad: None,
+            learn_min_command: 0.1,
             heading: HeadingConfig::default(),
             hard_iron: HardIronConfig::default(),
             yaw_bias: YawBiasConfig::default(),
@@ -129,12 +140,15 @@ impl Default for PipelineConfig {
 
 impl PipelineConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        check_range(
-            "declination_rad",
-            self.declination_rad,
-            -core::f32::consts::PI,
-            core::f32::consts::PI,
-        )?;
+        if let Some(d) = self.declination_rad {
+            check_range(
+                "declination_rad",
+                d,
+                -core::f32::consts::PI,
+                core::f32::consts::PI,
+            )?;
+        }
+        check_range("learn_min_command", self.learn_min_command, 0.0, 1.0)?;
         check_range(
             "heading.min_horizontal_ratio",
             self.heading.min_horizontal_ratio,
@@ -341,6 +355,9 @@ pub struct CompassPipeline<const N: usize> {
     /// stored twice.
     config: Settings,
     declination: Declination,
+    /// The configuration fixed the declination.
+    declination_fixed: bool,
+    earth_field: Option<EarthField>,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
     yaw_bias: YawBiasEstimator,
@@ -376,9 +393,10 @@ impl<const N: usize> CompassPipeline<N> {
         cal: &Calibration<N>,
     ) -> Result<Self, ConfigError> {
         config.validate()?;
-        let declination = Declination::new(config.declination_rad).ok_or(ConfigError {
-            parameter: "declination_rad",
-        })?;
+        let declination =
+            Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
+                parameter: "declination_rad",
+            })?;
         let mut p = Self {
             config: Settings {
                 heading: config.heading,
@@ -386,8 +404,11 @@ impl<const N: usize> CompassPipeline<N> {
                 field_filter_tau_s: config.field_filter_tau_s,
                 max_dt_s: config.max_dt_s,
                 max_field_g: config.max_field_g,
+                learn_min_command: config.learn_min_command,
             },
             declination,
+            declination_fixed: config.declination_rad.is_some(),
+            earth_field: None,
             motor: cal.motor,
             hard_iron: HardIronEstimator::new(config.hard_iron)?,
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
@@ -435,6 +456,37 @@ impl<const N: usize> CompassPipeline<N> {
         Ok(())
     }
 
+    /// Hands in the Earth's field where the vehicle flies (from
+    /// [`EarthField::at`], evaluated off the IMU path, e.g. in the GNSS task,
+    /// when [`EarthField::needs_update`] says so), or `None` to go back to
+    /// flying without one. With it the declination follows the model
+    /// unless the configuration fixes one.
+    /// Cheap: no model evaluation happens here.
+    pub fn set_earth_field(&mut self, field: Option<&EarthField>) {
+        let usable = field.filter(|f| {
+            math::is_finite(f.inclination_rad)
+                && math::is_finite(f.inclination_sigma_rad)
+                && Declination::new(f.declination_rad).is_some()
+        });
+        self.earth_field = usable.copied();
+        if !self.declination_fixed {
+            let d = usable.map_or(0.0, |f| f.declination_rad);
+            if let Some(d) = Declination::new(d) {
+                self.declination = d;
+            }
+        }
+    }
+
+    /// The Earth's field in use, if one was handed in.
+    pub fn earth_field(&self) -> Option<&EarthField> {
+        self.earth_field.as_ref()
+    }
+
+    /// The declination in use, rad.
+    pub fn declination_rad(&self) -> f32 {
+        self.declination.rad
+    }
+
     /// Everything learned so far.
     pub fn calibration(&self) -> Calibration<N> {
         Calibration {
@@ -450,7 +502,8 @@ impl<const N: usize> CompassPipeline<N> {
     pub fn config(&self) -> PipelineConfig {
         let c = &self.config;
         PipelineConfig {
-            declination_rad: self.declination.rad,
+            declination_rad: self.declination_fixed.then_some(self.declination.rad),
+            learn_min_command: c.learn_min_command,
             heading: c.heading,
             hard_iron: *self.hard_iron.config(),
             yaw_bias: *self.yaw_bias.config(),
@@ -504,7 +557,12 @@ impl<const N: usize> CompassPipeline<N> {
         let dt_s = elapsed_s.map(|dt| math::min(dt, self.config.max_dt_s));
         // Nothing is learned across a gap: the pairs and intervals the learners
         // rely on do not connect through it.
-        let learn = !gap;
+        let mean_command = if N == 0 {
+            1.0
+        } else {
+            tick.motors.iter().sum::<f32>() * (1.0 / N as f32)
+        };
+        let learn = !gap && !(mean_command < self.config.learn_min_command);
 
         // Eq. 8–9.
         let motor_free = tick.field_g - checked.motor_field_g;
@@ -836,6 +894,7 @@ impl Probe {
 /// The part of [`PipelineConfig`] the pipeline itself uses.
 #[derive(Clone, Copy, Debug)]
 struct Settings {
+    learn_min_command: f32,
     heading: HeadingConfig,
     disturbance: DisturbanceConfig,
     field_filter_tau_s: f32,

@@ -9,8 +9,9 @@ use std::io::{self, Write};
 use std::string::String;
 use std::vec::Vec;
 
+use crate::earth_field::{CalendarDate, EarthField, GeoPosition};
 use crate::frame::Attitude;
-use crate::pipeline::{Calibration, CompassPipeline, Output, PipelineConfig, Tick};
+use crate::pipeline::{Calibration, CompassPipeline, Diagnostics, Output, PipelineConfig, Tick};
 use crate::trace::{Trace, TraceRow};
 
 /// Maps a trace's `t` (seconds from any origin, `f64`) to the pipeline's `u64`
@@ -65,22 +66,68 @@ pub fn tick_from_row<const N: usize>(row: &TraceRow, time_us: u64) -> Tick<N> {
 }
 
 /// Runs every row of `trace` through a fresh pipeline with default gains, the
-/// trace's declination and the given calibration; one output per row.
+/// trace's declination and the given calibration; one output per row. With
+/// GNSS positions and a `date` in the trace, the World Magnetic Model's field
+/// is handed to the pipeline as firmware would: at the first fix and again
+/// whenever the vehicle has moved [`crate::earth_field::REEVALUATE_DISTANCE_M`].
 pub fn replay<const N: usize>(
     trace: &Trace,
     cal: &Calibration<N>,
 ) -> Result<Vec<Output>, crate::ConfigError> {
+    replay_run(trace, cal, true).map(|r| r.outputs)
+}
+
+/// What [`replay_run`] gives back.
+#[derive(Clone, Debug)]
+pub struct ReplayRun {
+    /// One output per row.
+    pub outputs: Vec<Output>,
+    /// The last Earth field handed to the pipeline, if any.
+    pub earth_field: Option<EarthField>,
+    /// The pipeline's diagnostics after the last row.
+    pub diagnostics: Diagnostics,
+}
+
+/// [`replay`], with the World Magnetic Model used or not (`earth_field`),
+/// and the model's field and the final diagnostics returned as well.
+pub fn replay_run<const N: usize>(
+    trace: &Trace,
+    cal: &Calibration<N>,
+    earth_field: bool,
+) -> Result<ReplayRun, crate::ConfigError> {
     let config = PipelineConfig {
-        declination_rad: trace.meta.declination_rad as f32,
+        declination_rad: Some(trace.meta.declination_rad as f32),
         ..PipelineConfig::default()
     };
     let mut pipeline = CompassPipeline::with_calibration(config, cal)?;
     let mut time = TimeBase::default();
-    Ok(trace
-        .rows
-        .iter()
-        .map(|row| pipeline.step(&tick_from_row::<N>(row, time.time_us(row.t_s))))
-        .collect())
+    let date = trace
+        .meta
+        .date()
+        .map(|(year, month, day)| CalendarDate { year, month, day });
+    let mut field: Option<EarthField> = None;
+    let mut outputs = Vec::with_capacity(trace.rows.len());
+    for row in &trace.rows {
+        if let (true, Some(date), Some((lat, lon, alt))) = (earth_field, date, row.position()) {
+            let pos = GeoPosition {
+                latitude_deg: lat as f32,
+                longitude_deg: lon as f32,
+                altitude_m: alt,
+            };
+            if field.is_none_or(|f| f.needs_update(&pos))
+                && let Ok(f) = EarthField::at(pos, date)
+            {
+                pipeline.set_earth_field(Some(&f));
+                field = Some(f);
+            }
+        }
+        outputs.push(pipeline.step(&tick_from_row::<N>(row, time.time_us(row.t_s))));
+    }
+    Ok(ReplayRun {
+        outputs,
+        earth_field: field,
+        diagnostics: pipeline.diagnostics(),
+    })
 }
 
 /// Writes the `replay` output CSV: `t,heading,mag_x,mag_y,mag_z,hard_iron_x,

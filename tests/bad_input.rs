@@ -25,7 +25,7 @@ fn warm() -> (CompassPipeline<N>, Vec<Tick<N>>) {
         .expect("fit")
         .model;
     let config = PipelineConfig {
-        declination_rad: scenario.env.declination_told_rad,
+        declination_rad: Some(scenario.env.declination_told_rad),
         ..PipelineConfig::default()
     };
     let mut p = CompassPipeline::new(config, model).expect("config");

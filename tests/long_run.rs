@@ -132,7 +132,7 @@ fn fly_hour(seed: u64) -> Hour {
         .expect("motor fit")
         .model;
     let config = PipelineConfig {
-        declination_rad: scenario.env.declination_told_rad,
+        declination_rad: Some(scenario.env.declination_told_rad),
         ..PipelineConfig::default()
     };
     let mut p = CompassPipeline::<N>::new(config, model).expect("config");

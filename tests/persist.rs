@@ -85,7 +85,7 @@ fn learn<const N: usize>(
         .expect("motor fit")
         .model;
     let config = PipelineConfig {
-        declination_rad: scenario.env.declination_told_rad,
+        declination_rad: Some(scenario.env.declination_told_rad),
         ..PipelineConfig::default()
     };
     let mut p = CompassPipeline::new(config, model).expect("config");

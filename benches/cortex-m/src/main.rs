@@ -192,7 +192,7 @@ fn model() -> MotorModel<N> {
 
 fn config() -> PipelineConfig {
     PipelineConfig {
-        declination_rad: flight::DECLINATION_RAD,
+        declination_rad: Some(flight::DECLINATION_RAD),
         ..PipelineConfig::default()
     }
 }

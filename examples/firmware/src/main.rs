@@ -75,7 +75,7 @@ static NOW_US: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
 /// What firmware configures: the site's declination from its parameter store.
 fn pipeline_config() -> PipelineConfig {
     PipelineConfig {
-        declination_rad: board::declination_rad(),
+        declination_rad: Some(board::declination_rad()),
         ..PipelineConfig::default()
     }
 }
