@@ -21,6 +21,8 @@ pub mod yaw_bias;
 pub mod calibration_file;
 #[cfg(feature = "std")]
 pub mod evaluate;
+#[cfg(feature = "import")]
+pub mod host;
 #[cfg(feature = "std")]
 pub mod replay;
 #[cfg(feature = "std")]

@@ -1,0 +1,218 @@
+//! The autopilot logs in `../shared/real-logs/raw` (or `$COMPASS_REAL_LOGS/raw`)
+//! imported straight into traces, checked against the traces made from them
+//! beside (`../shared/real-logs/*.csv`): the same magnetometer samples, field
+//! within 1 mG, attitude within 0.01 rad, the same GNSS samples, motor commands
+//! and reference yaw; and `replay` on the imported log gives the heading
+//! figures it gives on the CSV. Skipped, with a note, when the folder is
+//! absent: those logs are not the crate's to ship.
+//!
+//! Where a shared trace was cut to a window of its log (a flight, a stretch
+//! before the GNSS went bad), the import is given the same window with
+//! `from_s`/`to_s`, taken from the trace's `log_time_origin_s` and its last row.
+//! Where its declination came from the World Magnetic Model (the log has
+//! `COMPASS_DEC = 0` with auto-declination on), the import is given that
+//! value. PX4 traces were made from `vehicle_magnetometer`, so those logs are
+//! imported with [`Px4Mag::Calibrated`].
+
+mod common;
+
+use multirotor_compass::host::import::{ImportOptions, Px4Mag, import_file};
+use multirotor_compass::pipeline::Calibration;
+use multirotor_compass::replay::replay;
+use multirotor_compass::trace::{Trace, read_trace_file};
+use multirotor_compass::with_motor_count;
+
+/// Shared trace, its raw log, and whether it is a PX4 one.
+const PAIRS: [(&str, &str); 9] = [
+    (
+        "ardupilot_erle_pxf_quad_112",
+        "erle_pxf_copter_11-2-2015_112.BIN",
+    ),
+    (
+        "ardupilot_erle_pxf_quad_118",
+        "erle_pxf_copter_14-11-2014_118.BIN",
+    ),
+    (
+        "ardupilot_erle_pxf_quad_16",
+        "erle_pxf_copter_15-12-2014_16.BIN",
+    ),
+    (
+        "ardupilot_erle_pxf_quad_181",
+        "erle_pxf_copter_26-11-2014_181.BIN",
+    ),
+    (
+        "ardupilot_erle_pxf_quad_218",
+        "erle_pxf_copter_5-12-2014_218.BIN",
+    ),
+    (
+        "ardupilot_quad_ac33dev_log171",
+        "dronekit-la-testdata_log171.bin",
+    ),
+    (
+        "ardupilot_quad_ac344_log0036",
+        "beastayyg_log_0036_mechanical_failure.bin",
+    ),
+    (
+        "px4_octo_x8_v114_cubeorange_log123",
+        "fsyr-h_log_123_2024-3-1-14-47-02.ulg",
+    ),
+    (
+        "px4_octo_x8_v114_cubeorange_log61",
+        "fsyr-h_log_61_2024-2-6-16-27-02.ulg",
+    ),
+];
+
+fn meta_f64(t: &Trace, key: &str) -> f64 {
+    t.meta
+        .value(key)
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("metadata {key}"))
+}
+
+/// Options that reproduce the choices the shared trace was made with.
+fn options_like(csv: &Trace, px4: bool) -> ImportOptions {
+    let origin = meta_f64(csv, "log_time_origin_s");
+    let last = csv.rows.last().map_or(0.0, |r| r.t_s);
+    let wmm = csv
+        .meta
+        .value("declination_source")
+        .is_some_and(|s| s.starts_with("WMM"));
+    ImportOptions {
+        from_s: Some(origin - 1e-6),
+        to_s: Some(origin + last + 1e-6),
+        declination_rad: wmm.then_some(csv.meta.declination_rad),
+        px4_mag: if px4 { Px4Mag::Calibrated } else { Px4Mag::Raw },
+        ..ImportOptions::default()
+    }
+}
+
+/// Largest absolute difference over the rows of `f(row)` components.
+fn max_diff(
+    a: &Trace,
+    b: &Trace,
+    f: impl Fn(&multirotor_compass::trace::TraceRow) -> Vec<f64>,
+) -> f64 {
+    a.rows
+        .iter()
+        .zip(&b.rows)
+        .flat_map(|(x, y)| {
+            f(x).into_iter()
+                .zip(f(y))
+                .map(|(p, q)| (p - q).abs())
+                .collect::<Vec<_>>()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn heading_rms(trace: &Trace) -> f64 {
+    let n = trace.rows.first().map_or(0, |r| r.motors.len());
+    let outs = with_motor_count!(n, N => replay(trace, &Calibration::<N>::empty()).expect("default config"))
+        .expect("1 to 12 motors");
+    let e: Vec<f64> = trace
+        .rows
+        .iter()
+        .zip(&outs)
+        .filter_map(|(r, o)| {
+            Some(
+                common::angle_err(f64::from(o.heading_rad.ok()?), f64::from(r.ref_yaw_rad?))
+                    .to_degrees(),
+            )
+        })
+        .collect();
+    (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt()
+}
+
+#[test]
+fn imported_logs_match_the_shared_traces() {
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let mut seen = 0;
+    for (name, log) in PAIRS {
+        let csv_path = dir.join(format!("{name}.csv"));
+        let log_path = dir.join("raw").join(log);
+        if !csv_path.is_file() || !log_path.is_file() {
+            eprintln!("note: {name}: trace or log missing, skipped");
+            continue;
+        }
+        let csv = read_trace_file(&csv_path).expect("shared trace reads");
+        let px4 = log.ends_with(".ulg");
+        let t0 = std::time::Instant::now();
+        let imp = import_file(&log_path, &options_like(&csv, px4))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let took = t0.elapsed();
+        let (n_csv, n_imp) = (csv.rows.len(), imp.rows.len());
+        let dt = max_diff(&csv, &imp, |r| vec![r.t_s]);
+        let mag = max_diff(&csv, &imp, |r| r.mag_g.to_array().map(f64::from).to_vec());
+        let att = max_diff(&csv, &imp, |r| vec![r.roll_rad.into(), r.pitch_rad.into()]);
+        let yaw = csv
+            .rows
+            .iter()
+            .zip(&imp.rows)
+            .filter_map(|(a, b)| {
+                Some(common::angle_err(a.ref_yaw_rad?.into(), b.ref_yaw_rad?.into()).abs())
+            })
+            .fold(0.0, f64::max);
+        let mot = max_diff(&csv, &imp, |r| {
+            r.motors.iter().map(|&m| f64::from(m)).collect()
+        });
+        let gyro = max_diff(&csv, &imp, |r| {
+            r.gyro_rad_s
+                .map_or(vec![], |v| v.to_array().map(f64::from).to_vec())
+        });
+        let acc = max_diff(&csv, &imp, |r| {
+            r.acc_m_s2
+                .map_or(vec![], |v| v.to_array().map(f64::from).to_vec())
+        });
+        let ap = max_diff(&csv, &imp, |r| {
+            r.ap_mag_g
+                .map_or(vec![], |v| v.to_array().map(f64::from).to_vec())
+        });
+        let g_csv: Vec<_> = csv.rows.iter().filter(|r| r.gnss).collect();
+        let g_imp: Vec<_> = imp.rows.iter().filter(|r| r.gnss).collect();
+        let vel = g_csv
+            .iter()
+            .zip(&g_imp)
+            .flat_map(|(a, b)| {
+                let (va, vb) = (
+                    a.vel_ned_m_s.unwrap_or_default(),
+                    b.vel_ned_m_s.unwrap_or_default(),
+                );
+                (0..3).map(move |i| f64::from((va[i] - vb[i]).abs()))
+            })
+            .fold(0.0, f64::max);
+        let (rms_csv, rms_imp) = (heading_rms(&csv), heading_rms(&imp));
+        println!(
+            "{name}: rows {n_csv}/{n_imp}, dt {dt:.4} s, field {:.3} mG, ap {:.3} mG, att {att:.4} rad, yaw {yaw:.4} rad, motors {mot:.4}, gyro {gyro:.4}, acc {acc:.3}, gnss {}/{} vel {vel:.4} m/s, replay RMS {rms_csv:.3}/{rms_imp:.3} deg, {:.0} ms",
+            mag * 1e3,
+            ap * 1e3,
+            g_csv.len(),
+            g_imp.len(),
+            took.as_secs_f64() * 1e3
+        );
+        assert_eq!(n_csv, n_imp, "{name}: magnetometer samples");
+        assert!(dt < 1e-5, "{name}: row times differ by {dt} s");
+        assert!(mag < 1e-3, "{name}: field differs by {mag} G");
+        assert!(ap < 1e-3, "{name}: autopilot field differs by {ap} G");
+        assert!(att < 0.01, "{name}: attitude differs by {att} rad");
+        assert!(yaw < 0.01, "{name}: ref_yaw differs by {yaw} rad");
+        assert!(mot < 1e-3, "{name}: motor commands differ by {mot}");
+        assert!(gyro < 1e-3 && acc < 1e-2, "{name}: IMU means differ");
+        assert_eq!(g_csv.len(), g_imp.len(), "{name}: GNSS samples");
+        assert!(
+            csv.rows
+                .iter()
+                .zip(&imp.rows)
+                .all(|(a, b)| a.gnss == b.gnss),
+            "{name}: GNSS samples on other rows"
+        );
+        assert!(vel < 0.01, "{name}: GNSS velocity differs by {vel} m/s");
+        assert!(
+            (rms_csv - rms_imp).abs() < 0.05,
+            "{name}: replay heading RMS {rms_csv} deg on the trace, {rms_imp} deg on the log"
+        );
+        assert!(took.as_secs_f64() < 2.0, "{name}: import took {took:?}");
+        seen += 1;
+    }
+    assert!(seen > 0, "no log in {}", dir.join("raw").display());
+}
