@@ -1,25 +1,34 @@
-//! Replays a flight trace through `CompassPipeline`.
+//! Replays a flight trace, or an autopilot log, through `CompassPipeline`.
 //!
 //! ```sh
-//! cargo run --release --example replay -- CALIBRATION|none FLIGHT.csv OUT.csv [--plot OUT.svg]
+//! cargo run --release --example replay -- CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv \
+//!     [--plot OUT.svg] [import options]
 //! ```
 //!
 //! `CALIBRATION` is a file written by the `fit` example, or `none` for no
-//! motor model. Writes one output row per input row (see the README) and, on
-//! the terminal, the heading against the trace's reference heading
-//! (`ref_yaw`, or `true_yaw` for a simulated trace) when it has one.
+//! motor model. A `.ulg` or `.bin` log is imported in memory first, with the
+//! same options as the `import` example. Writes one output row per input row
+//! (see the README) and, on the terminal, the heading against the trace's
+//! reference heading (`ref_yaw`, or `true_yaw` for a simulated trace) when it
+//! has one: the raw compass, the pipeline and the autopilot's own calibrated
+//! field side by side, and the learned hard iron beside the autopilot's.
 
+#[path = "support/log_args.rs"]
+mod log_args;
 #[path = "support/plot.rs"]
 mod plot;
 
 use std::process::ExitCode;
 
 use multirotor_compass::calibration_file;
-use multirotor_compass::heading::{HeadingConfig, angle_diff, true_heading};
+use multirotor_compass::host::import::{LogFormat, import_file};
+use multirotor_compass::host::report::{
+    FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
+};
 use multirotor_compass::pipeline::{Calibration, Output};
-use multirotor_compass::replay::{ErrorStats, replay, write_outputs};
+use multirotor_compass::replay::{replay, write_outputs};
 use multirotor_compass::trace::{Trace, read_trace_file};
-use multirotor_compass::{Tilt, with_motor_count};
+use multirotor_compass::with_motor_count;
 
 fn main() -> ExitCode {
     match run() {
@@ -32,18 +41,27 @@ fn main() -> ExitCode {
 }
 
 fn run() -> Result<(), String> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: replay CALIBRATION|none FLIGHT.csv OUT.csv [--plot OUT.svg]";
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let usage = format!(
+        "usage: replay CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv [--plot OUT.svg] [options]\n\
+         options for a log:\n{}",
+        log_args::HELP
+    );
+    let import_opts = log_args::take_import_options(&mut args)?;
     let (cal_path, flight, out_path) = match args.as_slice() {
         [c, f, o, ..] => (c.as_str(), f.as_str(), o.as_str()),
-        _ => return Err(usage.into()),
+        _ => return Err(usage),
     };
     let plot_path = match &args[3..] {
         [] => None,
         [flag, p] if flag == "--plot" => Some(p.clone()),
-        _ => return Err(usage.into()),
+        _ => return Err(usage),
     };
-    let trace = read_trace_file(flight).map_err(|e| format!("{flight}: {e}"))?;
+    let trace = if LogFormat::from_path(flight).is_some() {
+        import_file(flight, &import_opts).map_err(|e| e.to_string())?
+    } else {
+        read_trace_file(flight).map_err(|e| format!("{flight}: {e}"))?
+    };
     let n = trace.rows.first().map_or(0, |r| r.motors.len());
     let cal_file = if cal_path == "none" {
         None
@@ -81,61 +99,76 @@ fn run() -> Result<(), String> {
     report_against_reference(&trace, &outputs, plot_path.as_deref())
 }
 
-/// Heading error against `ref_yaw` (or `true_yaw`), raw compass beside the pipeline.
+/// Heading error against `ref_yaw` (or `true_yaw`): the raw compass, the
+/// pipeline and the autopilot's calibrated field, on the flown rows and on all.
 fn report_against_reference(
     trace: &Trace,
     outputs: &[Output],
     plot: Option<&str>,
 ) -> Result<(), String> {
-    let decl = trace.meta.declination_rad as f32;
-    let mut raw_err = Vec::new();
-    let mut out_err = Vec::new();
-    for (row, out) in trace.rows.iter().zip(outputs) {
-        let Some(reference) = row.ref_yaw_rad.or(row.true_yaw_rad) else {
-            continue;
-        };
-        let t = row.t_s;
-        if let Ok(tilt) = Tilt::from_euler(row.roll_rad, row.pitch_rad)
-            && let Ok(h) = true_heading(row.mag_g, &tilt, decl, &HeadingConfig::default())
-        {
-            raw_err.push((t, angle_diff(h, reference).to_degrees() as f64));
-        }
-        if let Ok(h) = out.heading_rad {
-            out_err.push((t, angle_diff(h, reference).to_degrees() as f64));
-        }
-    }
-    if out_err.is_empty() {
+    let e = HeadingErrors::of(trace, outputs);
+    if e.pipeline.is_empty() {
         return Ok(());
     }
-    let t_end = trace.rows.last().map_or(0.0, |r| r.t_s);
-    let t_late = trace.rows.first().map_or(0.0, |r| r.t_s) * 0.4 + t_end * 0.6;
-    println!("heading against the reference heading   RMS     p95     max  (deg)");
-    for (name, e) in [("raw compass", &raw_err), ("pipeline", &out_err)] {
-        let all = ErrorStats::of(e.iter().map(|p| p.1));
-        let late = ErrorStats::of(e.iter().filter(|p| p.0 >= t_late).map(|p| p.1));
-        println!(
-            "  {name:<36} {:6.2}  {:6.2}  {:6.2}   whole trace",
-            all.rms, all.p95, all.max
-        );
-        println!(
-            "  {:<36} {:6.2}  {:6.2}  {:6.2}   last 40 %",
-            "", late.rms, late.p95, late.max
-        );
+    let flown = trace
+        .rows
+        .iter()
+        .filter(|r| multirotor_compass::host::report::flying(r))
+        .count();
+    println!(
+        "heading against the reference heading, {flown} of {} rows flown (mean motor command >= {FLYING_COMMAND})",
+        trace.rows.len()
+    );
+    println!("  {:<36}    RMS     p95     max  (deg)", "");
+    let mut series = vec![("raw compass", &e.raw), ("pipeline", &e.pipeline)];
+    if !e.autopilot.is_empty() {
+        series.push(("autopilot's calibrated compass", &e.autopilot));
+    }
+    for (name, errs) in &series {
+        for (label, s) in [("flown", flying_stats(errs)), ("all rows", all_stats(errs))] {
+            if s.count == 0 {
+                continue;
+            }
+            println!(
+                "  {name:<36} {:6.2}  {:6.2}  {:6.2}   {label}",
+                s.rms, s.p95, s.max
+            );
+        }
+    }
+    if let Some(h) = HardIronComparison::of(trace, outputs) {
+        let l = h.learned_g;
+        print!("hard iron learned ({:.4}, {:.4}, {:.4}) G", l.x, l.y, l.z);
+        match (h.autopilot_g, h.difference_g()) {
+            (Some(a), Some(d)) => println!(
+                ", the autopilot's ({:.4}, {:.4}, {:.4}) G{}: {:.4} G apart",
+                a.x,
+                a.y,
+                a.z,
+                if trace.meta.value("autopilot_cal_applied") == Some("1") {
+                    " (its calibration is already applied to mag_*)"
+                } else {
+                    ""
+                },
+                d
+            ),
+            _ => println!(),
+        }
     }
     if let Some(path) = plot {
+        let points = |v: &[(f64, f64, bool)]| {
+            let p: Vec<(f64, f64)> = v.iter().map(|e| (e.0, e.1)).collect();
+            plot::decimate(&p, 4000)
+        };
         let panels = [plot::Panel {
             title: "heading error against the reference".into(),
             y_label: "deg".into(),
-            series: vec![
-                plot::Series {
-                    name: "raw compass".into(),
-                    points: plot::decimate(&raw_err, 4000),
-                },
-                plot::Series {
-                    name: "pipeline".into(),
-                    points: plot::decimate(&out_err, 4000),
-                },
-            ],
+            series: series
+                .iter()
+                .map(|(name, errs)| plot::Series {
+                    name: (*name).into(),
+                    points: points(errs),
+                })
+                .collect(),
         }];
         plot::write_svg(path, "t (s)", &panels)?;
         println!("plot written to {path}");

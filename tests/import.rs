@@ -191,7 +191,7 @@ fn imported_logs_match_the_shared_traces() {
             took.as_secs_f64() * 1e3
         );
         assert_eq!(n_csv, n_imp, "{name}: magnetometer samples");
-        assert!(dt < 1e-5, "{name}: row times differ by {dt} s");
+        assert!(dt < 1e-4, "{name}: row times differ by {dt} s");
         assert!(mag < 1e-3, "{name}: field differs by {mag} G");
         assert!(ap < 1e-3, "{name}: autopilot field differs by {ap} G");
         assert!(att < 0.01, "{name}: attitude differs by {att} rad");

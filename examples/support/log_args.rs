@@ -1,0 +1,60 @@
+//! The import options the `import` and `replay` examples share.
+
+use multirotor_compass::host::import::{ImportOptions, Px4Mag};
+
+/// What the options do, for the usage lines.
+pub const HELP: &str =
+    "  --mag N          compass instance, 0-based (default: the one the estimator used)
+  --flight K       the K-th armed stretch of the log, 1-based (default: the whole log)
+  --from S --to S  a window in log time, seconds since boot
+  --declination D  declination to write, degrees (default: the log's)
+  --motors N       motor count, when the log does not say
+  --px4-mag raw|calibrated   PX4: sensor_mag rotated to body (default) or vehicle_magnetometer";
+
+/// Takes the import options out of `args`, leaving the rest in order.
+pub fn take_import_options(args: &mut Vec<String>) -> Result<ImportOptions, String> {
+    let mut opts = ImportOptions::default();
+    let mut rest = Vec::new();
+    let mut it = std::mem::take(args).into_iter();
+    while let Some(a) = it.next() {
+        let known = [
+            "--mag",
+            "--flight",
+            "--from",
+            "--to",
+            "--declination",
+            "--motors",
+            "--px4-mag",
+        ];
+        if !known.contains(&a.as_str()) {
+            rest.push(a);
+            continue;
+        }
+        let v = it.next().ok_or_else(|| format!("{a} needs a value"))?;
+        let num = |v: &str| {
+            v.parse::<f64>()
+                .map_err(|_| format!("{a}: not a number: {v}"))
+        };
+        let count = |v: &str| {
+            v.parse::<usize>()
+                .map_err(|_| format!("{a}: not a count: {v}"))
+        };
+        match a.as_str() {
+            "--mag" => opts.mag = Some(count(&v)?),
+            "--flight" => opts.flight = Some(count(&v)?),
+            "--from" => opts.from_s = Some(num(&v)?),
+            "--to" => opts.to_s = Some(num(&v)?),
+            "--declination" => opts.declination_rad = Some(num(&v)?.to_radians()),
+            "--motors" => opts.motors = Some(count(&v)?),
+            _ => {
+                opts.px4_mag = match v.as_str() {
+                    "raw" => Px4Mag::Raw,
+                    "calibrated" => Px4Mag::Calibrated,
+                    _ => return Err(format!("--px4-mag: raw or calibrated, not {v}")),
+                }
+            }
+        }
+    }
+    *args = rest;
+    Ok(opts)
+}
