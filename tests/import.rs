@@ -216,3 +216,121 @@ fn imported_logs_match_the_shared_traces() {
     }
     assert!(seen > 0, "no log in {}", dir.join("raw").display());
 }
+
+/// Logs cut short, bytes overwritten, files of the wrong kind: an error naming
+/// what is wrong, or a trace from what could be read, never a panic (which
+/// the importer would report as the parser giving up).
+#[test]
+fn damaged_logs_give_errors_or_the_rows_before_the_damage() {
+    use multirotor_compass::host::import::{LogFormat, import_bytes};
+    let opts = ImportOptions::default();
+    for format in [LogFormat::Ulog, LogFormat::DataFlash] {
+        for bytes in [
+            &b""[..],
+            b"ULog",
+            b"\xA3\x95",
+            b"not a log at all, just text",
+        ] {
+            let e = import_bytes(bytes, format, &opts).expect_err("not a log");
+            assert!(!e.message.is_empty());
+        }
+    }
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    for (_, log) in PAIRS {
+        let path = dir.join("raw").join(log);
+        let Ok(bytes) = std::fs::read(&path) else {
+            continue;
+        };
+        let format = LogFormat::from_path(&path).expect("a log");
+        let n = bytes.len();
+        let mut cases: Vec<(String, Vec<u8>)> = [n / 50, n / 3, n - 7]
+            .iter()
+            .map(|&k| (format!("cut at {k}"), bytes[..k].to_vec()))
+            .collect();
+        for round in 0..3 {
+            let mut b = bytes.clone();
+            for _ in 0..200 {
+                let k = (next() as usize) % n;
+                b[k] = next() as u8;
+            }
+            cases.push((format!("200 bytes overwritten, round {round}"), b));
+        }
+        for (what, b) in cases {
+            match import_bytes(&b, format, &opts) {
+                Ok(t) => assert!(!t.rows.is_empty(), "{log}, {what}: a trace with no rows"),
+                Err(e) => {
+                    assert!(
+                        !e.message.contains("gave up"),
+                        "{log}, {what}: the parser panicked"
+                    );
+                    println!("{log}, {what}: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// Options that ask for what the log does not have are refused by name.
+#[test]
+fn impossible_choices_are_refused() {
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let bin = dir.join("raw").join(PAIRS[6].1);
+    let ulg = dir.join("raw").join(PAIRS[8].1);
+    if !bin.is_file() || !ulg.is_file() {
+        return;
+    }
+    let e = import_file(
+        &bin,
+        &ImportOptions {
+            mag: Some(2),
+            ..ImportOptions::default()
+        },
+    )
+    .expect_err("no third compass");
+    assert!(e.message.contains("compass 2"), "{e}");
+    let e = import_file(
+        &ulg,
+        &ImportOptions {
+            flight: Some(5),
+            ..ImportOptions::default()
+        },
+    )
+    .expect_err("one flight");
+    assert!(e.message.contains("flight 5"), "{e}");
+    let e = import_file(
+        &bin,
+        &ImportOptions {
+            from_s: Some(1e6),
+            ..ImportOptions::default()
+        },
+    )
+    .expect_err("nothing that late");
+    assert!(e.message.contains("window"), "{e}");
+    // The second compass of the ArduCopter 3.4 log, and its one flight.
+    let t = import_file(
+        &bin,
+        &ImportOptions {
+            mag: Some(1),
+            flight: Some(1),
+            ..ImportOptions::default()
+        },
+    )
+    .expect("MAG2");
+    assert!(
+        t.meta
+            .value("mag_source")
+            .is_some_and(|s| s.starts_with("MAG2"))
+    );
+    assert!(!t.rows.is_empty());
+}
