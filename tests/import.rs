@@ -211,6 +211,25 @@ fn imported_logs_match_the_shared_traces() {
             (rms_csv - rms_imp).abs() < 0.05,
             "{name}: replay heading RMS {rms_csv} deg on the trace, {rms_imp} deg on the log"
         );
+        assert_eq!(csv.meta.date(), imp.meta.date(), "{name}: date");
+        assert!(
+            (csv.meta.declination_rad - imp.meta.declination_rad).abs() < 1e-5,
+            "{name}: declination"
+        );
+        let hi = |t: &Trace| {
+            t.meta
+                .autopilot_hard_iron_g()
+                .expect("autopilot_hard_iron_g")
+        };
+        assert!(
+            (hi(&csv) - hi(&imp)).norm() < 1e-5,
+            "{name}: autopilot hard iron"
+        );
+        assert_eq!(
+            csv.meta.value("autopilot_cal_applied"),
+            imp.meta.value("autopilot_cal_applied"),
+            "{name}"
+        );
         assert!(took.as_secs_f64() < 2.0, "{name}: import took {took:?}");
         seen += 1;
     }
