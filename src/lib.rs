@@ -22,6 +22,8 @@ pub mod yaw_bias;
 pub mod calibration_file;
 #[cfg(feature = "std")]
 pub mod evaluate;
+#[cfg(feature = "import")]
+pub mod host;
 #[cfg(feature = "std")]
 pub mod replay;
 #[cfg(feature = "std")]
