@@ -175,8 +175,10 @@ impl EarthField {
             longitude_deg: lon,
             altitude_m: alt,
         } = position;
-        if !(lat.is_finite() && lon.is_finite() && (-90.0..=90.0).contains(&lat))
-            || !(-180.0..=180.0).contains(&lon)
+        if !(lat.is_finite()
+            && lon.is_finite()
+            && (-90.0..=90.0).contains(&lat)
+            && (-180.0..=180.0).contains(&lon))
         {
             return Err(EarthFieldError::BadPosition);
         }

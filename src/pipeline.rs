@@ -562,7 +562,8 @@ impl<const N: usize> CompassPipeline<N> {
         } else {
             tick.motors.iter().sum::<f32>() * (1.0 / N as f32)
         };
-        let learn = !gap && !(mean_command < self.config.learn_min_command);
+        // A NaN mean cannot happen here (`check` rejected non-finite commands).
+        let learn = !gap && mean_command >= self.config.learn_min_command;
 
         // Eq. 8–9.
         let motor_free = tick.field_g - checked.motor_field_g;
