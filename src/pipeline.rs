@@ -250,6 +250,11 @@ impl Status {
     pub const TIME_GAP: u16 = 1 << 9;
     /// The motor model was scaled by the supply voltage.
     pub const VOLTAGE_SCALED: u16 = 1 << 10;
+    /// The heading-bias stage cannot learn for a reason the caller controls:
+    /// the last GNSS sample came with an absurd speed accuracy, or with no
+    /// usable accelerometer and no forward-only stick report.
+    /// [`Diagnostics::yaw_bias`]`.blocked` says which.
+    pub const YAW_BIAS_BLOCKED: u16 = 1 << 11;
 
     /// The raw bits.
     pub const fn bits(self) -> u16 {
@@ -359,15 +364,20 @@ pub struct CompassPipeline<const N: usize> {
 }
 
 impl<const N: usize> CompassPipeline<N> {
-    /// A pipeline with nothing learned and the given motor model.
+    /// A pipeline with nothing learned and the given motor model. The heading
+    /// bias starts at 0 with the prior of a new estimator
+    /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
+    /// nothing was saved.
     pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
-        Self::with_calibration(
+        let mut p = Self::with_calibration(
             config,
             &Calibration {
                 motor,
                 ..Calibration::empty()
             },
-        )
+        )?;
+        p.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
+        Ok(p)
     }
 
     /// A pipeline starting warm from a saved calibration.
@@ -574,6 +584,7 @@ impl<const N: usize> CompassPipeline<N> {
             Ok(h) => h,
             Err(e) => {
                 status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
+                status.set(Status::YAW_BIAS_BLOCKED, self.yaw_bias.blocked().is_some());
                 return self.output(Err(NoHeading::Heading(e)), status);
             }
         };
@@ -597,6 +608,7 @@ impl<const N: usize> CompassPipeline<N> {
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
+        status.set(Status::YAW_BIAS_BLOCKED, self.yaw_bias.blocked().is_some());
         let out = self.yaw_bias.corrected(heading);
         self.output(Ok(out), status)
     }

@@ -274,9 +274,40 @@ use crate::error::{ConfigError, check_range};
 use crate::frame::{Tilt, Vec3, level_to_ne, wrap_pi};
 use crate::math;
 
+/// Candidate GNSS latencies of the delay bank: `0, DELAY_STEP_S, ...,
+/// MAX_LATENCY_S` (see *Latency* in the module docs).
+pub const DELAYS: usize = 7;
+
+/// Spacing of the candidate latencies, s.
+pub const DELAY_STEP_S: f32 = 0.05;
+
+/// Largest latency the estimator can learn or be configured with, s: real
+/// receivers deliver velocity 0.05–0.25 s late.
+pub const MAX_LATENCY_S: f32 = DELAY_STEP_S * (DELAYS - 1) as f32;
+
 /// Snapshots of the cumulative rotated specific force kept for the latency
-/// shift; with a spacing of half a latency, three always bracket `t - latency`.
-pub const SNAPSHOTS: usize = 3;
+/// shift. Spaced at least [`SNAPSHOT_SPACING_S`] apart, the oldest of eight
+/// is at least 0.35 s old, so the ring always reaches back past
+/// `t - MAX_LATENCY_S`.
+pub const SNAPSHOTS: usize = 8;
+
+/// Smallest spacing of the snapshots, s. The cumulative force is an integral
+/// of the acceleration, so linear interpolation between snapshots this far
+/// apart errs by at most `h^2/8` times the jerk: 3 mm/s at 10 m/s^3.
+pub const SNAPSHOT_SPACING_S: f32 = 0.05;
+
+/// Time stamp of an event that never happened (a tick without a usable
+/// accelerometer, say), s: far before any window, finite so that shifting it
+/// never makes a NaN.
+const NEVER_S: f32 = -1.0e6;
+
+/// Largest share of one GNSS interval in a candidate's latency cost
+/// (chi-square, 3 sigma squared).
+const INTERVAL_COST_CAP: f32 = 9.0;
+
+/// A latency cost above this (in units of chi-square) says nothing more: the
+/// candidate is out of the question. Keeps the sums finite over any flight.
+const MAX_LATENCY_COST: f32 = 1.0e7;
 
 /// Consecutive GNSS outliers after which the new velocity is accepted as the
 /// reference (without a vote): a receiver that really jumped is followed
@@ -291,9 +322,10 @@ pub const MAX_SPEED_M_S: f32 = 200.0;
 /// IMUs) is treated as a missing accelerometer sample.
 pub const MAX_ACCEL_M_S2: f32 = 160.0;
 
-/// Smallest per-axis velocity noise used in a weight, m/s: keeps a receiver
-/// that reports a zero accuracy from producing an infinite weight.
-const MIN_SIGMA_M_S: f32 = 0.005;
+/// Weight of a new reported accuracy in the flight's typical one: about the
+/// last 20 samples (4 s at 5 Hz), long enough to be typical, short enough to
+/// follow a sky that changes.
+const ACCURACY_SMOOTHING: f32 = 0.05;
 
 /// One GNSS velocity sample, NED.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -323,15 +355,28 @@ impl GnssVelocity {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct YawBiasConfig {
-    /// Age of a GNSS velocity when it arrives, s. Default 0.1: typical of
-    /// u-blox receivers at 5 Hz. Range [0, 0.5].
+    /// Age of a GNSS velocity when it arrives, s: the prior of the learned
+    /// latency (see *Latency* in the module docs), and the latency used until
+    /// the data say otherwise. Default 0.1: typical of u-blox receivers at
+    /// 5 Hz. Range [0, [`MAX_LATENCY_S`]].
     pub gnss_latency_s: f32,
-    /// Per-axis GNSS velocity noise (1 sigma), m/s, used when the receiver
-    /// reports no accuracy. Default 0.05: a good single-band receiver in open
-    /// sky. Range [0.005, 2].
+    /// Prior uncertainty (1 sigma) of `gnss_latency_s`, s; 0 takes the
+    /// configured latency as exact and learns none. Default 0.1: real
+    /// receivers deliver 0.05–0.25 s late, and the flight's own pushes
+    /// overrule this prior within a minute. Range [0, 1].
+    pub gnss_latency_sigma_s: f32,
+    /// Per-axis GNSS velocity noise (1 sigma), m/s: what the receiver really
+    /// delivers. Every gate uses it; the weights use it alone when the
+    /// receiver reports no accuracy, and blended with the reported accuracy
+    /// when it does. Default 0.05: a good single-band receiver in open sky.
+    /// Range [0.005, 2].
     pub gnss_velocity_noise_m_s: f32,
-    /// Samples whose reported speed accuracy is worse are skipped, m/s.
-    /// Default 0.5: beyond that the course below 5 m/s is noise. Range (0, 10].
+    /// Samples whose reported speed accuracy (1 sigma) is worse than this, or
+    /// negative, are absurd and skipped, m/s; better ones are all used, with
+    /// a weight from their accuracy (see *GNSS samples* in the module docs).
+    /// Default 5: a receiver that reports this has no velocity solution to
+    /// speak of, while 0.1–0.5 is what M8-class receivers report in normal
+    /// flight. Range (0, 100].
     pub max_speed_accuracy_m_s: f32,
     /// A longer gap between GNSS samples breaks continuity, s. Default 1.0:
     /// five missed samples at 5 Hz. Range [0.05, 10].
@@ -436,8 +481,9 @@ impl Default for YawBiasConfig {
     fn default() -> Self {
         Self {
             gnss_latency_s: 0.1,
+            gnss_latency_sigma_s: 0.1,
             gnss_velocity_noise_m_s: 0.05,
-            max_speed_accuracy_m_s: 0.5,
+            max_speed_accuracy_m_s: 5.0,
             max_gnss_gap_s: 1.0,
             max_accel_m_s2: 15.0,
             max_yaw_rate_rad_s: 0.35,
@@ -465,14 +511,15 @@ impl Default for YawBiasConfig {
 impl YawBiasConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("gnss_latency_s", self.gnss_latency_s, 0.0, 0.5)?;
+        check_range("gnss_latency_s", self.gnss_latency_s, 0.0, MAX_LATENCY_S)?;
+        check_range("gnss_latency_sigma_s", self.gnss_latency_sigma_s, 0.0, 1.0)?;
         check_range(
             "gnss_velocity_noise_m_s",
             self.gnss_velocity_noise_m_s,
             0.005,
             2.0,
         )?;
-        check_positive("max_speed_accuracy_m_s", self.max_speed_accuracy_m_s, 10.0)?;
+        check_positive("max_speed_accuracy_m_s", self.max_speed_accuracy_m_s, 100.0)?;
         check_range("max_gnss_gap_s", self.max_gnss_gap_s, 0.05, 10.0)?;
         check_range("max_accel_m_s2", self.max_accel_m_s2, 1.0, 100.0)?;
         check_positive("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s, 10.0)?;
@@ -573,7 +620,8 @@ pub enum YawBiasSkip {
     NoAccelerometer,
     /// Yaw rate above the gate during the interval.
     YawRate,
-    /// The receiver reports a speed accuracy worse than the gate.
+    /// The receiver reports an absurd speed accuracy (negative, or worse than
+    /// `max_speed_accuracy_m_s`).
     SpeedAccuracy,
     /// The velocity jumped: an outlier, ignored.
     Outlier,
@@ -653,6 +701,22 @@ pub struct YawBiasStatus {
     /// else), or a very long flight discounted it away. The estimate rests on
     /// this flight's data alone.
     pub prior_dropped: bool,
+    /// The GNSS latency in use, s: learned from the flight (see *Latency* in
+    /// the module docs), the configured `gnss_latency_s` until the data
+    /// separate the candidates.
+    pub gnss_latency_s: f32,
+    /// Its 1-sigma uncertainty, s (the prior's until the data say more; 0
+    /// when the latency is configured as exact).
+    pub gnss_latency_sigma_s: f32,
+    /// GNSS intervals that the latency was learned from.
+    pub latency_intervals: u32,
+    /// Why the last GNSS sample could not teach the stage anything, when the
+    /// reason is an input the caller controls: [`YawBiasSkip::SpeedAccuracy`]
+    /// (the receiver reported an absurd accuracy) or
+    /// [`YawBiasSkip::NoAccelerometer`] (no usable accelerometer, and no
+    /// forward-only stick report for the course method either). `None` while
+    /// the inputs allow learning, whether or not the flight gives any.
+    pub blocked: Option<YawBiasSkip>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -691,23 +755,41 @@ pub struct YawBiasEstimator {
     /// zero once dropped (scaling never makes it zero otherwise).
     prior: [f32; 2],
 
-    // Acceleration method. Times are seconds since the delayed time of the
-    // last GNSS sample; `g` is the cumulative rotated specific force since then.
+    // Acceleration method. Times are seconds since the arrival of the last
+    // GNSS sample; `g` is the cumulative rotated specific force since then.
     clock_s: f32,
     g: [f32; 2],
     ring: [Snapshot; SNAPSHOTS],
-    /// Clock time from which the next snapshot is taken (half a latency
-    /// after the newest), s.
+    /// Clock time from which the next snapshot is taken, s.
     next_snapshot_s: f32,
     ring_len: u8,
     ring_head: u8,
-    /// GNSS samples whose interval is still tainted by a bad tick.
-    taint: u8,
+    /// The cumulative force at each candidate delay before the arrival of
+    /// the reference sample (the last good one), in the current clock's base.
+    bank: [[f32; 2]; DELAYS],
+    /// `bank` holds the reference sample's values (the ring reached back).
+    bank_valid: bool,
+    /// Latency cost of each candidate delay, chi-square above the best.
+    latency_cost: [f32; DELAYS],
+    /// The latency in use, s.
+    latency_s: f32,
+    latency_intervals: u32,
+    /// Clock times at which the last tick without a usable accelerometer,
+    /// with a yaw rate above the gate, and with `fwd_only == Some(false)`
+    /// ended, s ([`NEVER_S`] if none since the last break).
+    no_accel_s: f32,
+    yaw_s: f32,
+    stick_s: f32,
+    blocked: Option<YawBiasSkip>,
 
     // Last good GNSS sample.
     have_ref: bool,
     ref_v: [f32; 2],
-    ref_sigma: f32,
+    /// Its per-axis variance for the weights, m^2/s^2.
+    ref_var: f32,
+    /// The flight's typical reported speed accuracy, squared, m^2/s^2 (0
+    /// until a sample reports one).
+    typical_acc2: f32,
     since_ref_s: f32,
     /// Typical spacing of GNSS samples, s (0 until learnt).
     period_s: f32,
@@ -734,14 +816,23 @@ pub struct YawBiasEstimator {
     converged: bool,
 }
 
+/// A continuous GNSS interval: see [`Sample::Continuous`].
+#[derive(Clone, Copy)]
+struct Interval {
+    dv: [f32; 2],
+    dv_norm: f32,
+    var_dv: f32,
+    dt_s: f32,
+}
+
 /// What a GNSS sample did to the shared reference.
 enum Sample {
     /// Continuous with the last one: velocity change, its length, its per-axis
-    /// noise and the time since.
+    /// variance for the weights and the time since.
     Continuous {
         dv: [f32; 2],
         dv_norm: f32,
-        sigma_dv: f32,
+        var_dv: f32,
         dt_s: f32,
     },
     /// Skipped for the given reason; nothing re-anchored.
@@ -789,10 +880,19 @@ impl YawBiasEstimator {
             next_snapshot_s: 0.0,
             ring_len: 0,
             ring_head: 0,
-            taint: 0,
+            bank: [[0.0; 2]; DELAYS],
+            bank_valid: false,
+            latency_cost: [0.0; DELAYS],
+            latency_s: config.gnss_latency_s,
+            latency_intervals: 0,
+            no_accel_s: NEVER_S,
+            yaw_s: NEVER_S,
+            stick_s: NEVER_S,
+            blocked: None,
             have_ref: false,
             ref_v: [0.0; 2],
-            ref_sigma: config.gnss_velocity_noise_m_s,
+            ref_var: sq(config.gnss_velocity_noise_m_s),
+            typical_acc2: 0.0,
             since_ref_s: 0.0,
             period_s: 0.0,
             outlier_streak: 0,
@@ -845,6 +945,11 @@ impl YawBiasEstimator {
         wrap_pi(heading_rad - self.bias)
     }
 
+    /// `status().blocked`, without building the rest of the status.
+    pub fn blocked(&self) -> Option<YawBiasSkip> {
+        self.blocked
+    }
+
     /// `status().converged`, without building the rest of the status.
     pub fn is_converged(&self) -> bool {
         self.converged
@@ -879,6 +984,10 @@ impl YawBiasEstimator {
             consistency: self.consistency(),
             converged: self.is_converged(),
             prior_dropped: self.prior == [0.0; 2],
+            gnss_latency_s: self.latency_s,
+            gnss_latency_sigma_s: self.latency_sigma(),
+            latency_intervals: self.latency_intervals,
+            blocked: self.blocked,
         }
     }
 
@@ -953,11 +1062,19 @@ impl YawBiasEstimator {
             self.g[0] += n * dt;
             self.g[1] += e * dt;
         }
-        if level.is_none() || !yaw_ok || !stick_ok {
-            self.taint = 2;
-        }
         self.clock_s += dt;
         self.since_ref_s += dt;
+        // Only bad ticks store anything: the windows they spoil are found
+        // from these times on the next GNSS sample.
+        if level.is_none() {
+            self.no_accel_s = self.clock_s;
+        }
+        if !yaw_ok {
+            self.yaw_s = self.clock_s;
+        }
+        if !stick_ok {
+            self.stick_s = self.clock_s;
+        }
         self.push_snapshot();
 
         if input.fwd_only != Some(true) {
@@ -972,7 +1089,7 @@ impl YawBiasEstimator {
 
         let (acceleration, course) = match input.gnss {
             None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
-            Some(gnss) => self.gnss_sample(&gnss, input, heading, learn),
+            Some(gnss) => self.gnss_sample(&gnss, input, heading, learn, level.is_some()),
         };
         // The applied bias moves only on ticks where learning is allowed, so a
         // mixed-stick turn or a frozen stretch changes it by exactly nothing.
@@ -985,19 +1102,30 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Both methods' verdicts on a GNSS sample.
+    /// Both methods' verdicts on a GNSS sample (`accel_ok`: this tick had a
+    /// usable accelerometer).
     fn gnss_sample(
         &mut self,
         gnss: &GnssVelocity,
         input: &YawBiasInput,
         heading: f32,
         learn: bool,
+        accel_ok: bool,
     ) -> (YawBiasVerdict, YawBiasVerdict) {
         let vel = [gnss.north_m_s, gnss.east_m_s];
-        let verdicts = match self.take_sample(gnss) {
+        let now = self.bank_now();
+        let sample = self.take_sample(gnss);
+        self.blocked = if matches!(sample, Sample::Skipped(YawBiasSkip::SpeedAccuracy)) {
+            Some(YawBiasSkip::SpeedAccuracy)
+        } else if !accel_ok && input.fwd_only != Some(true) {
+            Some(YawBiasSkip::NoAccelerometer)
+        } else {
+            None
+        };
+        let verdicts = match sample {
             Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
             Sample::Reanchored => {
-                self.rebase();
+                self.set_bank(now);
                 self.end_run();
                 self.phase = Phase::Idle;
                 self.course_step(vel, speed_of(vel), 0.0);
@@ -1007,16 +1135,22 @@ impl YawBiasEstimator {
             Sample::Continuous {
                 dv,
                 dv_norm,
-                sigma_dv,
+                var_dv,
                 dt_s,
             } => {
-                let acc =
-                    self.acceleration_vote(dv, dv_norm, sigma_dv, dt_s, learn, input.fwd_only);
+                let interval = Interval {
+                    dv,
+                    dv_norm,
+                    var_dv,
+                    dt_s,
+                };
+                let acc = self.acceleration_vote(now, &interval, learn, input.fwd_only);
                 let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
             }
         };
+        self.rebase();
         self.course_broken = false;
         self.course_yaw = false;
         verdicts
@@ -1029,7 +1163,11 @@ impl YawBiasEstimator {
         self.ring_len = 0;
         self.ring_head = 0;
         self.push_snapshot();
-        self.taint = 2;
+        self.bank_valid = false;
+        // Nothing before the break is reachable any more.
+        self.no_accel_s = NEVER_S;
+        self.yaw_s = NEVER_S;
+        self.stick_s = NEVER_S;
         self.have_ref = false;
         self.since_ref_s = 0.0;
         self.outlier_streak = 0;
@@ -1049,7 +1187,7 @@ impl YawBiasEstimator {
         if self.ring_len > 0 && self.clock_s < self.next_snapshot_s {
             return;
         }
-        self.next_snapshot_s = self.clock_s + 0.5 * self.config.gnss_latency_s;
+        self.next_snapshot_s = self.clock_s + SNAPSHOT_SPACING_S;
         let snap = Snapshot {
             t_s: self.clock_s,
             n: self.g[0],
@@ -1080,143 +1218,202 @@ impl YawBiasEstimator {
             }))
     }
 
-    /// Cumulative rotated specific force at the delayed time of a sample that
-    /// arrives now, and that time; `None` if the history does not reach back.
-    fn delayed(&self) -> Option<(f32, [f32; 2])> {
-        let tau = self.clock_s - self.config.gnss_latency_s;
-        interpolate(self.history(), tau).map(|g| (tau, g))
-    }
-
-    /// Re-bases time and the cumulative force on the delayed time of the sample
-    /// that just arrived, so the next interval starts there; when the history
-    /// does not reach back that far it starts afresh.
-    fn rebase(&mut self) {
-        let delayed = self.delayed();
-        self.rebase_to(delayed);
-    }
-
-    /// [`Self::rebase`] with [`Self::delayed`] already at hand.
-    fn rebase_to(&mut self, delayed: Option<(f32, [f32; 2])>) {
-        match delayed {
-            Some((tau, g0)) => {
-                self.clock_s -= tau;
-                self.next_snapshot_s -= tau;
-                self.g[0] -= g0[0];
-                self.g[1] -= g0[1];
-                for s in self.ring.iter_mut() {
-                    s.t_s -= tau;
-                    s.n -= g0[0];
-                    s.e -= g0[1];
-                }
+    /// The cumulative rotated specific force at each candidate delay before
+    /// now, `C(t - d_j)`, in one pass over the history (the delays' times
+    /// ascend as `j` falls); `None` if the history does not reach back to
+    /// `t - MAX_LATENCY_S`.
+    fn bank_now(&self) -> Option<[[f32; 2]; DELAYS]> {
+        let mut out = [[0.0f32; 2]; DELAYS];
+        let mut points = self.history();
+        let mut a = points.next()?;
+        let mut b = points.next()?;
+        for (j, slot) in out.iter_mut().enumerate().rev() {
+            let tau = self.clock_s - delay_of(j);
+            if tau < a.t_s {
+                return None;
             }
-            None => {
-                // The history holds the state since the delayed time of this
-                // sample only from now on: start afresh, and let one interval
-                // pass before the next vote (taint).
-                self.clock_s = 0.0;
-                self.g = [0.0; 2];
-                self.ring_len = 0;
-                self.ring_head = 0;
-                self.push_snapshot();
-                self.taint = self.taint.max(1);
+            while tau > b.t_s {
+                a = b;
+                b = points.next()?;
             }
+            let span = b.t_s - a.t_s;
+            let u = if span > 0.0 {
+                (tau - a.t_s) / span
+            } else {
+                1.0
+            };
+            *slot = [a.n + u * (b.n - a.n), a.e + u * (b.e - a.e)];
         }
+        Some(out)
     }
 
-    fn sample_sigma(&self, gnss: &GnssVelocity) -> f32 {
-        math::max(
-            gnss.speed_accuracy_m_s
-                .unwrap_or(self.config.gnss_velocity_noise_m_s),
-            MIN_SIGMA_M_S,
-        )
+    /// Makes `now` (from [`Self::bank_now`]) the reference sample's bank.
+    fn set_bank(&mut self, now: Option<[[f32; 2]; DELAYS]>) {
+        if let Some(b) = now {
+            self.bank = b;
+        }
+        self.bank_valid = now.is_some();
+    }
+
+    /// Re-bases time and the cumulative force on the arrival of the sample
+    /// just handled, so that both stay small and `f32` keeps its precision
+    /// over a flight of any length.
+    fn rebase(&mut self) {
+        let (t0, g0) = (self.clock_s, self.g);
+        self.clock_s = 0.0;
+        self.g = [0.0; 2];
+        self.next_snapshot_s -= t0;
+        for s in self.ring.iter_mut() {
+            s.t_s -= t0;
+            s.n -= g0[0];
+            s.e -= g0[1];
+        }
+        for b in self.bank.iter_mut() {
+            b[0] -= g0[0];
+            b[1] -= g0[1];
+        }
+        // Clamped, so that an event long past never drifts toward -inf.
+        self.no_accel_s = math::max(self.no_accel_s - t0, NEVER_S);
+        self.yaw_s = math::max(self.yaw_s - t0, NEVER_S);
+        self.stick_s = math::max(self.stick_s - t0, NEVER_S);
+    }
+
+    /// Per-axis variance of a sample for the weights, m^2/s^2: the configured
+    /// noise `c`, scaled by `(c^2 + a^2) / (c^2 + abar^2)` for a reported
+    /// accuracy `a` against the flight's typical one `abar` (see *GNSS
+    /// samples* in the module docs), and learns `abar`.
+    fn sample_var(&mut self, gnss: &GnssVelocity) -> f32 {
+        let c2 = sq(self.config.gnss_velocity_noise_m_s);
+        let Some(a) = gnss.speed_accuracy_m_s else {
+            return c2;
+        };
+        let a2 = a * a;
+        if self.typical_acc2 > 0.0 {
+            self.typical_acc2 += ACCURACY_SMOOTHING * (a2 - self.typical_acc2);
+        } else {
+            self.typical_acc2 = a2;
+        }
+        // A sample that claims far better than usual gains at most a factor 2.
+        math::max(c2 * (c2 + a2) / (c2 + self.typical_acc2), 0.5 * c2)
+    }
+
+    /// Per-axis noise of a velocity change for the gates, m/s: the
+    /// configured noise of two samples.
+    fn gate_sigma_dv(&self) -> f32 {
+        core::f32::consts::SQRT_2 * self.config.gnss_velocity_noise_m_s
     }
 
     /// Outlier, accuracy and gap checks shared by both methods; moves the reference.
     fn take_sample(&mut self, gnss: &GnssVelocity) -> Sample {
         let cfg = self.config;
         let v = [gnss.north_m_s, gnss.east_m_s];
-        let sigma = self.sample_sigma(gnss);
         if gnss
             .speed_accuracy_m_s
-            .is_some_and(|a| a > cfg.max_speed_accuracy_m_s)
+            .is_some_and(|a| !(a >= 0.0 && a <= cfg.max_speed_accuracy_m_s))
         {
-            // Not an outlier, just poor: keep continuity with the last good one.
+            // Not an outlier, just absurd: keep continuity with the last good one.
             return Sample::Skipped(YawBiasSkip::SpeedAccuracy);
         }
+        let var = self.sample_var(gnss);
         if v[0].abs() > MAX_SPEED_M_S || v[1].abs() > MAX_SPEED_M_S {
             self.outliers = self.outliers.saturating_add(1);
             return Sample::Skipped(YawBiasSkip::Outlier);
         }
         if !self.have_ref || self.since_ref_s > cfg.max_gnss_gap_s {
-            self.set_ref(v, sigma);
+            self.set_ref(v, var);
             return Sample::Reanchored;
         }
         let dv = [v[0] - self.ref_v[0], v[1] - self.ref_v[1]];
-        let sigma_dv = math::sqrt(sigma * sigma + self.ref_sigma * self.ref_sigma);
         let jump = speed_of(dv);
-        if jump > cfg.max_accel_m_s2 * self.since_ref_s + 6.0 * sigma_dv {
+        if jump > cfg.max_accel_m_s2 * self.since_ref_s + 6.0 * self.gate_sigma_dv() {
             self.outliers = self.outliers.saturating_add(1);
             self.outlier_streak = self.outlier_streak.saturating_add(1);
             if self.outlier_streak >= OUTLIER_RECOVERY {
-                self.set_ref(v, sigma);
+                self.set_ref(v, var);
                 return Sample::Reanchored;
             }
             return Sample::Skipped(YawBiasSkip::Outlier);
         }
         let dt_s = self.since_ref_s;
-        self.set_ref(v, sigma);
+        let var_dv = var + self.ref_var;
+        self.set_ref(v, var);
         Sample::Continuous {
             dv,
             dv_norm: jump,
-            sigma_dv,
+            var_dv,
             dt_s,
         }
     }
 
-    fn set_ref(&mut self, v: [f32; 2], sigma: f32) {
+    fn set_ref(&mut self, v: [f32; 2], var: f32) {
         self.have_ref = true;
         self.ref_v = v;
-        self.ref_sigma = sigma;
+        self.ref_var = var;
         self.since_ref_s = 0.0;
         self.outlier_streak = 0;
     }
 
     fn acceleration_vote(
         &mut self,
-        dv: [f32; 2],
-        dv_norm: f32,
-        sigma_dv: f32,
-        dt_s: f32,
+        now: Option<[[f32; 2]; DELAYS]>,
+        interval: &Interval,
         learn: bool,
         fwd_only: Option<bool>,
     ) -> YawBiasVerdict {
         let cfg = self.config;
-        let delayed = self.delayed();
-        let tainted = self.taint > 0;
-        self.taint = self.taint.saturating_sub(1);
-        self.rebase_to(delayed);
-        let Some((_, f)) = delayed else {
+        let prev_valid = self.bank_valid;
+        let prev = self.bank;
+        self.set_bank(now);
+        let (Some(cur), true) = (now, prev_valid) else {
             return YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
         };
-        if tainted {
+        // F_j = C(t_k - d_j) - C(t_{k-1} - d_j) for every candidate.
+        let mut bank = [[0.0f32; 2]; DELAYS];
+        for ((f, c), p) in bank.iter_mut().zip(cur.iter()).zip(prev.iter()) {
+            *f = [c[0] - p[0], c[1] - p[1]];
+        }
+        let Interval {
+            dv,
+            dv_norm,
+            var_dv,
+            dt_s,
+        } = *interval;
+        // The reference sample arrived at `t_ref`; its window for delay `d`
+        // starts at `t_ref - d`.
+        let t_ref = self.clock_s - dt_s;
+        let sf = cfg.accel_error_m_s2 * dt_s;
+        let var = var_dv + sf * sf;
+        // The vote uses the latency learnt before this interval, which then
+        // teaches the latency: an interval is never judged by a latency
+        // fitted to itself.
+        let latency = self.latency_s;
+        if learn && cfg.gnss_latency_sigma_s > 0.0 && self.no_accel_s <= t_ref - MAX_LATENCY_S {
+            self.learn_latency(&bank, dv_norm, var);
+        }
+        let start = t_ref - latency;
+        if self.no_accel_s > start {
             return YawBiasVerdict::Skipped(if fwd_only == Some(false) {
                 YawBiasSkip::NotForwardOnly
             } else {
                 YawBiasSkip::NoAccelerometer
             });
         }
-        if fwd_only == Some(false) {
+        if fwd_only == Some(false) || self.stick_s > start {
             return YawBiasVerdict::Skipped(YawBiasSkip::NotForwardOnly);
+        }
+        if self.yaw_s > start {
+            return YawBiasVerdict::Skipped(YawBiasSkip::YawRate);
         }
         if !learn {
             return YawBiasVerdict::Skipped(YawBiasSkip::Frozen);
         }
+        let sigma_dv = self.gate_sigma_dv();
         if dv_norm < cfg.accel_snr * sigma_dv {
             return YawBiasVerdict::Skipped(YawBiasSkip::WeakAcceleration);
         }
+        let f = at_delay(&bank, latency);
         let f_norm = speed_of(f);
-        let big = math::max(dv_norm, f_norm);
-        if (f_norm - dv_norm).abs() > cfg.accel_magnitude_tolerance * big + 3.0 * sigma_dv {
+        if !self.magnitudes_agree(f_norm, dv_norm) {
             return YawBiasVerdict::Skipped(YawBiasSkip::MagnitudeMismatch);
         }
         // z_F conj(z_v) / sigma^2: summed as they are, the intervals of a push
@@ -1226,8 +1423,7 @@ impl YawBiasEstimator {
         // the m it replaces: scaled by 1/m, a lost sample leaves the sum as it
         // would have been.
         let periods = self.sample_periods(dt_s);
-        let sf = cfg.accel_error_m_s2 * dt_s;
-        let inv = 1.0 / ((sigma_dv * sigma_dv + sf * sf) * periods);
+        let inv = 1.0 / (var * periods);
         let re = (f[0] * dv[0] + f[1] * dv[1]) * inv;
         let im = (f[1] * dv[0] - f[0] * dv[1]) * inv;
         let (innovation, step) = self.vote([re, im], 0.0);
@@ -1236,6 +1432,110 @@ impl YawBiasEstimator {
             innovation_rad: innovation,
             step_rad: step,
         }
+    }
+
+    /// `|F|` and `|dv|` agree within `accel_magnitude_tolerance` plus the
+    /// noise: a GNSS glitch, a lost tick or an accelerometer fault does not.
+    fn magnitudes_agree(&self, f_norm: f32, dv_norm: f32) -> bool {
+        let big = math::max(dv_norm, f_norm);
+        (f_norm - dv_norm).abs()
+            <= self.config.accel_magnitude_tolerance * big + 3.0 * self.gate_sigma_dv()
+    }
+
+    /// Adds one interval's mismatch to every candidate delay's cost and moves
+    /// the latency to the best (see *Latency* in the module docs). `bank` is
+    /// `F_j`, `var` the per-axis variance of `dv` and of `F` for the weights.
+    fn learn_latency(&mut self, bank: &[[f32; 2]; DELAYS], dv_norm: f32, var: f32) {
+        // |dv + n|^2 has the mean |dv|^2 + 2 sigma_dv^2 (two axes): compare
+        // |F_j|^2 with it less that, so the noise does not favour the
+        // candidates with the longer |F| (the configured noise is the real
+        // one; the reported accuracy only weighs).
+        let target = sq(dv_norm) - 2.0 * sq(self.gate_sigma_dv());
+        // The gate is the vote's, at the latency in use: an interval that it
+        // does not explain is a glitch or garbage (specific force unrelated
+        // to the velocity), not evidence. Seven candidates to choose from
+        // would explain too much.
+        let f_in_use = at_delay(bank, self.latency_s);
+        let f2_in_use = sq(f_in_use[0]) + sq(f_in_use[1]);
+        if !self.magnitudes_agree(math::sqrt(f2_in_use), dv_norm) {
+            return;
+        }
+        // Var |dv + n|^2 = 4 s^2 (|dv|^2 + s^2) for a per-axis variance s^2;
+        // |F|^2 at the latency in use stands for |dv|^2 (the same for every
+        // candidate, and free of the GNSS noise).
+        let w = 1.0 / (4.0 * var * (f2_in_use + var));
+        let mut m2 = [0.0f32; DELAYS];
+        for (m, f) in m2.iter_mut().zip(bank.iter()) {
+            *m = sq(f[0]) + sq(f[1]) - target;
+        }
+        let mut low = f32::MAX;
+        for (c, m) in self.latency_cost.iter_mut().zip(m2.iter()) {
+            // Truncated at 3 sigma: one interval, a glitch or a gust the
+            // accelerometer saw differently, cannot outvote many.
+            let chi2 = math::min(w * sq(*m), INTERVAL_COST_CAP);
+            *c = math::min(*c + chi2, MAX_LATENCY_COST);
+            low = math::min(low, *c);
+        }
+        // Only the differences count: keeping the best at zero keeps the sums
+        // small whatever the length of the flight.
+        for c in self.latency_cost.iter_mut() {
+            *c -= low;
+        }
+        self.latency_intervals = self.latency_intervals.saturating_add(1);
+        self.latency_s = self.best_latency().0;
+    }
+
+    /// Each candidate's cost plus the prior's, `((d_j - L_0) / sigma_0)^2`.
+    fn latency_totals(&self) -> [f32; DELAYS] {
+        let cfg = &self.config;
+        let inv = 1.0 / sq(cfg.gnss_latency_sigma_s);
+        let mut out = self.latency_cost;
+        for (j, t) in out.iter_mut().enumerate() {
+            *t += sq(delay_of(j) - cfg.gnss_latency_s) * inv;
+        }
+        out
+    }
+
+    /// The latency of least total cost, refined by the parabola through the
+    /// best candidate and its neighbours, and its 1-sigma uncertainty from
+    /// that parabola's curvature (the cost is a chi-square: one sigma is one
+    /// unit above the minimum), s.
+    fn best_latency(&self) -> (f32, f32) {
+        let cfg = &self.config;
+        if cfg.gnss_latency_sigma_s <= 0.0 {
+            return (cfg.gnss_latency_s, 0.0);
+        }
+        let totals = self.latency_totals();
+        let mut j_best = 0;
+        let mut lowest = f32::MAX;
+        for (j, &t) in totals.iter().enumerate() {
+            if t < lowest {
+                lowest = t;
+                j_best = j;
+            }
+        }
+        // The three points around the best, the end ones at the ends.
+        let c = j_best.clamp(1, DELAYS - 2);
+        let at = |j: usize| totals.get(j).copied().unwrap_or(0.0);
+        let (a, b, d) = (at(c - 1), at(c), at(c + 1));
+        let curvature = a - 2.0 * b + d;
+        let best = delay_of(j_best);
+        // The totals are finite (capped costs, a finite prior): no NaN here.
+        if curvature <= 0.0 {
+            return (best, cfg.gnss_latency_sigma_s);
+        }
+        let vertex = delay_of(c) + 0.5 * DELAY_STEP_S * (a - d) / curvature;
+        // Never further than one step from the best grid point, nor outside
+        // the bank.
+        let lo = math::max(best - DELAY_STEP_S, 0.0);
+        let hi = math::min(best + DELAY_STEP_S, MAX_LATENCY_S);
+        let latency = math::min(math::max(vertex, lo), hi);
+        let sigma = DELAY_STEP_S * math::sqrt(2.0 / curvature);
+        (latency, math::min(sigma, cfg.gnss_latency_sigma_s))
+    }
+
+    fn latency_sigma(&self) -> f32 {
+        self.best_latency().1
     }
 
     /// How many GNSS periods `dt_s` spans (at least 1), learning the period
@@ -1402,7 +1702,8 @@ impl YawBiasEstimator {
         if self.phase != Phase::Rising {
             return YawBiasVerdict::Skipped(YawBiasSkip::NotEarlyPhase);
         }
-        let sigma_dv = math::sqrt(2.0) * self.ref_sigma;
+        // Gates on the configured noise, the weight on the reported one too.
+        let sigma_dv = self.gate_sigma_dv();
         if self.run_s > cfg.course_window_s || speed < last_speed - 3.0 * sigma_dv {
             self.end_run();
             self.phase = Phase::Idle;
@@ -1435,7 +1736,8 @@ impl YawBiasEstimator {
         // `psi_hat` is what the autopilot steered with; `bias + e` = `psi_m - psi_v`
         // is the sample's absolute measurement of `rho`.
         let e = course_error(psi_hat, course, backward);
-        let sigma = math::max(sigma_dv / dv_norm, cfg.course_sigma_floor_rad);
+        let sigma_w = math::sqrt(2.0 * self.ref_var);
+        let sigma = math::max(sigma_w / dv_norm, cfg.course_sigma_floor_rad);
         let (sm, cm) = math::sin_cos(wrap_pi(self.bias + e));
         let w = 1.0 / (sigma * sigma);
         let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain);
@@ -1455,7 +1757,7 @@ impl YawBiasEstimator {
         // a push never becomes its own reference).
         // |change| <= limit, compared in square (the limit is not negative).
         let change2 = sq(v[0] - self.last_v[0]) + sq(v[1] - self.last_v[1]);
-        let noise = 3.0 * core::f32::consts::SQRT_2 * self.ref_sigma;
+        let noise = 3.0 * self.gate_sigma_dv();
         let at_rest = speed <= self.config.rest_speed_m_s
             && change2 <= sq(self.config.min_push_accel_m_s2 * spacing_s + noise);
         self.last_v = v;
@@ -1517,26 +1819,22 @@ fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
     Ok(())
 }
 
-/// Linear interpolation of a time-ordered history at `tau`; `None` outside it.
-fn interpolate(points: impl Iterator<Item = Snapshot>, tau: f32) -> Option<[f32; 2]> {
-    let mut prev: Option<Snapshot> = None;
-    for p in points {
-        if let Some(a) = prev {
-            if tau >= a.t_s && tau <= p.t_s {
-                let span = p.t_s - a.t_s;
-                let u = if span > 0.0 {
-                    (tau - a.t_s) / span
-                } else {
-                    1.0
-                };
-                return Some([a.n + u * (p.n - a.n), a.e + u * (p.e - a.e)]);
-            }
-        } else if tau == p.t_s {
-            return Some([p.n, p.e]);
-        }
-        prev = Some(p);
+/// The `j`-th candidate delay, s.
+fn delay_of(j: usize) -> f32 {
+    j as f32 * DELAY_STEP_S
+}
+
+/// The bank's `F` at a latency in [0, [`MAX_LATENCY_S`]], linear between
+/// the candidates.
+fn at_delay(bank: &[[f32; 2]; DELAYS], latency_s: f32) -> [f32; 2] {
+    let x = latency_s / DELAY_STEP_S;
+    // `as` saturates (a NaN gives 0): no panic, and the index stays in range.
+    let j = (x as usize).min(DELAYS - 2);
+    let u = x - j as f32;
+    match (bank.get(j), bank.get(j + 1)) {
+        (Some(a), Some(b)) => [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])],
+        _ => [0.0; 2],
     }
-    None
 }
 
 /// GNSS course `psi_v = atan2(v_e, v_n)` (eq. 28 in this crate's convention),
@@ -1732,30 +2030,49 @@ mod tests {
     }
 
     #[test]
-    fn interpolation_is_linear_and_bounded() {
-        let pts = [
-            Snapshot {
-                t_s: 0.0,
-                n: 0.0,
-                e: 1.0,
-            },
-            Snapshot {
-                t_s: 0.1,
-                n: 1.0,
-                e: 1.0,
-            },
-            Snapshot {
-                t_s: 0.3,
-                n: 3.0,
-                e: -1.0,
-            },
-        ];
-        let at = |tau| interpolate(pts.iter().copied(), tau);
-        let g = at(0.2).unwrap();
-        assert!((g[0] - 2.0).abs() < 1e-5 && g[1].abs() < 1e-5, "{g:?}");
-        assert_eq!(at(0.0), Some([0.0, 1.0]));
-        assert_eq!(at(-0.01), None);
-        assert_eq!(at(0.31), None);
+    fn delay_interpolation_is_linear_and_bounded() {
+        let bank: [[f32; 2]; DELAYS] = core::array::from_fn(|j| [j as f32, -2.0 * j as f32]);
+        let f = at_delay(&bank, 2.5 * DELAY_STEP_S);
+        assert!(
+            (f[0] - 2.5).abs() < 1e-5 && (f[1] + 5.0).abs() < 1e-5,
+            "{f:?}"
+        );
+        assert_eq!(at_delay(&bank, 0.0), [0.0, 0.0]);
+        let end = at_delay(&bank, MAX_LATENCY_S);
+        assert!((end[0] - 6.0).abs() < 1e-5 && (end[1] + 12.0).abs() < 1e-5);
+        // Outside the range (never passed in): finite, no panic.
+        for x in [f32::NAN, -1.0, 10.0] {
+            let f = at_delay(&bank, x);
+            assert!(f[0].is_finite() || x.is_nan(), "{x}: {f:?}");
+        }
+    }
+
+    #[test]
+    fn the_bank_reads_the_integral_at_each_delay() {
+        let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        // 1 m/s^2 north, level, nose north, for 1 s at 200 Hz: C(t) = t.
+        let input = YawBiasInput {
+            dt_s: DT,
+            heading_rad: 0.0,
+            tilt: Tilt::LEVEL,
+            gnss: None,
+            fwd_only: None,
+            gyro_rad_s: None,
+            accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.81)),
+            heading_sin_cos: None,
+        };
+        assert!(est.bank_now().is_none(), "no history yet");
+        for _ in 0..200 {
+            est.update(&input, true);
+        }
+        let bank = est.bank_now().unwrap();
+        for (j, b) in bank.iter().enumerate() {
+            let want = est.clock_s - delay_of(j);
+            assert!(
+                (b[0] - want).abs() < 1e-4 && b[1].abs() < 1e-5,
+                "{j}: {b:?}, want {want}"
+            );
+        }
     }
 
     #[test]
@@ -2043,11 +2360,26 @@ mod tests {
     fn every_config_field_is_checked() {
         assert!(YawBiasConfig::default().validate().is_ok());
         let d = YawBiasConfig::default();
-        let cases: [(&str, YawBiasConfig); 22] = [
+        let cases: [(&str, YawBiasConfig); 24] = [
             (
                 "gnss_latency_s",
                 YawBiasConfig {
                     gnss_latency_s: -0.1,
+                    ..d
+                },
+            ),
+            (
+                "gnss_latency_s",
+                YawBiasConfig {
+                    // Beyond the bank.
+                    gnss_latency_s: 0.35,
+                    ..d
+                },
+            ),
+            (
+                "gnss_latency_sigma_s",
+                YawBiasConfig {
+                    gnss_latency_sigma_s: f32::NAN,
                     ..d
                 },
             ),
@@ -2268,9 +2600,13 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        assert!(size <= 244, "{size} bytes");
+        // Of the 320 bytes besides the configuration, the latency takes 164:
+        // the ring of eight snapshots (96 bytes, 60 more than the three a
+        // fixed latency needed), the bank of seven cumulative forces (56) and
+        // their costs (28).
+        assert!(size <= 416, "{size} bytes");
         assert!(
-            size - config <= 152,
+            size - config <= 320,
             "{} bytes besides the configuration",
             size - config
         );

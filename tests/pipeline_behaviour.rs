@@ -171,3 +171,96 @@ fn attitude_forms_agree() {
     assert!((h(euler) - h(down)).abs() < 1e-5);
     assert!((h(euler) - h(quat)).abs() < 1e-5);
 }
+
+/// Each prior of the heading-bias stage does what its documentation says,
+/// through the pipeline: a new pipeline (nothing saved) starts with
+/// `initial_sigma_rad`, one restored from a calibration with
+/// `restore_sigma_rad`, and the latency prior is the latency in use until
+/// the flight teaches another.
+#[test]
+fn heading_bias_priors_reach_the_pipeline() {
+    use multirotor_compass::CompassPipeline;
+    use multirotor_compass::yaw_bias::YawBiasConfig;
+    let (s, cal) = scenario(5);
+    let with = |yaw_bias: YawBiasConfig| PipelineConfig {
+        declination_rad: s.env.declination_told_rad,
+        yaw_bias,
+        ..PipelineConfig::default()
+    };
+    let d = YawBiasConfig::default();
+    for (initial, restore) in [(0.52, 0.087), (0.2, 0.3), (1.0, 0.01)] {
+        let cfg = with(YawBiasConfig {
+            initial_sigma_rad: initial,
+            restore_sigma_rad: restore,
+            gnss_latency_s: 0.2,
+            ..d
+        });
+        let fresh = CompassPipeline::<N>::new(cfg, cal.motor).unwrap();
+        let st = fresh.diagnostics().yaw_bias;
+        assert!((st.sigma_rad / initial - 1.0).abs() < 1e-4, "new: {st:?}");
+        assert!((st.gnss_latency_s - 0.2).abs() < 1e-6, "{st:?}");
+        let warm = Calibration {
+            yaw_bias_rad: 0.3,
+            ..cal
+        };
+        let restored = CompassPipeline::<N>::with_calibration(cfg, &warm).unwrap();
+        let st = restored.diagnostics().yaw_bias;
+        assert!(
+            (st.sigma_rad / restore - 1.0).abs() < 1e-4,
+            "restored: {st:?}"
+        );
+        assert!((st.bias_rad - 0.3).abs() < 1e-6, "{st:?}");
+    }
+}
+
+/// A receiver that reports an absurd speed accuracy, or a flight without an
+/// accelerometer or a stick report, leaves the stage unable to learn: the
+/// status says so rather than leaving it silent.
+#[test]
+fn a_blocked_heading_bias_stage_says_so() {
+    use multirotor_compass::yaw_bias::YawBiasSkip;
+    let (s, cal) = scenario(3);
+    for (what, expect) in [
+        ("absurd accuracy", Some(YawBiasSkip::SpeedAccuracy)),
+        ("no accelerometer", Some(YawBiasSkip::NoAccelerometer)),
+        ("realistic accuracy", None),
+    ] {
+        let rec = fly_with(
+            &s,
+            &cal,
+            PipelineConfig::default(),
+            |_, tick| match expect {
+                Some(YawBiasSkip::SpeedAccuracy) => {
+                    if let Some(g) = tick.gnss.as_mut() {
+                        g.speed_accuracy_m_s = Some(50.0);
+                    }
+                }
+                Some(_) => {
+                    tick.accel_m_s2 = None;
+                    tick.fwd_only = None;
+                }
+                None => {
+                    if let Some(g) = tick.gnss.as_mut() {
+                        g.speed_accuracy_m_s = Some(0.3);
+                    }
+                }
+            },
+        );
+        let blocked = rec
+            .outputs
+            .iter()
+            .skip(rec.outputs.len() / 2)
+            .filter(|o| o.status.contains(Status::YAW_BIAS_BLOCKED))
+            .count();
+        let half = rec.outputs.len() - rec.outputs.len() / 2;
+        println!("{what}: blocked on {blocked} of {half} ticks");
+        if expect.is_some() {
+            assert_eq!(blocked, half, "{what}");
+            assert!(rec.outputs.iter().all(|o| o.yaw_bias_rad == 0.0), "{what}");
+        } else {
+            assert_eq!(blocked, 0, "{what}");
+            let last = rec.yaw_bias_error_deg.last().copied().unwrap();
+            assert!(last.abs() < 1.0, "{what}: {last:.2} deg");
+        }
+    }
+}

@@ -12,8 +12,8 @@ mod common;
 use multirotor_compass::heading::{HeadingConfig, true_heading};
 use multirotor_compass::sim::{Scenario, Script, Segment, Simulator, Steering};
 use multirotor_compass::yaw_bias::{
-    GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus, course_error,
-    course_rad,
+    GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasSkip, YawBiasStatus,
+    course_error, course_rad,
 };
 use multirotor_compass::{Tilt, wrap_pi};
 
@@ -373,21 +373,79 @@ fn course_method_alone_loses_only_the_samples_hit() {
     );
 }
 
+/// A receiver's reported speed accuracy (1 sigma, and often pessimistic)
+/// weighs the votes but never silences them: at the 0.1–0.5 m/s of an
+/// M8-class receiver the bias is learnt as without one. An absurd accuracy
+/// stops the stage, and the status says why.
 #[test]
-fn poor_reported_speed_accuracy_is_not_used() {
-    for (acc, learns) in [(Some(1.0f32), false), (Some(0.05), true)] {
+fn reported_speed_accuracy_weighs_never_silences() {
+    let mut errs = Vec::new();
+    for (k, acc) in [0.1f32, 0.3, 0.5].into_iter().enumerate() {
+        for seed in 1..=4 {
+            let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+            let f = fly_with(Scenario::standard(seed), CLOSED, &mut est, |t, input| {
+                if let Some(g) = input.gnss.as_mut() {
+                    // Wandering within the band, as a receiver's figure does.
+                    g.speed_accuracy_m_s = Some(acc * (1.0 + 0.2 * (t as f32 * 0.1).sin()));
+                }
+            });
+            println!(
+                "speed accuracy {acc} m/s, seed {seed}: {:+.3} deg, {} votes, sigma {:.2} deg",
+                f.final_err / DEG,
+                f.status.acceleration_votes,
+                f.status.sigma_rad.to_degrees()
+            );
+            assert!(f.status.acceleration_votes > 50, "{:?}", f.status);
+            assert_eq!(f.status.blocked, None);
+            assert_final_within(&f, k, 1.0, &format!("accuracy {acc} seed {seed}"));
+            errs.push(f.final_err);
+        }
+    }
+    report("reported speed accuracy 0.1-0.5 m/s", &errs);
+    // A steady figure, however pessimistic, leaves the weights as the
+    // configured noise sets them; samples that report worse than the
+    // flight's usual weigh less, better ones more (by 2 at most): here 0.2
+    // and 0.8 m/s, every other second.
+    let mut plain = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+    let (mut steady, mut varying) = (plain, plain);
+    let a = fly_with(Scenario::standard(2), CLOSED, &mut plain, |_, _| {});
+    let b = fly_with(Scenario::standard(2), CLOSED, &mut steady, |_, input| {
+        if let Some(g) = input.gnss.as_mut() {
+            g.speed_accuracy_m_s = Some(0.5);
+        }
+    });
+    let c = fly_with(Scenario::standard(2), CLOSED, &mut varying, |t, input| {
+        if let Some(g) = input.gnss.as_mut() {
+            g.speed_accuracy_m_s = Some(if (t as u64).is_multiple_of(2) {
+                0.2
+            } else {
+                0.8
+            });
+        }
+    });
+    let (sa, sb, sc) = (a.status.sigma_rad, b.status.sigma_rad, c.status.sigma_rad);
+    println!("sigma: no accuracy {sa:.5}, steady 0.5 m/s {sb:.5}, 0.2/0.8 m/s {sc:.5} rad");
+    assert!((sb / sa - 1.0).abs() < 0.05, "steady: {sa} {sb}");
+    // The 0.2 m/s samples gain the factor 2 cap, the 0.8 m/s ones lose
+    // about half their weight: the information rises by about 1.27, the
+    // sigma falls by about 1/sqrt(1.27) = 0.89 where not capped.
+    assert!((0.8..=0.99).contains(&(sc / sa)), "varying: {sa} {sc}");
+    assert!(
+        c.final_err.abs() < 1.0 * DEG,
+        "varying: {:.2} deg",
+        c.final_err / DEG
+    );
+    // Absurd: never used, and said so.
+    for acc in [20.0f32, -0.1] {
         let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
-        let f = fly_with(Scenario::paper_yaw_bias(3), CLOSED, &mut est, |_, input| {
+        let f = fly_with(Scenario::standard(3), CLOSED, &mut est, |_, input| {
             if let Some(g) = input.gnss.as_mut() {
-                g.speed_accuracy_m_s = acc;
+                g.speed_accuracy_m_s = Some(acc);
             }
         });
-        if learns {
-            assert!(f.final_err.abs() < 2.0 * DEG, "{:.2}", f.final_err / DEG);
-        } else {
-            assert_eq!(est.bias_rad(), 0.0);
-            assert_eq!(f.status.acceleration_votes + f.status.course_votes, 0);
-        }
+        assert_eq!(est.bias_rad(), 0.0);
+        assert_eq!(f.status.acceleration_votes + f.status.course_votes, 0);
+        assert_eq!(f.status.blocked, Some(YawBiasSkip::SpeedAccuracy));
     }
 }
 
@@ -708,4 +766,93 @@ fn a_stale_restored_bias_does_not_hold_the_estimate_back() {
         }
         report(&format!("restored 0, minus fresh, {steering:?}"), &diffs);
     }
+}
+
+/// The receiver's latency is not configured: the default prior (0.1 s)
+/// stands for whatever receiver is fitted. At 1, 5 and 10 Hz and 0.05–0.25 s
+/// of real latency the estimator learns the latency and the bias, closed and
+/// open loop.
+#[test]
+fn unknown_gnss_latency_is_learned() {
+    let (mut worst_bias, mut lat_lo, mut lat_hi) = (0.0f64, f32::MAX, f32::MIN);
+    for rate_hz in [1.0f32, 5.0, 10.0] {
+        for latency_s in [0.05f32, 0.15, 0.25] {
+            let mut errs = Vec::new();
+            for seed in 1..=3 {
+                for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
+                    let mut sc = Scenario::standard(seed);
+                    sc.sensors.gnss_rate_hz = rate_hz;
+                    sc.sensors.gnss_latency_s = latency_s;
+                    let f = fly(
+                        sc,
+                        Feed {
+                            steering,
+                            accel: true,
+                        },
+                    );
+                    let what = format!("{rate_hz} Hz, {latency_s} s, seed {seed} {steering:?}");
+                    assert!(
+                        f.final_err.abs() < 1.0 * DEG,
+                        "{what}: {:.2} deg",
+                        f.final_err / DEG
+                    );
+                    // Measured -0.005..+0.023 s over 300 flights; the
+                    // simulator delays by up to one 5 ms tick more than asked.
+                    let lat_err = f.status.gnss_latency_s - latency_s;
+                    assert!(
+                        (-0.03..=0.03).contains(&lat_err),
+                        "{what}: latency off by {lat_err:.3} s"
+                    );
+                    assert!(
+                        f.status.gnss_latency_sigma_s < 0.02,
+                        "{what}: {:?}",
+                        f.status
+                    );
+                    lat_lo = lat_lo.min(lat_err);
+                    lat_hi = lat_hi.max(lat_err);
+                    worst_bias = worst_bias.max(f.final_err.abs());
+                    errs.push(f.final_err);
+                }
+            }
+            report(
+                &format!("{rate_hz:4.0} Hz, latency {latency_s:.2} s"),
+                &errs,
+            );
+        }
+    }
+    println!(
+        "worst bias error {:.3} deg; latency error {lat_lo:+.3}..{lat_hi:+.3} s",
+        worst_bias / DEG
+    );
+}
+
+/// The same with the latency taken as configured (`gnss_latency_sigma_s`
+/// 0), 0.15 s away from the truth: what learning it removes. Open loop (a
+/// replayed log), where the recording autopilot's wrong heading bends the
+/// path, so that a shifted window turns `F` against `dv`.
+#[test]
+fn a_wrong_fixed_latency_biases_the_estimate() {
+    let cfg = YawBiasConfig {
+        gnss_latency_sigma_s: 0.0,
+        ..YawBiasConfig::default()
+    };
+    let mut errs = Vec::new();
+    for seed in 1..=10 {
+        let mut sc = Scenario::standard(seed);
+        sc.sensors.gnss_latency_s = 0.25;
+        let mut est = YawBiasEstimator::new(cfg).unwrap();
+        let open = Feed {
+            steering: Steering::OpenLoop,
+            accel: true,
+        };
+        let f = fly_with(sc, open, &mut est, |_, _| {});
+        assert_eq!(f.status.gnss_latency_s, 0.1);
+        errs.push(f.final_err);
+    }
+    report("fixed 0.1 s latency, 0.25 s real", &errs);
+    let (_, med, hi) = spread_deg(&errs);
+    assert!(
+        (1.0..=6.0).contains(&med) && hi < 8.0,
+        "median {med:.2}, max {hi:.2} deg"
+    );
 }
