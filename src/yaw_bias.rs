@@ -112,20 +112,17 @@
 //! allowed when `fwd_only` is `Some(true)` or `None` (a source that does not
 //! report the stick, such as a recorded log), never when `Some(false)`.
 //!
-//! * Latency: a GNSS velocity is about `gnss_latency_s` old when it arrives, so
-//!   `dv` between two samples is compared with `F` between the two arrival times
-//!   *minus* the latency. The cumulative `F` since the last GNSS sample is kept,
-//!   with a ring of [`SNAPSHOTS`] time-stamped snapshots spaced half a latency
-//!   apart, and interpolated linearly at `t - latency` (the cumulative `F` is an
-//!   integral, smooth enough for that). After each sample, time and `F` are
-//!   re-based on the delayed sample time, so both stay small and `f32` keeps
-//!   its precision over a flight of any length.
+//! * Latency: a GNSS velocity is `L` old when it arrives, so `dv` between two
+//!   samples is compared with `F` between the two arrival times *minus* `L`,
+//!   which the estimator learns (see *Latency* below).
 //! * Real acceleration: `|dv| >= accel_snr * sigma_dv`, and `|F|` must match
 //!   `|dv|` within `accel_magnitude_tolerance` (plus the noise): a GNSS glitch, a
 //!   lost tick or an accelerometer fault shows up as a mismatch.
-//! * An interval that had a tick without a usable accelerometer, a yaw rate above
-//!   the gate, or `fwd_only == Some(false)` is skipped (as is the next, because
-//!   the delayed interval straddles two sample periods).
+//! * An interval whose delayed window `[t_{k-1} - L, t_k]` holds a tick
+//!   without a usable accelerometer, with a yaw rate above the gate, or with
+//!   `fwd_only == Some(false)` is skipped (the window reaches into the sample
+//!   period before, so one bad tick costs one or two intervals). Only bad ticks
+//!   store anything: the time of the last of each kind.
 //!
 //! Each accepted interval adds `z_F conj(z_v) / sigma^2` to the information
 //! sum below, with `sigma^2 = sigma_dv^2 + (accel_error_m_s2 T)^2`: its length
@@ -138,6 +135,91 @@
 //! (after a rejected outlier or a dropout) would weigh `m^2` single ones while
 //! replacing only `m`, so its vote is divided by `m` (the period is learnt from
 //! the samples): a lost sample then moves the estimate by hundredths of a degree.
+//!
+//! # Latency (learned, not configured)
+//!
+//! Real receivers deliver velocity 0.05–0.25 s late, and a wrong latency
+//! biases the acceleration method: with 0.1 s assumed and 0.25 s real, the
+//! standard flight ended 2.3–2.7 deg off (median; up to 5.2 deg) in open loop.
+//! So the latency is learnt from the flight itself. With `C(t)` the
+//! cumulative rotated specific force (the integral `F` above, from a fixed
+//! origin) and a sample `k` arriving at `t_k` carrying `v(t_k - L)`, a
+//! candidate delay `d` gives
+//!
+//! ```text
+//! F_k(d) = C(t_k - d) - C(t_{k-1} - d) = e^{i rho} (v(t_k - d) - v(t_{k-1} - d))
+//! dv_k   = v(t_k - L) - v(t_{k-1} - L) + n_k
+//! F_k(d) - e^{i rho} dv_k ~ -(d - L) e^{i rho} (a(t_k - L) - a(t_{k-1} - L)) - e^{i rho} n_k
+//! ```
+//!
+//! The mismatch is the latency error times the change of acceleration over
+//! the interval: nothing in steady flight, much where a push starts or stops.
+//!
+//! *What is compared.* The direction of `F` against `dv` is `rho`, unknown
+//! and what the votes measure; the length `|F_k(d)|` does not depend on
+//! `rho`, nor on any heading error (a rotation keeps lengths), including those
+//! that vary over a turn (hard-iron residuals, compass lag). In a push along a
+//! line the acceleration changes along `dv`, so the latency error shows
+//! almost all in the length. The lengths lose what a curved path would show
+//! in direction; a joint fit, `min_rho sum |dv - e^{-i rho} F(d)|^2 =
+//! sum |dv|^2 + sum |F|^2 - 2 |sum F conj(dv)|`, would use it, but it ties
+//! the latency to one `rho` for the whole flight, and every heading error
+//! that changes moves it. The vertical axis (`v_d` against the integral of
+//! `f_d + g`) is heading-free too, but the GNSS vertical velocity is about
+//! twice as noisy, level flight has little vertical acceleration, and it
+//! needs `g` and the accelerometer's vertical bias and scale within a few
+//! hundredths of a m/s^2 (a 1 % scale error is 0.1 m/s^2): not used.
+//!
+//! *Cost.* Squared lengths, with the noise taken out:
+//! `m_k(d) = |F_k(d)|^2 - (|dv_k|^2 - 2 s_g^2)`, `s_g = sqrt(2) c` the
+//! per-axis noise of a change for the configured noise `c`. Since
+//! `E|dv + n|^2 = |dv|^2 + 2 s_g^2`, `E m^2 = (|F(d)|^2 - |dv|^2)^2 + Var`,
+//! least at the true latency; without the correction the noise favours the
+//! candidates with the longer `F` (shorter latencies at the start of a push),
+//! and plain lengths would need the Rice mean of `|dv + n|` instead. Each
+//! term is divided by `Var |dv + n|^2 = 4 s^2 (|F(L_hat)|^2 + s^2)`, the
+//! interval's variance `s^2` as the vote's weight has it, so the costs are
+//! chi-squares; one interval adds at most 9 (3 sigma) to a candidate, and
+//! the costs are kept relative to the best, so they stay small.
+//!
+//! *Bank.* [`DELAYS`] candidates, `0, 0.05, ..., 0.3 s`
+//! ([`MAX_LATENCY_S`]). Every tick integrates `C` (as before) and every
+//! [`SNAPSHOT_SPACING_S`] stores a snapshot in a ring of [`SNAPSHOTS`] (eight,
+//! so it reaches back at least 0.35 s); on each GNSS sample the seven
+//! `C(t_k - d_j)` are interpolated from it in one pass and kept for the next
+//! interval's start, so the bank costs seven interpolations, seven squared
+//! lengths and seven weighted squares per GNSS sample, nothing per tick.
+//! Time and `C` are re-based on each sample's arrival, so both stay small
+//! and `f32` keeps its precision over a flight of any length.
+//!
+//! *Estimate.* `J_j = cost_j + ((d_j - L_0) / sigma_0)^2`, with the
+//! configured `gnss_latency_s` and `gnss_latency_sigma_s` as the prior; the
+//! latency in use `L_hat` is the vertex of the parabola through the best
+//! candidate and its neighbours (within one step of the best), its sigma
+//! `h sqrt(2 / (J_{c-1} - 2 J_c + J_{c+1}))` ([`YawBiasStatus::gnss_latency_s`],
+//! [`YawBiasStatus::gnss_latency_sigma_s`]). Until the pushes separate the
+//! candidates the prior holds `L_hat` at `L_0`. The votes use `F(L_hat)`,
+//! linear between candidates (off by about `h^2/8` times the change of jerk
+//! over the interval, a few mm/s). An interval teaches the latency only if
+//! its widest window `[t_{k-1} - 0.3 s, t_k]` had the accelerometer on every
+//! tick, learning is not frozen, and `|F(L_hat)|` matches `|dv|` as a vote's
+//! must; it is judged, and voted on, with the latency learnt *before* it: on
+//! random specific force, free to choose among seven delays, one interval
+//! otherwise passed its own gate and steered the heading by 17 deg.
+//!
+//! *Measured* (`tests/yaw_bias.rs`, `unknown_gnss_latency_is_learned`, and a
+//! sweep of the same flights): over 300 standard flights (10 seeds, closed
+//! and open loop, 1, 5 and 10 Hz, 0.05–0.25 s, prior 0.1 s) the learned
+//! latency is within -0.005..+0.023 s of the simulator's (which delays by up
+//! to one 5 ms tick more than asked), and the bias within 0.84 deg, against
+//! 1.7 deg (0.05 s) and 5.2 deg (0.25 s) with the latency fixed at 0.1 s.
+//! Open loop is where a wrong latency hurts: the recording autopilot's wrong
+//! heading bends the path, so the acceleration turns across the velocity
+//! and a shifted window turns `F` against `dv`; closed-loop pushes are
+//! straight and the error goes into the length, which the vote ignores. On
+//! the recorded flights it finds 0.148–0.156 s for three flights of one Erle
+//! PXF quad (the same receiver, learnt three times independently), 0.25 s
+//! for an ArduCopter 3.3 log and 0.05 s for an ArduCopter 3.4 one.
 //!
 //! # Estimate
 //!
@@ -250,8 +332,25 @@
 //!
 //! # GNSS samples
 //!
-//! Shared by both methods: a sample whose reported speed accuracy exceeds
-//! `max_speed_accuracy_m_s` is skipped; one whose velocity jumps from the last
+//! Shared by both methods. A receiver's speed accuracy `a` is a 1-sigma
+//! figure, and pessimistic by a factor of its own (an M8-class receiver
+//! reports 0.1–0.5 m/s in normal flight): it informs, never silences. The
+//! configured noise `c` is what the receiver really delivers and sets the
+//! scale (every gate, the latency's noise correction); `a` ranks the samples
+//! against the flight's typical figure `abar` (a running mean of `a^2` over
+//! about 20 samples), with the per-axis variance `c^2 (c^2 + a^2) / (c^2 +
+//! abar^2)` in the weights: proportional to `1 / (c^2 + a^2)`, so a sample
+//! worse than usual counts less, while a steady figure leaves the weights as
+//! `c` sets them, and a sample that claims far better than usual gains at
+//! most a factor 2. Weighted by `1 / (c^2 + a^2)` alone, a steady 0.3 m/s
+//! cut the information 18 times, and the restore prior (132 rad^-2) then held
+//! a 25 deg bias 4.5 deg short through the pipeline; gated on `a` as before,
+//! 0.3 m/s stopped every vote. Only a negative accuracy, or one above
+//! `max_speed_accuracy_m_s`, is skipped as absurd, and
+//! [`YawBiasStatus::blocked`] says so (as it does when a sample arrives with
+//! no usable accelerometer and no forward-only stick report: neither method
+//! can learn), and the pipeline's `Status::YAW_BIAS_BLOCKED` with it. A
+//! sample whose velocity jumps from the last
 //! good one by more than `max_accel_m_s2 * dt + 6 sigma_dv` (a 20 m/s glitch) is an
 //! outlier and leaves no trace; after [`OUTLIER_RECOVERY`] outliers in a row the
 //! new velocity is taken as the reference, without a vote, so a rejection cannot
@@ -1483,12 +1582,15 @@ impl YawBiasEstimator {
         }
         self.latency_intervals = self.latency_intervals.saturating_add(1);
         self.latency_s = self.best_latency().0;
+        // (The sigma, a root, is left to `status`.)
     }
 
     /// Each candidate's cost plus the prior's, `((d_j - L_0) / sigma_0)^2`.
     fn latency_totals(&self) -> [f32; DELAYS] {
         let cfg = &self.config;
-        let inv = 1.0 / sq(cfg.gnss_latency_sigma_s);
+        // Capped, so that a prior sigma of a few picoseconds (valid, if odd)
+        // gives finite totals rather than infinities whose difference is NaN.
+        let inv = math::min(1.0 / sq(cfg.gnss_latency_sigma_s), 1.0e12);
         let mut out = self.latency_cost;
         for (j, t) in out.iter_mut().enumerate() {
             *t += sq(delay_of(j) - cfg.gnss_latency_s) * inv;
@@ -1497,9 +1599,8 @@ impl YawBiasEstimator {
     }
 
     /// The latency of least total cost, refined by the parabola through the
-    /// best candidate and its neighbours, and its 1-sigma uncertainty from
-    /// that parabola's curvature (the cost is a chi-square: one sigma is one
-    /// unit above the minimum), s.
+    /// best candidate and its neighbours, s, and that parabola's second
+    /// difference (0 when it has no minimum).
     fn best_latency(&self) -> (f32, f32) {
         let cfg = &self.config;
         if cfg.gnss_latency_sigma_s <= 0.0 {
@@ -1522,20 +1623,26 @@ impl YawBiasEstimator {
         let best = delay_of(j_best);
         // The totals are finite (capped costs, a finite prior): no NaN here.
         if curvature <= 0.0 {
-            return (best, cfg.gnss_latency_sigma_s);
+            return (best, 0.0);
         }
         let vertex = delay_of(c) + 0.5 * DELAY_STEP_S * (a - d) / curvature;
         // Never further than one step from the best grid point, nor outside
         // the bank.
         let lo = math::max(best - DELAY_STEP_S, 0.0);
         let hi = math::min(best + DELAY_STEP_S, MAX_LATENCY_S);
-        let latency = math::min(math::max(vertex, lo), hi);
-        let sigma = DELAY_STEP_S * math::sqrt(2.0 / curvature);
-        (latency, math::min(sigma, cfg.gnss_latency_sigma_s))
+        (math::min(math::max(vertex, lo), hi), curvature)
     }
 
+    /// The latency's 1-sigma uncertainty from the parabola's curvature (the
+    /// cost is a chi-square: one sigma is one unit above the minimum), s; the
+    /// prior's when the costs have no minimum, 0 when the latency is fixed.
     fn latency_sigma(&self) -> f32 {
-        self.best_latency().1
+        let prior = self.config.gnss_latency_sigma_s;
+        match self.best_latency() {
+            _ if prior <= 0.0 => 0.0,
+            (_, c) if c > 0.0 => math::min(DELAY_STEP_S * math::sqrt(2.0 / c), prior),
+            _ => prior,
+        }
     }
 
     /// How many GNSS periods `dt_s` spans (at least 1), learning the period
@@ -1827,7 +1934,7 @@ fn delay_of(j: usize) -> f32 {
 /// The bank's `F` at a latency in [0, [`MAX_LATENCY_S`]], linear between
 /// the candidates.
 fn at_delay(bank: &[[f32; 2]; DELAYS], latency_s: f32) -> [f32; 2] {
-    let x = latency_s / DELAY_STEP_S;
+    let x = latency_s * (1.0 / DELAY_STEP_S);
     // `as` saturates (a NaN gives 0): no panic, and the index stays in range.
     let j = (x as usize).min(DELAYS - 2);
     let u = x - j as f32;
@@ -2044,6 +2151,22 @@ mod tests {
         for x in [f32::NAN, -1.0, 10.0] {
             let f = at_delay(&bank, x);
             assert!(f[0].is_finite() || x.is_nan(), "{x}: {f:?}");
+        }
+    }
+
+    #[test]
+    fn a_tiny_latency_prior_stays_finite() {
+        for sigma in [1e-30, 1e-6, 1e-3] {
+            let cfg = YawBiasConfig {
+                gnss_latency_sigma_s: sigma,
+                ..YawBiasConfig::default()
+            };
+            let mut est = YawBiasEstimator::new(cfg).unwrap();
+            fly(&mut est, 0.4, 20.0 * DEG, 16.0, true, None, 12);
+            let st = est.status();
+            assert!(st.latency_intervals > 10, "{st:?}");
+            assert!((st.gnss_latency_s - 0.1).abs() < 1e-3, "{sigma}: {st:?}");
+            assert!(st.gnss_latency_sigma_s.is_finite() && st.bias_rad.is_finite());
         }
     }
 
