@@ -183,7 +183,7 @@ fn heading_bias_priors_reach_the_pipeline() {
     use multirotor_compass::yaw_bias::YawBiasConfig;
     let (s, cal) = scenario(5);
     let with = |yaw_bias: YawBiasConfig| PipelineConfig {
-        declination_rad: s.env.declination_told_rad,
+        declination_rad: Some(s.env.declination_told_rad),
         yaw_bias,
         ..PipelineConfig::default()
     };

@@ -29,7 +29,7 @@ fn main() -> ! {
         use multirotor_compass::motor::MotorModel;
         use multirotor_compass::pipeline::{CompassPipeline, PipelineConfig};
         let config = PipelineConfig {
-            declination_rad: flight::DECLINATION_RAD,
+            declination_rad: Some(flight::DECLINATION_RAD),
             ..PipelineConfig::default()
         };
         let model = MotorModel {
