@@ -473,17 +473,18 @@ impl<const N: usize> CompassPipeline<N> {
     /// unless the configuration fixes one.
     /// Cheap: no model evaluation happens here.
     pub fn set_earth_field(&mut self, field: Option<&EarthField>) {
-        let usable = field.filter(|f| {
-            math::is_finite(f.inclination_rad)
-                && math::is_finite(f.inclination_sigma_rad)
-                && Declination::new(f.declination_rad).is_some()
-        });
-        self.earth_field = usable.copied();
-        if !self.declination_fixed {
-            let d = usable.map_or(0.0, |f| f.declination_rad);
-            if let Some(d) = Declination::new(d) {
-                self.declination = d;
-            }
+        // The declination's sine and cosine are computed once, and double
+        // as its validity test.
+        let usable = field
+            .filter(|f| {
+                math::is_finite(f.inclination_rad) && math::is_finite(f.inclination_sigma_rad)
+            })
+            .and_then(|f| Some((*f, Declination::new(f.declination_rad)?)));
+        self.earth_field = usable.map(|(f, _)| f);
+        if !self.declination_fixed
+            && let Some(d) = usable.map_or_else(|| Declination::new(0.0), |(_, d)| Some(d))
+        {
+            self.declination = d;
         }
     }
 
@@ -567,13 +568,11 @@ impl<const N: usize> CompassPipeline<N> {
         let dt_s = elapsed_s.map(|dt| math::min(dt, self.config.max_dt_s));
         // Nothing is learned across a gap: the pairs and intervals the learners
         // rely on do not connect through it.
-        let mean_command = if N == 0 {
-            1.0
-        } else {
-            tick.motors.iter().sum::<f32>() * (1.0 / N as f32)
-        };
-        // A NaN mean cannot happen here (`check` rejected non-finite commands).
-        let learn = !gap && mean_command >= self.config.learn_min_command;
+        // The mean command against the threshold, as sums: no division per
+        // tick, and with no motors (N = 0) the learners always run. A NaN
+        // cannot reach here (`check` rejected non-finite commands).
+        let command_sum: f32 = tick.motors.iter().sum();
+        let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
 
         // Eq. 8–9.
         let motor_free = tick.field_g - checked.motor_field_g;
