@@ -176,7 +176,7 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
         };
         let dt_s = last_us.map_or(0.005, |l| (t.time_us - l) as f32 * 1e-6);
         last_us = Some(t.time_us);
-        hard_iron_in.push((t.field_g - m.field_g, dt_s));
+        hard_iron_in.push((t.field_g - m.field_g, tilt.down(), dt_s));
         heading_in.push((out.field_g, tilt));
         if let Ok(h) = out.heading_rad {
             yaw_in.push(YawBiasInput {
@@ -193,8 +193,8 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     }
     let mut hi = HardIronEstimator::new(HardIronConfig::default()).expect("default config");
     let hw = w.min(hard_iron_in.len());
-    for (f, dt) in &hard_iron_in[..hw] {
-        hi.update(*f, *dt, true);
+    for (f, down, dt) in &hard_iron_in[..hw] {
+        hi.update(*f, *down, *dt, true);
     }
     let mut yb = YawBiasEstimator::new(d.config.yaw_bias).expect("default config");
     let yw = w.min(yaw_in.len());
@@ -210,8 +210,8 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
         })
     });
     g.bench_function("hard-iron update", |b| {
-        stream(b, &hi, &hard_iron_in[hw..], |s, (f, dt)| {
-            black_box(s.update(*f, *dt, true));
+        stream(b, &hi, &hard_iron_in[hw..], |s, (f, down, dt)| {
+            black_box(s.update(*f, *down, *dt, true));
         })
     });
     g.bench_function("magnetic_heading", |b| {

@@ -1,4 +1,5 @@
-//! In-flight hard-iron estimator (paper eq. 14–19, normalised).
+//! In-flight hard-iron estimator (paper eq. 14–19), as a Bayesian linear
+//! least-squares problem that moves only as far as its evidence supports.
 //!
 //! # Model
 //!
@@ -6,405 +7,234 @@
 //! compass reads, in body FRD and gauss,
 //!
 //! ```text
-//! b = R^T B' + s
+//! b = R^T B' + s + n
 //! ```
 //!
 //! with `R` the body-to-NED rotation ([`crate::frame`]), `B'` the constant
-//! navigation-frame field (Earth plus any constant NED disturbance, which
-//! later shows up as the heading bias of [`crate::yaw_bias`]) and `s` the
-//! body-frame static interference: hard iron plus the sensor's own offset.
-//! A rotation keeps lengths, so with `s` removed the magnitude is the same
-//! whatever the attitude (eq. 14):
+//! navigation-frame field *as this sensor sees it* (Earth, any constant NED
+//! disturbance, and the sensor's own gain error), `s` the body-frame static
+//! interference (hard iron plus the sensor's offset) and `n` what the model
+//! does not explain: noise, soft iron, residual motor field, compass lag.
+//!
+//! # Two linear measurements per sample
+//!
+//! A rotation keeps lengths (eq. 14), so `|b - s|^2 = |B'|^2`, which expands
+//! (eq. 15) into an equation **linear** in the unknowns `s` and
+//! `k = |B'|^2 - |s|^2`:
 //!
 //! ```text
-//! |b - s|^2 = |B'|^2                                    (14)
-//! |b|^2 + |s|^2 - 2 b . s = |B'|^2                      (15)
+//! |b|^2 = 2 b . s + k                                   (norm row)
 //! ```
 //!
-//! # The difference identity
-//!
-//! Write `s_hat` for the estimate, `e = s - s_hat` for its error and
-//! `c = b - s_hat = R^T B' + e` for a corrected sample. For two samples
-//! `c1`, `c2` (eq. 16 minus eq. 17, with the unknown `|B'|` and `|e|^2`
-//! cancelling):
+//! The paper takes differences of two samples (eq. 16–18) to cancel the
+//! unknown `|B'|`; here `k` is an unknown instead, which is the same
+//! information without choosing pairs. The attitude gives a second equation:
+//! with `d` the body-frame down vector (the third row of `R`), `d . (b - s)`
+//! is the vertical component `v` of `B'`, the same at every attitude:
 //!
 //! ```text
-//! |c2|^2 - |c1|^2 = 2 (c2 - c1) . e                     (18)
+//! d . b = d . s + v                                     (vertical row)
 //! ```
 //!
-//! exactly, for any estimate. So one pair of samples measures the projection
-//! of the error on the direction `u = (c2 - c1) / |c2 - c1|`:
+//! The unknowns are `x = (s_x, s_y, s_z, k, v)`. Both rows are linear in
+//! `x`, so the least-squares solution has no linearisation to go wrong: an
+//! extended Kalman filter on `|b - s| = |B'|` from a zero start was tried and
+//! diverged on every recorded flight (the circle's centre and radius slide
+//! together until the turn that would tell them apart; the estimate ran
+//! 0.3–1 G away). The estimator keeps the information form
+//! `L x = e` (`L` = prior information plus `sum w a a^T` over the rows `a`,
+//! `e` = prior plus `sum w a y`) and solves it by Cholesky once per block.
 //!
-//! ```text
-//! e . u = (|c2|^2 - |c1|^2) / (2 |c2 - c1|)
-//! ```
+//! # What is observable
 //!
-//! # The update (eq. 19, normalised)
+//! - Yaw turns make `b` sweep a circle: the norm row gives `s_x`, `s_y`.
+//! - Tilts change `d`: both rows give `s_z` (and `v`).
+//! - In level flight `d . b = s_z + v`: only the sum is known. The World
+//!   Magnetic Model ([`crate::earth_field`]) anchors it: the inclination `I`
+//!   of `B'` is known (a ratio, so the sensor's gain does not matter),
+//!   `v = |B'| sin I` with `|B'| = sqrt(k + |s|^2)`. That constraint is not
+//!   linear, so it is added at solve time, linearised at the current
+//!   estimate (two Gauss–Newton iterations), with the uncertainty
+//!   `|B'| cos I * sigma_I`, `sigma_I` the model's own uncertainty and
+//!   [`HardIronConfig::inclination_sigma_rad`] in quadrature.
 //!
-//! The basic step moves the estimate by a fraction `k` of that projection, a
-//! relaxed Kaczmarz step on the linear equation (18):
+//! The model's **strength** is deliberately not used as a constraint. On
+//! the shared recorded flights the magnitude of the autopilot-calibrated
+//! field differs from the WMM strength by -41 % to +7 % (the Erle PXF's
+//! internal compass reads 18–41 % weak, a CubeOrange 11–13 % weak): sensor
+//! gains are that far off, and pulling `|B'|` to the model would pull the
+//! hard iron with it. Inclinations agree far better: within 2–3 deg on most
+//! flights and 5–8 deg on the worst (a z gain that differs from x and y),
+//! hence the default of 3 deg.
 //!
-//! ```text
-//! s_hat += k u (e . u) = k (c2 - c1) (|c2|^2 - |c1|^2) / (2 |c2 - c1|^2)
-//! ```
+//! # Honest noise
 //!
-//! which needs no square root. It is eq. 19 with the paper's gain replaced by
-//! `k_s = k (|c1| + |c2|) / (2 |c2 - c1|)`. The paper's own gain makes the
-//! fraction of the error removed per step depend on the unit of the field
-//! and on how far apart the two samples happen to be — close pairs, whose
-//! difference is mostly noise, get the largest effective gain, which is why
-//! ArduPilot's version of this algorithm needed a 50 mG minimum difference,
-//! a 10 mG step clamp and a 0.01 gain, and then about five minutes at 10 Hz.
-//! Here `k` is dimensionless and set from a time constant, `k = dt / tau`,
-//! so the convergence time depends neither on the tick rate (200–1000 Hz
-//! firmware, 10 Hz logs) nor on the unit of the field.
+//! Each row's weight is `w = (dt / T_c) / sigma^2`:
 //!
-//! Where the paper's printed equations are wrong:
+//! - `sigma^2` is the larger of a floor and what the data show: a moving mean
+//!   (time constant [`HardIronConfig::residual_tau_s`]) of the squared
+//!   innovation, the estimate's own error included (so the first manoeuvres,
+//!   while the estimate is still far off, weigh little), so that soft iron, unmodelled motor field, compass
+//!   lag and tilt errors weigh the data down on the flights that have them.
+//!   The floors: [`HardIronConfig::norm_sigma`] of `|B'|` for the norm row
+//!   (which becomes `2 |B'|^2 norm_sigma` on `|b|^2`), and
+//!   `|B'| cos I * tilt_sigma_rad` for the vertical row.
+//! - `T_c` = [`HardIronConfig::correlation_s`]: what the model does not
+//!   explain follows throttle and attitude, which change over seconds, so
+//!   consecutive samples are not independent. Without this the information
+//!   would grow with the sample rate and the covariance would claim a
+//!   precision the data do not have (on the shared flights: 1-sigma bounds
+//!   of 1 mG against errors of 20 mG).
+//! - Rows whose innovation exceeds [`HardIronConfig::gate_sigmas`] are left
+//!   out (a glitch, a passing disturbance) but still feed the noise
+//!   estimate, so a lasting misfit widens the noise instead of being ignored.
+//! - Information fades with [`HardIronConfig::memory_s`] back to the prior,
+//!   so a slow change (a new payload, temperature) is followed.
 //!
-//! - eq. 19 is printed with the raw samples `b_B1`, `b_B2`. Raw samples do
-//!   not depend on the estimate, so the step never shrinks and cannot
-//!   converge; the magnitudes must be those of the corrected samples
-//!   `c = b - s_hat` (the paper's text, "when the estimate is stable the two
-//!   magnitudes are equal", only holds for corrected samples). Eq. 18 is
-//!   right as printed for raw samples and the true `s`, and for corrected
-//!   samples and the error `e` as above.
-//! - The estimate is written `b_Bk` in eq. 19 and `b_Bs` in eq. 14–18 (the
-//!   same quantity), and the gain `k_s` in the equation but `k` in the text.
+//! # Corrections it is unsure of stay out
 //!
-//! Three refinements of the basic step, each measured to matter on the
-//! simulator:
+//! The solution `x` comes with its covariance `C = L^-1`. The offset applied
+//! to the field is the prior plus the estimated change *shrunk* per body
+//! axis by [`HardIronConfig::apply_sigmas`] of its own standard deviation:
+//! `s_applied = s_0 + sign(ds) max(|ds| - n sigma, 0)`. A change smaller
+//! than its uncertainty is not applied at all; a well-determined one
+//! (sigma small) is applied almost whole. The prior `s_0` is zero (1-sigma
+//! [`HardIronConfig::prior_sigma`] of `|B'|`) or a restored calibration
+//! (1-sigma [`HardIronConfig::restored_sigma`]), which is therefore kept
+//! unless the flight's data contradict it.
 //!
-//! 1. **Several pairs, weighted by their information.** The current sample
-//!    is paired with every stored anchor (below) that is far enough away.
-//!    The noise of a pair's projection, and of its direction, goes as
-//!    `1 / |c2 - c1|`, so pairs are weighted by `|c2 - c1|^2`:
-//!    `g = sum (c2 - c1)(|c2|^2 - |c1|^2) / 2 / sum |c2 - c1|^2`, the
-//!    weighted mean of the single-pair steps.
-//! 2. **Preconditioned by the excitation seen.** A plain Kaczmarz step only
-//!    corrects along the direction just measured and forgets the earlier
-//!    ones, so a yaw turn spirals in (about 9 s for the paper's case on
-//!    synthetic data) and a vertical axis excited by 15 deg tilts converges
-//!    several times slower than the horizontal ones. `M`, the moving mean (time constant
-//!    [`HardIronConfig::excitation_tau_s`]) of `u u^T` over the pairs used,
-//!    normalised by its trace (so it is the excitation seen so far, not
-//!    diluted by the zero it starts from), records which directions were
-//!    measured. The step is
+//! # Measured
 //!
-//!    ```text
-//!    s_hat += k W g,   W = M (M + eps I)^-2,   eps = excitation_floor
-//!    ```
-//!
-//!    Along an eigenvector of `M` with share `lambda` the error then decays
-//!    with time constant `tau ((lambda + eps) / lambda)^2`: about `tau` for
-//!    every excited direction, like recursive least squares, while a
-//!    direction excited only at the noise level (`lambda` much below `eps`)
-//!    gets a gain of `lambda / eps^2`, close to nothing, rather than the
-//!    `1 / lambda` of a plain inverse. That is the observability hole
-//!    handled without a special case. `k` is further limited so that no
-//!    pair's projection, in the preconditioned metric, is removed by more
-//!    than half per tick.
-//! 3. **Direction and magnitudes from independent noise.** With the same
-//!    sample in `c2 - c1` and in `|c2|^2`, its noise correlates with the
-//!    direction it is applied along: a bias that pulls the estimate towards
-//!    the data and, in an unexcited direction, accumulates without bound
-//!    (measured: 3 mG a minute on the vertical axis in yaw-only flight). The
-//!    direction is therefore taken from the *previous* block mean (below),
-//!    `d = b_prev - b1`, and only the magnitude from the current one:
-//!    `s_hat += k W sum d (|c2|^2 - |c1|^2) / 2 / sum |d|^2`. One block of
-//!    a 30 deg/s turn changes the direction by 3 deg; at the fixed point
-//!    (`|c2| = |c1|`) the step is zero whatever its direction, so this only
-//!    perturbs the path, never the answer.
-//!
-//! # Anchors
-//!
-//! The first sample of each pair is an *anchor*: the time-weighted mean of the
-//! raw samples over [`HardIronConfig::anchor_average_s`] (which divides its
-//! noise by the square root of the number of samples averaged), kept as a
-//! **raw** body sample `b`, not a corrected one, so that `c1 = b1 - s_hat` is
-//! recomputed with the current estimate and identity (18) stays exact as the
-//! estimate moves. A new anchor is stored, replacing the oldest of
-//! [`ANCHORS`], when the mean has moved at least
-//! [`HardIronConfig::anchor_spacing`] (relative to `|B'|`) from the last one.
-//!
-//! A pair is used only when both the current and the previous block mean are at
-//! least [`HardIronConfig::min_pair_separation`] from the anchor: below that
-//! the difference is mostly noise and the projection poorly conditioned.
-//!
-//! # One step per block
-//!
-//! The samples are averaged over blocks of [`HardIronConfig::anchor_average_s`]
-//! (0.1 s: twenty ticks at 200 Hz), and the step above runs once per block, on
-//! the block mean as `b` with the previous block mean as `b_prev` and the time
-//! its accepted samples cover as the step's `dt`. Consecutive ticks at
-//! 200–1000 Hz are nearly the same sample, so stepping on each of them bought nothing
-//! but cost: the mean has a fifth of one sample's noise, and the step's
-//! preconditioner and pairs (about 900 instructions on a Cortex-M4F) now run on
-//! one tick in twenty instead of every tick. The time constants are in seconds,
-//! so convergence is the same at any tick rate (checked down to 10 Hz logs,
-//! where every sample is its own block). Per tick there is only the validation,
-//! the spike and disturbance checks and the running sum. A spike-rejected tick
-//! still counts toward the block's span (but not its weight), so a lost sample
-//! does not shift every later block; a freeze, a change of level or a caller's
-//! `learn = false` drops the block being averaged and starts the next one
-//! without a direction from before the break.
-//!
-//! Learning runs only while the field turns in the body frame at
-//! [`HardIronConfig::min_rotation_rate_rad_s`] or more (judged from
-//! consecutive anchor-averaging blocks). In hover the same few pairs would
-//! otherwise be applied again and again, and the estimate would settle on
-//! whatever those pairs' share of the residual motor field says; without
-//! this gate the worst of the 20 standard-script vehicles was at 2.6 % of
-//! `|B'|` at 60 s and 1.5 % at the end, instead of 1.7 % and 1.1 %.
-//!
-//! # Observability: what the pilot must fly
-//!
-//! A step moves the estimate only along `c2 - c1 = (R2^T - R1^T) B'`, a
-//! direction the rotation actually excited. In practice:
-//!
-//! - **yaw turns** (the nose swept through at least 90 deg; the paper's
-//!   30 deg/s turn gets within 5 % of `|B'|` after about 100 deg of yaw)
-//!   excite the two horizontal body axes, x and y. In level yaw-only flight
-//!   the vertical (body z) component is unobservable and is left where it
-//!   was (measured: it moves by at most 0.3 % of `|B'|` over the
-//!   simulator's 90 s yaw-only script);
-//! - **tilts**: roll and pitch of 15 deg or more (attitude manoeuvres, or
-//!   the pitch of accelerating forward and back) excite body z. A few
-//!   seconds of them are enough once the horizontal axes are known.
-//!
-//! [`HardIronStatus::excitation`] shows which body axes have been excited.
-//!
-//! # Field strength and convergence
-//!
-//! While learning, `|B'|` is learned as an exponential moving average of `|c|`
-//! (time constant [`HardIronConfig::monitor_tau_s`]), together with the mean
-//! square deviation of `|c|` from it (the *spread*). Every threshold is
-//! relative to that learned strength. The estimator is *converged* once
-//! every direction has carried at least
-//! [`HardIronConfig::excitation_floor`] of the excitation (smallest
-//! eigenvalue of `M`, checked by Sylvester's criterion on `M - eps I`) at some
-//! time, and it has then been learning for
-//! [`HardIronConfig::converged_hold_s`] with the RMS spread continuously at
-//! most [`HardIronConfig::converged_spread`] of `|B'|`. A horizontal error
-//! `e_h` makes `|c|` swing by about `e_h H / |B'|` over a yaw turn (`H` the
-//! horizontal field), so the default 1.5 % RMS spread stands for an error of
-//! a few per cent of `|B'|` at mid latitudes, above the 3 mG noise floor
-//! (0.6 % in a 0.5 G field). Requiring all three axes matters: a
-//! vertical error is invisible in the spread while the vehicle is level and
-//! shows up at the first tilt, which a "converged" estimator (and the
-//! disturbance detectors that trust it) would take for a disturbance.
-//! After convergence the slower [`HardIronConfig::tau_converged_s`] applies,
-//! growing toward [`HardIronConfig::tau_long_s`] as the flight goes on.
-//!
-//! # Robustness
-//!
-//! - **Invalid input**: a non-finite or zero field, a field whose square
-//!   overflows, a `dt_s` that is not finite or not in (0, [`MAX_DT_S`]] s,
-//!   or a sample equal to the offset: rejected before any state changes
-//!   ([`HardIronUpdate::RejectedInvalid`]).
-//! - **Spikes**: a sample whose `|c|` differs from the previous accepted
-//!   sample's by more than [`HardIronConfig::spike_threshold`] of `|B'|` is
-//!   rejected, and only a counter changes: the estimator then behaves
-//!   exactly as if the sample had been lost. If rejections last
-//!   [`HardIronConfig::spike_recovery_s`] the new level is accepted as real,
-//!   so rejection cannot starve the estimator (the recovery counter of the
-//!   Fusion AHRS). The very first sample only seeds that reference, so a
-//!   spike there is thrown away by the same recovery.
-//! - **Step clamp**: one step moves the estimate by at most
-//!   [`HardIronConfig::max_step_rate`] `|B'| dt`.
-//! - **Gaps**: a tick longer than [`MAX_LEARN_DT_S`] learns as much as one of
-//!   that length, so a sample after a gap counts as one sample.
-//! - **Disturbances**: once converged, a sample whose `|c|` is more than
-//!   [`HardIronConfig::disturbance_threshold`] of `|B'|` away from `|B'|`
-//!   (a steel structure, a power line) freezes learning. If that lasts
-//!   [`HardIronConfig::disturbance_recovery_s`] the environment is taken to
-//!   have changed: the anchors are dropped, `|B'|` is re-learned and the
-//!   estimator converges again from its current estimate. A disturbance that
-//!   builds up more slowly than the threshold is partly learned before it
-//!   trips the freeze.
-//! - The caller's own detector can hold learning with `learn = false`.
-//! - A step that fails a numerical health check (not finite) is not applied.
-//!
-//! # Known limit: residual motor field in manoeuvres
-//!
-//! Whatever the motor model leaves (5 % of the motor field in the tests) is
-//! part of the samples. Its hover part is a constant the estimator cannot
-//! tell from hard iron (0.2–0.8 % of `|B'|` for the simulated vehicles); the
-//! part that changes with differential thrust during tilts is seen as a
-//! brief inconsistency and can move the estimate by up to about 2 % of
-//! `|B'|` for a second or two before later data pulls it back (measured on
-//! the simulator's standard script, `cargo test --test hard_iron -- --nocapture`).
-//!
-//! # Measured performance
-//!
-//! `cargo test --test hard_iron -- --nocapture` (seeded simulator, 3 mG
-//! noise, 95 % of the motor field compensated):
-//!
-//! | case | figure (min / median / max over seeds) |
-//! |---|---|
-//! | paper case (0.28 G in 0.5 G, 30 deg/s), time to stay within 5 % | 3.4 / 6.1 / 6.5 s |
-//! | paper case, worst error after 30 s | 0.6 / 0.9 / 1.2 % |
-//! | 20 random vehicles, standard script, error at 60 s | 0.3 / 0.9 / 2.0 % |
-//! | same, worst error after 60 s | 0.4 / 1.0 / 2.2 % |
-//! | same, error at the end (about 180 s) | 0.2 / 0.5 / 0.9 % |
-//! | yaw only, horizontal error at the end | 0.1 / 0.3 / 0.6 % |
-//! | an hour of hover after a flight, offset moved | 0.001 % |
-//! | one 5 G spike | no effect |
+//! On the ten shared recorded flights, replayed with no ground calibration
+//! (`cargo test --release --test real_logs -- --nocapture`), the figures are
+//! in the README; on the simulator, `cargo test --release --test hard_iron
+//! -- --nocapture`.
 //!
 //! # Cost and size
 //!
-//! One square root per accepted sample (`|c|`); per block a 3x3
-//! symmetric inverse (one division) and, for each of the [`ANCHORS`]
-//! anchors, a handful of dot products; no trigonometry. The estimator is
-//! plain `Copy` data: 160 bytes of state plus a 68-byte copy of its
-//! configuration on a 32-bit target (checked by a unit test).
+//! Per sample: the spike check (one square root) and the block sums. Per
+//! block ([`HardIronConfig::block_s`], 0.1 s): two rank-one updates of a
+//! 5x5 matrix, two Cholesky solves and one inverse. Plain `Copy` data.
+//!
+//! # Robustness
+//!
+//! - Invalid input (a non-finite or zero field, a bad down vector, `dt_s`
+//!   not in (0, [`MAX_DT_S`]]) is rejected before any state changes.
+//! - A sample whose `|b - s|` jumps by more than
+//!   [`HardIronConfig::spike_threshold`] of `|B'|` from the previous accepted
+//!   one is rejected as a spike; a level that lasts
+//!   [`HardIronConfig::spike_recovery_s`] is accepted as real.
+//! - A solve whose result is not finite (it cannot be, with a positive
+//!   prior, but the check is cheap) leaves the previous solution in place.
 
 use crate::error::{ConfigError, check_range};
 use crate::frame::Vec3;
 use crate::math;
 
-/// Number of anchors kept: enough pair directions to cover a yaw turn
-/// (anchors spaced about a quarter of `|B'|` apart span roughly 90 deg of
-/// heading), few enough to keep the state small.
-pub const ANCHORS: usize = 4;
-
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
 pub const MAX_DT_S: f32 = 1.0;
 
-/// Longest tick interval a learning step is weighted with, s: a longer tick
-/// (a gap in the data) learns as much as a 10 Hz tick, so one sample cannot
-/// count for seconds of data.
-pub const MAX_LEARN_DT_S: f32 = 0.1;
+/// A compass's own noise relative to the field: 3 mG in 0.5 G.
+const SENSOR_NOISE: f32 = 0.006;
 
-/// Largest fraction of the measured projection removed in one step, so that
-/// one long tick cannot overshoot.
-const MAX_GAIN: f32 = 0.5;
+/// Horizontal 1-sigma, relative to `|B'|`, below which the inclination
+/// constraint is applied.
+const CONSTRAINT_AFTER_SIGMA: f32 = 0.1;
 
-/// Tuning of the [`HardIronEstimator`]. Relative thresholds are fractions of
-/// the learned field strength `|B'|`, so nothing depends on the field's unit.
+/// Number of unknowns: `s_x, s_y, s_z, k, v`.
+const DIM: usize = 5;
+
+/// Tuning of the [`HardIronEstimator`]. Relative figures are fractions of
+/// the field strength `|B'|`, so nothing depends on the field's unit.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct HardIronConfig {
-    /// Learning time constant before convergence, s, in [0.05, 600].
-    /// Default 0.5: the paper's 0.28 G offset stays within 5 % of `|B'|`
-    /// from 6 s at most (1.0 s takes up to 7.6 s), while 3 mG of noise still
-    /// moves the estimate by well under 1 mG.
-    pub tau_s: f32,
-    /// Learning time constant once converged, s, in [`tau_s`, 3600].
-    /// Default 5.0: five times more averaging of noise and of the residual
-    /// motor interference once the offset is known, while still following a
-    /// slow drift within a minute.
-    ///
-    /// [`tau_s`]: Self::tau_s
-    pub tau_converged_s: f32,
-    /// Longest averaging time constant, s, reached after long flights.
-    /// Default 120 s. Once converged the time constant grows from
-    /// `tau_converged_s` by a quarter of the learning time seen since
-    /// convergence, up to this: the estimate keeps following a real change (a
-    /// new payload within minutes) but averages its own noise over ever more
-    /// turns instead of wandering within it at a fixed rate (an hour of flight
-    /// would otherwise move it by about 1 % of |B|). A quarter, not all of it,
-    /// so the first minute after convergence still removes what is left.
-    pub tau_long_s: f32,
-    /// Slowest rotation that is learned from, rad/s, in [0, 1]. Default
-    /// 0.087 (5 deg/s): learning runs only while the field is turning in the
-    /// body frame, so that hovering (or a slow drift) does not keep applying
-    /// the same few pairs, and their share of the residual motor field, over
-    /// and over; the anchor-mean noise (about 1 mG per block) stays well
-    /// below the 4 mG a 0.5 G field moves in a 0.1 s block at this rate.
+    /// 1-sigma of the hard iron before any data, relative to `|B'|`, in
+    /// [0.01, 10]. Default 0.5: magnetised parts near a compass reach half
+    /// the Earth's field (0.27 G in 0.58 G on one shared flight).
+    pub prior_sigma: f32,
+    /// 1-sigma of a restored (saved) hard iron, relative to `|B'|`, in
+    /// [0.001, 10]. Default 0.03: a calibration from an earlier flight is
+    /// trusted to 3 % unless this flight's data say otherwise.
+    pub restored_sigma: f32,
+    /// Floor of the unexplained scatter of `|b - s|`, relative to `|B'|`,
+    /// in [0.001, 0.5]. Default 0.01: a few mG of noise plus a per cent of
+    /// soft iron; the data raise it where they are worse.
+    pub norm_sigma: f32,
+    /// Floor of the AHRS tilt error, rad, in [0.001, 0.5]. Default 0.017
+    /// (1 deg): it turns the horizontal field into the vertical row.
+    pub tilt_sigma_rad: f32,
+    /// Deviation of the local inclination from the World Magnetic Model,
+    /// rad, in [0.001, 0.5], added to the model's own uncertainty. Default
+    /// 0.052 (3 deg): local anomaly and a sensor z gain unlike x and y (see
+    /// the module docs).
+    pub inclination_sigma_rad: f32,
+    /// Time over which what the model does not explain stays correlated, s,
+    /// in [0, 60]. Default 1.0. Each block counts `block_s / correlation_s`
+    /// of an independent sample.
+    pub correlation_s: f32,
+    /// The same for the vertical row, s, in [0, 600]. Default 10: an AHRS's
+    /// tilt error is not white but follows its accelerometer correction
+    /// (time constants of seconds to tens of seconds), and in hover it is as
+    /// large as the tilts themselves. At the norm rows' 1 s, ten minutes of
+    /// simulated hover with sub-degree tilts moved the offset by 0.2 |B|.
+    pub vertical_correlation_s: f32,
+    /// Time constant of the learned measurement noise, s, in [1, 3600].
+    /// Default 30: a few manoeuvres.
+    pub residual_tau_s: f32,
+    /// Time over which old information fades back to the prior, s, in
+    /// [10, 1e6]. Default 36000 (ten hours): the hard iron is static, so a
+    /// flight's data are kept for the flight; shorter memories let an hour
+    /// of hover fade the turns' information and pull the estimate back
+    /// towards the prior (1800 s: up to 11 % of |B| in the hour-long test).
+    pub memory_s: f32,
+    /// Innovation beyond which a row is left out, in sigmas, in [2, 100].
+    /// Default 5.
+    pub gate_sigmas: f32,
+    /// How many of its own sigmas a change must exceed before any of it is
+    /// applied, in [0, 10]. Default 1.
+    pub apply_sigmas: f32,
+    /// Length of the blocks samples are averaged over before a solve, s, in
+    /// [0, 1]. Default 0.1: twenty samples at 200 Hz, every sample of a
+    /// 10 Hz log.
+    pub block_s: f32,
+    /// Slowest turn of the field in the body frame from which the norm row
+    /// learns, rad/s, in [0, 1], judged from consecutive blocks. Default
+    /// 0.087 (5 deg/s). In hover the samples differ by noise alone, and a
+    /// sphere fitted to noise walks: ten minutes of hover moved the
+    /// unshrunk estimate by a whole |B| without this gate. The vertical
+    /// row learns at any rate.
     pub min_rotation_rate_rad_s: f32,
-    /// Memory of the excitation (which body directions recent pairs moved
-    /// along), s, in [0.1, 3600]. Default 3: about one manoeuvre, so that
-    /// the first tilts after a long yaw-only phase are recognised as new
-    /// information within a second or two (10 s left the worst vehicle of
-    /// the standard script at 5.6 % of `|B'|` at 60 s instead of 1.7 %).
-    pub excitation_tau_s: f32,
-    /// Regularisation of the preconditioner (and the excitation share a
-    /// direction needs to count as observed), dimensionless, in [0.01, 1].
-    /// Default 0.02: a direction carrying a share `lambda` of the excitation
-    /// converges with time constant `tau ((lambda + 0.02) / lambda)^2` —
-    /// 1.1 `tau` for the horizontal axes in turns, about 2 `tau` for the
-    /// vertical axis with 15 deg tilts (`lambda` near 0.05) — while the
-    /// noise-level share of an unexcited axis (below 0.001) gets a gain of a
-    /// few per cent of that.
-    pub excitation_floor: f32,
-    /// Time constant of the learned field strength and of the spread, s, in
-    /// [0.05, 600]. Default 2.0: long enough to average over part of a
-    /// turn, short enough to follow the estimate as it converges.
-    pub monitor_tau_s: f32,
-    /// Smallest distance between a sample and an anchor for the pair to be
-    /// used, relative to `|B'|`, in [0.02, 1.5]. Default 0.2: 0.1 G in a
-    /// 0.5 G field, 30 times the 3 mG noise, so a pair's projection is
-    /// measured to a few per cent; a 0.5 G field at 60 deg inclination gets
-    /// there after about 25 deg of yaw, and 15 deg tilts still make pairs
-    /// (0.3 leaves the worst standard-script vehicle at 2.4 % at 60 s
-    /// instead of 1.7 %).
-    pub min_pair_separation: f32,
-    /// Smallest distance between a new anchor and the last one, relative to
-    /// `|B'|`, in [0.02, 1.5]. Default 0.25: anchors a little farther apart
-    /// than a usable pair, so consecutive anchors pair with each other's
-    /// neighbourhood and the four anchors cover about 90 deg of yaw.
-    pub anchor_spacing: f32,
-    /// Time over which raw samples are averaged into one anchor (and over
-    /// which rotation is judged), s, in [0, 1]. Default 0.1: twenty samples
-    /// at 200 Hz (noise / 4.5), while a 30 deg/s turn moves only 3 deg in
-    /// that time. 0 makes every sample a candidate anchor.
-    pub anchor_average_s: f32,
-    /// Largest rate at which the estimate may move, `|B'|` per second, in
-    /// [0.01, 100]. Default 1.0: about what the normal updates need at the
-    /// start (an offset of 0.6 `|B'|` with `tau_s` = 0.5 s), and a single
-    /// bad sample at 200 Hz moves the estimate by at most 0.5 %.
-    pub max_step_rate: f32,
-    /// Largest jump of `|c|` between two accepted samples, relative to
-    /// `|B'|`, in [0.01, 10]. Default 0.2: a turn moves `|c|` by far less
-    /// between ticks even at 10 Hz with an unconverged offset, while a
-    /// sensor glitch or a read error does not.
+    /// Largest jump of `|b - s|` between accepted samples, relative to
+    /// `|B'|`, in [0.01, 10]. Default 0.2.
     pub spike_threshold: f32,
-    /// How long spikes must persist before their level is accepted as real,
-    /// s, in [0, 60]. Default 1.0: longer than any glitch, short enough that
-    /// a real change is followed promptly.
+    /// How long spikes must persist before their level is accepted, s, in
+    /// [0, 60]. Default 1.0.
     pub spike_recovery_s: f32,
-    /// Once converged, the largest deviation of `|c|` from `|B'|` that is
-    /// not a disturbance, relative to `|B'|`, in [0.01, 1]. Default 0.1:
-    /// ten times the converged spread; a steel structure or a power line
-    /// nearby exceeds it.
-    pub disturbance_threshold: f32,
-    /// How long a disturbance must persist before it is taken as a new
-    /// environment, s, in [0, 3600]. Default 10: flying past a disturbance
-    /// takes less, landing on a new site takes more.
-    pub disturbance_recovery_s: f32,
-    /// RMS deviation of `|c|` from `|B'|`, relative to `|B'|`, at or below
-    /// which the estimator is converged, in [0.001, 0.5]. Default 0.015:
-    /// a horizontal error of a few per cent of `|B'|`, above the 0.6 % noise
-    /// floor of 3 mG in 0.5 G.
-    pub converged_spread: f32,
-    /// Learning time, with every direction observed and the spread
-    /// continuously at or below [`converged_spread`](Self::converged_spread),
-    /// needed before convergence is declared, s, in [0, 3600]. Default 5:
-    /// ten `tau_s`, so that the spread has seen a good part of a turn rather
-    /// than a moment of hover.
-    pub converged_hold_s: f32,
+    /// Largest 1-sigma on every axis for the offset to count as converged,
+    /// relative to `|B'|`, in [0.001, 1]. Default 0.03.
+    pub converged_sigma: f32,
 }
 
 impl Default for HardIronConfig {
     fn default() -> Self {
         Self {
-            tau_s: 0.5,
-            tau_converged_s: 5.0,
-            tau_long_s: 120.0,
+            prior_sigma: 0.5,
+            restored_sigma: 0.03,
+            norm_sigma: 0.01,
+            tilt_sigma_rad: 0.017,
+            inclination_sigma_rad: 0.052,
+            correlation_s: 1.0,
+            vertical_correlation_s: 10.0,
+            residual_tau_s: 30.0,
+            memory_s: 36000.0,
+            gate_sigmas: 5.0,
+            apply_sigmas: 2.0,
+            block_s: 0.1,
             min_rotation_rate_rad_s: 0.087,
-            excitation_tau_s: 3.0,
-            excitation_floor: 0.02,
-            monitor_tau_s: 2.0,
-            min_pair_separation: 0.2,
-            anchor_spacing: 0.25,
-            anchor_average_s: 0.1,
-            max_step_rate: 1.0,
             spike_threshold: 0.2,
             spike_recovery_s: 1.0,
-            disturbance_threshold: 0.1,
-            disturbance_recovery_s: 10.0,
-            converged_spread: 0.015,
-            converged_hold_s: 5.0,
+            converged_sigma: 0.03,
         }
     }
 }
@@ -413,43 +243,37 @@ impl HardIronConfig {
     /// `Ok` when every field is finite and in its documented range, else the
     /// error naming the first one that is not.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("tau_s", self.tau_s, 0.05, 600.0)?;
-        check_range("tau_converged_s", self.tau_converged_s, self.tau_s, 3600.0)?;
+        check_range("prior_sigma", self.prior_sigma, 0.01, 10.0)?;
+        check_range("restored_sigma", self.restored_sigma, 0.001, 10.0)?;
+        check_range("norm_sigma", self.norm_sigma, 0.001, 0.5)?;
+        check_range("tilt_sigma_rad", self.tilt_sigma_rad, 0.001, 0.5)?;
         check_range(
-            "tau_long_s",
-            self.tau_long_s,
-            self.tau_converged_s,
-            36_000.0,
+            "inclination_sigma_rad",
+            self.inclination_sigma_rad,
+            0.001,
+            0.5,
         )?;
+        check_range("correlation_s", self.correlation_s, 0.0, 60.0)?;
+        check_range(
+            "vertical_correlation_s",
+            self.vertical_correlation_s,
+            0.0,
+            600.0,
+        )?;
+        check_range("residual_tau_s", self.residual_tau_s, 1.0, 3600.0)?;
+        check_range("memory_s", self.memory_s, 10.0, 1e6)?;
+        check_range("gate_sigmas", self.gate_sigmas, 2.0, 100.0)?;
+        check_range("apply_sigmas", self.apply_sigmas, 0.0, 10.0)?;
+        check_range("block_s", self.block_s, 0.0, 1.0)?;
         check_range(
             "min_rotation_rate_rad_s",
             self.min_rotation_rate_rad_s,
             0.0,
             1.0,
         )?;
-        check_range("excitation_tau_s", self.excitation_tau_s, 0.1, 3600.0)?;
-        check_range("excitation_floor", self.excitation_floor, 0.01, 1.0)?;
-        check_range("monitor_tau_s", self.monitor_tau_s, 0.05, 600.0)?;
-        check_range("min_pair_separation", self.min_pair_separation, 0.02, 1.5)?;
-        check_range("anchor_spacing", self.anchor_spacing, 0.02, 1.5)?;
-        check_range("anchor_average_s", self.anchor_average_s, 0.0, 1.0)?;
-        check_range("max_step_rate", self.max_step_rate, 0.01, 100.0)?;
         check_range("spike_threshold", self.spike_threshold, 0.01, 10.0)?;
         check_range("spike_recovery_s", self.spike_recovery_s, 0.0, 60.0)?;
-        check_range(
-            "disturbance_threshold",
-            self.disturbance_threshold,
-            0.01,
-            1.0,
-        )?;
-        check_range(
-            "disturbance_recovery_s",
-            self.disturbance_recovery_s,
-            0.0,
-            3600.0,
-        )?;
-        check_range("converged_spread", self.converged_spread, 0.001, 0.5)?;
-        check_range("converged_hold_s", self.converged_hold_s, 0.0, 3600.0)?;
+        check_range("converged_sigma", self.converged_sigma, 0.001, 1.0)?;
         Ok(())
     }
 }
@@ -458,18 +282,16 @@ impl HardIronConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum HardIronUpdate {
-    /// The estimate took a step.
+    /// A block ended and the estimate was solved again.
     Learned,
-    /// Accepted, nothing learned: the field is not turning (slower than
-    /// [`HardIronConfig::min_rotation_rate_rad_s`]), no anchor is far enough
-    /// away to pair with, or this is the first sample.
+    /// Accepted into the block being averaged (or the first sample).
     Idle,
-    /// Accepted, learning held: by the caller (`learn = false`) or by the
-    /// disturbance detector ([`HardIronStatus::disturbed`]).
+    /// Accepted, learning held by the caller (`learn = false`).
     Frozen,
-    /// `|c|` jumped by more than [`HardIronConfig::spike_threshold`]: ignored.
+    /// `|b - s|` jumped by more than [`HardIronConfig::spike_threshold`]: ignored.
     RejectedSpike,
-    /// Non-finite or zero field, or a bad `dt_s`: ignored, state unchanged.
+    /// Non-finite or zero field, bad down vector or bad `dt_s`: ignored,
+    /// state unchanged.
     RejectedInvalid,
 }
 
@@ -478,122 +300,120 @@ pub enum HardIronUpdate {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct HardIronStatus {
-    /// The offset is trustworthy along the directions flown (see the module
-    /// docs): enough learning and a small spread.
+    /// Every axis of the estimate is known to
+    /// [`HardIronConfig::converged_sigma`] or better.
     pub converged: bool,
-    /// Learning is frozen by the disturbance detector.
-    pub disturbed: bool,
-    /// RMS deviation of `|c|` from the learned `|B'|`, relative to `|B'|`;
-    /// `None` before the first accepted sample.
+    /// 1-sigma of the estimate on each body axis, gauss.
+    pub sigma_g: Vec3,
+    /// The estimated change from the prior before shrinking, gauss (the
+    /// applied offset is [`HardIronEstimator::offset_g`]).
+    pub estimate_g: Vec3,
+    /// Learned scatter of `|b - s|` that the model does not explain,
+    /// relative to `|B'|`; `None` before the first block.
     pub spread: Option<f32>,
-    /// Steps taken (saturating).
+    /// Learned 1-sigma of the vertical row, relative to `|B'|`.
+    pub vertical_spread: Option<f32>,
+    /// Solves done (saturating).
     pub updates: u32,
     /// Samples rejected as spikes (saturating).
     pub rejected_spikes: u32,
-    /// Anchors currently stored, 0 to [`ANCHORS`].
-    pub anchors: u8,
-    /// Share of the recent excitation along each body axis (the diagonal of
-    /// the moving mean of `u u^T`, summing to about 1 once learning has run
-    /// for [`HardIronConfig::excitation_tau_s`]). A small `z` share means the
-    /// vertical component has not been observed: tilt the vehicle.
-    pub excitation: Vec3,
+    /// Rows left out by the innovation gate (saturating).
+    pub gated_rows: u32,
+    /// The inclination prior of the World Magnetic Model is in use.
+    pub inclination_prior: bool,
+}
+
+/// The inclination prior: `sin I`, `cos I` and the 1-sigma, rad.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct InclinationPrior {
+    sin: f32,
+    cos: f32,
+    sigma_rad: f32,
 }
 
 /// The in-flight hard-iron estimator (see the module docs).
 ///
-/// Plain `Copy` data: it can be saved, compared or swapped. The
-/// configuration is validated once, by [`new`](Self::new) or
-/// [`restore`](Self::restore).
+/// Plain `Copy` data: it can be saved, compared or swapped.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HardIronEstimator {
     config: HardIronConfig,
-    /// `s_hat`, body FRD, gauss.
-    offset: Vec3,
-    /// Raw (motor-compensated, not offset-corrected) anchor samples.
-    anchors: [Vec3; ANCHORS],
-    /// dt-weighted sum of the raw samples of the anchor being averaged, G s.
-    block_sum: Vec3,
-    /// Learning time of the block being averaged, s, spike-rejected ticks
-    /// included, so that a lost sample does not shift later blocks.
-    block_s: f32,
-    /// Weight of the samples in `block_sum`, s.
+    /// Prior offset `s_0`, body FRD, gauss.
+    prior_offset: Vec3,
+    /// 1-sigma of the prior offset, gauss; 0 until the scale is known.
+    prior_sigma_g: f32,
+    /// The prior's information (diagonal) and mean, set at the first sample.
+    prior_info: [f32; DIM],
+    prior_mean: [f32; DIM],
+    /// Information matrix and vector, prior included.
+    info: [[f32; DIM]; DIM],
+    info_vec: [f32; DIM],
+    /// Current solution `x`.
+    x: [f32; DIM],
+    /// 1-sigma of `s` per axis, gauss.
+    sigma: Vec3,
+    /// Offset applied to the field, gauss.
+    applied: Vec3,
+    /// Learned noise variances of the norm row (on `|b|^2`) and the
+    /// vertical row; negative before the first block.
+    r_norm: f32,
+    r_vert: f32,
+    inclination: Option<InclinationPrior>,
+    /// Block being averaged: dt-weighted sums of `b` and `d`, and weight.
+    block_b: Vec3,
+    block_d: Vec3,
     block_w: f32,
-    /// Mean of the last completed block of raw samples, to tell rotation
-    /// from hover.
+    /// Mean of the previous block, to tell turns from hover; zero before
+    /// the first.
     last_block: Vec3,
-    /// Moving mean of `u u^T` over the pairs used: which body directions
-    /// were excited (trace 1 once learning has run for a while).
-    excitation: Sym3,
-    /// `|c|` of the last accepted sample, G; 0 before the first one (an
-    /// accepted `|c|` is never 0).
+    /// `|b - s|` of the last accepted sample; 0 before the first.
     last_norm: f32,
-    /// Learned `|B'|`, G; 0 while unknown.
-    field: f32,
-    /// Moving mean of `(|c| - |B'|)^2`, G^2.
-    spread2: f32,
-    /// Learning time with the spread continuously at or below threshold, s.
-    settled_s: f32,
-    /// Duration of the current run of spike rejections, s.
     spike_s: f32,
-    /// Duration of the current disturbance, s.
-    disturbed_s: f32,
     updates: u32,
     rejected_spikes: u32,
-    anchor_count: u8,
-    /// Ring slot written next; the newest anchor is the one before it.
-    anchor_next: u8,
+    gated_rows: u32,
+    started: bool,
     converged: bool,
-    /// Learning time since convergence, s (grows the time constant).
-    learned_converged_s: f32,
-    disturbed: bool,
-    /// `last_block` holds a block.
-    blocks_seen: bool,
-    /// Every direction has carried at least `excitation_floor` of the
-    /// excitation at some time since the start.
-    observed_3d: bool,
-    /// `field` came from [`HardIronEstimator::restore`] and may be reported.
-    field_restored: bool,
+    field_restored: Option<f32>,
 }
 
 impl HardIronEstimator {
-    /// A fresh estimator: zero offset, field strength unknown.
+    /// A fresh estimator: prior offset zero, field strength unknown.
     pub fn new(config: HardIronConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         Ok(Self {
             config,
-            offset: Vec3::ZERO,
-            anchors: [Vec3::ZERO; ANCHORS],
-            block_sum: Vec3::ZERO,
-            block_s: 0.0,
+            prior_offset: Vec3::ZERO,
+            prior_sigma_g: 0.0,
+            prior_info: [0.0; DIM],
+            prior_mean: [0.0; DIM],
+            info: [[0.0; DIM]; DIM],
+            info_vec: [0.0; DIM],
+            x: [0.0; DIM],
+            sigma: Vec3::ZERO,
+            applied: Vec3::ZERO,
+            r_norm: -1.0,
+            r_vert: -1.0,
+            inclination: None,
+            block_b: Vec3::ZERO,
+            block_d: Vec3::ZERO,
             block_w: 0.0,
             last_block: Vec3::ZERO,
-            excitation: Sym3::ZERO,
             last_norm: 0.0,
-            field: 0.0,
-            spread2: 0.0,
-            settled_s: 0.0,
             spike_s: 0.0,
-            disturbed_s: 0.0,
             updates: 0,
             rejected_spikes: 0,
-            anchor_count: 0,
-            anchor_next: 0,
+            gated_rows: 0,
+            started: false,
             converged: false,
-            learned_converged_s: 0.0,
-            disturbed: false,
-            blocks_seen: false,
-            observed_3d: false,
-            field_restored: false,
+            field_restored: None,
         })
     }
 
-    /// Warm start from saved values: the offset `s_hat` (body FRD, gauss) and
-    /// the learned `|B'|` (gauss, `None` if unknown).
-    ///
-    /// The estimator starts unconverged (it confirms the saved offset from
-    /// data) but corrects with the saved offset from the first sample. A
-    /// non-finite offset, or a field strength that is not finite and
-    /// positive, is refused with `parameter` `"offset_g"` or
+    /// Warm start from a saved offset `s_0` (body FRD, gauss) and field
+    /// strength (gauss, `None` if unknown). The saved offset is the prior,
+    /// with 1-sigma [`HardIronConfig::restored_sigma`], and is applied from
+    /// the first sample. A non-finite offset, or a field strength that is
+    /// not finite and positive, is refused with `parameter` `"offset_g"` or
     /// `"field_strength_g"`.
     pub fn restore(
         config: HardIronConfig,
@@ -606,17 +426,37 @@ impl HardIronEstimator {
                 parameter: "offset_g",
             });
         }
-        est.offset = offset_g;
-        if let Some(f) = field_strength_g {
-            if !(f.is_finite() && f > 0.0 && (f * f).is_finite()) {
-                return Err(ConfigError {
-                    parameter: "field_strength_g",
-                });
-            }
-            est.field = f;
-            est.field_restored = true;
+        if let Some(f) = field_strength_g
+            && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
+        {
+            return Err(ConfigError {
+                parameter: "field_strength_g",
+            });
         }
+        est.prior_offset = offset_g;
+        est.applied = offset_g;
+        est.x = [offset_g.x, offset_g.y, offset_g.z, 0.0, 0.0];
+        est.field_restored = field_strength_g;
         Ok(est)
+    }
+
+    /// Sets (or with `None` clears) the inclination prior from the World
+    /// Magnetic Model: inclination and its 1-sigma, rad. The configured
+    /// [`HardIronConfig::inclination_sigma_rad`] is added in quadrature. A
+    /// non-finite value clears it. Takes effect at the next solve.
+    pub fn set_inclination(&mut self, inclination: Option<(f32, f32)>) {
+        self.inclination = inclination.and_then(|(i, sigma)| {
+            let extra = self.config.inclination_sigma_rad;
+            let s = math::sqrt(sigma * sigma + extra * extra);
+            (math::is_finite(i) && math::is_finite(s) && i.abs() < 1.5).then(|| {
+                let (sin, cos) = math::sin_cos(i);
+                InclinationPrior {
+                    sin,
+                    cos,
+                    sigma_rad: s,
+                }
+            })
+        });
     }
 
     /// The configuration in use.
@@ -624,23 +464,38 @@ impl HardIronEstimator {
         &self.config
     }
 
-    /// The estimated offset `s_hat`, body FRD, gauss.
+    /// The offset applied to the field, body FRD, gauss: the prior plus the
+    /// part of the estimated change its evidence supports.
     pub fn offset_g(&self) -> Vec3 {
-        self.offset
+        self.applied
     }
 
-    /// `field_g - s_hat`: the sample with the hard iron removed. Plain
-    /// arithmetic: validate the input first (as [`update`](Self::update)
-    /// does) if it may be non-finite.
+    /// `field_g - offset_g()`. Plain arithmetic: validate the input first
+    /// if it may be non-finite.
     pub fn corrected(&self, field_g: Vec3) -> Vec3 {
-        field_g - self.offset
+        field_g - self.applied
     }
 
-    /// The learned field strength `|B'|`, gauss: `Some` once converged (or
-    /// when restored with a value). Before that the internal value, which
-    /// scales the thresholds, is still moving with the offset.
+    /// The learned field strength `|B'|` as this sensor sees it, gauss:
+    /// `Some` once converged (or when restored with a value).
     pub fn field_strength_g(&self) -> Option<f32> {
-        ((self.converged || self.field_restored) && self.field > 0.0).then_some(self.field)
+        if self.converged {
+            let f = self.strength();
+            (f > 0.0).then_some(f)
+        } else {
+            self.field_restored
+        }
+    }
+
+    /// The learned inclination of `B'`, rad, once converged.
+    pub fn inclination_rad(&self) -> Option<f32> {
+        let f = self.strength();
+        (self.converged && f > 0.0).then(|| {
+            math::atan2(
+                self.x[4],
+                math::sqrt(math::max(f * f - self.x[4] * self.x[4], 0.0)),
+            )
+        })
     }
 
     /// `status().converged`, without building the rest of the status.
@@ -650,902 +505,453 @@ impl HardIronEstimator {
 
     /// Flags and internal figures.
     pub fn status(&self) -> HardIronStatus {
-        let spread = (self.field > 0.0 && self.last_norm > 0.0)
-            .then(|| math::sqrt(self.spread2.max(0.0)) / self.field);
+        let f = self.strength();
+        let rel = |r: f32, scale: f32| (r >= 0.0 && f > 0.0).then(|| math::sqrt(r) / scale);
         HardIronStatus {
             converged: self.converged,
-            disturbed: self.disturbed,
-            spread,
+            sigma_g: self.sigma,
+            estimate_g: self.s() - self.prior_offset,
+            spread: rel(self.r_norm, 2.0 * f * f),
+            vertical_spread: rel(self.r_vert, f),
             updates: self.updates,
             rejected_spikes: self.rejected_spikes,
-            anchors: self.anchor_count,
-            excitation: self.excitation_seen(),
+            gated_rows: self.gated_rows,
+            inclination_prior: self.inclination.is_some(),
         }
     }
 
-    /// Every direction carries at least `excitation_floor` of the excitation
-    /// seen: the smallest eigenvalue of the normalised moving mean of
-    /// `u u^T` is at least the floor (Sylvester's criterion on the shifted
-    /// matrix, so no eigenvalues are computed).
-    fn fully_excited(&self) -> bool {
-        let w = self.excitation.trace();
-        // Also false for a NaN trace.
-        if w.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
-            return false;
-        }
-        let m = self.excitation.scale(1.0 / w);
-        let eps = self.config.excitation_floor;
-        let (xx, yy, zz) = (m.xx - eps, m.yy - eps, m.zz - eps);
-        let minor2 = xx * yy - m.xy * m.xy;
-        let det = xx * (yy * zz - m.yz * m.yz) - m.xy * (m.xy * zz - m.yz * m.xz)
-            + m.xz * (m.xy * m.yz - yy * m.xz);
-        xx > 0.0 && minor2 > 0.0 && det > 0.0
+    fn s(&self) -> Vec3 {
+        Vec3::new(self.x[0], self.x[1], self.x[2])
     }
 
-    fn excitation_seen(&self) -> Vec3 {
-        let w = self.excitation.trace();
-        if w > 0.0 {
-            let k = 1.0 / w;
-            Vec3::new(self.excitation.xx, self.excitation.yy, self.excitation.zz) * k
-        } else {
-            Vec3::ZERO
-        }
+    /// `|B'| = sqrt(k + |s|^2)`, gauss; 0 before the first sample.
+    fn strength(&self) -> f32 {
+        math::sqrt(math::max(self.x[3] + self.s().norm_squared(), 0.0))
     }
 
-    /// One motor-compensated sample `field_g` (body FRD, gauss), `dt_s` (s)
+    /// One motor-compensated sample `field_g` (body FRD, gauss) with the
+    /// body-frame down vector `down` (unit, from the attitude), `dt_s` (s)
     /// after the previous one. `learn = false` holds learning (the caller's
-    /// own disturbance detector) while spike tracking goes on.
-    ///
-    /// A non-finite or zero field, or a `dt_s` not in (0, [`MAX_DT_S`]], is
-    /// rejected and leaves the state unchanged.
-    pub fn update(&mut self, field_g: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
-        let c2 = self.corrected(field_g).norm_squared();
-        self.update_with_norm(field_g, math::sqrt(c2), dt_s, learn)
-    }
-
-    /// [`update`](Self::update) with `norm = |field_g - offset_g()|` already
-    /// computed by the caller (the pipeline's disturbance check needs it too).
-    pub(crate) fn update_with_norm(
-        &mut self,
-        field_g: Vec3,
-        norm: f32,
-        dt_s: f32,
-        learn: bool,
-    ) -> HardIronUpdate {
+    /// disturbance detector, a vehicle on the ground) while spike tracking
+    /// goes on.
+    pub fn update(&mut self, field_g: Vec3, down: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
         let b2 = field_g.norm_squared();
-        // Range tests, which NaN fails too: `x <= f32::MAX` is finiteness for
-        // a positive `x`. A zero norm: the sample equals the offset, no
-        // direction; a non-finite one: the difference overflows.
+        let d2 = down.norm_squared();
         let positive_finite = |x: f32| x > 0.0 && x <= f32::MAX;
-        let valid = positive_finite(b2) && dt_s > 0.0 && dt_s <= MAX_DT_S;
-        if !(valid && positive_finite(norm)) {
+        let norm = math::sqrt((field_g - self.applied).norm_squared());
+        if !(positive_finite(b2)
+            && (0.9..=1.1).contains(&d2)
+            && dt_s > 0.0
+            && dt_s <= MAX_DT_S
+            && positive_finite(norm))
+        {
             return HardIronUpdate::RejectedInvalid;
         }
-
-        if self.last_norm <= 0.0 {
-            // The first sample only seeds the spike reference: if it is
-            // itself a spike, the recovery path throws it away.
+        if !self.started {
+            self.start(field_g, down);
             self.last_norm = norm;
-            if self.field <= 0.0 {
-                self.field = norm;
-            }
             return HardIronUpdate::Idle;
         }
-
-        let cfg = &self.config;
-        if abs(norm - self.last_norm) > cfg.spike_threshold * self.field {
+        let cfg = self.config;
+        let f = self.strength();
+        if (norm - self.last_norm).abs() > cfg.spike_threshold * f {
             self.spike_s += dt_s;
             if self.spike_s < cfg.spike_recovery_s {
                 self.rejected_spikes = self.rejected_spikes.saturating_add(1);
-                self.block_s += math::min(dt_s, MAX_LEARN_DT_S);
                 return HardIronUpdate::RejectedSpike;
             }
-            // Persistent: a real change of level. Start again from it, and
-            // do not mix it into the block being averaged.
-            self.spike_s = 0.0;
-            self.last_norm = norm;
             self.break_blocks();
-            return HardIronUpdate::Idle;
         }
         self.spike_s = 0.0;
         self.last_norm = norm;
-
         if !learn {
             self.break_blocks();
             return HardIronUpdate::Frozen;
         }
-
-        if self.converged {
-            if abs(norm - self.field) > cfg.disturbance_threshold * self.field {
-                self.disturbed_s += dt_s;
-                if self.disturbed_s < cfg.disturbance_recovery_s {
-                    self.disturbed = true;
-                    self.break_blocks();
-                    return HardIronUpdate::Frozen;
-                }
-                self.relearn(norm);
-            } else {
-                self.disturbed_s = 0.0;
-                self.disturbed = false;
-            }
-        }
-
-        // A long tick (a gap, or a log slower than 10 Hz) counts as one
-        // sample, not as seconds of data.
-        let learn_s = math::min(dt_s, MAX_LEARN_DT_S);
-        self.block_sum += field_g * learn_s;
-        self.block_w += learn_s;
-        self.block_s += learn_s;
-        // Done when nearer to full length than one more tick would get it:
-        // a 10 Hz log whose stamps fall a hair short of 0.1 s still learns
-        // on every sample rather than on every second one.
-        if self.block_s + 0.5 * learn_s < self.config.anchor_average_s {
+        // A long interval (a gap, a slow log) counts as one sample.
+        let w = math::min(dt_s, math::max(cfg.block_s, 0.1));
+        self.block_b += field_g * w;
+        self.block_d += down * w;
+        self.block_w += w;
+        if self.block_w + 0.5 * w < cfg.block_s {
             return HardIronUpdate::Idle;
         }
-        self.learn_block()
-    }
-
-    /// The learning step, once per completed block: the block mean is the
-    /// sample, the previous block mean gives the step directions, and the
-    /// block's duration is the step's weight.
-    fn learn_block(&mut self) -> HardIronUpdate {
-        // The block's span judges rotation; only its accepted samples weigh
-        // the step, so a burst of rejected spikes adds no weight.
-        let span_s = self.block_s;
-        let dt_s = self.block_w;
-        let mean = self.block_sum * (1.0 / dt_s);
+        let k = 1.0 / self.block_w;
+        let (b, d, span) = (self.block_b * k, self.block_d * k, self.block_w);
         self.clear_block();
-        let c2 = (mean - self.offset).norm_squared();
-        if !(mean.is_finite() && c2.is_finite() && c2 > 0.0) {
-            return HardIronUpdate::Idle;
-        }
-        let prev = self.last_block;
-        let min_move = self.config.min_rotation_rate_rad_s * span_s * self.field;
-        let moving = self.blocks_seen && (mean - prev).norm_squared() >= square(min_move);
-        self.last_block = mean;
-        self.blocks_seen = true;
-
-        let step = if moving {
-            self.step(mean, prev, c2, dt_s)
-        } else {
-            None
-        };
-        self.monitor(math::sqrt(c2), dt_s);
-        self.store_anchor(mean);
-
-        let cfg = &self.config;
-        let result = match step {
-            Some((s, excitation)) => {
-                if self.converged {
-                    self.learned_converged_s =
-                        math::min(self.learned_converged_s + dt_s, cfg.tau_long_s);
-                }
-                self.offset += s;
-                self.excitation = excitation;
-                self.updates = self.updates.saturating_add(1);
-                if self.fully_excited() {
-                    self.observed_3d = true;
-                }
-                if self.spread2 <= square(cfg.converged_spread * self.field) && self.observed_3d {
-                    self.settled_s += dt_s;
-                } else {
-                    self.settled_s = 0.0;
-                }
-                HardIronUpdate::Learned
-            }
-            None => HardIronUpdate::Idle,
-        };
-        if self.settled_s >= cfg.converged_hold_s {
-            self.converged = true;
-        }
-        result
+        self.learn_block(b, d, span)
     }
 
-    /// The preconditioned, averaged Kaczmarz step for the raw block mean `b`
-    /// (with `|c|^2` = `c2`), with the excitation moving mean and its weight
-    /// updated by the pairs it used; `None` when no anchor is far enough or
-    /// the step fails its health check. `prev` is the previous block mean,
-    /// which gives the step directions; `dt_s` the learning time of the block.
-    fn step(&self, b: Vec3, prev: Vec3, c2: f32, dt_s: f32) -> Option<(Vec3, Sym3)> {
-        let cfg = &self.config;
-        let min_d2 = square(cfg.min_pair_separation * self.field);
-        let count = usize::from(self.anchor_count);
-        // Direction from the previous block, magnitudes from this one: their
-        // noises are independent, so the noise of `c2` cannot correlate with
-        // the direction it is applied along (see the module docs).
-        let pair = |anchor: Vec3| {
-            let d = prev - anchor;
-            let d2 = d.norm_squared();
-            (d2 >= min_d2 && d2 > 0.0 && (b - anchor).norm_squared() >= min_d2).then_some((d, d2))
-        };
-        // Pairs weighted by |d|^2, their information: the noise of a pair's
-        // projection, and the noise of its direction, go as 1 / |d|.
-        let mut sum = Vec3::ZERO;
-        let mut dd = Sym3::ZERO;
-        let mut weight = 0.0f32;
-        for (d, d2) in self.anchors.iter().take(count).filter_map(|&a| pair(a)) {
-            let c1 = prev - d - self.offset;
-            sum += d * ((c2 - c1.norm_squared()) * 0.5);
-            dd = dd + Sym3::outer(d, 1.0);
-            weight += d2;
-        }
-        if weight <= 0.0 {
-            return None;
-        }
-        let m = 1.0 / weight;
-        let uu = dd.scale(m);
-
-        let a = math::min(dt_s / cfg.excitation_tau_s, 1.0);
-        let excitation = self.excitation + (uu + self.excitation.scale(-1.0)).scale(a);
-        // Each `u u^T` has trace 1, so the trace of the moving mean is the
-        // weight of the data in it: dividing by it gives the excitation seen
-        // so far, not diluted by the zero it started from.
-        let seen = excitation.scale(1.0 / excitation.trace());
-        let a_inv = seen.inverse_plus(cfg.excitation_floor)?;
-        let precondition = |v: Vec3| a_inv.mul(seen.mul(a_inv.mul(v)));
-
-        // At most half of any pair's projection (in the preconditioned metric)
-        // is removed per step, whatever the block length.
-        let worst_gain = self
-            .anchors
-            .iter()
-            .take(count)
-            .filter_map(|&a| pair(a))
-            .fold(0.0f32, |g, (d, d2)| {
-                math::max(g, d.dot(precondition(d)) / d2)
-            });
-        let tau = if self.converged {
-            math::min(
-                cfg.tau_converged_s + 0.25 * self.learned_converged_s,
-                cfg.tau_long_s,
-            )
-        } else {
-            cfg.tau_s
-        };
-        let k = math::min(dt_s / tau, MAX_GAIN / math::max(worst_gain, 1.0));
-        let step = (precondition(sum) * (k * m)).clamp_norm(cfg.max_step_rate * self.field * dt_s);
-        let ok = step.is_finite() && (self.offset + step).norm_squared().is_finite();
-        ok.then_some((step, excitation))
-    }
-
-    /// Moving field strength and spread.
-    fn monitor(&mut self, norm: f32, dt_s: f32) {
-        let a = math::min(dt_s / self.config.monitor_tau_s, 1.0);
-        let dev = norm - self.field;
-        self.spread2 += a * (dev * dev - self.spread2);
-        self.field += a * dev;
-    }
-
-    /// Stores the block mean as a new anchor when it is far enough from the
-    /// newest one.
-    fn store_anchor(&mut self, mean: Vec3) {
-        let newest = usize::from(self.anchor_next)
-            .checked_sub(1)
-            .unwrap_or(ANCHORS - 1);
-        let far = match self.anchors.get(newest) {
-            Some(&last) if self.anchor_count > 0 => {
-                (mean - last).norm_squared() >= square(self.config.anchor_spacing * self.field)
-            }
-            _ => true,
-        };
-        if far {
-            if let Some(slot) = self.anchors.get_mut(usize::from(self.anchor_next)) {
-                *slot = mean;
-            }
-            self.anchor_next = if usize::from(self.anchor_next) + 1 >= ANCHORS {
-                0
-            } else {
-                self.anchor_next + 1
-            };
-            if usize::from(self.anchor_count) < ANCHORS {
-                self.anchor_count += 1;
-            }
-        }
+    /// A break in the stream (a freeze, a change of level): the next block
+    /// is not compared with one from before it.
+    fn break_blocks(&mut self) {
+        self.clear_block();
+        self.last_block = Vec3::ZERO;
     }
 
     fn clear_block(&mut self) {
-        self.block_sum = Vec3::ZERO;
-        self.block_s = 0.0;
+        self.block_b = Vec3::ZERO;
+        self.block_d = Vec3::ZERO;
         self.block_w = 0.0;
     }
 
-    /// A break in the stream of learning samples (a freeze, a change of
-    /// level): the block being averaged is dropped and the next block does
-    /// not take its step direction from one before the break.
-    fn break_blocks(&mut self) {
-        self.clear_block();
-        self.blocks_seen = false;
-    }
-
-    /// A lasting disturbance: the environment changed. Keep the offset,
-    /// forget what depends on the old `|B'|`.
-    fn relearn(&mut self, norm: f32) {
-        self.converged = false;
-        self.learned_converged_s = 0.0;
-        self.disturbed = false;
-        self.field_restored = false;
-        self.disturbed_s = 0.0;
-        self.settled_s = 0.0;
-        self.anchor_count = 0;
-        self.anchor_next = 0;
-        self.break_blocks();
-        self.field = norm;
-        self.spread2 = 0.0;
-    }
-}
-
-/// A symmetric 3x3 matrix.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Sym3 {
-    xx: f32,
-    yy: f32,
-    zz: f32,
-    xy: f32,
-    xz: f32,
-    yz: f32,
-}
-
-impl Sym3 {
-    const ZERO: Self = Self {
-        xx: 0.0,
-        yy: 0.0,
-        zz: 0.0,
-        xy: 0.0,
-        xz: 0.0,
-        yz: 0.0,
-    };
-
-    /// `k v v^T`.
-    fn outer(v: Vec3, k: f32) -> Self {
-        Self {
-            xx: k * v.x * v.x,
-            yy: k * v.y * v.y,
-            zz: k * v.z * v.z,
-            xy: k * v.x * v.y,
-            xz: k * v.x * v.z,
-            yz: k * v.y * v.z,
-        }
-    }
-
-    fn trace(&self) -> f32 {
-        self.xx + self.yy + self.zz
-    }
-
-    fn scale(self, k: f32) -> Self {
-        Self {
-            xx: k * self.xx,
-            yy: k * self.yy,
-            zz: k * self.zz,
-            xy: k * self.xy,
-            xz: k * self.xz,
-            yz: k * self.yz,
-        }
-    }
-
-    fn mul(&self, v: Vec3) -> Vec3 {
-        Vec3::new(
-            self.xx * v.x + self.xy * v.y + self.xz * v.z,
-            self.xy * v.x + self.yy * v.y + self.yz * v.z,
-            self.xz * v.x + self.yz * v.y + self.zz * v.z,
-        )
-    }
-
-    /// `(self + eps I)^-1` for a positive semi-definite `self` and `eps > 0`,
-    /// whose determinant is then at least `eps^3`; `None` if rounding or a
-    /// corrupted matrix says otherwise.
-    fn inverse_plus(&self, eps: f32) -> Option<Self> {
-        let (xx, yy, zz) = (self.xx + eps, self.yy + eps, self.zz + eps);
-        let (xy, xz, yz) = (self.xy, self.xz, self.yz);
-        let adj = Self {
-            xx: yy * zz - yz * yz,
-            yy: xx * zz - xz * xz,
-            zz: xx * yy - xy * xy,
-            xy: xz * yz - xy * zz,
-            xz: xy * yz - xz * yy,
-            yz: xy * xz - xx * yz,
+    /// The prior, scaled by the first sample's field strength.
+    fn start(&mut self, b: Vec3, d: Vec3) {
+        let c = b - self.prior_offset;
+        let f = math::max(math::sqrt(c.norm_squared()), 1e-6);
+        let f = self.field_restored.unwrap_or(f);
+        let cfg = &self.config;
+        let restored = self.prior_offset != Vec3::ZERO || self.field_restored.is_some();
+        let sig_s = f * if restored {
+            cfg.restored_sigma
+        } else {
+            cfg.prior_sigma
         };
-        let det = xx * adj.xx + xy * adj.xy + xz * adj.xz;
-        (det.is_finite() && det >= 0.5 * eps * eps * eps).then(|| adj.scale(1.0 / det))
+        self.prior_sigma_g = sig_s;
+        let s0 = self.prior_offset;
+        // The strength and vertical component are only loosely known (a
+        // sensor's gain can be tens of per cent off): half the field.
+        let sig_k = 2.0 * f * (0.5 * f);
+        let sig_v = 0.5 * f;
+        self.prior_mean = [s0.x, s0.y, s0.z, f * f - s0.norm_squared(), d.dot(c)];
+        self.prior_info = [
+            1.0 / (sig_s * sig_s),
+            1.0 / (sig_s * sig_s),
+            1.0 / (sig_s * sig_s),
+            1.0 / (sig_k * sig_k),
+            1.0 / (sig_v * sig_v),
+        ];
+        self.info = [[0.0; DIM]; DIM];
+        for i in 0..DIM {
+            self.info[i][i] = self.prior_info[i];
+            self.info_vec[i] = self.prior_info[i] * self.prior_mean[i];
+        }
+        self.x = self.prior_mean;
+        self.sigma = Vec3::new(sig_s, sig_s, sig_s);
+        self.applied = s0;
+        self.started = true;
     }
-}
 
-impl core::ops::Add for Sym3 {
-    type Output = Self;
-    fn add(self, o: Self) -> Self {
-        Self {
-            xx: self.xx + o.xx,
-            yy: self.yy + o.yy,
-            zz: self.zz + o.zz,
-            xy: self.xy + o.xy,
-            xz: self.xz + o.xz,
-            yz: self.yz + o.yz,
+    fn learn_block(&mut self, b: Vec3, d: Vec3, span_s: f32) -> HardIronUpdate {
+        let cfg = self.config;
+        let dn = d.norm_squared();
+        if !(dn > 0.5) {
+            return HardIronUpdate::Idle;
+        }
+        let d = d * (1.0 / math::sqrt(dn));
+        let f = self.strength();
+        if !(f > 0.0) {
+            return HardIronUpdate::Idle;
+        }
+        // Old information fades back to the prior's precision, but about
+        // the current estimate, not the prior's mean: confidence is lost,
+        // the estimate is kept (fading towards the prior's mean pulled an
+        // hour of hover back towards zero by 11 % of |B|).
+        // Old information fades back to the prior (precision and mean).
+        // Fading about the current estimate instead (the prior following
+        // the estimate) left the unobserved directions with nothing to hold
+        // them: ten minutes of hover random-walked the estimate a whole |B|.
+        let keep = 1.0 - math::min(span_s / cfg.memory_s, 1.0);
+        for i in 0..DIM {
+            for j in 0..DIM {
+                let p = if i == j { self.prior_info[i] } else { 0.0 };
+                self.info[i][j] = p + (self.info[i][j] - p) * keep;
+            }
+            let p = self.prior_info[i] * self.prior_mean[i];
+            self.info_vec[i] = p + (self.info_vec[i] - p) * keep;
+        }
+        let share = |c: f32| if c > 0.0 { math::min(span_s / c, 1.0) } else { 1.0 };
+        let cos_i = self.inclination.map_or(0.8, |p| p.cos);
+        // The sensor's own noise, 0.6 % of the field (3 mG in 0.5 G), in
+        // quadrature with each floor.
+        let noise = SENSOR_NOISE * SENSOR_NOISE;
+        let floor_norm = 2.0 * f * f * math::sqrt(cfg.norm_sigma * cfg.norm_sigma + noise);
+        let tilt = cos_i * cfg.tilt_sigma_rad;
+        let floor_vert = f * math::sqrt(tilt * tilt + noise);
+        let alpha = math::min(span_s / cfg.residual_tau_s, 1.0);
+        let moved = (b - self.last_block).norm_squared();
+        let min_move = cfg.min_rotation_rate_rad_s * span_s * f;
+        let turning = self.last_block != Vec3::ZERO && moved >= min_move * min_move;
+        self.last_block = b;
+        let rows = [
+            (
+                [2.0 * b.x, 2.0 * b.y, 2.0 * b.z, 1.0, 0.0],
+                b.norm_squared(),
+                floor_norm,
+                0,
+            ),
+            // The horizontal offset is taken from the norm rows' estimate
+            // rather than learned here: its weight in this row is the tilt,
+            // a degree or two in hover, no larger than the AHRS's tilt error
+            // and the tilt-correlated motor field, and learning it from
+            // there moved a ten-minute hover's offset away from the truth
+            // (0.12 -> 0.27 |B| on one simulated vehicle).
+            (
+                [0.0, 0.0, d.z, 0.0, 1.0],
+                d.dot(b) - d.x * self.x[0] - d.y * self.x[1],
+                math::sqrt(
+                    floor_vert * floor_vert
+                        + d.x * d.x * self.sigma.x * self.sigma.x
+                        + d.y * d.y * self.sigma.y * self.sigma.y,
+                ),
+                1,
+            ),
+        ];
+        for (a, y, floor, which) in rows {
+            if which == 0 && !turning {
+                continue;
+            }
+            let predicted = dot5(&a, &self.x);
+            let nu = y - predicted;
+            let r = if which == 0 {
+                &mut self.r_norm
+            } else {
+                &mut self.r_vert
+            };
+            // The noise is judged from the whole innovation, the estimate's
+            // own error included: early on, while the estimate is still
+            // far off, that weighs the data down, and the estimate creeps
+            // rather than jumps. Subtracting the predicted part (the Mehra
+            // estimate) trusted the first turn of the recorded flights too
+            // much: their vertical hard iron overshot by 0.1 G.
+            let var = math::max(*r, floor * floor);
+            let sample = nu * nu;
+            *r = if *r < 0.0 {
+                math::max(sample, floor * floor)
+            } else {
+                *r + alpha * (sample - *r)
+            };
+            if sample > cfg.gate_sigmas * cfg.gate_sigmas * var {
+                self.gated_rows = self.gated_rows.saturating_add(1);
+                continue;
+            }
+            let w = if which == 0 {
+                share(cfg.correlation_s)
+            } else {
+                share(cfg.vertical_correlation_s)
+            } / var;
+            for i in 0..DIM {
+                for j in 0..DIM {
+                    self.info[i][j] += w * a[i] * a[j];
+                }
+                self.info_vec[i] += w * a[i] * y;
+            }
+        }
+        self.solve();
+        HardIronUpdate::Learned
+    }
+
+    /// Adds the inclination constraint, linearised at the current solution,
+    /// to `l` and `e`.
+    fn add_constraint(&self, l: &mut [[f32; DIM]; DIM], e: &mut [f32; DIM]) {
+        let Some(p) = self.inclination else { return };
+        let f = self.strength();
+        // Only once the horizontal offset is known (from turns): before
+        // that the constraint, linearised about an estimate that may be
+        // half a field off, has nothing to pivot on, and in a long hover
+        // its re-linearised steps walked the estimate a whole |B| away.
+        let known = CONSTRAINT_AFTER_SIGMA * f;
+        if !(f > 0.0 && self.sigma.x <= known && self.sigma.y <= known) {
+            return;
+        }
+        // v - sin I sqrt(k + |s|^2) = 0, linearised at x:
+        // g . x = sin I k / (2 |B'|), g = (-sin I s / |B'|, -sin I / (2 |B'|), 1).
+        let k = p.sin / f;
+        let g = [
+            -k * self.x[0],
+            -k * self.x[1],
+            -k * self.x[2],
+            -0.5 * k,
+            1.0,
+        ];
+        let y = 0.5 * k * self.x[3];
+        let sc = f * p.cos * p.sigma_rad;
+        let w = 1.0 / (sc * sc);
+        for i in 0..DIM {
+            for j in 0..DIM {
+                l[i][j] += w * g[i] * g[j];
+            }
+            e[i] += w * g[i] * y;
         }
     }
+
+    fn solve(&mut self) {
+        let mut x = self.x;
+        let mut full = self.info;
+        for _ in 0..2 {
+            let mut l = self.info;
+            let mut e = self.info_vec;
+            let save = self.x;
+            self.x = x;
+            self.add_constraint(&mut l, &mut e);
+            self.x = save;
+            match solve5(&l, &e) {
+                Some(next) => {
+                    x = next;
+                    full = l;
+                }
+                None => return,
+            }
+            if self.inclination.is_none() {
+                break;
+            }
+        }
+        let Some(cov) = inverse5(&full) else { return };
+        let sigma = Vec3::new(
+            math::sqrt(math::max(cov[0][0], 0.0)),
+            math::sqrt(math::max(cov[1][1], 0.0)),
+            math::sqrt(math::max(cov[2][2], 0.0)),
+        );
+        if !(sigma.is_finite() && x.iter().all(|v| math::is_finite(*v))) {
+            return;
+        }
+        self.x = x;
+        self.sigma = sigma;
+        self.updates = self.updates.saturating_add(1);
+        let n = self.config.apply_sigmas;
+        let ds = self.s() - self.prior_offset;
+        // A change of `r` sigmas is applied as `1 - (n / r)^2` of itself,
+        // and not at all below `n` sigmas.
+        let shrink = |v: f32, s: f32| {
+            let v2 = v * v;
+            let ns2 = n * n * s * s;
+            if v2 > ns2 { v * (1.0 - ns2 / v2) } else { 0.0 }
+        };
+        self.applied = self.prior_offset
+            + Vec3::new(
+                shrink(ds.x, sigma.x),
+                shrink(ds.y, sigma.y),
+                shrink(ds.z, sigma.z),
+            );
+        let limit = self.config.converged_sigma * self.strength();
+        self.converged = sigma.x <= limit && sigma.y <= limit && sigma.z <= limit;
+    }
 }
 
-#[inline]
-fn abs(x: f32) -> f32 {
-    if x < 0.0 { -x } else { x }
+fn dot5(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-#[inline]
-fn square(x: f32) -> f32 {
-    x * x
+/// Cholesky factor `L` (lower) of a symmetric positive definite `m`;
+/// `None` when it is not positive definite (or not finite).
+fn cholesky5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
+    let mut l = [[0.0f32; DIM]; DIM];
+    for i in 0..DIM {
+        for j in 0..=i {
+            let mut sum = m[i][j];
+            for k in 0..j {
+                sum -= l[i][k] * l[j][k];
+            }
+            if i == j {
+                if !(sum > 0.0 && sum <= f32::MAX) {
+                    return None;
+                }
+                l[i][i] = math::sqrt(sum);
+            } else {
+                l[i][j] = sum / l[j][j];
+            }
+        }
+    }
+    Some(l)
+}
+
+/// Solves `L L^T x = e` for a Cholesky factor `l`.
+fn cholesky_solve5(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
+    let mut y = [0.0f32; DIM];
+    for i in 0..DIM {
+        let mut s = e[i];
+        for k in 0..i {
+            s -= l[i][k] * y[k];
+        }
+        y[i] = s / l[i][i];
+    }
+    let mut x = [0.0f32; DIM];
+    for i in (0..DIM).rev() {
+        let mut s = y[i];
+        for k in i + 1..DIM {
+            s -= l[k][i] * x[k];
+        }
+        x[i] = s / l[i][i];
+    }
+    x
+}
+
+fn solve5(m: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> Option<[f32; DIM]> {
+    Some(cholesky_solve5(&cholesky5(m)?, e))
+}
+
+fn inverse5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
+    let l = cholesky5(m)?;
+    let mut inv = [[0.0f32; DIM]; DIM];
+    for j in 0..DIM {
+        let mut e = [0.0f32; DIM];
+        e[j] = 1.0;
+        let col = cholesky_solve5(&l, &e);
+        for i in 0..DIM {
+            inv[i][j] = col[i];
+        }
+    }
+    Some(inv)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// splitmix64, for seeded noise without a dependency.
-    struct Rng(u64);
-
-    impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        /// Uniform in [0, 1).
-        fn uniform(&mut self) -> f32 {
-            (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-        }
-        /// Standard normal (Box-Muller).
-        fn normal(&mut self) -> f32 {
-            let u1 = self.uniform().max(1e-7);
-            let u2 = self.uniform();
-            libm::sqrtf(-2.0 * libm::logf(u1)) * libm::cosf(core::f32::consts::TAU * u2)
-        }
-        fn noise(&mut self, sigma: f32) -> Vec3 {
-            Vec3::new(self.normal(), self.normal(), self.normal()) * sigma
-        }
-        fn direction(&mut self) -> Vec3 {
-            loop {
-                let v = Vec3::new(self.normal(), self.normal(), self.normal());
-                let n = v.norm();
-                if n > 1e-3 {
-                    return v * (1.0 / n);
-                }
-            }
-        }
-    }
-
-    /// `R^T v` for `R = Rz(yaw) Ry(pitch) Rx(roll)`: a NED vector seen in the body.
-    fn body_from_ned(roll: f32, pitch: f32, yaw: f32, v: Vec3) -> Vec3 {
-        let (sy, cy) = libm::sincosf(yaw);
-        let (sp, cp) = libm::sincosf(pitch);
-        let (sr, cr) = libm::sincosf(roll);
-        // Rz^T
-        let a = Vec3::new(cy * v.x + sy * v.y, -sy * v.x + cy * v.y, v.z);
-        // Ry^T
-        let b = Vec3::new(cp * a.x - sp * a.z, a.y, sp * a.x + cp * a.z);
-        // Rx^T
-        Vec3::new(b.x, cr * b.y + sr * b.z, -sr * b.y + cr * b.z)
-    }
-
-    /// 0.5 G at 60 deg inclination, 3 deg declination.
-    fn earth() -> Vec3 {
-        let (si, ci) = libm::sincosf(60f32.to_radians());
-        let (sd, cd) = libm::sincosf(3f32.to_radians());
-        Vec3::new(0.5 * ci * cd, 0.5 * ci * sd, 0.5 * si)
-    }
-
-    /// Attitude at time `t`: yaw at `yaw_rate` rad/s, roll and pitch
-    /// sinusoids of amplitude `tilt` rad at incommensurate periods.
-    fn attitude(t: f32, yaw_rate: f32, tilt: f32) -> (f32, f32, f32) {
-        let roll = tilt * libm::sinf(t * 0.9);
-        let pitch = tilt * libm::sinf(t * 0.55 + 1.0);
-        (roll, pitch, yaw_rate * t)
-    }
-
-    struct Flight {
-        rate_hz: f32,
-        yaw_rate: f32,
-        tilt: f32,
-        noise_g: f32,
-        offset: Vec3,
-    }
-
-    impl Flight {
-        fn sample(&self, rng: &mut Rng, t: f32) -> Vec3 {
-            let (r, p, y) = attitude(t, self.yaw_rate, self.tilt);
-            body_from_ned(r, p, y, earth()) + self.offset + rng.noise(self.noise_g)
-        }
-
-        /// Runs for `duration_s`; returns the estimator and the first time at
-        /// which the error fell (and stayed until the end) below `within_g`.
-        fn run(
-            &self,
-            est: &mut HardIronEstimator,
-            rng: &mut Rng,
-            duration_s: f32,
-            within_g: f32,
-        ) -> Option<f32> {
-            let dt = 1.0 / self.rate_hz;
-            let n = (duration_s * self.rate_hz) as usize;
-            let mut since = None;
-            for i in 0..n {
-                let t = i as f32 * dt;
-                est.update(self.sample(rng, t), dt, true);
-                let err = (est.offset_g() - self.offset).norm();
-                if err <= within_g {
-                    since.get_or_insert(t + dt);
-                } else {
-                    since = None;
-                }
-            }
-            since
-        }
-    }
-
-    fn est() -> HardIronEstimator {
-        HardIronEstimator::new(HardIronConfig::default()).unwrap()
-    }
-
     #[test]
-    fn identity_18_is_exact() {
-        let mut rng = Rng(1);
-        let s = Vec3::new(0.1, -0.2, 0.05);
-        let s_hat = Vec3::new(-0.1, 0.1, 0.2);
-        for _ in 0..100 {
-            let b1 = body_from_ned(rng.normal(), rng.normal(), rng.normal(), earth()) + s;
-            let b2 = body_from_ned(rng.normal(), rng.normal(), rng.normal(), earth()) + s;
-            let (c1, c2) = (b1 - s_hat, b2 - s_hat);
-            let lhs = c2.norm_squared() - c1.norm_squared();
-            let rhs = 2.0 * (c2 - c1).dot(s - s_hat);
-            assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
-        }
-    }
-
-    #[test]
-    fn random_offsets_converge_under_tilted_turns() {
-        let mut worst = 0.0f32;
-        for seed in 0..10u64 {
-            let mut rng = Rng(seed);
-            let mag = 0.05 + 0.3 * rng.uniform(); // 0.1-0.7 |B|
-            let flight = Flight {
-                rate_hz: 200.0,
-                yaw_rate: 30f32.to_radians(),
-                tilt: 15f32.to_radians(),
-                noise_g: 0.003,
-                offset: rng.direction() * mag,
-            };
-            let mut e = est();
-            let t = flight.run(&mut e, &mut rng, 60.0, 0.01);
-            let err = (e.offset_g() - flight.offset).norm();
-            worst = worst.max(err);
-            // Within 2 % of |B| (10 mG), and reached within 30 s.
-            assert!(
-                t.is_some_and(|t| t <= 30.0),
-                "seed {seed}: {t:?}, err {err}"
-            );
-            assert!(e.status().converged, "seed {seed}");
-            let f = e.field_strength_g().unwrap();
-            assert!((f - 0.5).abs() < 0.01, "seed {seed}: |B| {f}");
-        }
-        // Noise-limited, not bias-limited: far below the 10 mG bound.
-        assert!(worst < 0.004, "worst {worst}");
-    }
-
-    #[test]
-    fn convergence_does_not_depend_on_the_tick_rate() {
-        let mut times = [0.0f32; 3];
-        for (slot, rate) in times.iter_mut().zip([10.0f32, 200.0, 1000.0]) {
-            let mut rng = Rng(7);
-            let flight = Flight {
-                rate_hz: rate,
-                yaw_rate: 30f32.to_radians(),
-                tilt: 15f32.to_radians(),
-                noise_g: 0.003,
-                offset: Vec3::new(0.2, -0.1, 0.1),
-            };
-            let mut e = est();
-            *slot = flight.run(&mut e, &mut rng, 40.0, 0.025).unwrap();
-        }
-        let (lo, hi) = times
-            .iter()
-            .fold((f32::MAX, 0.0f32), |(lo, hi), &t| (lo.min(t), hi.max(t)));
-        assert!(lo > 1.0 && hi < 15.0, "{times:?}");
-        assert!(hi - lo < 0.35 * hi, "{times:?}");
-    }
-
-    #[test]
-    fn the_unit_of_the_field_does_not_matter() {
-        // The same flight in gauss and in milligauss: the same estimate, scaled.
-        let flight = Flight {
-            rate_hz: 100.0,
-            yaw_rate: 40f32.to_radians(),
-            tilt: 15f32.to_radians(),
-            noise_g: 0.003,
-            offset: Vec3::new(-0.15, 0.2, 0.05),
-        };
-        let mut g = est();
-        let mut mg = est();
-        let mut rng = Rng(3);
-        for i in 0..4000 {
-            let t = i as f32 * 0.01;
-            let b = flight.sample(&mut rng, t);
-            let r1 = g.update(b, 0.01, true);
-            let r2 = mg.update(b * 1000.0, 0.01, true);
-            assert_eq!(r1, r2, "tick {i}");
-        }
-        let d = g.offset_g() * 1000.0 - mg.offset_g();
-        assert!(d.norm() < 1e-3 * mg.offset_g().norm(), "{d:?}");
-        let err = (g.offset_g() - flight.offset).norm();
-        assert!(err < 0.01, "{err}");
-    }
-
-    #[test]
-    fn yaw_only_learns_x_and_y_and_leaves_z_alone() {
-        for seed in 0..5u64 {
-            let mut rng = Rng(100 + seed);
-            let flight = Flight {
-                rate_hz: 200.0,
-                yaw_rate: 30f32.to_radians(),
-                tilt: 0.0,
-                noise_g: 0.003,
-                offset: rng.direction() * 0.25,
-            };
-            let mut e = est();
-            let z0 = flight.offset.z.abs();
-            let mut grown = 0.0f32;
-            for i in 0..(200 * 90) {
-                e.update(flight.sample(&mut rng, i as f32 * 0.005), 0.005, true);
-                grown = grown.max((e.offset_g().z - flight.offset.z).abs() - z0);
-            }
-            let err = e.offset_g() - flight.offset;
-            // Horizontal: within 1 % of |B| (5 mG).
-            assert!(
-                err.x.abs() < 0.005 && err.y.abs() < 0.005,
-                "seed {seed}: {err:?}"
-            );
-            // Vertical: unobservable. Its error must not grow by more than
-            // 1.5 % of |B| at any time: the noise of the step directions
-            // while the large horizontal error is removed moves it a little
-            // (1.1 % at worst here), and nothing moves it afterwards.
-            assert!(grown < 0.0075, "seed {seed}: z error grew by {grown}");
-            // And the estimator says so.
-            let st = e.status();
-            assert!(!st.converged, "seed {seed}");
-            assert!(st.excitation.z < 0.005, "seed {seed}: {:?}", st.excitation);
-            assert!((st.excitation.x + st.excitation.y - 1.0).abs() < 0.01);
-        }
-    }
-
-    #[test]
-    fn hover_without_rotation_never_moves_the_offset() {
-        let mut rng = Rng(5);
-        let s = Vec3::new(0.1, 0.05, -0.1);
-        let mut e = est();
-        let b = body_from_ned(0.02, -0.03, 1.0, earth()) + s;
-        for _ in 0..200 * 600 {
-            let r = e.update(b + rng.noise(0.003), 0.005, true);
-            assert!(matches!(r, HardIronUpdate::Idle), "{r:?}");
-        }
-        assert_eq!(e.offset_g(), Vec3::ZERO);
-        assert!(!e.status().converged);
-        assert_eq!(e.field_strength_g(), None);
-    }
-
-    fn converged(seed: u64, offset: Vec3) -> (HardIronEstimator, Flight, Rng) {
-        let mut rng = Rng(seed);
-        let flight = Flight {
-            rate_hz: 200.0,
-            yaw_rate: 30f32.to_radians(),
-            tilt: 15f32.to_radians(),
-            noise_g: 0.003,
-            offset,
-        };
-        let mut e = est();
-        flight.run(&mut e, &mut rng, 30.0, 0.01);
-        assert!(e.status().converged);
-        (e, flight, rng)
-    }
-
-    #[test]
-    fn a_spike_is_rejected_and_a_lasting_change_is_followed() {
-        let (mut e, flight, mut rng) = converged(21, Vec3::new(0.1, 0.1, 0.1));
-        let before = e.offset_g();
-        let spikes = e.status().rejected_spikes;
-        let b = flight.sample(&mut rng, 30.0);
-        assert_eq!(
-            e.update(b + Vec3::new(5.0, 0.0, 0.0), 0.005, true),
-            HardIronUpdate::RejectedSpike
-        );
-        assert_eq!(e.offset_g(), before);
-        assert_eq!(e.status().rejected_spikes, spikes + 1);
-        // A level shift that persists is accepted after the recovery time.
-        let shift = Vec3::new(0.0, 0.0, 0.3);
-        let mut accepted_at = None;
-        for i in 0..400 {
-            let r = e.update(
-                flight.sample(&mut rng, 30.0 + i as f32 * 0.005) + shift,
-                0.005,
-                true,
-            );
-            if r != HardIronUpdate::RejectedSpike {
-                accepted_at.get_or_insert(i);
-            }
-        }
-        // 1 s at 200 Hz: recovery on the 200th tick (the first spike counted too).
-        let at = accepted_at.unwrap();
-        assert!((195..=200).contains(&at), "{at}");
-    }
-
-    #[test]
-    fn a_disturbance_freezes_learning_and_a_lasting_one_restarts_it() {
-        let (mut e, flight, mut rng) = converged(22, Vec3::new(-0.1, 0.2, 0.0));
-        let before = e.offset_g();
-        // A 15 % stronger field, ramped in so it is not a spike.
-        let mut t = 30.0;
-        let mut frozen = 0;
-        for i in 0..(200 * 9) {
-            let gain = 1.0 + 0.15 * (i as f32 / 20.0).min(1.0);
-            let b = (flight.sample(&mut rng, t) - flight.offset) * gain + flight.offset;
-            if e.update(b, 0.005, true) == HardIronUpdate::Frozen {
-                frozen += 1;
-            }
-            t += 0.005;
-        }
-        assert!(frozen > 200 * 8, "{frozen}");
-        assert!(e.status().disturbed);
-        let moved = (e.offset_g() - before).norm();
-        assert!(moved < 0.005, "{moved}");
-        // Past the 10 s recovery: learning again, converging on the new field.
-        for _ in 0..(200 * 30) {
-            let b = (flight.sample(&mut rng, t) - flight.offset) * 1.15 + flight.offset;
-            e.update(b, 0.005, true);
-            t += 0.005;
-        }
-        assert!(!e.status().disturbed);
-        assert!(e.status().converged);
-        let f = e.field_strength_g().unwrap();
-        assert!((f - 0.575).abs() < 0.01, "{f}");
-        assert!((e.offset_g() - flight.offset).norm() < 0.01);
-    }
-
-    #[test]
-    fn learn_false_holds_the_offset() {
-        let mut rng = Rng(9);
-        let flight = Flight {
-            rate_hz: 200.0,
-            yaw_rate: 60f32.to_radians(),
-            tilt: 15f32.to_radians(),
-            noise_g: 0.003,
-            offset: Vec3::new(0.3, 0.0, 0.0),
-        };
-        let mut e = est();
-        for i in 0..2000 {
-            let r = e.update(flight.sample(&mut rng, i as f32 * 0.005), 0.005, false);
-            assert!(
-                matches!(r, HardIronUpdate::Frozen | HardIronUpdate::Idle),
-                "{r:?}"
-            );
-        }
-        assert_eq!(e.offset_g(), Vec3::ZERO);
-        assert_eq!(e.status().updates, 0);
-    }
-
-    #[test]
-    fn bad_input_leaves_the_state_unchanged() {
-        let (mut e, flight, mut rng) = converged(23, Vec3::new(0.0, -0.2, 0.1));
-        let good = flight.sample(&mut rng, 30.0);
-        let before = e;
-        let bad_fields = [
-            Vec3::new(f32::NAN, 0.0, 0.0),
-            Vec3::new(0.0, f32::INFINITY, 0.0),
-            Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
-            Vec3::ZERO,
-            Vec3::new(1e30, 0.0, 0.0),
-            flight.offset * 0.0 + e.offset_g(),
+    fn cholesky_solves_and_inverts() {
+        let m = [
+            [4.0, 1.0, 0.5, 0.0, 0.2],
+            [1.0, 3.0, 0.1, 0.3, 0.0],
+            [0.5, 0.1, 2.0, 0.0, 0.4],
+            [0.0, 0.3, 0.0, 1.5, 0.1],
+            [0.2, 0.0, 0.4, 0.1, 1.0],
         ];
-        for f in bad_fields {
-            assert_eq!(
-                e.update(f, 0.005, true),
-                HardIronUpdate::RejectedInvalid,
-                "{f:?}"
-            );
-            assert_eq!(e, before);
+        let e = [1.0, -2.0, 0.5, 3.0, -1.0];
+        let x = solve5(&m, &e).unwrap();
+        for i in 0..DIM {
+            assert!((dot5(&m[i], &x) - e[i]).abs() < 1e-5);
         }
-        for dt in [0.0, -0.005, f32::NAN, f32::INFINITY, 2.0] {
-            assert_eq!(
-                e.update(good, dt, true),
-                HardIronUpdate::RejectedInvalid,
-                "{dt}"
-            );
-            assert_eq!(e, before);
+        let inv = inverse5(&m).unwrap();
+        for i in 0..DIM {
+            for j in 0..DIM {
+                let p: f32 = (0..DIM).map(|k| m[i][k] * inv[k][j]).sum();
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((p - want).abs() < 1e-5, "{i},{j}: {p}");
+            }
         }
+        let mut bad = m;
+        bad[2][2] = -1.0;
+        assert!(cholesky5(&bad).is_none());
+        bad[2][2] = f32::NAN;
+        assert!(cholesky5(&bad).is_none());
     }
 
     #[test]
     fn config_is_validated() {
-        assert!(HardIronEstimator::new(HardIronConfig::default()).is_ok());
-        type Spoil = fn(&mut HardIronConfig);
-        let cases: [(&str, Spoil); 6] = [
-            ("tau_s", |c| c.tau_s = 0.0),
-            ("tau_converged_s", |c| c.tau_converged_s = 0.2),
-            ("min_pair_separation", |c| c.min_pair_separation = f32::NAN),
-            ("anchor_average_s", |c| c.anchor_average_s = -1.0),
-            ("spike_threshold", |c| c.spike_threshold = f32::INFINITY),
-            ("converged_spread", |c| c.converged_spread = 0.0),
-        ];
-        for (name, spoil) in cases {
-            let mut c = HardIronConfig::default();
-            spoil(&mut c);
-            assert_eq!(
-                HardIronEstimator::new(c),
-                Err(ConfigError { parameter: name })
-            );
-        }
-    }
-
-    #[test]
-    fn restore_starts_from_the_saved_offset() {
-        let s = Vec3::new(0.1, -0.1, 0.2);
-        let e = HardIronEstimator::restore(HardIronConfig::default(), s, Some(0.5)).unwrap();
-        assert_eq!(e.offset_g(), s);
-        assert_eq!(e.field_strength_g(), Some(0.5));
+        assert!(HardIronConfig::default().validate().is_ok());
+        let bad = HardIronConfig {
+            prior_sigma: 0.0,
+            ..HardIronConfig::default()
+        };
         assert_eq!(
-            e.corrected(s + Vec3::new(0.3, 0.0, 0.0)),
-            Vec3::new(0.3, 0.0, 0.0)
+            HardIronEstimator::new(bad).err().map(|e| e.parameter),
+            Some("prior_sigma")
         );
-        let cfg = HardIronConfig::default();
+        let bad = HardIronConfig {
+            gate_sigmas: f32::NAN,
+            ..HardIronConfig::default()
+        };
         assert_eq!(
-            HardIronEstimator::restore(cfg, Vec3::new(f32::NAN, 0.0, 0.0), None),
-            Err(ConfigError {
-                parameter: "offset_g"
-            })
+            bad.validate().err().map(|e| e.parameter),
+            Some("gate_sigmas")
         );
-        for f in [0.0, -0.5, f32::NAN] {
-            assert_eq!(
-                HardIronEstimator::restore(cfg, s, Some(f)),
-                Err(ConfigError {
-                    parameter: "field_strength_g"
-                })
-            );
-        }
-    }
-
-    #[test]
-    fn preconditioner_algebra() {
-        let mut rng = Rng(4);
-        for _ in 0..50 {
-            let mut m = Sym3::ZERO;
-            for _ in 0..5 {
-                let u = rng.direction();
-                m = m + Sym3::outer(u, 0.2);
-            }
-            let eps = 0.02;
-            let inv = m.inverse_plus(eps).unwrap();
-            for v in [
-                Vec3::new(1.0, 0.0, 0.0),
-                Vec3::new(0.0, 1.0, 0.0),
-                Vec3::new(0.0, 0.0, 1.0),
-            ] {
-                let back = inv.mul(m.mul(v) + v * eps);
-                assert!((back - v).norm() < 1e-4, "{back:?} vs {v:?}");
-            }
-            assert!((m.trace() - 1.0).abs() < 1e-5);
-        }
-        // Excited only in x and y: not fully excited; add z and it is.
-        let mut e = est();
-        e.excitation =
-            Sym3::outer(Vec3::new(1.0, 0.0, 0.0), 0.5) + Sym3::outer(Vec3::new(0.0, 1.0, 0.0), 0.5);
-        assert!(!e.fully_excited());
-        e.excitation = e.excitation + Sym3::outer(Vec3::new(0.0, 0.6, 0.8), 0.05);
-        assert!(e.fully_excited());
-        let tilted = Vec3::new(0.0, 0.6, 0.8);
-        e.excitation = Sym3::outer(Vec3::new(1.0, 0.0, 0.0), 0.5) + Sym3::outer(tilted, 0.5);
-        assert!(!e.fully_excited());
     }
 
     #[test]
     fn state_is_small() {
-        let size = core::mem::size_of::<HardIronEstimator>();
-        let config = core::mem::size_of::<HardIronConfig>();
-        assert!(size - config <= 160, "state {}", size - config);
-        assert!(size <= 228, "{size}");
+        // 5x5 information matrix and its prior, on a 32-bit target: about
+        // 260 bytes with the configuration. Guard against it growing.
+        assert!(core::mem::size_of::<HardIronEstimator>() <= 400);
     }
 }

@@ -459,6 +459,10 @@ impl<const N: usize> CompassPipeline<N> {
         }
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
+        self.hard_iron.set_inclination(
+            self.earth_field
+                .map(|f| (f.inclination_rad, f.inclination_sigma_rad)),
+        );
         self.yaw_bias = yaw_bias;
         self.inclination = cal.inclination_rad.map(Inclination::new);
         self.inclination_pending_s = 0.0;
@@ -481,6 +485,9 @@ impl<const N: usize> CompassPipeline<N> {
             })
             .and_then(|f| Some((*f, Declination::new(f.declination_rad)?)));
         self.earth_field = usable.map(|(f, _)| f);
+        self.hard_iron.set_inclination(
+            usable.map(|(f, _)| (f.inclination_rad, f.inclination_sigma_rad)),
+        );
         if !self.declination_fixed
             && let Some(d) = usable.map_or_else(|| Declination::new(0.0), |(_, d)| Some(d))
         {
@@ -601,7 +608,7 @@ impl<const N: usize> CompassPipeline<N> {
         if let Some(dt) = dt_s {
             match self
                 .hard_iron
-                .update_with_norm(motor_free, probe.norm, dt, learn && !disturbed)
+                .update(motor_free, checked.tilt.down(), dt, learn && !disturbed)
             {
                 HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
                 HardIronUpdate::RejectedSpike => spike = true,

@@ -853,6 +853,9 @@ pub struct YawBiasEstimator {
     /// The prior's share of `sum`, discounted and capped with it; exactly
     /// zero once dropped (scaling never makes it zero otherwise).
     prior: [f32; 2],
+    /// The prior's bias, rad: what the output stays at until the votes
+    /// move the estimate further than their uncertainty.
+    prior_rad: f32,
 
     // Acceleration method. Times are seconds since the arrival of the last
     // GNSS sample; `g` is the cumulative rotated specific force since then.
@@ -973,6 +976,7 @@ impl YawBiasEstimator {
             weight: info,
             spread2: 0.0,
             prior: [info * c, info * s],
+            prior_rad: bias,
             clock_s: 0.0,
             g: [0.0; 2],
             ring: [Snapshot::default(); SNAPSHOTS],
@@ -1762,6 +1766,25 @@ impl YawBiasEstimator {
         }
     }
 
+    /// The estimate's change from the prior's centre, shrunk by its sigma.
+    fn shrunk_target(&self) -> f32 {
+        // A dropped prior (it conflicted with this flight) leaves no
+        // correction to stay at but none.
+        let base = if self.prior == [0.0; 2] {
+            0.0
+        } else {
+            self.prior_rad
+        };
+        let change = wrap_pi(self.target - base);
+        let m = change.abs() - self.sigma();
+        // A NaN or infinite sigma keeps the correction out too.
+        if m > 0.0 {
+            wrap_pi(base + m.copysign(change))
+        } else {
+            base
+        }
+    }
+
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
     /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
     fn slew(&mut self, dt: f32) {
@@ -1770,12 +1793,17 @@ impl YawBiasEstimator {
         if self.bias == self.target || !self.is_consistent() {
             return;
         }
+        // A correction it is unsure of stays out: the output goes to the
+        // prior plus the estimated change shrunk by one sigma, so a change
+        // smaller than its own uncertainty is not applied (on a recorded
+        // flight, five scattered votes at take-off gave -4 deg +- 4 deg,
+        // applied whole the heading was 3 deg worse for the whole flight).
+        let goal = self.shrunk_target();
         let limit = self.config.max_slew_rad_s * dt;
-        let gap = wrap_pi(self.target - self.bias);
-        // Within reach: land on the estimate exactly, so that the test above
-        // holds from the next tick on (`bias + gap` may round off it).
+        let gap = wrap_pi(goal - self.bias);
+        // Within reach: land on the goal exactly.
         if gap.abs() <= limit {
-            self.bias = self.target;
+            self.bias = goal;
             return;
         }
         // Comparisons, not `clamp` (a panic path for a NaN limit) nor
@@ -2723,13 +2751,13 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        // Of the 320 bytes besides the configuration, the latency takes 164:
+        // Of the 324 bytes besides the configuration, the latency takes 164:
         // the ring of eight snapshots (96 bytes, 60 more than the three a
         // fixed latency needed), the bank of seven cumulative forces (56) and
         // their costs (28).
-        assert!(size <= 416, "{size} bytes");
+        assert!(size <= 420, "{size} bytes");
         assert!(
-            size - config <= 320,
+            size - config <= 324,
             "{} bytes besides the configuration",
             size - config
         );
