@@ -1776,10 +1776,12 @@ impl YawBiasEstimator {
             self.prior_rad
         };
         let change = wrap_pi(self.target - base);
-        let m = change.abs() - self.sigma();
-        // A NaN or infinite sigma keeps the correction out too.
-        if m > 0.0 {
-            wrap_pi(base + m.copysign(change))
+        // A change of `r` sigmas is applied as `1 - 1/r^2` of itself, and
+        // not at all below one sigma. A NaN or infinite sigma keeps the
+        // correction out too.
+        let (c2, s2) = (change * change, self.sigma() * self.sigma());
+        if c2 > s2 {
+            wrap_pi(base + change * (1.0 - s2 / c2))
         } else {
             base
         }
@@ -1794,7 +1796,7 @@ impl YawBiasEstimator {
             return;
         }
         // A correction it is unsure of stays out: the output goes to the
-        // prior plus the estimated change shrunk by one sigma, so a change
+        // prior plus the estimated change shrunk by its sigma, so a change
         // smaller than its own uncertainty is not applied (on a recorded
         // flight, five scattered votes at take-off gave -4 deg +- 4 deg,
         // applied whole the heading was 3 deg worse for the whole flight).
