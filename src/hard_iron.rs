@@ -85,6 +85,15 @@
 //!   would grow with the sample rate and the covariance would claim a
 //!   precision the data do not have (on the shared flights: 1-sigma bounds
 //!   of 1 mG against errors of 20 mG).
+//!   The vertical row has its own, longer correlation time
+//!   ([`HardIronConfig::vertical_correlation_s`]): an AHRS's tilt error
+//!   follows its accelerometer correction over tens of seconds.
+//! - The vertical row does not learn the horizontal offset: it uses the
+//!   norm rows' estimate of it (its uncertainty added to the row's noise).
+//!   Its weight there is the tilt, a degree or two in hover, no larger than
+//!   the AHRS's tilt error or the tilt-correlated motor field; learning it
+//!   from there moved a simulated ten-minute hover's offset away from the
+//!   truth (0.12 to 0.27 of |B|).
 //! - Rows whose innovation exceeds [`HardIronConfig::gate_sigmas`] are left
 //!   out (a glitch, a passing disturbance) but still feed the noise
 //!   estimate, so a lasting misfit widens the noise instead of being ignored.
@@ -94,14 +103,33 @@
 //! # Corrections it is unsure of stay out
 //!
 //! The solution `x` comes with its covariance `C = L^-1`. The offset applied
-//! to the field is the prior plus the estimated change *shrunk* per body
-//! axis by [`HardIronConfig::apply_sigmas`] of its own standard deviation:
-//! `s_applied = s_0 + sign(ds) max(|ds| - n sigma, 0)`. A change smaller
-//! than its uncertainty is not applied at all; a well-determined one
-//! (sigma small) is applied almost whole. The prior `s_0` is zero (1-sigma
+//! to the field is the prior plus the estimated change, *shrunk* per body
+//! axis: a change of `r` of its own standard deviations is applied as
+//! `1 - (n / r)^2` of itself, and not at all below `n` sigmas
+//! (`n` = [`HardIronConfig::apply_sigmas`], default 2). A well-determined
+//! change (`r` of 10 or more) is applied almost whole; one within twice its
+//! uncertainty stays out. The prior `s_0` is zero (1-sigma
 //! [`HardIronConfig::prior_sigma`] of `|B'|`) or a restored calibration
 //! (1-sigma [`HardIronConfig::restored_sigma`]), which is therefore kept
 //! unless the flight's data contradict it.
+//!
+//! Why 2 and this shape, measured on the shared recorded flights (heading
+//! RMS against the autopilot's yaw, `replay none`): subtracting one sigma
+//! (`|ds| - sigma`) left every well-learned offset a sigma short (on the
+//! simulator 1.9 % of |B| at the end, against 0.6 % for the old estimator);
+//! applying `r^2 / (1 + r^2)` of the change let the first half-turn of one
+//! flight pull the offset 0.25 G the wrong way (the heading 60 deg off for
+//! 20 s); `n = 1.5` still let it 27 deg off for 10 s. With `n = 2` no flight
+//! ends worse than the raw compass and the already calibrated PX4 flight
+//! stays at zero. The price is on the simulator: the offset is applied
+//! later (within 11 % of |B| at 60 s, 5 % at 120 s on the worst of ten
+//! random vehicles, against 4 % at 60 s when every block was trusted).
+//!
+//! `converged` means the horizontal offset and the field strength are known
+//! ([`HardIronConfig::converged_sigma`]): what the heading and the
+//! disturbance check need. The vertical offset can stay unknown for a whole
+//! level flight without the field model, and reaches the heading only
+//! through the tilt.
 //!
 //! # Measured
 //!
@@ -300,8 +328,8 @@ pub enum HardIronUpdate {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct HardIronStatus {
-    /// Every axis of the estimate is known to
-    /// [`HardIronConfig::converged_sigma`] or better.
+    /// The horizontal axes of the estimate and the field strength are known
+    /// to [`HardIronConfig::converged_sigma`] or better.
     pub converged: bool,
     /// 1-sigma of the estimate on each body axis, gauss.
     pub sigma_g: Vec3,
@@ -823,8 +851,20 @@ impl HardIronEstimator {
                 shrink(ds.y, sigma.y),
                 shrink(ds.z, sigma.z),
             );
-        let limit = self.config.converged_sigma * self.strength();
-        self.converged = sigma.x <= limit && sigma.y <= limit && sigma.z <= limit;
+        // Converged is what the heading and the disturbance check need: the
+        // horizontal offset and the field strength. The vertical offset can
+        // stay unknown for a whole flight in level flight without a field
+        // model, and matters to the heading only through the tilt.
+        let f = self.strength();
+        let limit = self.config.converged_sigma * f;
+        let g = [x[0] / f, x[1] / f, x[2] / f, 0.5 / f];
+        let mut var_f = 0.0;
+        for i in 0..4 {
+            for j in 0..4 {
+                var_f += g[i] * cov[i][j] * g[j];
+            }
+        }
+        self.converged = sigma.x <= limit && sigma.y <= limit && var_f <= limit * limit;
     }
 }
 

@@ -103,6 +103,9 @@ struct Hour {
     elapsed_s: f64,
     /// Hard-iron change between 600 s and the end, % of |B|.
     hard_iron_drift_pct: f64,
+    /// Hard-iron error at 600 s and at the end, % of |B|.
+    settled_hard_iron_err_pct: f64,
+    end_hard_iron_err_pct: f64,
     /// Heading-bias change between 600 s and the end, deg.
     bias_drift_deg: f64,
     /// Heading-bias error at ten minutes, deg.
@@ -150,6 +153,7 @@ fn fly_hour(seed: u64) -> Hour {
     let mut end = None;
     let (mut sq, mut n) = (0.0f64, 0u64);
     let (mut worst_hi, mut worst_rho) = (0.0f64, 0.0f64);
+    let (mut settled_hi, mut end_hi) = (None, 0.0f64);
     while let Some(st) = sim.step(believed) {
         let tick = tick_from_row::<N>(&st.row, time.time_us(st.row.t_s));
         let out = p.step(&tick);
@@ -189,8 +193,10 @@ fn fly_hour(seed: u64) -> Hour {
                 sq += e * e;
                 n += 1;
             }
-            worst_hi =
-                worst_hi.max(f64::from((out.hard_iron_g - st.truth.hard_iron_g).norm()) / field);
+            let hi = f64::from((out.hard_iron_g - st.truth.hard_iron_g).norm()) / field;
+            worst_hi = worst_hi.max(hi);
+            settled_hi.get_or_insert(hi);
+            end_hi = hi;
             let rho_err = common::angle_err(
                 f64::from(out.yaw_bias_rad),
                 f64::from(st.truth.heading_bias_rad),
@@ -209,6 +215,8 @@ fn fly_hour(seed: u64) -> Hour {
         elapsed_s: started.elapsed().as_secs_f64(),
         hard_iron_drift_pct: 100.0 * f64::from((end_out.hard_iron_g - settled.hard_iron_g).norm())
             / field,
+        settled_hard_iron_err_pct: 100.0 * settled_hi.expect("settled"),
+        end_hard_iron_err_pct: 100.0 * end_hi,
         bias_drift_deg: common::angle_err(
             f64::from(end_out.yaw_bias_rad),
             f64::from(settled.yaw_bias_rad),
@@ -268,13 +276,24 @@ fn one_hour_flights_stay_finite_counted_and_converged() {
 }
 
 #[test]
-fn one_hour_hard_iron_drifts_less_than_half_a_percent() {
-    let drifts: Vec<(u64, f64)> = HOUR_SEEDS
-        .map(|seed| (seed, fly_hour(seed).hard_iron_drift_pct))
+fn one_hour_hard_iron_never_drifts_away() {
+    // After ten minutes the estimate may still move, as the evidence grows
+    // and less of it is shrunk away, but only towards the truth.
+    let errs: Vec<(u64, f64, f64, f64)> = HOUR_SEEDS
+        .map(|seed| {
+            let h = fly_hour(seed);
+            (
+                seed,
+                h.hard_iron_drift_pct,
+                h.settled_hard_iron_err_pct,
+                h.end_hard_iron_err_pct,
+            )
+        })
         .collect();
+    println!("hard iron (seed, moved, error at 600 s, error at the end), % of |B|: {errs:.3?}");
     assert!(
-        drifts.iter().all(|(_, d)| d.abs() < 0.5),
-        "hard-iron drift, % of |B|: {drifts:.3?}"
+        errs.iter().all(|&(_, _, settled, end)| end <= settled + 0.5 && end < 2.0),
+        "hard iron (seed, moved, error at 600 s, error at the end), % of |B|: {errs:.3?}"
     );
 }
 
