@@ -44,6 +44,11 @@
 //! 0.3–1 G away). The estimator keeps the information form
 //! `L x = e` (`L` = prior information plus `sum w a a^T` over the rows `a`,
 //! `e` = prior plus `sum w a y`) and solves it by Cholesky once per block.
+//! It never holds `e` itself: after an hour its entries are sums of a
+//! million and more, and in `f32` their rounding alone walked the vertical
+//! offset by 3-4 % of |B| in a simulated hour of hover. Each block adds to
+//! `e - L x` instead, which is zero at the previous solution, and steps `x`
+//! by `L^-1` of it: the same solution, from small numbers.
 //!
 //! # What is observable
 //!
@@ -73,9 +78,11 @@
 //!
 //! - `sigma^2` is the larger of a floor and what the data show: a moving mean
 //!   (time constant [`HardIronConfig::residual_tau_s`]) of the squared
-//!   innovation, the estimate's own error included (so the first manoeuvres,
-//!   while the estimate is still far off, weigh little), so that soft iron, unmodelled motor field, compass
-//!   lag and tilt errors weigh the data down on the flights that have them.
+//!   innovation less the part the estimate's own uncertainty predicts
+//!   (`a^T C a`, Mehra's estimate), so that soft iron, unmodelled motor
+//!   field, compass lag and tilt errors weigh the data down on the flights
+//!   that have them, and the first minute's misfit (the estimate still far
+//!   off) is not mistaken for noise.
 //!   The floors: [`HardIronConfig::norm_sigma`] of `|B'|` for the norm row
 //!   (which becomes `2 |B'|^2 norm_sigma` on `|b|^2`), and
 //!   `|B'| cos I * tilt_sigma_rad` for the vertical row.
@@ -125,11 +132,17 @@
 //! later (within 11 % of |B| at 60 s, 5 % at 120 s on the worst of ten
 //! random vehicles, against 4 % at 60 s when every block was trusted).
 //!
-//! `converged` means the horizontal offset and the field strength are known
-//! ([`HardIronConfig::converged_sigma`]): what the heading and the
-//! disturbance check need. The vertical offset can stay unknown for a whole
-//! level flight without the field model, and reaches the heading only
-//! through the tilt.
+//! `converged` means the horizontal offset is known
+//! ([`HardIronConfig::converged_sigma`]): what the heading needs. The
+//! vertical offset can stay unknown for a whole level flight without the
+//! field model, and reaches the heading only through the tilt; with it the
+//! field strength is unknown too (at a fixed vertical reading their errors
+//! trade one for the other). [`HardIronEstimator::is_settled`] says that the
+//! vertical offset is known as well: only then is the whole offset applied
+//! and the corrected field's inclination a reference a disturbance check can
+//! use. [`HardIronEstimator::expected_strength_g`] is the strength the
+//! corrected field should have, with whatever part of the offset is still
+//! held back.
 //!
 //! # Measured
 //!
@@ -220,7 +233,7 @@ pub struct HardIronConfig {
     /// Default 5.
     pub gate_sigmas: f32,
     /// How many of its own sigmas a change must exceed before any of it is
-    /// applied, in [0, 10]. Default 1.
+    /// applied, in [0, 10]. Default 2.
     pub apply_sigmas: f32,
     /// Length of the blocks samples are averaged over before a solve, s, in
     /// [0, 1]. Default 0.1: twenty samples at 200 Hz, every sample of a
@@ -372,13 +385,17 @@ pub struct HardIronEstimator {
     /// The prior's information (diagonal) and mean, set at the first sample.
     prior_info: [f32; DIM],
     prior_mean: [f32; DIM],
-    /// Information matrix and vector, prior included.
+    /// Information matrix, prior included.
     info: [[f32; DIM]; DIM],
-    info_vec: [f32; DIM],
-    /// Current solution `x`.
+    /// Solution of the rows and the prior alone, without the inclination
+    /// constraint.
+    x_free: [f32; DIM],
+    /// Current solution `x`, the constraint included.
     x: [f32; DIM],
     /// 1-sigma of `s` per axis, gauss.
     sigma: Vec3,
+    /// Covariance of the current solution `x`.
+    cov: [[f32; DIM]; DIM],
     /// Offset applied to the field, gauss.
     applied: Vec3,
     /// Learned noise variances of the norm row (on `|b|^2`) and the
@@ -415,9 +432,10 @@ impl HardIronEstimator {
             prior_info: [0.0; DIM],
             prior_mean: [0.0; DIM],
             info: [[0.0; DIM]; DIM],
-            info_vec: [0.0; DIM],
+            x_free: [0.0; DIM],
             x: [0.0; DIM],
             sigma: Vec3::ZERO,
+            cov: [[0.0; DIM]; DIM],
             applied: Vec3::ZERO,
             r_norm: -1.0,
             r_vert: -1.0,
@@ -515,6 +533,21 @@ impl HardIronEstimator {
         }
     }
 
+    /// The strength the corrected field `field_g - offset_g()` should have
+    /// for the motor-compensated sample `field_g`, gauss, once converged.
+    ///
+    /// It is the field strength when the whole estimate is applied. When
+    /// part of it is not (a vertical offset still too unsure, see the module
+    /// docs), the corrected field is longer or shorter than `|B'|` by an
+    /// amount that depends on the attitude; this is the norm row's own
+    /// prediction, `|b - a|^2 = 2 b . (s - a) + k + |a|^2`, which allows for
+    /// it.
+    pub fn expected_strength_g(&self, field_g: Vec3) -> Option<f32> {
+        let a = self.applied;
+        let e2 = 2.0 * field_g.dot(self.s() - a) + self.x[3] + a.norm_squared();
+        (self.converged && e2 > 0.0).then(|| math::sqrt(e2))
+    }
+
     /// The learned inclination of `B'`, rad, once converged.
     pub fn inclination_rad(&self) -> Option<f32> {
         let f = self.strength();
@@ -524,6 +557,12 @@ impl HardIronEstimator {
                 math::sqrt(math::max(f * f - self.x[4] * self.x[4], 0.0)),
             )
         })
+    }
+
+    /// Converged, and the vertical offset known as well as the horizontal
+    /// one: the whole offset is applied, nothing of it is still arriving.
+    pub fn is_settled(&self) -> bool {
+        self.converged && self.sigma.z <= self.config.converged_sigma * self.strength()
     }
 
     /// `status().converged`, without building the rest of the status.
@@ -652,23 +691,30 @@ impl HardIronEstimator {
         self.info = [[0.0; DIM]; DIM];
         for i in 0..DIM {
             self.info[i][i] = self.prior_info[i];
-            self.info_vec[i] = self.prior_info[i] * self.prior_mean[i];
         }
+        self.x_free = self.prior_mean;
         self.x = self.prior_mean;
         self.sigma = Vec3::new(sig_s, sig_s, sig_s);
+        for i in 0..DIM {
+            self.cov[i][i] = 1.0 / self.prior_info[i];
+        }
         self.applied = s0;
         self.started = true;
     }
 
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix and vector entries by index read as the algebra"
+    )]
     fn learn_block(&mut self, b: Vec3, d: Vec3, span_s: f32) -> HardIronUpdate {
         let cfg = self.config;
         let dn = d.norm_squared();
-        if !(dn > 0.5) {
+        if dn.is_nan() || dn <= 0.5 {
             return HardIronUpdate::Idle;
         }
         let d = d * (1.0 / math::sqrt(dn));
         let f = self.strength();
-        if !(f > 0.0) {
+        if f.is_nan() || f <= 0.0 {
             return HardIronUpdate::Idle;
         }
         // Old information fades back to the prior's precision, but about
@@ -679,16 +725,29 @@ impl HardIronEstimator {
         // Fading about the current estimate instead (the prior following
         // the estimate) left the unobserved directions with nothing to hold
         // them: ten minutes of hover random-walked the estimate a whole |B|.
+        //
+        // The information vector is never held: its entries grow with the
+        // flight (sums of 1e6 and more after an hour) and in f32 their
+        // rounding alone moved the vertical offset by several per cent of
+        // |B| in an hour of hover. The right-hand side `rhs` is what the
+        // fading and the rows add to `e - L x_free`, which is zero at the
+        // previous solution, so only small numbers are summed.
         let keep = 1.0 - math::min(span_s / cfg.memory_s, 1.0);
+        let mut rhs = [0.0f32; DIM];
         for i in 0..DIM {
             for j in 0..DIM {
                 let p = if i == j { self.prior_info[i] } else { 0.0 };
                 self.info[i][j] = p + (self.info[i][j] - p) * keep;
             }
-            let p = self.prior_info[i] * self.prior_mean[i];
-            self.info_vec[i] = p + (self.info_vec[i] - p) * keep;
+            rhs[i] = (1.0 - keep) * self.prior_info[i] * (self.prior_mean[i] - self.x_free[i]);
         }
-        let share = |c: f32| if c > 0.0 { math::min(span_s / c, 1.0) } else { 1.0 };
+        let share = |c: f32| {
+            if c > 0.0 {
+                math::min(span_s / c, 1.0)
+            } else {
+                1.0
+            }
+        };
         let cos_i = self.inclination.map_or(0.8, |p| p.cos);
         // The sensor's own noise, 0.6 % of the field (3 mG in 0.5 G), in
         // quadrature with each floor.
@@ -736,14 +795,16 @@ impl HardIronEstimator {
             } else {
                 &mut self.r_vert
             };
-            // The noise is judged from the whole innovation, the estimate's
-            // own error included: early on, while the estimate is still
-            // far off, that weighs the data down, and the estimate creeps
-            // rather than jumps. Subtracting the predicted part (the Mehra
-            // estimate) trusted the first turn of the recorded flights too
-            // much: their vertical hard iron overshot by 0.1 G.
+            // The noise is the innovation's square less the part the
+            // estimate's own uncertainty predicts (`a^T C a`, Mehra's
+            // estimate). Keeping that part in weighed the first minute's
+            // large innovations into the noise for minutes afterwards: a
+            // simulated vehicle with 0.35 |B| of motor field held its offset
+            // back for 60 s (heading RMS 7 deg where 1 is reached), and
+            // recorded flight log171 ended at 13.6 deg instead of 7.9.
             let var = math::max(*r, floor * floor);
-            let sample = nu * nu;
+            let ca: [f32; DIM] = core::array::from_fn(|i| dot5(&self.cov[i], &a));
+            let sample = math::max(nu * nu - dot5(&a, &ca), 0.0);
             *r = if *r < 0.0 {
                 math::max(sample, floor * floor)
             } else {
@@ -758,83 +819,91 @@ impl HardIronEstimator {
             } else {
                 share(cfg.vertical_correlation_s)
             } / var;
+            let nu_free = y - dot5(&a, &self.x_free);
             for i in 0..DIM {
                 for j in 0..DIM {
                     self.info[i][j] += w * a[i] * a[j];
                 }
-                self.info_vec[i] += w * a[i] * y;
+                rhs[i] += w * a[i] * nu_free;
             }
         }
-        self.solve();
+        self.solve(&rhs);
         HardIronUpdate::Learned
     }
 
-    /// Adds the inclination constraint, linearised at the current solution,
-    /// to `l` and `e`.
-    fn add_constraint(&self, l: &mut [[f32; DIM]; DIM], e: &mut [f32; DIM]) {
-        let Some(p) = self.inclination else { return };
-        let f = self.strength();
+    /// The inclination constraint linearised at `x`: the row `g`, its
+    /// value and its variance; `None` while it does not apply.
+    fn constraint(&self, x: &[f32; DIM]) -> Option<([f32; DIM], f32, f32)> {
+        let p = self.inclination?;
+        let f = math::sqrt(math::max(
+            x[3] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
+            0.0,
+        ));
         // Only once the horizontal offset is known (from turns): before
         // that the constraint, linearised about an estimate that may be
         // half a field off, has nothing to pivot on, and in a long hover
         // its re-linearised steps walked the estimate a whole |B| away.
         let known = CONSTRAINT_AFTER_SIGMA * f;
         if !(f > 0.0 && self.sigma.x <= known && self.sigma.y <= known) {
-            return;
+            return None;
         }
         // v - sin I sqrt(k + |s|^2) = 0, linearised at x:
         // g . x = sin I k / (2 |B'|), g = (-sin I s / |B'|, -sin I / (2 |B'|), 1).
         let k = p.sin / f;
-        let g = [
-            -k * self.x[0],
-            -k * self.x[1],
-            -k * self.x[2],
-            -0.5 * k,
-            1.0,
-        ];
-        let y = 0.5 * k * self.x[3];
+        let g = [-k * x[0], -k * x[1], -k * x[2], -0.5 * k, 1.0];
         let sc = f * p.cos * p.sigma_rad;
-        let w = 1.0 / (sc * sc);
-        for i in 0..DIM {
-            for j in 0..DIM {
-                l[i][j] += w * g[i] * g[j];
-            }
-            e[i] += w * g[i] * y;
-        }
+        Some((g, 0.5 * k * x[3], sc * sc))
     }
 
-    fn solve(&mut self) {
-        let mut x = self.x;
-        let mut full = self.info;
+    /// Steps `x_free` by `L^-1 rhs`, then adds the inclination constraint
+    /// (two Gauss-Newton steps, each a rank-one update of the covariance).
+    fn solve(&mut self, rhs: &[f32; DIM]) {
+        let Some(l) = cholesky5(&self.info) else {
+            return;
+        };
+        let dx = cholesky_solve5(&l, rhs);
+        let mut x_free = self.x_free;
+        for i in 0..DIM {
+            x_free[i] += dx[i];
+        }
+        let mut cov = inverse_from_cholesky5(&l);
+        let free_cov = cov;
+        let mut x = x_free;
         for _ in 0..2 {
-            let mut l = self.info;
-            let mut e = self.info_vec;
-            let save = self.x;
-            self.x = x;
-            self.add_constraint(&mut l, &mut e);
-            self.x = save;
-            match solve5(&l, &e) {
-                Some(next) => {
-                    x = next;
-                    full = l;
-                }
-                None => return,
+            let Some((g, y, var)) = self.constraint(&x) else {
+                break;
+            };
+            let mut cg = [0.0f32; DIM];
+            for i in 0..DIM {
+                cg[i] = dot5(&free_cov[i], &g);
             }
-            if self.inclination.is_none() {
+            let denom = var + dot5(&g, &cg);
+            if denom.is_nan() || denom <= 0.0 {
                 break;
             }
+            let gain = (y - dot5(&g, &x_free)) / denom;
+            for i in 0..DIM {
+                x[i] = x_free[i] + cg[i] * gain;
+                for j in 0..DIM {
+                    cov[i][j] = free_cov[i][j] - cg[i] * cg[j] / denom;
+                }
+            }
         }
-        let Some(cov) = inverse5(&full) else { return };
         let sigma = Vec3::new(
             math::sqrt(math::max(cov[0][0], 0.0)),
             math::sqrt(math::max(cov[1][1], 0.0)),
             math::sqrt(math::max(cov[2][2], 0.0)),
         );
-        if !(sigma.is_finite() && x.iter().all(|v| math::is_finite(*v))) {
+        if !(sigma.is_finite()
+            && x.iter().all(|v| math::is_finite(*v))
+            && x_free.iter().all(|v| math::is_finite(*v)))
+        {
             return;
         }
+        self.x_free = x_free;
         self.x = x;
         self.sigma = sigma;
+        self.cov = cov;
         self.updates = self.updates.saturating_add(1);
         let n = self.config.apply_sigmas;
         let ds = self.s() - self.prior_offset;
@@ -851,20 +920,13 @@ impl HardIronEstimator {
                 shrink(ds.y, sigma.y),
                 shrink(ds.z, sigma.z),
             );
-        // Converged is what the heading and the disturbance check need: the
-        // horizontal offset and the field strength. The vertical offset can
-        // stay unknown for a whole flight in level flight without a field
-        // model, and matters to the heading only through the tilt.
-        let f = self.strength();
-        let limit = self.config.converged_sigma * f;
-        let g = [x[0] / f, x[1] / f, x[2] / f, 0.5 / f];
-        let mut var_f = 0.0;
-        for i in 0..4 {
-            for j in 0..4 {
-                var_f += g[i] * cov[i][j] * g[j];
-            }
-        }
-        self.converged = sigma.x <= limit && sigma.y <= limit && var_f <= limit * limit;
+        // Converged is what the heading needs: the horizontal offset. The
+        // vertical offset can stay unknown for a whole level flight without
+        // a field model, and reaches the heading only through the tilt; the
+        // field strength is then as unsure as the vertical offset (their
+        // errors trade one for the other at a fixed vertical reading).
+        let limit = self.config.converged_sigma * self.strength();
+        self.converged = sigma.x <= limit && sigma.y <= limit;
     }
 }
 
@@ -874,6 +936,10 @@ fn dot5(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
 
 /// Cholesky factor `L` (lower) of a symmetric positive definite `m`;
 /// `None` when it is not positive definite (or not finite).
+#[allow(
+    clippy::needless_range_loop,
+    reason = "matrix entries by index read as the algebra"
+)]
 fn cholesky5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
     let mut l = [[0.0f32; DIM]; DIM];
     for i in 0..DIM {
@@ -916,22 +982,28 @@ fn cholesky_solve5(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
     x
 }
 
+#[cfg(test)]
 fn solve5(m: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> Option<[f32; DIM]> {
     Some(cholesky_solve5(&cholesky5(m)?, e))
 }
 
+#[cfg(test)]
 fn inverse5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
-    let l = cholesky5(m)?;
+    Some(inverse_from_cholesky5(&cholesky5(m)?))
+}
+
+/// The inverse of `L L^T` for a Cholesky factor `l`.
+fn inverse_from_cholesky5(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
     let mut inv = [[0.0f32; DIM]; DIM];
     for j in 0..DIM {
         let mut e = [0.0f32; DIM];
         e[j] = 1.0;
-        let col = cholesky_solve5(&l, &e);
+        let col = cholesky_solve5(l, &e);
         for i in 0..DIM {
             inv[i][j] = col[i];
         }
     }
-    Some(inv)
+    inv
 }
 
 #[cfg(test)]
@@ -939,6 +1011,10 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix entries by index read as the algebra"
+    )]
     fn cholesky_solves_and_inverts() {
         let m = [
             [4.0, 1.0, 0.5, 0.0, 0.2],

@@ -485,9 +485,8 @@ impl<const N: usize> CompassPipeline<N> {
             })
             .and_then(|f| Some((*f, Declination::new(f.declination_rad)?)));
         self.earth_field = usable.map(|(f, _)| f);
-        self.hard_iron.set_inclination(
-            usable.map(|(f, _)| (f.inclination_rad, f.inclination_sigma_rad)),
-        );
+        self.hard_iron
+            .set_inclination(usable.map(|(f, _)| (f.inclination_rad, f.inclination_sigma_rad)));
         if !self.declination_fixed
             && let Some(d) = usable.map_or_else(|| Declination::new(0.0), |(_, d)| Some(d))
         {
@@ -588,7 +587,7 @@ impl<const N: usize> CompassPipeline<N> {
         // same probe feeds the inclination learner below: one hard-iron step
         // later the sample differs by far less than that learner averages.
         let probe = Probe::new(self.hard_iron.corrected(motor_free), &checked.tilt);
-        let disturbed = self.disturbed(&probe);
+        let disturbed = self.disturbed(&probe, motor_free);
         status.set(Status::DEGRADED, disturbed);
         if let Some(dt) = dt_s {
             self.disturbed_s = if disturbed {
@@ -626,7 +625,7 @@ impl<const N: usize> CompassPipeline<N> {
         let smoothed = self.propagate_field(Some(corrected), checked.gyro, dt_s, gap);
         self.last_field = corrected;
         if let Some(dt) = dt_s
-            && hi_converged
+            && self.hard_iron.is_settled()
             && learn
             && !disturbed
         {
@@ -763,14 +762,18 @@ impl<const N: usize> CompassPipeline<N> {
         })
     }
 
-    fn disturbed(&self, probe: &Probe) -> bool {
-        if !self.hard_iron.is_converged() {
+    fn disturbed(&self, probe: &Probe, motor_free: Vec3) -> bool {
+        // Only once the whole offset is known: while the vertical offset is
+        // still being applied, the corrected field's inclination moves with
+        // it, and the check would take that for a disturbance and freeze the
+        // very learning that settles it.
+        if !self.hard_iron.is_settled() {
             return false;
         }
         let cfg = &self.config.disturbance;
         let strength_off = self
             .hard_iron
-            .field_strength_g()
+            .expected_strength_g(motor_free)
             .is_some_and(|b| (probe.norm - b).abs() > cfg.field_tolerance * b);
         // |angle| > tolerance as cos(angle) < cos(tolerance), both scaled by |c|.
         let incl_off = self

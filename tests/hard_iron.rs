@@ -120,7 +120,10 @@ fn random_vehicles_converge_with_and_without_the_model() {
         assert!(at60.2 <= bound60, "model {model}: {at60:?} at 60 s");
         assert!(at120.2 <= 0.07, "model {model}: {at120:?} at 120 s");
         assert!(end.2 <= 0.04, "model {model}: {end:?} at the end");
-        assert!(converged && honest, "model {model}: converged {converged}, honest {honest}");
+        assert!(
+            converged && honest,
+            "model {model}: converged {converged}, honest {honest}"
+        );
     }
 }
 
@@ -152,7 +155,10 @@ fn level_yaw_only_needs_the_model_for_the_vertical_axis() {
         let h = (p.err_g.x * p.err_g.x + p.err_g.y * p.err_g.y).sqrt() / p.field_g;
         let z = p.err_g.z.abs() / p.field_g;
         assert!(h <= 0.02, "seed {seed}: horizontal error {h} of |B|");
-        assert!(z <= 0.03, "seed {seed}: vertical error {z} of |B| with the model");
+        assert!(
+            z <= 0.03,
+            "seed {seed}: vertical error {z} of |B| with the model"
+        );
         assert!(with.status().inclination_prior);
         z_model.push(z);
 
@@ -163,22 +169,31 @@ fn level_yaw_only_needs_the_model_for_the_vertical_axis() {
         let p = run.last().unwrap();
         let z_true = run[0].err_g.z.abs() / p.field_g;
         let z = p.err_g.z.abs() / p.field_g;
-        assert!(z <= z_true + 0.01, "seed {seed}: vertical {z} of |B|, unlearned {z_true}");
+        assert!(
+            z <= z_true + 0.01,
+            "seed {seed}: vertical {z} of |B|, unlearned {z_true}"
+        );
         z_default.push(z);
 
         let (without, run) = fly(scenario, false);
         let p = run.last().unwrap();
         // Without the model the vertical axis is unobservable: the estimate
         // says so and stays at its prior (zero) rather than guessing.
-        assert!(!without.is_converged(), "seed {seed}");
+        assert!(!without.is_settled(), "seed {seed}");
         assert!(
             without.offset_g().z.abs() / p.field_g <= 0.01,
             "seed {seed}: z moved to {}",
             without.offset_g().z
         );
     }
-    println!("yaw only, vertical error with a site model (of |B|) {:?}", stats(z_model));
-    println!("yaw only, vertical error with the default 3 deg (of |B|) {:?}", stats(z_default));
+    println!(
+        "yaw only, vertical error with a site model (of |B|) {:?}",
+        stats(z_model)
+    );
+    println!(
+        "yaw only, vertical error with the default 3 deg (of |B|) {:?}",
+        stats(z_default)
+    );
 }
 
 #[test]
@@ -193,7 +208,10 @@ fn a_local_anomaly_does_not_pull_the_estimate_by_more_than_its_share() {
         strong.env.field_g *= 1.05;
         let (_, run) = fly(strong, true);
         let (a, b) = (rel_at(&run, f64::INFINITY), rel_at(&nominal, f64::INFINITY));
-        assert!(a <= 0.04 && (a - b).abs() <= 0.005, "seed {seed}: {a} against {b} of |B|");
+        assert!(
+            a <= 0.04 && (a - b).abs() <= 0.005,
+            "seed {seed}: {a} against {b} of |B|"
+        );
 
         // An inclination 2 deg off the model's, in level flight where tilts
         // cannot tell: the constraint `v = |B'| sin I` with the vertical row
@@ -232,7 +250,10 @@ fn hover_never_moves_the_offset_away_from_the_truth() {
         );
         // Sub-degree hover tilts tell a little about the horizontal offset;
         // what is applied of it must never make the offset worse.
-        assert!(worst <= start + 0.005, "seed {seed}: worst {worst} from {start}");
+        assert!(
+            worst <= start + 0.005,
+            "seed {seed}: worst {worst} from {start}"
+        );
         assert!(end <= start + 1e-4, "seed {seed}: {end} from {start}");
     }
 }

@@ -292,7 +292,8 @@ fn one_hour_hard_iron_never_drifts_away() {
         .collect();
     println!("hard iron (seed, moved, error at 600 s, error at the end), % of |B|: {errs:.3?}");
     assert!(
-        errs.iter().all(|&(_, _, settled, end)| end <= settled + 0.5 && end < 2.0),
+        errs.iter()
+            .all(|&(_, _, settled, end)| end <= settled + 0.5 && end < 2.0),
         "hard iron (seed, moved, error at 600 s, error at the end), % of |B|: {errs:.3?}"
     );
 }
