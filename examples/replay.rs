@@ -2,11 +2,13 @@
 //!
 //! ```sh
 //! cargo run --release --example replay -- CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv \
-//!     [--plot OUT.svg] [import options]
+//!     [--plot OUT.svg] [--start-from-autopilot] [import options]
 //! ```
 //!
 //! `CALIBRATION` is a file written by the `fit` example, or `none` for no
-//! motor model. A `.ulg` or `.bin` log is imported in memory first, with the
+//! motor model. `--start-from-autopilot` restores the trace's
+//! `autopilot_hard_iron_g` (the recording autopilot's ground calibration) as
+//! the starting hard iron, as firmware restores a saved calibration. A `.ulg` or `.bin` log is imported in memory first, with the
 //! same options as the `import` example. Writes one output row per input row
 //! (see the README) and, on the terminal, the heading against the trace's
 //! reference heading (`ref_yaw`, or `true_yaw` for a simulated trace) when it
@@ -43,11 +45,13 @@ fn main() -> ExitCode {
 fn run() -> Result<(), String> {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
     let usage = format!(
-        "usage: replay CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv [--plot OUT.svg] [options]\n\
+        "usage: replay CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv [--plot OUT.svg] \
+         [--start-from-autopilot] [options]\n\
          options for a log:\n{}",
         log_args::HELP
     );
     let import_opts = log_args::take_import_options(&mut args)?;
+    let from_autopilot = take_flag(&mut args, "--start-from-autopilot");
     let (cal_path, flight, out_path) = match args.as_slice() {
         [c, f, o, ..] => (c.as_str(), f.as_str(), o.as_str()),
         _ => return Err(usage),
@@ -74,6 +78,12 @@ fn run() -> Result<(), String> {
         if let Some(f) = &cal_file {
             cal.motor = f.motor_model::<N>().map_err(|e| format!("{cal_path}: {e}"))?;
         }
+        if from_autopilot {
+            cal.hard_iron_g = trace
+                .meta
+                .autopilot_hard_iron_g()
+                .ok_or_else(|| format!("{flight}: no autopilot_hard_iron_g to start from"))?;
+        }
         replay(&trace, &cal).map_err(|e| e.to_string())?
     })
     .ok_or_else(|| format!("{flight}: {n} motors; 1 to 12 are supported"))?;
@@ -97,6 +107,13 @@ fn run() -> Result<(), String> {
         );
     }
     report_against_reference(&trace, &outputs, plot_path.as_deref())
+}
+
+/// Removes `flag` from `args`; `true` when it was there.
+fn take_flag(args: &mut Vec<String>, flag: &str) -> bool {
+    let before = args.len();
+    args.retain(|a| a != flag);
+    args.len() != before
 }
 
 /// Heading error against `ref_yaw` (or `true_yaw`): the raw compass, the
