@@ -14,6 +14,10 @@
 //! reference heading (`ref_yaw`, or `true_yaw` for a simulated trace) when it
 //! has one: the raw compass, the pipeline and the autopilot's own calibrated
 //! field side by side, and the learned hard iron beside the autopilot's.
+//!
+//! `--start-from-autopilot` restores the trace's `autopilot_hard_iron_g` (the
+//! recording autopilot's ground calibration) as the starting hard iron, as
+//! firmware restores a saved calibration.
 
 #[path = "support/log_args.rs"]
 mod log_args;
