@@ -1066,8 +1066,9 @@ mod tests {
 
     #[test]
     fn state_is_small() {
-        // 5x5 information matrix and its prior, on a 32-bit target: about
-        // 260 bytes with the configuration. Guard against it growing.
-        assert!(core::mem::size_of::<HardIronEstimator>() <= 400);
+        // The 5x5 information matrix and the solution's covariance (kept
+        // for the noise estimate), the prior and the configuration: 480
+        // bytes. Guard against it growing.
+        assert!(core::mem::size_of::<HardIronEstimator>() <= 512);
     }
 }
