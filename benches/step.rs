@@ -168,15 +168,16 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     let mut last_us = None;
     for t in &d.flight {
         let out = p.step(t);
-        let (Ok(tilt), Ok(m)) = (
+        let (Ok(tilt), Ok(m), Some(field)) = (
             t.attitude.tilt(),
             d.model.interference(&t.motors, t.supply_v),
+            t.field_g,
         ) else {
             continue;
         };
         let dt_s = last_us.map_or(0.005, |l| (t.time_us - l) as f32 * 1e-6);
         last_us = Some(t.time_us);
-        hard_iron_in.push((t.field_g - m.field_g, tilt.down(), dt_s));
+        hard_iron_in.push((field - m.field_g, tilt.down(), dt_s));
         heading_in.push((out.field_g, tilt));
         if let Ok(h) = out.heading_rad {
             yaw_in.push(YawBiasInput {
@@ -232,7 +233,9 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     g.bench_function("MotorFit::push", |b| {
         let fresh = MotorFit::<6>::new(MotorFitConfig::default()).expect("default config");
         stream(b, &fresh, &d.ramp, |fit, t| {
-            black_box(fit.push(t.time_us, t.field_g, &t.motors, t.supply_v).ok());
+            if let Some(field) = t.field_g {
+                black_box(fit.push(t.time_us, field, &t.motors, t.supply_v).ok());
+            }
         })
     });
     g.finish();

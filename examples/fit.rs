@@ -80,6 +80,11 @@ fn fit<const N: usize>(trace: &Trace) -> Result<String, String> {
         .unwrap_or(0.0);
     let mut uses: BTreeMap<String, usize> = BTreeMap::new();
     for (i, row) in trace.rows.iter().enumerate() {
+        // A row without a compass sample has nothing to fit.
+        let Some(field) = row.mag_g else {
+            *uses.entry("no compass sample".to_string()).or_default() += 1;
+            continue;
+        };
         let commands: [f32; N] = row.motors.as_slice().try_into().map_err(|_| {
             format!(
                 "data row {}: {} motors, expected {N}",
@@ -91,7 +96,7 @@ fn fit<const N: usize>(trace: &Trace) -> Result<String, String> {
         let key = if rel.is_finite() && rel >= 0.0 {
             let time_us = (rel * 1.0e6).round() as u64;
             let used = fit
-                .push(time_us, row.mag_g, &commands, row.supply_v)
+                .push(time_us, field, &commands, row.supply_v)
                 .map_err(|e| format!("data row {} (t = {} s): {e}", i + 1, row.t_s))?;
             match used {
                 SampleUse::Motor { .. } => "motor ramp".to_string(),

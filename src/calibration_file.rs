@@ -370,7 +370,7 @@ mod tests {
         for row in &trace.rows {
             let u: [f32; 6] = row.motors.as_slice().try_into().unwrap();
             let t = (row.t_s * 1e6).round() as u64;
-            fit.push(t, row.mag_g, &u, row.supply_v).unwrap();
+            fit.push(t, row.mag_g.unwrap(), &u, row.supply_v).unwrap();
         }
         let report = fit.solve().unwrap();
         let file = from_json(&to_json(&report)).unwrap();

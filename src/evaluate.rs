@@ -47,7 +47,9 @@ pub fn fit_motor_model<const N: usize>(
         let row = &st.row;
         let tick = tick_from_row::<N>(row, time.time_us(row.t_s));
         // The fit says what it did with each sample; skipped ones are expected.
-        let _ = fit.push(tick.time_us, tick.field_g, &tick.motors, tick.supply_v);
+        if let Some(field) = tick.field_g {
+            let _ = fit.push(tick.time_us, field, &tick.motors, tick.supply_v);
+        }
     }
     fit.solve().map_err(EvalError::Fit)
 }
@@ -199,9 +201,9 @@ pub fn fly_with<const N: usize>(
             .unwrap_or(Vec3::ZERO);
         let heading = |b: Vec3| tilt.and_then(|t| true_heading(b, &t, decl, &hc).ok());
         let stages = [
-            heading(row.mag_g),
-            heading(row.mag_g - motor),
-            heading(row.mag_g - motor - out.hard_iron_g),
+            row.mag_g.and_then(heading),
+            row.mag_g.and_then(|b| heading(b - motor)),
+            row.mag_g.and_then(|b| heading(b - motor - out.hard_iron_g)),
             out.heading_rad.ok(),
         ];
         for (e, h) in rec.stage_error_deg.iter_mut().zip(stages) {

@@ -189,8 +189,13 @@ impl PipelineConfig {
 pub struct Tick<const N: usize> {
     /// Monotonic time, µs, from any origin.
     pub time_us: u64,
-    /// Raw magnetometer, body FRD, gauss, before any correction.
-    pub field_g: Vec3,
+    /// Raw magnetometer sample, body FRD, gauss, before any correction:
+    /// only on the tick it arrives (`None` on the others, see the module
+    /// docs on rates).
+    pub field_g: Option<Vec3>,
+    /// How long before `time_us` the compass sample was measured, µs (its
+    /// driver's conversion and bus time); 0 when unknown.
+    pub field_age_us: u32,
     /// Attitude from the AHRS (only the tilt is used).
     pub attitude: Attitude,
     /// Motor commands, normalised: 0 stopped, 1 full; motor 1..N as in the mixer.
@@ -206,6 +211,76 @@ pub struct Tick<const N: usize> {
     pub gyro_rad_s: Option<Vec3>,
     /// Specific force, body FRD, m/s^2 (about `(0, 0, -9.81)` level and still).
     pub accel_m_s2: Option<Vec3>,
+}
+
+impl<const N: usize> Tick<N> {
+    /// A tick with the required inputs (time, attitude, motor commands) and
+    /// none of the optional ones: no compass sample, no GNSS, gyro,
+    /// accelerometer, voltage or stick report. Add those that this tick has
+    /// with the `with_*` methods.
+    pub const fn new(time_us: u64, attitude: Attitude, motors: [f32; N]) -> Self {
+        Self {
+            time_us,
+            field_g: None,
+            field_age_us: 0,
+            attitude,
+            motors,
+            supply_v: None,
+            gnss: None,
+            fwd_only: None,
+            gyro_rad_s: None,
+            accel_m_s2: None,
+        }
+    }
+
+    /// With the compass sample that arrived on this tick, gauss.
+    #[must_use]
+    pub const fn with_field(mut self, field_g: Vec3) -> Self {
+        self.field_g = Some(field_g);
+        self
+    }
+
+    /// With the compass sample's age at `time_us`, µs.
+    #[must_use]
+    pub const fn with_field_age_us(mut self, age_us: u32) -> Self {
+        self.field_age_us = age_us;
+        self
+    }
+
+    /// With the GNSS velocity sample that arrived on this tick.
+    #[must_use]
+    pub const fn with_gnss(mut self, gnss: GnssVelocity) -> Self {
+        self.gnss = Some(gnss);
+        self
+    }
+
+    /// With the body rates, FRD, rad/s.
+    #[must_use]
+    pub const fn with_gyro(mut self, gyro_rad_s: Vec3) -> Self {
+        self.gyro_rad_s = Some(gyro_rad_s);
+        self
+    }
+
+    /// With the specific force, body FRD, m/s^2.
+    #[must_use]
+    pub const fn with_accel(mut self, accel_m_s2: Vec3) -> Self {
+        self.accel_m_s2 = Some(accel_m_s2);
+        self
+    }
+
+    /// With the battery voltage, V.
+    #[must_use]
+    pub const fn with_supply_v(mut self, supply_v: f32) -> Self {
+        self.supply_v = Some(supply_v);
+        self
+    }
+
+    /// With the pilot's forward-only stick report.
+    #[must_use]
+    pub const fn with_fwd_only(mut self, fwd_only: bool) -> Self {
+        self.fwd_only = Some(fwd_only);
+        self
+    }
 }
 
 /// Why a tick was rejected whole.
@@ -232,6 +307,8 @@ pub enum NoHeading {
     Rejected(TickError),
     /// The field sample was a spike (rejected by the hard-iron stage).
     Spike,
+    /// No compass sample has arrived yet.
+    NoField,
     /// The geometry gives no heading (near a pole, nose vertical, ...).
     Heading(HeadingError),
 }
@@ -260,7 +337,8 @@ impl Status {
     pub const INPUT_DROPPED: u16 = 1 << 7;
     /// The field sample was a spike.
     pub const SPIKE: u16 = 1 << 8;
-    /// The gap since the previous tick exceeded [`PipelineConfig::max_dt_s`].
+    /// The gap since the previous tick, or since the previous compass
+    /// sample, exceeded [`PipelineConfig::max_dt_s`].
     pub const TIME_GAP: u16 = 1 << 9;
     /// The motor model was scaled by the supply voltage.
     pub const VOLTAGE_SCALED: u16 = 1 << 10;
@@ -269,6 +347,8 @@ impl Status {
     /// usable accelerometer and no forward-only stick report.
     /// [`Diagnostics::yaw_bias`]`.blocked` says which.
     pub const YAW_BIAS_BLOCKED: u16 = 1 << 11;
+    /// The tick carried a compass sample and it was used.
+    pub const FIELD_FRESH: u16 = 1 << 12;
 
     /// The raw bits.
     pub const fn bits(self) -> u16 {
@@ -302,6 +382,10 @@ pub struct Output {
     pub hard_iron_g: Vec3,
     /// Current heading-bias estimate `rho_hat`, rad.
     pub yaw_bias_rad: f32,
+    /// Age of the compass sample behind the heading, s: 0 on a tick with a
+    /// fresh sample (its `field_age_us` aside), growing while the gyro
+    /// carries the heading between samples; `None` before the first.
+    pub field_age_s: Option<f32>,
     /// Flags.
     pub status: Status,
 }
@@ -376,6 +460,12 @@ pub struct CompassPipeline<const N: usize> {
     disturbed_s: f32,
     last_field: Vec3,
     filtered_field: Option<Vec3>,
+    /// Measurement time of the last compass sample used, µs.
+    last_field_time_us: Option<u64>,
+    /// Age of the field behind the heading, s; `None` before the first.
+    field_age_s: Option<f32>,
+    /// The disturbance check's verdict on the last compass sample.
+    degraded: bool,
     accepted: u32,
     rejected: u32,
 }
@@ -429,6 +519,9 @@ impl<const N: usize> CompassPipeline<N> {
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
             filtered_field: None,
+            last_field_time_us: None,
+            field_age_s: None,
+            degraded: false,
             accepted: 0,
             rejected: 0,
         };
@@ -580,63 +673,85 @@ impl<const N: usize> CompassPipeline<N> {
         let command_sum: f32 = tick.motors.iter().sum();
         let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
 
-        // Eq. 8–9.
-        let motor_free = tick.field_g - checked.motor_field_g;
-
-        // Disturbance check against what was learned before this tick. The
-        // same probe feeds the inclination learner below: one hard-iron step
-        // later the sample differs by far less than that learner averages.
-        let probe = Probe::new(self.hard_iron.corrected(motor_free), &checked.tilt);
-        let disturbed = self.disturbed(&probe, motor_free);
-        status.set(Status::DEGRADED, disturbed);
-        if let Some(dt) = dt_s {
-            self.disturbed_s = if disturbed {
-                self.disturbed_s + dt
-            } else {
-                0.0
-            };
-            if self.disturbed_s > self.config.disturbance.recovery_s {
-                // A lasting change is the new normal, not a disturbance.
-                self.inclination = None;
-                self.disturbed_s = 0.0;
-            }
-        }
-
-        // Eq. 16–19.
-        let mut spike = false;
-        if let Some(dt) = dt_s {
-            match self
-                .hard_iron
-                .update(motor_free, checked.tilt.down(), dt, learn && !disturbed)
-            {
-                HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
-                HardIronUpdate::RejectedSpike => spike = true,
-                _ => {}
-            }
-        }
-        status.set(Status::SPIKE, spike);
-        let corrected = self.hard_iron.corrected(motor_free);
-        let hi_converged = self.hard_iron.is_converged();
-        status.set(Status::HARD_IRON_CONVERGED, hi_converged);
-        if spike {
-            self.propagate_field(None, checked.gyro, dt_s, gap);
-            return self.output(Err(NoHeading::Spike), status);
-        }
-        let smoothed = self.propagate_field(Some(corrected), checked.gyro, dt_s, gap);
-        self.last_field = corrected;
-        if let Some(dt) = dt_s
-            && self.hard_iron.is_settled()
-            && learn
-            && !disturbed
+        // The compass sample, when this tick brings one (eq. 8–9 applied).
+        let sample = self.take_sample(tick, checked, &mut status);
+        let fresh = sample.is_some();
+        if let Some(FieldSample {
+            motor_free,
+            dt_s: field_dt,
+            gap: field_gap,
+            age_s,
+        }) = sample
         {
-            // A 20 s moving mean gains nothing from 200 samples a second:
-            // it takes one every INCLINATION_STEP_S with their summed weight.
-            self.inclination_pending_s += dt;
-            if self.inclination.is_none() || self.inclination_pending_s >= INCLINATION_STEP_S {
-                self.learn_inclination(&probe, self.inclination_pending_s);
-                self.inclination_pending_s = 0.0;
+            status.set(Status::TIME_GAP, gap || field_gap);
+            let learn = learn && !field_gap;
+            // Disturbance check against what was learned before this sample.
+            // The same probe feeds the inclination learner below: one
+            // hard-iron step later the sample differs by far less than that
+            // learner averages.
+            let probe = Probe::new(self.hard_iron.corrected(motor_free), &checked.tilt);
+            self.degraded = self.disturbed(&probe, motor_free);
+            if let Some(dt) = field_dt {
+                self.disturbed_s = if self.degraded {
+                    self.disturbed_s + dt
+                } else {
+                    0.0
+                };
+                if self.disturbed_s > self.config.disturbance.recovery_s {
+                    // A lasting change is the new normal, not a disturbance.
+                    self.inclination = None;
+                    self.disturbed_s = 0.0;
+                }
             }
+            // Eq. 16–19.
+            let mut spike = false;
+            if let Some(dt) = field_dt {
+                match self.hard_iron.update(
+                    motor_free,
+                    checked.tilt.down(),
+                    dt,
+                    learn && !self.degraded,
+                ) {
+                    HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
+                    HardIronUpdate::RejectedSpike => spike = true,
+                    _ => {}
+                }
+            }
+            status.set(Status::SPIKE, spike);
+            status.set(Status::DEGRADED, self.degraded);
+            status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
+            if spike {
+                self.propagate_field(None, checked.gyro, dt_s, gap);
+                self.age_field(elapsed_s);
+                return self.output(Err(NoHeading::Spike), status);
+            }
+            self.last_field = self.hard_iron.corrected(motor_free);
+            self.field_age_s = Some(age_s);
+            if let Some(dt) = field_dt
+                && self.hard_iron.is_settled()
+                && learn
+                && !self.degraded
+            {
+                // A 20 s moving mean gains nothing from 200 samples a second:
+                // it takes one every INCLINATION_STEP_S with their summed weight.
+                self.inclination_pending_s += dt;
+                if self.inclination.is_none() || self.inclination_pending_s >= INCLINATION_STEP_S {
+                    self.learn_inclination(&probe, self.inclination_pending_s);
+                    self.inclination_pending_s = 0.0;
+                }
+            }
+        } else {
+            self.age_field(elapsed_s);
+            status.set(Status::DEGRADED, self.degraded);
+            status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
         }
+        status.set(Status::FIELD_FRESH, fresh);
+        if self.field_age_s.is_none() {
+            return self.output(Err(NoHeading::NoField), status);
+        }
+        let smoothed =
+            self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
+        let disturbed = self.degraded;
 
         // Eq. 5 with declination, then eq. 27–30.
         let (heading, heading_sin_cos) = match true_heading_sin_cos_per_nose(
@@ -715,7 +830,59 @@ impl<const N: usize> CompassPipeline<N> {
             field_g: self.last_field,
             hard_iron_g: self.hard_iron.offset_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
+            field_age_s: self.field_age_s,
             status,
+        }
+    }
+
+    /// The tick's compass sample with the motor field removed (eq. 8–9),
+    /// carried forward to the tick's time by the gyro, and its interval
+    /// since the previous sample. `None` without a sample, or when the
+    /// sample is not newer than the last one used (then dropped and flagged
+    /// [`Status::INPUT_DROPPED`]).
+    fn take_sample(
+        &mut self,
+        tick: &Tick<N>,
+        checked: &Checked,
+        status: &mut Status,
+    ) -> Option<FieldSample> {
+        let raw = tick.field_g?;
+        let measured_us = tick.time_us.saturating_sub(u64::from(tick.field_age_us));
+        let age_s = micros_to_s(tick.time_us - measured_us);
+        let prev = self.last_field_time_us;
+        // Not newer than the last sample, or older than a tick may be.
+        if prev.is_some_and(|p| measured_us <= p) || age_s > self.config.max_dt_s {
+            status.set(Status::INPUT_DROPPED, true);
+            return None;
+        }
+        self.last_field_time_us = Some(measured_us);
+        let mut motor_free = raw - checked.motor_field_g;
+        if let Some(w) = checked.gyro
+            && tick.field_age_us > 0
+        {
+            // The Earth's part turns with the body (`db/dt = -w x b`); the
+            // body-fixed hard iron does not. An absurd rate leaves the
+            // sample as it was measured.
+            let earth = motor_free - self.hard_iron.offset_g();
+            let turned = motor_free - w.cross(earth) * age_s;
+            if turned.is_finite() {
+                motor_free = turned;
+            }
+        }
+        let max_dt = self.config.max_dt_s;
+        let dt = prev.map(|p| micros_to_s(measured_us - p));
+        Some(FieldSample {
+            motor_free,
+            dt_s: dt.map(|d| math::min(d, max_dt)),
+            gap: dt.is_some_and(|d| d > max_dt),
+            age_s,
+        })
+    }
+
+    /// Ages the field behind the heading by the tick's interval.
+    fn age_field(&mut self, elapsed_s: Option<f32>) {
+        if let (Some(a), Some(e)) = (self.field_age_s, elapsed_s) {
+            self.field_age_s = Some(a + e);
         }
     }
 
@@ -730,15 +897,17 @@ impl<const N: usize> CompassPipeline<N> {
         if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
             return Err(TickError::TimeNotIncreasing);
         }
-        let n2 = tick.field_g.norm_squared();
-        let max = self.config.max_field_g;
-        // A NaN or infinite component fails the range test too.
-        if !(n2 > 0.0 && n2 <= max * max) {
-            return Err(if tick.field_g.is_finite() {
-                TickError::FieldOutOfRange
-            } else {
-                TickError::NonFiniteField
-            });
+        if let Some(field) = tick.field_g {
+            let n2 = field.norm_squared();
+            let max = self.config.max_field_g;
+            // A NaN or infinite component fails the range test too.
+            if !(n2 > 0.0 && n2 <= max * max) {
+                return Err(if field.is_finite() {
+                    TickError::FieldOutOfRange
+                } else {
+                    TickError::NonFiniteField
+                });
+            }
         }
         let tilt = tilt.map_err(TickError::Attitude)?;
         let mut dropped = false;
@@ -922,6 +1091,19 @@ struct Settings {
     field_filter_tau_s: f32,
     max_dt_s: f32,
     max_field_g: f32,
+}
+
+/// A compass sample as the learners see it.
+struct FieldSample {
+    /// Motor-compensated field at the tick's time, body FRD, G.
+    motor_free: Vec3,
+    /// Interval since the previous sample's measurement, at most
+    /// [`PipelineConfig::max_dt_s`]; `None` for the first.
+    dt_s: Option<f32>,
+    /// That interval exceeded [`PipelineConfig::max_dt_s`].
+    gap: bool,
+    /// Age of the sample at the tick, s.
+    age_s: f32,
 }
 
 struct Checked {

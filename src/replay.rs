@@ -52,6 +52,7 @@ pub fn tick_from_row<const N: usize>(row: &TraceRow, time_us: u64) -> Tick<N> {
     Tick {
         time_us,
         field_g: row.mag_g,
+        field_age_us: 0,
         attitude: Attitude::Euler {
             roll: row.roll_rad,
             pitch: row.pitch_rad,

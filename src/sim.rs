@@ -328,6 +328,13 @@ pub struct Sensors {
     pub supply_sag: f32,
     /// Magnetometer drift over the whole run, gauss (random direction).
     pub mag_drift_g: f32,
+    /// Compass rate, Hz; `None`: a sample on every IMU tick. A slower
+    /// compass leaves the `mag_*` columns empty between its samples.
+    pub mag_rate_hz: Option<f32>,
+    /// How long before the tick that delivers it each compass sample was
+    /// measured, s (conversion and bus time); rounded down to whole IMU
+    /// ticks.
+    pub mag_delay_s: f32,
 }
 
 impl Default for Sensors {
@@ -345,6 +352,8 @@ impl Default for Sensors {
             supply_nominal_v: 25.2,
             supply_sag: 0.0,
             mag_drift_g: 0.0,
+            mag_rate_hz: None,
+            mag_delay_s: 0.0,
         }
     }
 }
@@ -653,6 +662,8 @@ pub struct Truth {
     pub supply_v: f32,
     /// Heading the autopilot believed on this tick, rad.
     pub believed_yaw_rad: f32,
+    /// Age of the compass sample this tick delivers, s; `None` without one.
+    pub mag_age_s: Option<f32>,
 }
 
 /// One simulated tick: the trace row and the truth behind it.
@@ -692,6 +703,9 @@ pub struct Simulator {
     // GNSS.
     vel_history: VecDeque<(f64, [f64; 3])>,
     next_gnss_t: f64,
+    // Compass: the recent true samples, and when the next is due.
+    mag_history: VecDeque<(f64, [f64; 3])>,
+    next_mag_t: f64,
     // Ground test schedule: per motor (start, end) of its ramp.
     ramp_start_s: f64,
     ramp_motor_s: f64,
@@ -743,6 +757,8 @@ impl Simulator {
             believed: yaw,
             vel_history: VecDeque::new(),
             next_gnss_t: 0.0,
+            mag_history: VecDeque::new(),
+            next_mag_t: 0.0,
             ramp_start_s: RAMP_BASELINE_S,
             ramp_motor_s,
             sc: scenario,
@@ -960,6 +976,33 @@ impl Simulator {
                 + sig_m * self.rng.normal();
         }
 
+        // The compass delivers a sample measured `mag_delay_s` ago, at its
+        // own rate.
+        let delay = f64::from(self.sc.sensors.mag_delay_s.max(0.0));
+        self.mag_history.push_back((t, mag));
+        while self
+            .mag_history
+            .get(1)
+            .is_some_and(|&(t1, _)| t1 <= t - delay + 1e-9)
+        {
+            self.mag_history.pop_front();
+        }
+        let due = match self.sc.sensors.mag_rate_hz {
+            None => true,
+            Some(hz) => {
+                let due = t + 1e-9 >= self.next_mag_t;
+                if due {
+                    self.next_mag_t += 1.0 / f64::from(hz.max(0.1));
+                }
+                due
+            }
+        };
+        let delivered = self
+            .mag_history
+            .front()
+            .filter(|&&(t0, _)| due && t0 <= t - delay + 1e-9)
+            .map(|&(t0, m)| (m, (t - t0) as f32));
+
         // Attitude as the AHRS reports it.
         let sig_a = self.sc.sensors.attitude_noise_rad as f64;
         let wander = (-dt / 2.0f64).exp();
@@ -1039,10 +1082,11 @@ impl Simulator {
             earth_body_g: v3(earth_body),
             supply_v: supply as f32,
             believed_yaw_rad: wrap_pi(self.believed as f32),
+            mag_age_s: delivered.map(|(_, age)| age),
         };
         let row = TraceRow {
             t_s: t,
-            mag_g: v3(mag),
+            mag_g: delivered.map(|(m, _)| v3(m)),
             roll_rad: roll_m as f32,
             pitch_rad: pitch_m as f32,
             gyro_rad_s: Some(v3(gyro)),

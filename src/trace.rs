@@ -28,7 +28,7 @@
 //! | column(s) | required | [`TraceRow`] field |
 //! |---|---|---|
 //! | `t` | yes | `t_s` (`f64`) |
-//! | `mag_x`, `mag_y`, `mag_z` | yes | `mag_g`, body FRD, gauss |
+//! | `mag_x`, `mag_y`, `mag_z` | yes (the columns) | `mag_g`, body FRD, gauss; all three empty on a row with no compass sample |
 //! | `roll`, `pitch` | yes | `roll_rad`, `pitch_rad` |
 //! | `m1` ... `mN` | yes, N = 1..12, contiguous from `m1` | `motors` |
 //! | `gyro_x/_y/_z`, `acc_x/_y/_z` | no | `gyro_rad_s`, `acc_m_s2` |
@@ -156,8 +156,9 @@ pub struct TraceMeta {
 pub struct TraceRow {
     /// `t`, s, monotonic from any origin.
     pub t_s: f64,
-    /// `mag_x`, `mag_y`, `mag_z`: raw field, body FRD, gauss.
-    pub mag_g: Vec3,
+    /// `mag_x`, `mag_y`, `mag_z`: raw field, body FRD, gauss; `None` on a
+    /// row with no new compass sample (all three empty).
+    pub mag_g: Option<Vec3>,
     /// `roll`, rad.
     pub roll_rad: f32,
     /// `pitch`, rad.
@@ -522,7 +523,27 @@ impl RowFields<'_> {
             .collect::<Result<Vec<_>, _>>()?;
         Ok(TraceRow {
             t_s: self.req(c.t)?,
-            mag_g: Vec3::new(self.req(mx)?, self.req(my)?, self.req(mz)?),
+            mag_g: match (
+                self.opt(Some(mx))?,
+                self.opt(Some(my))?,
+                self.opt(Some(mz))?,
+            ) {
+                (Some(x), Some(y), Some(z)) => Some(Vec3::new(x, y, z)),
+                (None, None, None) => None,
+                (x, y, _) => {
+                    let empty = if x.is_none() {
+                        mx
+                    } else if y.is_none() {
+                        my
+                    } else {
+                        mz
+                    };
+                    return Err(self.err(
+                        empty,
+                        "required field is empty (mag_x, mag_y and mag_z are all present or all empty)",
+                    ));
+                }
+            },
             roll_rad: self.req(c.roll)?,
             pitch_rad: self.req(c.pitch)?,
             gyro_rad_s: self.vec3(c.gyro)?.map(Vec3::from_array),
@@ -815,11 +836,9 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
 
     for r in rows {
         line.clear();
-        let mg = r.mag_g;
-        line.push_str(&format!(
-            "{},{},{},{},{},{}",
-            r.t_s, mg.x, mg.y, mg.z, r.roll_rad, r.pitch_rad
-        ));
+        line.push_str(&format!("{}", r.t_s));
+        opt_group(&mut line, r.mag_g.map(Vec3::to_array));
+        line.push_str(&format!(",{},{}", r.roll_rad, r.pitch_rad));
         if p.gyro {
             opt_group(&mut line, r.gyro_rad_s.map(Vec3::to_array));
         }
@@ -906,7 +925,7 @@ mod tests {
         assert_eq!(t.meta.motors, Some(1));
         assert_eq!(t.rows.len(), 1);
         let r = &t.rows[0];
-        assert_eq!(r.mag_g, Vec3::new(1.0, 2.0, 3.0));
+        assert_eq!(r.mag_g, Some(Vec3::new(1.0, 2.0, 3.0)));
         assert_eq!(r.motors, [0.5]);
         assert!(!r.gnss);
         assert_eq!(r.fwd_only, None);

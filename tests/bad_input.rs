@@ -125,9 +125,9 @@ fn non_finite_field_is_rejected() {
     for (k, v) in [(0, f32::NAN), (1, f32::INFINITY), (2, f32::NEG_INFINITY)] {
         assert_rejected(
             |t| match k {
-                0 => t.field_g.x = v,
-                1 => t.field_g.y = v,
-                _ => t.field_g.z = v,
+                0 => t.field_g.as_mut().unwrap().x = v,
+                1 => t.field_g.as_mut().unwrap().y = v,
+                _ => t.field_g.as_mut().unwrap().z = v,
             },
             TickError::NonFiniteField,
             "non-finite field",
@@ -138,16 +138,20 @@ fn non_finite_field_is_rejected() {
 #[test]
 fn zero_and_absurd_fields_are_rejected() {
     assert_rejected(
-        |t| t.field_g = Vec3::ZERO,
+        |t| t.field_g = Some(Vec3::ZERO),
         TickError::FieldOutOfRange,
         "zero field",
     );
     assert_rejected(
-        |t| t.field_g = Vec3::new(1e30, 0.0, 0.0),
+        |t| t.field_g = Some(Vec3::new(1e30, 0.0, 0.0)),
         TickError::FieldOutOfRange,
         "1e30 G",
     );
-    assert_rejected(|t| t.field_g.z = 9.0, TickError::FieldOutOfRange, "9 G");
+    assert_rejected(
+        |t| t.field_g.as_mut().unwrap().z = 9.0,
+        TickError::FieldOutOfRange,
+        "9 G",
+    );
 }
 
 #[test]
@@ -329,7 +333,7 @@ fn a_spike_is_rejected_and_learns_nothing() {
     let (mut p, ticks) = warm();
     let before = p.calibration();
     let mut t = ticks[0];
-    t.field_g += Vec3::new(5.0, 0.0, 0.0);
+    *t.field_g.as_mut().unwrap() += Vec3::new(5.0, 0.0, 0.0);
     let out = p.step(&t);
     assert_finite(&out, "spike");
     assert!(out.status.contains(Status::SPIKE), "{:?}", out.status);

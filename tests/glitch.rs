@@ -69,7 +69,7 @@ impl Injector {
             }
         }
         if glitch == Some(Glitch::NanField) {
-            t.field_g = Vec3::new(f32::NAN, t.field_g.y, f32::NAN);
+            t.field_g = t.field_g.map(|f| Vec3::new(f32::NAN, f.y, f32::NAN));
         }
 
         if glitch.is_none() {
@@ -95,7 +95,7 @@ impl Injector {
         }
         if glitch.is_none() && !self.spike_done && now_s >= SPIKE_AT_S {
             self.spike_done = true;
-            t.field_g += Vec3::new(5.0, 0.0, 0.0);
+            *t.field_g.as_mut().unwrap() += Vec3::new(5.0, 0.0, 0.0);
             glitch = Some(Glitch::Spike);
         }
         if glitch.is_none() && !self.repeat_done && now_s >= REPEAT_AT_S {

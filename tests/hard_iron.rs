@@ -23,7 +23,7 @@ impl Point {
 }
 
 fn sample(tick: &SimTick) -> Vec3 {
-    tick.row.mag_g - tick.truth.motor_g * MOTOR_COMPENSATION
+    tick.row.mag_g.expect("compass sample") - tick.truth.motor_g * MOTOR_COMPENSATION
 }
 
 fn down(tick: &SimTick) -> Vec3 {

@@ -506,7 +506,7 @@ fn simulated_field_gives_true_yaw_plus_bias() {
         );
         let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).unwrap();
         let want = f64::from(truth.yaw_rad) + f64::from(truth.heading_bias_rad);
-        let clean = row.mag_g - row.true_hard_iron_g.unwrap() - row.true_motor_g.unwrap();
+        let clean = row.mag_g.unwrap() - row.true_hard_iron_g.unwrap() - row.true_motor_g.unwrap();
         for field in [truth.earth_body_g, clean] {
             let h = true_heading(field, &tilt, decl, &cfg).unwrap();
             let e = angle_err(f64::from(h), want);

@@ -143,7 +143,13 @@ fn imported_logs_match_the_shared_traces() {
         let took = t0.elapsed();
         let (n_csv, n_imp) = (csv.rows.len(), imp.rows.len());
         let dt = max_diff(&csv, &imp, |r| vec![r.t_s]);
-        let mag = max_diff(&csv, &imp, |r| r.mag_g.to_array().map(f64::from).to_vec());
+        let mag = max_diff(&csv, &imp, |r| {
+            r.mag_g
+                .unwrap_or_default()
+                .to_array()
+                .map(f64::from)
+                .to_vec()
+        });
         let att = max_diff(&csv, &imp, |r| vec![r.roll_rad.into(), r.pitch_rad.into()]);
         let yaw = csv
             .rows

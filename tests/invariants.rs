@@ -128,13 +128,16 @@ fn time() -> impl Strategy<Value = Time> {
 
 /// A tick without its time, which is made from a [`Time`] along the sequence.
 fn tick() -> impl Strategy<Value = (Time, Tick<N>)> {
+    // Compasses slower than the IMU: some ticks carry no sample.
     let field = prop_oneof![
-        8 => vec3(-0.9f32..0.9),
-        1 => vec3(any_f32()),
+        8 => vec3(-0.9f32..0.9).prop_map(Some),
+        2 => Just(None),
+        1 => vec3(any_f32()).prop_map(Some),
     ];
+    let age = prop_oneof![4 => Just(0u32), 1 => 0u32..50_000, 1 => any::<u32>()];
     (
         time(),
-        field,
+        (field, age),
         attitude(),
         prop::array::uniform6(mostly(0.0, 1.0)),
         prop::option::of(mostly(18.0, 26.0)),
@@ -144,12 +147,23 @@ fn tick() -> impl Strategy<Value = (Time, Tick<N>)> {
         prop::option::of(vec3(mostly(-12.0, 12.0))),
     )
         .prop_map(
-            |(time, field_g, attitude, motors, supply_v, gnss, fwd_only, gyro, accel)| {
+            |(
+                time,
+                (field_g, field_age_us),
+                attitude,
+                motors,
+                supply_v,
+                gnss,
+                fwd_only,
+                gyro,
+                accel,
+            )| {
                 (
                     time,
                     Tick {
                         time_us: 0,
                         field_g,
+                        field_age_us,
                         attitude,
                         motors,
                         supply_v,
@@ -357,7 +371,8 @@ fn check_decoded(bytes: &[u8]) -> Result<Result<(), persist::PersistError>, Test
     prop_assert_eq!(v.as_slice(), canonical.as_slice());
     let out = p.step(&Tick {
         time_us: 1,
-        field_g: Vec3::new(0.2, 0.05, 0.4),
+        field_g: Some(Vec3::new(0.2, 0.05, 0.4)),
+        field_age_us: 0,
         attitude: Attitude::Euler {
             roll: 0.05,
             pitch: -0.02,

@@ -349,7 +349,8 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     .expect("config");
     let mut tick = Tick::<N> {
         time_us: 1,
-        field_g: Vec3::new(0.25, 0.0, 0.433),
+        field_g: Some(Vec3::new(0.25, 0.0, 0.433)),
+        field_age_us: 0,
         attitude: Attitude::Euler {
             roll: 0.0,
             pitch: 0.0,

@@ -34,7 +34,12 @@ fn fit_rows<const N: usize>(
     let mut fit = MotorFit::<N>::new(MotorFitConfig::default()).unwrap();
     for (i, row) in rows.iter().enumerate() {
         let Some(r) = edit(i, row) else { continue };
-        let used = fit.push(time_us(&r), r.mag_g, &commands::<N>(&r), r.supply_v)?;
+        let used = fit.push(
+            time_us(&r),
+            r.mag_g.unwrap(),
+            &commands::<N>(&r),
+            r.supply_v,
+        )?;
         if let SampleUse::Rejected(why) = used {
             // Simulated ramps are clean; only edited rows may be refused.
             assert!(r != *row, "row {i} refused: {why:?}");
@@ -216,7 +221,7 @@ fn bad_ramps_give_typed_errors_never_a_panic() {
     let mut nan_rows = 0;
     let mut fit = MotorFit::<HEX>::new(MotorFitConfig::default()).unwrap();
     for r in &rows {
-        let mut field = r.mag_g;
+        let mut field = r.mag_g.unwrap();
         if running(r) == Some(4) {
             field.y = f32::NAN;
         }
@@ -238,15 +243,16 @@ fn bad_ramps_give_typed_errors_never_a_panic() {
     let mut refused = 0;
     for (i, r) in rows.iter().enumerate() {
         let cmd = commands::<HEX>(r);
-        fit.push(time_us(r), r.mag_g, &cmd, r.supply_v).unwrap();
+        fit.push(time_us(r), r.mag_g.unwrap(), &cmd, r.supply_v)
+            .unwrap();
         if i % 97 == 0 && i > 0 {
             let mut bad = vec![
                 (time_us(r) + 1, Vec3::new(f32::NAN, 0.0, 0.0), cmd),
-                (time_us(r), r.mag_g, cmd),
-                (time_us(r) + 1, r.mag_g, [f32::INFINITY; HEX]),
+                (time_us(r), r.mag_g.unwrap(), cmd),
+                (time_us(r) + 1, r.mag_g.unwrap(), [f32::INFINITY; HEX]),
             ];
             if i % 2000 < 97 {
-                bad.push((time_us(r) + 1, r.mag_g, [0.5; HEX]));
+                bad.push((time_us(r) + 1, r.mag_g.unwrap(), [0.5; HEX]));
             }
             for (t, f, c) in bad {
                 assert!(matches!(

@@ -32,7 +32,7 @@ fn a_navigation_frame_disturbance_is_flagged_and_freezes_learning() {
     let (start, end) = (120 * rate, 135 * rate);
     let rec = fly_with(&s, &cal, PipelineConfig::default(), |i, tick| {
         if (start..end).contains(&i) {
-            tick.field_g += Vec3::new(0.09, -0.06, 0.1);
+            *tick.field_g.as_mut().unwrap() += Vec3::new(0.09, -0.06, 0.1);
         }
     });
     assert!(!rec.non_finite);

@@ -107,7 +107,10 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
         }
         last = Some(i);
         let err = |h: f32| common::angle_err(f64::from(h), f64::from(reference)).to_degrees();
-        let raw = compass_heading(row.mag_g, row, decl).map(err);
+        let raw = row
+            .mag_g
+            .and_then(|b| compass_heading(b, row, decl))
+            .map(err);
         let ap = row
             .ap_mag_g
             .and_then(|f| compass_heading(f, row, decl))
@@ -139,7 +142,7 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
         .rows
         .iter()
         .filter(|r| flown(r))
-        .map(|r| (r.mag_g - ap).norm())
+        .filter_map(|r| r.mag_g.map(|b| (b - ap).norm()))
         .collect();
     strengths.sort_by(f32::total_cmp);
     let field = f64::from(strengths[strengths.len() / 2]);

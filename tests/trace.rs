@@ -57,7 +57,7 @@ fn full_trace() -> Trace {
             let v = |k: usize| Vec3::new(at(i + k), at(i + k + 1), at(i + k + 2));
             TraceRow {
                 t_s: 1e9 + i as f64 * 0.005 + 0.1 + 0.2,
-                mag_g: v(0),
+                mag_g: Some(v(0)),
                 roll_rad: at(i + 3),
                 pitch_rad: -at(i + 4),
                 gyro_rad_s: (i % 3 != 0).then(|| v(1)),
@@ -130,7 +130,7 @@ fn round_trip_is_exact() {
     let sign = |t: &Trace| {
         t.rows
             .iter()
-            .map(|r| r.mag_g.y.to_bits())
+            .map(|r| r.mag_g.unwrap().y.to_bits())
             .collect::<Vec<_>>()
     };
     assert_eq!(sign(&back), sign(&t));
@@ -174,7 +174,7 @@ fn optional_columns_only_when_some_row_has_them() {
         rows: (0..3)
             .map(|i| TraceRow {
                 t_s: f64::from(i) * 0.01,
-                mag_g: Vec3::new(0.2, -0.1, 0.4),
+                mag_g: Some(Vec3::new(0.2, -0.1, 0.4)),
                 motors: vec![0.5; 4],
                 ..TraceRow::default()
             })
@@ -193,12 +193,12 @@ fn optional_columns_only_when_some_row_has_them() {
 #[test]
 fn nan_and_inf_are_data_not_errors() {
     let mut t = full_trace();
-    t.rows[3].mag_g.x = f32::NAN;
+    t.rows[3].mag_g = t.rows[3].mag_g.map(|m| Vec3 { x: f32::NAN, ..m });
     t.rows[4].roll_rad = f32::INFINITY;
     t.rows[5].motors[2] = f32::NEG_INFINITY;
     t.rows[6].t_s = f64::NAN;
     let back = read(&write(&t)).unwrap();
-    assert!(back.rows[3].mag_g.x.is_nan());
+    assert!(back.rows[3].mag_g.unwrap().x.is_nan());
     assert_eq!(back.rows[4].roll_rad, f32::INFINITY);
     assert_eq!(back.rows[5].motors[2], f32::NEG_INFINITY);
     assert!(back.rows[6].t_s.is_nan());
@@ -207,8 +207,9 @@ fn nan_and_inf_are_data_not_errors() {
     let text = "t,mag_x,mag_y,mag_z,roll,pitch,m1\n\
                 nan,NaN,inf,-inf,Infinity,-0,1e3\n";
     let r = &read(text).unwrap().rows[0];
-    assert!(r.t_s.is_nan() && r.mag_g.x.is_nan());
-    assert_eq!((r.mag_g.y, r.mag_g.z), (f32::INFINITY, f32::NEG_INFINITY));
+    let m = r.mag_g.unwrap();
+    assert!(r.t_s.is_nan() && m.x.is_nan());
+    assert_eq!((m.y, m.z), (f32::INFINITY, f32::NEG_INFINITY));
     assert_eq!(r.roll_rad, f32::INFINITY);
     assert!(r.pitch_rad == 0.0 && r.pitch_rad.is_sign_negative());
     assert_eq!(r.motors, [1000.0]);
@@ -228,7 +229,7 @@ proptest! {
     ) {
         let row = TraceRow {
             t_s: t,
-            mag_g: Vec3::new(v[0], v[1], v[2]),
+            mag_g: Some(Vec3::new(v[0], v[1], v[2])),
             roll_rad: v[3],
             pitch_rad: v[4],
             motors: vec![v[5], v[6]],
@@ -244,7 +245,8 @@ proptest! {
         let (a, b) = (&back.rows[0], &trace.rows[0]);
         prop_assert_eq!(a.t_s.to_bits(), b.t_s.to_bits());
         let bits = |r: &TraceRow| {
-            let mut x = vec![r.mag_g.x, r.mag_g.y, r.mag_g.z, r.roll_rad, r.pitch_rad];
+            let m = r.mag_g.unwrap();
+            let mut x = vec![m.x, m.y, m.z, r.roll_rad, r.pitch_rad];
             x.extend(&r.motors);
             x.extend(r.supply_v);
             x.into_iter().map(f32::to_bits).collect::<Vec<_>>()
@@ -270,7 +272,7 @@ b,0.25,,0.5,,,1,0,10.75,0,0.5,0.1,,0,y,0.2,,0.1,,\r\n";
     let expected = [
         TraceRow {
             t_s: 10.5,
-            mag_g: Vec3::new(0.2, -0.05, 0.45),
+            mag_g: Some(Vec3::new(0.2, -0.05, 0.45)),
             roll_rad: 0.125,
             pitch_rad: -0.25,
             gyro_rad_s: Some(Vec3::new(0.1, 0.2, 0.3)),
@@ -284,7 +286,7 @@ b,0.25,,0.5,,,1,0,10.75,0,0.5,0.1,,0,y,0.2,,0.1,,\r\n";
         },
         TraceRow {
             t_s: 10.75,
-            mag_g: Vec3::new(0.1, 0.0, 0.5),
+            mag_g: Some(Vec3::new(0.1, 0.0, 0.5)),
             roll_rad: 0.0,
             pitch_rad: 0.5,
             // gyro_z empty: the group is not available on this row.
@@ -537,8 +539,11 @@ fn real_flights_parse() {
             "{name}"
         );
         // Earth-sized fields in gauss (a unit slip would be off by 1000).
-        let mean_field =
-            rows.iter().map(|r| f64::from(r.mag_g.norm())).sum::<f64>() / rows.len() as f64;
+        let mean_field = rows
+            .iter()
+            .map(|r| f64::from(r.mag_g.unwrap().norm()))
+            .sum::<f64>()
+            / rows.len() as f64;
         assert!(
             (0.2..0.8).contains(&mean_field),
             "{name}: |B| {mean_field} G"

@@ -66,7 +66,7 @@ fn fly_with(
         let row = &tick.row;
         rho = tick.truth.heading_bias_rad as f64;
         let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).unwrap();
-        let field = row.mag_g - tick.truth.hard_iron_g - tick.truth.motor_g;
+        let field = row.mag_g.unwrap() - tick.truth.hard_iron_g - tick.truth.motor_g;
         let psi_m = true_heading(field, &tilt, decl, &HeadingConfig::default()).unwrap();
         let dt = last_t.map_or(dt0, |t| row.t_s - t);
         last_t = Some(row.t_s);
@@ -511,7 +511,7 @@ fn early_course_errors(rho_deg: f32, seed: u64) -> Vec<f32> {
         }
         used = true;
         let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).unwrap();
-        let field = row.mag_g - tick.truth.hard_iron_g - tick.truth.motor_g;
+        let field = row.mag_g.unwrap() - tick.truth.hard_iron_g - tick.truth.motor_g;
         let psi_m = true_heading(field, &tilt, decl, &HeadingConfig::default()).unwrap();
         let course = course_rad(dv[0], dv[1]).unwrap();
         let backward = wrap_pi(course - psi_m).abs() > std::f32::consts::FRAC_PI_2;

@@ -380,7 +380,7 @@ pub(crate) fn assemble(
         let t0 = *origin.get_or_insert(t);
         rows.push(TraceRow {
             t_s: t - t0,
-            mag_g: mag.raw,
+            mag_g: Some(mag.raw),
             roll_rad: att.roll,
             pitch_rad: att.pitch,
             gyro_rad_s: gyro,

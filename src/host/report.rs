@@ -62,7 +62,7 @@ impl HeadingErrors {
                     fly,
                 )
             };
-            if let Some(h) = compass_heading(row.mag_g, row, decl) {
+            if let Some(h) = row.mag_g.and_then(|b| compass_heading(b, row, decl)) {
                 e.raw.push(err(h));
             }
             if let Ok(h) = out.heading_rad {
