@@ -4,7 +4,12 @@
 //!
 //! ```sh
 //! cargo run --release --example simulate -- [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR]
+//!     [--imu-hz HZ] [--mag-hz HZ] [--mag-delay-ms MS]
 //! ```
+//!
+//! `--imu-hz` sets the tick rate (default 200); `--mag-hz` a compass slower
+//! than it (its rows in the traces have empty `mag_*` between samples) and
+//! `--mag-delay-ms` how old each sample is when it arrives.
 //!
 //! `--traces DIR` also writes the vehicle's ground test (`DIR/ramp.csv`) and
 //! the flight as a recorded log would have it (`DIR/flight.csv`, open loop) in
@@ -32,6 +37,9 @@ struct Options {
     steering: Steering,
     svg: String,
     traces: Option<String>,
+    imu_hz: Option<f32>,
+    mag_hz: Option<f32>,
+    mag_delay_ms: f32,
 }
 
 fn main() -> ExitCode {
@@ -46,7 +54,12 @@ fn main() -> ExitCode {
         eprintln!("simulate: unknown scenario `{}`", opts.scenario);
         return ExitCode::from(2);
     };
-    let scenario = scenario.with_steering(opts.steering);
+    let mut scenario = scenario.with_steering(opts.steering);
+    if let Some(hz) = opts.imu_hz {
+        scenario.sensors.imu_rate_hz = hz;
+    }
+    scenario.sensors.mag_rate_hz = opts.mag_hz;
+    scenario.sensors.mag_delay_s = 1e-3 * opts.mag_delay_ms;
     let n = scenario.vehicle.airframe.motors();
     match with_motor_count!(n, N => run::<N>(scenario, &opts)) {
         Some(Ok(())) => ExitCode::SUCCESS,
@@ -65,6 +78,9 @@ fn parse_args() -> Result<Options, String> {
         steering: Steering::ClosedLoop,
         svg: "simulate.svg".into(),
         traces: None,
+        imu_hz: None,
+        mag_hz: None,
+        mag_delay_ms: 0.0,
     };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -83,13 +99,29 @@ fn parse_args() -> Result<Options, String> {
             }
             "--svg" => o.svg = value()?,
             "--traces" => o.traces = Some(value()?),
+            "--imu-hz" => o.imu_hz = Some(positive(&a, &value()?)?),
+            "--mag-hz" => o.mag_hz = Some(positive(&a, &value()?)?),
+            "--mag-delay-ms" => {
+                o.mag_delay_ms = value()?
+                    .parse::<f32>()
+                    .ok()
+                    .filter(|v| (0.0..=500.0).contains(v))
+                    .ok_or("--mag-delay-ms: a number of milliseconds in [0, 500]")?;
+            }
             "-h" | "--help" => {
-                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR]".into());
+                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR] [--imu-hz HZ] [--mag-hz HZ] [--mag-delay-ms MS]".into());
             }
             other => return Err(format!("unknown argument `{other}`")),
         }
     }
     Ok(o)
+}
+
+fn positive(name: &str, v: &str) -> Result<f32, String> {
+    v.parse::<f32>()
+        .ok()
+        .filter(|x| x.is_finite() && *x > 0.0 && *x <= 10_000.0)
+        .ok_or_else(|| format!("{name}: a rate in Hz in (0, 10000]"))
 }
 
 /// The named scenarios the example offers.
