@@ -90,7 +90,10 @@ fn main() {
         let Attitude::Euler { roll, pitch } = t.attitude else {
             panic!("traces carry roll and pitch");
         };
-        let Vec3 { x, y, z } = t.field_g;
+        let Vec3 { x, y, z } = t
+            .field_g
+            .inspect(|_| flags |= record::MAG)
+            .unwrap_or_default();
         records.extend_from_slice(&time_u32(t).to_le_bytes());
         records.extend_from_slice(&flags.to_le_bytes());
         put_f32s(&mut records, &[x, y, z, roll, pitch]);
@@ -110,7 +113,9 @@ fn main() {
 
     let mut ramp = Vec::with_capacity(RAMP_TICKS * record::RAMP_LEN);
     for t in ramp_ticks.iter().take(RAMP_TICKS) {
-        let Vec3 { x, y, z } = t.field_g;
+        let Vec3 { x, y, z } = t
+            .field_g
+            .expect("the ground ramp has the compass on every tick");
         ramp.extend_from_slice(&time_u32(t).to_le_bytes());
         put_f32s(&mut ramp, &[x, y, z]);
         put_f32s(&mut ramp, &t.motors);

@@ -117,7 +117,8 @@ impl Iterator for Flight {
         let attitude = (self.attitude)(r.roll, r.pitch, vec_at(b, off + 28));
         Some(Tick {
             time_us: u64::from(r.time_us),
-            field_g: r.mag_g,
+            field_g: has(record::MAG).then_some(r.mag_g),
+            field_age_us: 0,
             attitude,
             motors: motors_at(b, 28),
             supply_v: has(record::SUPPLY).then(|| f32_at(b, off + 24)),

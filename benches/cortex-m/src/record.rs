@@ -31,3 +31,5 @@ pub const GYRO: u32 = 1 << 3;
 pub const ACCEL: u32 = 1 << 4;
 /// The supply voltage field is valid.
 pub const SUPPLY: u32 = 1 << 5;
+/// A compass sample arrives on this tick (`mag_g` is valid).
+pub const MAG: u32 = 1 << 6;

@@ -12,7 +12,10 @@
 //!   [`MotorFit::push`] accumulates every tick; [`MotorFit::solve`] gives the
 //!   model, which is saved at once and starts the pipeline.
 //! - **Every IMU tick** (the SysTick exception, 200 Hz): build a [`Tick`] from the
-//!   drivers, [`CompassPipeline::step`], hand the heading to navigation.
+//!   drivers, [`CompassPipeline::step`], hand the heading to navigation. The
+//!   compass and GNSS drivers run at their own rates (their own interrupts)
+//!   and leave their latest sample for the tick to take: a sample goes into
+//!   one tick only, with its age, and the ticks between carry none.
 //! - **Background loop**: once both in-flight estimators report convergence,
 //!   encode [`CompassPipeline::calibration`] with [`persist::to_bytes`] and
 //!   write the sector (flash writes stall the bus, so never in the interrupt).
@@ -149,16 +152,17 @@ fn compass_tick(cs: &CriticalSection, time_us: u64) {
     let Some(compass) = slot.as_mut() else {
         return;
     };
+    // Every IMU tick: the required inputs, and whatever the slower sensors'
+    // drivers have handed in since the last tick (each sample once).
     let tick = Tick {
-        time_us,
-        field_g: board::magnetometer_g(),
-        attitude: board::attitude(),
-        motors: board::motor_commands(),
+        field_g: board::take_magnetometer_g(),
+        field_age_us: board::magnetometer_age_us(),
         supply_v: board::supply_v(),
-        gnss: board::gnss_velocity(),
+        gnss: board::take_gnss_velocity(),
         fwd_only: board::pilot_forward_only(),
         gyro_rad_s: board::gyro_rad_s(),
         accel_m_s2: board::accel_m_s2(),
+        ..Tick::new(time_us, board::attitude(), board::motor_commands())
     };
     let out = compass.step(&tick);
     // `out.heading_rad` is `Err` when there is no trustworthy heading: navigation
@@ -327,8 +331,22 @@ mod board {
         black_box(Some(16.2))
     }
 
-    /// A GNSS velocity, only on the tick a new one has arrived.
-    pub fn gnss_velocity() -> Option<GnssVelocity> {
+    /// The compass sample the magnetometer driver (its data-ready interrupt
+    /// or DMA completion, 10-400 Hz) has stored since the last IMU tick,
+    /// taken so that the pipeline sees it once; `None` on most ticks.
+    pub fn take_magnetometer_g() -> Option<Vec3> {
+        black_box(Some(magnetometer_g()))
+    }
+
+    /// How long before now that sample was measured, µs: the driver's
+    /// conversion time plus the bus transfer (0 when unknown).
+    pub fn magnetometer_age_us() -> u32 {
+        black_box(2_000)
+    }
+
+    /// The GNSS velocity the receiver's driver has parsed since the last IMU
+    /// tick, taken once; `None` on most ticks.
+    pub fn take_gnss_velocity() -> Option<GnssVelocity> {
         black_box(None)
     }
 
