@@ -35,6 +35,33 @@
 //! learners see at most `max_dt_s`, so a stalled sensor cannot make one step
 //! count for seconds of flight.
 //!
+//! # Rates
+//!
+//! `step` runs on every IMU tick (200–2000 Hz); the compass (10–400 Hz) and
+//! the GNSS receiver (1–10 Hz) deliver at their own rates, and each sample
+//! comes in the one tick it arrives on ([`Tick::field_g`], [`Tick::gnss`]).
+//!
+//! - **On a tick with a compass sample** steps 2–4 run on it. Its age
+//!   ([`Tick::field_age_us`], the driver's conversion and bus time) is
+//!   undone by the gyro: the Earth's part of the field is turned to the
+//!   tick's time (`db/dt = -w x b`), the body-fixed hard iron is not. The
+//!   learners see the sample once, paired with the tick's attitude and motor
+//!   commands (the ones nearest its measurement that the pipeline has), and
+//!   with the interval since the previous sample's measurement as its
+//!   weight. A sample not newer than the last one, or older than
+//!   [`PipelineConfig::max_dt_s`], is dropped ([`Status::INPUT_DROPPED`]).
+//! - **On the ticks between** the field is carried by the gyro (held without
+//!   one), the heading is computed from it with the tick's tilt, and the
+//!   heading-bias stage runs as on any tick. [`Output::field_age_s`] is the
+//!   age of the field behind the heading; [`Status::FIELD_FRESH`] marks the
+//!   ticks with a sample. Before the first sample there is no heading
+//!   ([`NoHeading::NoField`]).
+//!
+//! On the simulator (400 Hz IMU, `tests/rates.rs`) a 25–100 Hz compass
+//! whose samples are 0–20 ms old gives the heading within 0.3 deg RMS of a
+//! fresh sample every tick; not told the age, a 50 Hz compass 20 ms late
+//! costs 0.08–0.12 deg.
+//!
 //! # State and calibration
 //!
 //! Configuration is validated once, in [`CompassPipeline::new`]. The state is
