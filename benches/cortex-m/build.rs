@@ -1,5 +1,6 @@
 //! Flies the crate's simulator on the host and writes what the firmware replays:
-//! the standard flight of a hexacopter (every IMU tick), its GNSS samples, the
+//! the first 100 s of the standard flight of a hexacopter (400 Hz IMU, 100 Hz
+//! compass), its GNSS samples, the
 //! start of its ground ramp, and the motor model fitted from the whole ramp.
 //! Also puts `memory.x` where the linker finds it.
 
@@ -23,6 +24,8 @@ const SEED: u64 = 7;
 /// Ramp ticks replayed on the target to time `MotorFit::push`: the start
 /// baseline and the first motor's ramp.
 const RAMP_TICKS: usize = 5_000;
+/// Length of the flight replayed, µs.
+const FLIGHT_US: u64 = 100_000_000;
 
 const N: usize = record::MOTORS;
 
@@ -56,13 +59,19 @@ fn main() {
     println!("cargo:rerun-if-changed=src/record.rs");
     println!("cargo:rerun-if-changed=build.rs");
 
-    let scenario = Scenario::standard(SEED);
+    // The rates firmware meets: a 400 Hz IMU, a 100 Hz compass, 5 Hz GNSS.
+    let mut scenario = Scenario::standard(SEED);
+    scenario.sensors.imu_rate_hz = 400.0;
+    scenario.sensors.mag_rate_hz = Some(100.0);
     // The motor model firmware would have fitted on the ground.
     let model = fit_motor_model::<N>(&scenario.vehicle, SEED)
         .expect("the simulated ramp fits")
         .model;
     let (ramp_ticks, _) = ticks(Scenario::motor_ramp(scenario.vehicle.clone(), SEED));
-    let (flight, declination_rad) = ticks(scenario);
+    let (mut flight, declination_rad) = ticks(scenario);
+    // 400 Hz for the whole three minutes would not fit the 4 MiB of code
+    // memory: the first 100 s (40 s of it from `WARM_US`) do.
+    flight.retain(|t| t.time_us <= FLIGHT_US);
 
     let mut records = Vec::with_capacity(flight.len() * record::FLIGHT_LEN);
     let mut gnss = Vec::new();

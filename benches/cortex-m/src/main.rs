@@ -199,8 +199,13 @@ fn config() -> PipelineConfig {
 
 /// One replay of the flight.
 struct Pass {
+    /// Ticks with a compass sample and no GNSS sample.
     typical: Stats,
+    /// Ticks with neither.
+    imu_only: Stats,
     gnss: Stats,
+    /// Every tick from `WARM_US`.
+    all: Stats,
     first: Stats,
     /// Typical ticks that had a heading, and whose status said both
     /// estimators had converged.
@@ -218,7 +223,9 @@ fn replay(attitude: AttitudeAs) -> Pass {
     };
     let mut pass = Pass {
         typical: Stats::new(),
+        imu_only: Stats::new(),
         gnss: Stats::new(),
+        all: Stats::new(),
         first: Stats::new(),
         with_heading: 0,
         converged: 0,
@@ -239,8 +246,11 @@ fn replay(attitude: AttitudeAs) -> Pass {
         if tick.time_us < WARM_US {
             continue;
         }
+        pass.all.add(m);
         if tick.gnss.is_some() {
             pass.gnss.add(m);
+        } else if tick.field_g.is_none() {
+            pass.imu_only.add(m);
         } else {
             pass.typical.add(m);
             pass.with_heading += u64::from(out.heading_rad.is_ok());
@@ -335,12 +345,24 @@ fn run() {
         ""
     );
     print_row(
-        "typical tick",
+        "imu-only tick",
+        d.imu_only.mean(ovh),
+        e.imu_only.mean(ovh),
+        "<= 250",
+        format_args!(
+            "instructions, mean of {} ticks from t = 60 s with neither a compass nor a GNSS sample (Down {}..{})",
+            d.imu_only.n,
+            d.imu_only.min_insns(ovh),
+            d.imu_only.max_insns(ovh)
+        ),
+    );
+    print_row(
+        "compass tick",
         d.typical.mean(ovh),
         e.typical.mean(ovh),
-        "<= 600",
+        "<= 1000",
         format_args!(
-            "instructions, mean of {} ticks from t = 60 s without GNSS (Down {}..{}); {} with a heading, {} converged",
+            "instructions, mean of {} ticks from t = 60 s with a compass sample, without GNSS (Down {}..{}); {} with a heading, {} converged",
             d.typical.n,
             d.typical.min_insns(ovh),
             d.typical.max_insns(ovh),
@@ -352,12 +374,29 @@ fn run() {
         "gnss tick",
         d.gnss.mean(ovh),
         e.gnss.mean(ovh),
-        "<= 900",
+        "<= 1300",
         format_args!(
             "instructions, mean of {} ticks from t = 60 s with a GNSS sample (Down {}..{})",
             d.gnss.n,
             d.gnss.min_insns(ovh),
             d.gnss.max_insns(ovh)
+        ),
+    );
+    print_row(
+        "worst tick",
+        d.all.max_insns(ovh),
+        e.all.max_insns(ovh),
+        "<= 1.5x compass",
+        format_args!("instructions, the most expensive tick from t = 60 s"),
+    );
+    print_row(
+        "mean per tick",
+        d.all.mean(ovh),
+        e.all.mean(ovh),
+        "",
+        format_args!(
+            "instructions, every tick from t = 60 s ({} ticks: IMU 400 Hz, compass 100 Hz, GNSS 5 Hz)",
+            d.all.n
         ),
     );
     print_row(
@@ -367,7 +406,7 @@ fn run() {
         "",
         format_args!("instructions, first step of a new pipeline (mean of {FIRST_REPS} copies)"),
     );
-    let deepest = |p: &Pass| p.typical.stack.max(p.gnss.stack).max(p.first.stack);
+    let deepest = |p: &Pass| p.all.stack.max(p.first.stack);
     print_row(
         "stack",
         deepest(d).saturating_sub(ovh_stack) as u64,
