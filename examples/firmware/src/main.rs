@@ -44,11 +44,9 @@ use core::cell::{Cell, RefCell};
 use cortex_m::interrupt::{self, CriticalSection, Mutex};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception};
-use multirotor_compass::motor::MotorModel;
-use multirotor_compass::motor_fit::MotorFit;
 use multirotor_compass::persist;
-use multirotor_compass::pipeline::{
-    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
+use multirotor_compass::{
+    Calibration, CompassPipeline, MotorFit, MotorModel, Output, PipelineConfig, Status, Tick,
 };
 
 /// Motors of this airframe (a hexacopter).
