@@ -867,16 +867,16 @@ impl HardIronEstimator {
             x_free[i] += dx[i];
         }
         let mut cov = inverse_from_cholesky5(&l);
-        let free_cov = cov;
+        // Two Gauss-Newton steps: the first only moves the linearisation
+        // point; the second's rank-one update is applied to the covariance
+        // in place (no second 5x5 copy on the stack).
         let mut x = x_free;
+        let mut last = None;
         for _ in 0..2 {
             let Some((g, y, var)) = self.constraint(&x) else {
                 break;
             };
-            let mut cg = [0.0f32; DIM];
-            for i in 0..DIM {
-                cg[i] = dot5(&free_cov[i], &g);
-            }
+            let cg: [f32; DIM] = core::array::from_fn(|i| dot5(&cov[i], &g));
             let denom = var + dot5(&g, &cg);
             if denom.is_nan() || denom <= 0.0 {
                 break;
@@ -884,8 +884,13 @@ impl HardIronEstimator {
             let gain = (y - dot5(&g, &x_free)) / denom;
             for i in 0..DIM {
                 x[i] = x_free[i] + cg[i] * gain;
+            }
+            last = Some((cg, denom));
+        }
+        if let Some((cg, denom)) = last {
+            for i in 0..DIM {
                 for j in 0..DIM {
-                    cov[i][j] = free_cov[i][j] - cg[i] * cg[j] / denom;
+                    cov[i][j] -= cg[i] * cg[j] / denom;
                 }
             }
         }
