@@ -16,7 +16,8 @@
 //! the trace format, ready for the `fit` and `replay` examples.
 //!
 //! Scenarios: `standard` (default), `windy`, `battery-sag`, `agricultural`,
-//! `quad`, `octo`, `paper-hard-iron`, `paper-yaw-bias`. Closed loop (default):
+//! `quad`, `octo`, `paper-hard-iron`, `paper-yaw-bias`, `hostile` (soft iron,
+//! a misaligned, slow and late compass, late GNSS, a larger tilt error). Closed loop (default):
 //! the simulated autopilot steers with the pipeline's heading, as in firmware;
 //! open loop: it steers with its own raw compass, as in a recorded log that is
 //! replayed.
@@ -135,6 +136,7 @@ pub fn scenario_by_name(name: &str, seed: u64) -> Option<Scenario> {
         "octo" => Scenario::octo(seed),
         "paper-hard-iron" => Scenario::paper_hard_iron(seed),
         "paper-yaw-bias" => Scenario::paper_yaw_bias(seed),
+        "hostile" => Scenario::hostile(seed),
         _ => return None,
     })
 }

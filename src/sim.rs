@@ -335,6 +335,13 @@ pub struct Sensors {
     /// measured, s (conversion and bus time); rounded down to whole IMU
     /// ticks.
     pub mag_delay_s: f32,
+    /// Soft iron: the matrix the compass sees the external (Earth) field
+    /// through, row-major; identity when `None`.
+    pub mag_soft_iron: Option<[[f32; 3]; 3]>,
+    /// The compass's mounting error against the IMU: roll, pitch and yaw of
+    /// its axes, rad (aerospace order); it turns everything the compass
+    /// measures.
+    pub mag_misalignment_rad: [f32; 3],
 }
 
 impl Default for Sensors {
@@ -354,6 +361,8 @@ impl Default for Sensors {
             mag_drift_g: 0.0,
             mag_rate_hz: None,
             mag_delay_s: 0.0,
+            mag_soft_iron: None,
+            mag_misalignment_rad: [0.0; 3],
         }
     }
 }
@@ -506,6 +515,54 @@ impl Scenario {
     /// Random hexacopter, heading bias +-(10..35) deg, the standard script.
     pub fn standard(seed: u64) -> Self {
         Self::base("standard", seed, Airframe::Hex)
+    }
+
+    /// The standard flight with the errors real flights have and the other
+    /// scenarios leave out, drawn per seed: soft iron (scale +-5 %, cross
+    /// terms +-3 %), the compass turned 1-3 deg from the IMU, a compass at
+    /// 10-100 Hz whose samples are 5-15 ms old, GNSS at 1-10 Hz and
+    /// 0.05-0.25 s late, an AHRS tilt error of 0.5-1 deg.
+    pub fn hostile(seed: u64) -> Self {
+        let mut s = Self::base("hostile", seed, Airframe::Hex);
+        let mut rng = Rng::new(seed ^ 0x4057_11E);
+        let mut si = [[0.0f32; 3]; 3];
+        for (i, row) in si.iter_mut().enumerate() {
+            row[i] = (1.0 + rng.sign() * rng.range(0.0, 0.05)) as f32;
+        }
+        for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+            let c = (rng.sign() * rng.range(0.0, 0.03)) as f32;
+            si[i][j] = c;
+            si[j][i] = c;
+        }
+        s.sensors.mag_soft_iron = Some(si);
+        let axis = rng.unit_vector();
+        let angle = rng.range(1.0, 3.0).to_radians();
+        s.sensors.mag_misalignment_rad = axis.map(|a| (a * angle) as f32);
+        s.sensors.mag_rate_hz = Some(rng.range(10.0, 100.0) as f32);
+        s.sensors.mag_delay_s = rng.range(0.005, 0.015) as f32;
+        s.sensors.gnss_rate_hz = [1.0, 2.0, 5.0, 10.0][(rng.range(0.0, 3.999)) as usize];
+        s.sensors.gnss_latency_s = rng.range(0.05, 0.25) as f32;
+        s.sensors.attitude_noise_rad = rng.range(0.5, 1.0).to_radians() as f32;
+        s
+    }
+
+    /// [`Scenario::hostile`] on a vehicle that never had a ground ramp: its
+    /// motors add 5-15 % of |B| at full command (about a third of that at
+    /// hover), which the pipeline, flown without a motor model, does not
+    /// know.
+    pub fn hostile_no_ramp(seed: u64) -> Self {
+        let mut s = Self::hostile(seed);
+        s.name = String::from("hostile-no-ramp");
+        let mut rng = Rng::new(seed ^ 0x0_4A3B);
+        let full = rng.range(0.05, 0.15);
+        let p = f64::from(s.vehicle.current_exponent);
+        let hover = full * (1.0f64 / 3.0).sqrt().powf(p);
+        let field = f64::from(s.env.field_g);
+        let fresh =
+            Vehicle::random_with(Airframe::Hex, seed, 0.1..0.6, hover..hover * 1.0001, field);
+        s.vehicle.motor_field_g = fresh.motor_field_g;
+        s.vehicle.current_exponent = fresh.current_exponent;
+        s
     }
 
     /// Standard, with a 6 m/s wind from a random direction and 1.5 m/s gusts.
@@ -967,13 +1024,24 @@ impl Simulator {
         let hi = self.sc.vehicle.hard_iron_g;
         let drift = self.sc.sensors.mag_drift_g as f64 * (t / self.t_end.max(1e-9));
         let sig_m = self.sc.sensors.mag_noise_g as f64;
+        let seen = match self.sc.sensors.mag_soft_iron {
+            Some(a) => {
+                let m = a.map(|row| row.map(f64::from));
+                mul(&m, earth_body)
+            }
+            None => earth_body,
+        };
         let mut mag = [0.0; 3];
         for (k, m) in mag.iter_mut().enumerate() {
-            *m = earth_body[k]
-                + hi.get(k) as f64
-                + motor_g[k]
-                + drift * self.drift_dir[k]
-                + sig_m * self.rng.normal();
+            *m = seen[k] + hi.get(k) as f64 + motor_g[k];
+        }
+        let [mr, mp, my] = self.sc.sensors.mag_misalignment_rad.map(f64::from);
+        let misaligned = (mr != 0.0 || mp != 0.0 || my != 0.0).then(|| rot(mr, mp, my));
+        // What the compass's own axes see of a body-frame vector.
+        let in_compass = |v: [f64; 3]| misaligned.map_or(v, |m| mul_t(&m, v));
+        mag = in_compass(mag);
+        for (k, m) in mag.iter_mut().enumerate() {
+            *m += drift * self.drift_dir[k] + sig_m * self.rng.normal();
         }
 
         // The compass delivers a sample measured `mag_delay_s` ago, at its
@@ -1076,8 +1144,8 @@ impl Simulator {
 
         let truth = Truth {
             yaw_rad: wrap_pi(self.yaw as f32),
-            hard_iron_g: hi,
-            motor_g: v3(motor_g),
+            hard_iron_g: v3(in_compass([hi.x as f64, hi.y as f64, hi.z as f64])),
+            motor_g: v3(in_compass(motor_g)),
             heading_bias_rad: self.sc.env.heading_bias_rad(),
             earth_body_g: v3(earth_body),
             supply_v: supply as f32,
@@ -1168,6 +1236,15 @@ pub fn rot(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
         [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
         [-sp, cp * sr, cp * cr],
+    ]
+}
+
+/// `M v`.
+pub fn mul(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [
+        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
     ]
 }
 

@@ -78,31 +78,20 @@ fn accept<const N: usize>(name: &str, make: fn(u64) -> Scenario, bound: Bound) {
     );
 }
 
-/// The acceptance bound: every flight within 1.0 deg RMS and 2.0 deg p95,
-/// but for the two flights of one seed, which stay within 1.2 deg.
+/// The acceptance bound: every flight within 1.0 deg RMS and 2.0 deg p95.
 ///
-/// What is left is mostly the simulated AHRS's tilt error (0.3 deg,
-/// wandering with a 2 s correlation time): it biases the heading by
-/// `tan(inclination)` times itself (about 0.5-0.7 deg RMS with a perfect
-/// heading bias) and, leaked as `g` times itself into the levelled specific
-/// force, leaves the heading-bias estimate up to 0.6 deg off (see the
-/// `yaw_bias` module docs). Measured: worst 1.09 deg RMS, 1.85 deg p95 (seed
-/// 11, both steerings; the rest within 0.88 deg). On that seed the vertical
-/// hard iron is 1.6 % of |B| off and stays out, within one of its sigmas
-/// (2.1 %): the hard-iron estimator applies only what its evidence
-/// supports (see the `hard_iron` module docs). The previous estimator, which
-/// applied every block, had a worst of 0.86 deg here and did harm on the
-/// recorded flights.
+/// Measured: worst 0.87 deg RMS, 1.77 deg p95. What is left is mostly the
+/// simulated AHRS's tilt error (0.3 deg, wandering with a 2 s correlation
+/// time): it biases the heading by `tan(inclination)` times itself (about
+/// 0.5-0.7 deg RMS with a perfect heading bias) and, leaked as `g` times
+/// itself into the levelled specific force, leaves the heading-bias estimate
+/// up to 0.6 deg off (see the `yaw_bias` module docs).
 #[test]
 fn standard_hexacopter() {
     accept::<6>(
         "standard",
         Scenario::standard,
-        Bound {
-            exceedances: 2,
-            ceiling_rms_deg: 1.2,
-            ..Bound::strict(1.0, Some(2.0))
-        },
+        Bound::strict(1.0, Some(2.0)),
     );
 }
 
