@@ -168,8 +168,15 @@ fn attitude_forms_agree() {
     let h = |a: Attitude| {
         multirotor_compass::magnetic_heading(field, &a.tilt().unwrap(), &cfg).unwrap()
     };
-    assert!((h(euler) - h(down)).abs() < 1e-5);
-    assert!((h(euler) - h(quat)).abs() < 1e-5);
+    // With `fast-math` the Euler form's sine and cosine and every `atan2`
+    // are micromath's (about 1e-3 and 3e-3 rad, see the `math` module).
+    let tol = if cfg!(feature = "fast-math") {
+        1e-2
+    } else {
+        1e-5
+    };
+    assert!((h(euler) - h(down)).abs() < tol);
+    assert!((h(euler) - h(quat)).abs() < tol);
 }
 
 /// Each prior of the heading-bias stage does what its documentation says,
