@@ -11,8 +11,8 @@
 
 /// Square root, [`sqrt_newton`] with or without `fast-math`: micromath's
 /// (relative error about 5e-4) is too coarse for the hard-iron estimator,
-/// whose pair projections are differences of squared norms, and the Newton
-/// root costs only about 20 instructions. `sqrt(negative)` is NaN, as for
+/// whose sums of squares it takes the root of, and the Newton root costs
+/// only about 28 instructions. `sqrt(negative)` is NaN, as for
 /// `f32::sqrt`.
 #[inline]
 pub fn sqrt(x: f32) -> f32 {
@@ -20,8 +20,10 @@ pub fn sqrt(x: f32) -> f32 {
 }
 
 /// Square root within 1 ulp of the exact value (0.74 ulp measured) (the unit tests check it
-/// against `f64` over the whole normal range), in about 20 instructions on a
-/// Cortex-M4F against about 55 for libm's integer `sqrtf`: stable Rust offers
+/// against `f64` over the whole normal range), in about 28 instructions on a
+/// Cortex-M4F (`benches/cortex-m/run.sh` prints it: the mean of 32 calls in
+/// a loop) against about 55 for libm's integer `sqrtf` (measured when it
+/// was replaced): stable Rust offers
 /// `no_std` code no way to reach the FPU's `VSQRT` without `unsafe`.
 ///
 /// The classic reciprocal-square-root seed (the exponent halved by a shift),
@@ -120,8 +122,10 @@ pub(crate) fn atan2_inline(y: f32, x: f32) -> f32 {
 
 /// Four-quadrant arctangent within 3e-7 rad of the exact value (2.9e-7
 /// measured near pi, where one ulp is 2.4e-7; the unit tests check it
-/// against `f64`), in about 40 instructions on a Cortex-M4F against about 80
-/// for libm's `atan2f`.
+/// against `f64`), in about 75 instructions on a Cortex-M4F
+/// (`benches/cortex-m/run.sh`, as for [`sqrt_newton`]; micromath's, with
+/// `fast-math`, 36) against about 80 for libm's `atan2f` (measured when it
+/// was replaced).
 ///
 /// The ratio `a = min(|x|, |y|) / max(|x|, |y|)` in [0, 1] is reduced to
 /// `|t| <= tan(pi/12)` with `atan(a) = pi/6 + atan((a sqrt 3 - 1) / (a + sqrt 3))`

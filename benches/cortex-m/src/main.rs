@@ -172,6 +172,28 @@ fn heading_of(field: Vec3, tilt: &Tilt, cfg: &HeadingConfig) -> Option<f32> {
     magnetic_heading(field, tilt, cfg).ok()
 }
 
+/// Calls of the scalar functions per measurement: one is below the
+/// SysTick's resolution of 40 instructions.
+const SCALAR_REPS: u32 = 32;
+
+#[inline(never)]
+fn sqrt_of(x: f32) -> f32 {
+    let mut acc = 0.0;
+    for _ in 0..SCALAR_REPS {
+        acc += multirotor_compass::math::sqrt(black_box(x));
+    }
+    acc
+}
+
+#[inline(never)]
+fn atan2_of(y: f32, x: f32) -> f32 {
+    let mut acc = 0.0;
+    for _ in 0..SCALAR_REPS {
+        acc += multirotor_compass::math::atan2(black_box(y), black_box(x));
+    }
+    acc
+}
+
 #[inline(never)]
 fn tilt_of(roll: f32, pitch: f32) -> Option<Tilt> {
     Tilt::from_euler(roll, pitch).ok()
@@ -280,7 +302,18 @@ fn run() {
     let cfg = HeadingConfig::default();
     let mut heading = Stats::new();
     let mut tilt = Stats::new();
-    for r in Flight::new(flight::euler).rows() {
+    let (mut sqrt, mut atan2) = (Stats::new(), Stats::new());
+    // Rows with a compass sample: the others carry a zero field.
+    for r in Flight::new(flight::euler)
+        .rows()
+        .filter(|r| r.flags & record::MAG != 0)
+    {
+        let (v, m) = measure(|| sqrt_of(black_box(r.mag_g.norm_squared())));
+        black_box(v);
+        sqrt.add(m);
+        let (v, m) = measure(|| atan2_of(black_box(r.mag_g.y), black_box(r.mag_g.x)));
+        black_box(v);
+        atan2.add(m);
         let (t, m) = measure(|| tilt_of(black_box(r.roll), black_box(r.pitch)));
         tilt.add(m);
         if let Some(t) = t {
@@ -310,6 +343,13 @@ fn run() {
             s.n
         );
     };
+    let per_call = |s: &Stats| s.mean(ovh) / u64::from(SCALAR_REPS);
+    hprintln!(
+        "  math::sqrt {:>4}, math::atan2 {:>4} (per call, mean of {} in a loop, the loop's add and black_box included)",
+        per_call(&sqrt),
+        per_call(&atan2),
+        SCALAR_REPS
+    );
     one("Tilt::from_euler", &tilt);
     one("magnetic_heading", &heading);
     one("MotorFit::push (ground ramp)", &fit_stats);
