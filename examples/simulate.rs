@@ -168,8 +168,45 @@ fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String>
         rec.missing_headings()
     );
 
+    let last = |v: &[f64]| v.last().copied().unwrap_or(f64::NAN);
+    let rms_from = |v: &[f64]| {
+        let (sq, n) = rec
+            .t_s
+            .iter()
+            .zip(v)
+            .filter(|(t, _)| **t >= from)
+            .fold((0.0, 0usize), |(sq, n), (_, x)| (sq + x * x, n + 1));
+        (sq / n.max(1) as f64).sqrt()
+    };
+    let raw = rec.stage_stats(0, from);
+    let end = rec.stage_stats(3, from);
     println!();
-    println!("heading error against the truth, last 40 % of the flight (t >= {from:.0} s)");
+    println!("what each stage removes, against the truth (last 40 %: t >= {from:.0} s)");
+    println!("  term           before the stage          left after it");
+    println!(
+        "  motor field    {:6.2} % of |B| (RMS)     {:6.2} % of |B| (RMS)",
+        rms_from(&rec.motor_field_pct),
+        rms_from(&rec.motor_residual_pct)
+    );
+    println!(
+        "  hard iron      {:6.2} % of |B|           {:6.2} % of |B| (at the end)",
+        100.0 * scenario.vehicle.hard_iron_g.norm() / scenario.env.field_g,
+        last(&rec.hard_iron_error_pct)
+    );
+    println!(
+        "  heading bias   {:6.2} deg                {:6.2} deg (at the end)",
+        scenario.env.heading_bias_rad().to_degrees(),
+        last(&rec.yaw_bias_error_deg)
+    );
+    println!(
+        "  heading        {:6.2} deg RMS (raw)      {:6.2} deg RMS",
+        raw.rms, end.rms
+    );
+    println!();
+    println!(
+        "heading error with the corrections applied so far (cumulative: until the hard iron is"
+    );
+    println!("removed it dominates, so the motor model's row alone can look worse than raw)");
     println!("  stage              RMS (deg)  p95 (deg)  max (deg)");
     for (i, name) in STAGES.iter().enumerate() {
         let s = rec.stage_stats(i, from);

@@ -74,6 +74,10 @@ pub struct FlightRecord<const N: usize> {
     pub hard_iron_error_pct: Vec<f64>,
     /// Per tick: heading-bias estimate error, deg.
     pub yaw_bias_error_deg: Vec<f64>,
+    /// Per tick: the true motor interference, % of |B|.
+    pub motor_field_pct: Vec<f64>,
+    /// Per tick: what the motor model leaves of it (`|model - truth|`), % of |B|.
+    pub motor_residual_pct: Vec<f64>,
     /// Every pipeline output, for bit-for-bit comparisons.
     pub outputs: Vec<Output>,
     /// Any non-finite number in any output.
@@ -93,6 +97,8 @@ impl<const N: usize> Default for FlightRecord<N> {
             stage_error_deg: Default::default(),
             hard_iron_error_pct: Vec::new(),
             yaw_bias_error_deg: Vec::new(),
+            motor_field_pct: Vec::new(),
+            motor_residual_pct: Vec::new(),
             outputs: Vec::new(),
             non_finite: false,
             duration_s: 0.0,
@@ -214,6 +220,10 @@ pub fn fly_with<const N: usize>(
             .push(100.0 * (out.hard_iron_g - st.truth.hard_iron_g).norm() as f64 / field);
         rec.yaw_bias_error_deg
             .push(angle_diff(out.yaw_bias_rad, st.truth.heading_bias_rad).to_degrees() as f64);
+        rec.motor_field_pct
+            .push(100.0 * f64::from(st.truth.motor_g.norm()) / field);
+        rec.motor_residual_pct
+            .push(100.0 * f64::from((motor - st.truth.motor_g).norm()) / field);
         rec.outputs.push(out);
     }
     rec.final_diagnostics = Some(pipeline.diagnostics());
