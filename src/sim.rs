@@ -524,7 +524,7 @@ impl Scenario {
     /// 0.05-0.25 s late, an AHRS tilt error of 0.5-1 deg.
     pub fn hostile(seed: u64) -> Self {
         let mut s = Self::base("hostile", seed, Airframe::Hex);
-        let mut rng = Rng::new(seed ^ 0x4057_11E);
+        let mut rng = Rng::new(seed ^ 0x0405_711E);
         let mut si = [[0.0f32; 3]; 3];
         for (i, row) in si.iter_mut().enumerate() {
             row[i] = (1.0 + rng.sign() * rng.range(0.0, 0.05)) as f32;
