@@ -32,7 +32,7 @@ use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
 };
 use multirotor_compass::pipeline::{Calibration, Output};
-use multirotor_compass::replay::{replay, write_outputs};
+use multirotor_compass::replay::{ReplayRun, replay_run, write_outputs};
 use multirotor_compass::trace::{Trace, read_trace_file};
 use multirotor_compass::with_motor_count;
 
@@ -88,10 +88,16 @@ fn run() -> Result<(), String> {
                 .autopilot_hard_iron_g()
                 .ok_or_else(|| format!("{flight}: no autopilot_hard_iron_g to start from"))?;
         }
-        replay(&trace, &cal).map_err(|e| e.to_string())?
+        replay_run(&trace, &cal, true).map_err(|e| e.to_string())?
     })
     .ok_or_else(|| format!("{flight}: {n} motors; 1 to 12 are supported"))?;
 
+    let ReplayRun {
+        outputs,
+        earth_field,
+        diagnostics,
+        field_strength_g,
+    } = outputs;
     let file = std::fs::File::create(out_path).map_err(|e| format!("{out_path}: {e}"))?;
     write_outputs(std::io::BufWriter::new(file), &trace, &outputs)
         .map_err(|e| format!("{out_path}: {e}"))?;
@@ -110,6 +116,28 @@ fn run() -> Result<(), String> {
             last.yaw_bias_rad.to_degrees()
         );
     }
+    let deg = |r: Option<f32>| {
+        r.map_or("unknown".to_string(), |r| {
+            format!("{:.1} deg", r.to_degrees())
+        })
+    };
+    let gauss = |g: Option<f32>| g.map_or("unknown".to_string(), |g| format!("{g:.3} G"));
+    match earth_field {
+        Some(f) => println!(
+            "Earth field (World Magnetic Model at {:.4}, {:.4}): {:.3} G, inclination {:.1} deg, declination {:.2} deg",
+            f.position.latitude_deg,
+            f.position.longitude_deg,
+            f.strength_g,
+            f.inclination_rad.to_degrees(),
+            f.declination_rad.to_degrees()
+        ),
+        None => println!("Earth field: no model (the trace has no GNSS position or no date)"),
+    }
+    println!(
+        "learned: field strength {} (as this compass sees it), inclination {}",
+        gauss(field_strength_g),
+        deg(diagnostics.inclination_rad)
+    );
     report_against_reference(&trace, &outputs, plot_path.as_deref())
 }
 

@@ -177,6 +177,13 @@ pub fn fly_with<const N: usize>(
             ..FlightRecord::default()
         };
     };
+    // At a real site, the World Magnetic Model's field, as firmware hands it
+    // in at the first GNSS fix.
+    if let Some((position, date)) = scenario.env.site
+        && let Ok(f) = crate::earth_field::EarthField::at(position, date)
+    {
+        pipeline.set_earth_field(Some(&f));
+    }
     let field = scenario.env.field_g as f64;
     let mut sim = Simulator::new(scenario.clone());
     let mut rec = FlightRecord {

@@ -87,6 +87,8 @@ pub struct ReplayRun {
     pub earth_field: Option<EarthField>,
     /// The pipeline's diagnostics after the last row.
     pub diagnostics: Diagnostics,
+    /// The field strength the pipeline learned, G, when it has.
+    pub field_strength_g: Option<f32>,
 }
 
 /// [`replay`], with the World Magnetic Model used or not (`earth_field`),
@@ -128,6 +130,7 @@ pub fn replay_run<const N: usize>(
         outputs,
         earth_field: field,
         diagnostics: pipeline.diagnostics(),
+        field_strength_g: pipeline.calibration().field_strength_g,
     })
 }
 

@@ -157,6 +157,17 @@ impl Airframe {
     }
 }
 
+/// Flying sites of [`Scenario::hostile`], latitude and longitude, deg: from
+/// a shallow dip near the equator to 75 deg.
+pub const SITES: [(f32, f32); 6] = [
+    (47.4, 8.5),    // Zurich
+    (39.7, -105.0), // Denver
+    (-33.9, 151.2), // Sydney
+    (1.35, 103.8),  // Singapore
+    (64.1, -21.9),  // Reykjavik
+    (-23.5, -46.6), // Sao Paulo
+];
+
 /// The vehicle: what is fixed to the body.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Vehicle {
@@ -247,6 +258,13 @@ pub struct Environment {
     pub declination_told_rad: f32,
     /// Constant navigation-frame disturbance (NED), gauss.
     pub nav_disturbance_g: Vec3,
+    /// Where and when the vehicle flies, when at a real site: the trace rows
+    /// carry the position and its metadata the date, so that the pipeline can
+    /// ask the World Magnetic Model (see [`Environment::at_site`]).
+    pub site: Option<(
+        crate::earth_field::GeoPosition,
+        crate::earth_field::CalendarDate,
+    )>,
     /// Mean wind, NED (north, east), m/s.
     pub wind_ned_m_s: [f32; 2],
     /// Gust strength (standard deviation per horizontal axis), m/s.
@@ -261,6 +279,7 @@ impl Default for Environment {
             declination_rad: 0.0,
             declination_told_rad: 0.0,
             nav_disturbance_g: Vec3::ZERO,
+            site: None,
             wind_ned_m_s: [0.0, 0.0],
             gust_m_s: 0.0,
         }
@@ -268,6 +287,29 @@ impl Default for Environment {
 }
 
 impl Environment {
+    /// Places the vehicle at `position` on `date`: the field is the World
+    /// Magnetic Model's there, with a local anomaly drawn from `rng` (strength
+    /// within +-3 %, inclination and declination within +-1 deg of the
+    /// model); the declination the pipeline is told is the model's. `false`
+    /// (and nothing changed) where the model gives no field.
+    pub fn at_site(
+        &mut self,
+        position: crate::earth_field::GeoPosition,
+        date: crate::earth_field::CalendarDate,
+        rng: &mut Rng,
+    ) -> bool {
+        let Ok(f) = crate::earth_field::EarthField::at(position, date) else {
+            return false;
+        };
+        let deg = |d: f64| d.to_radians() as f32;
+        self.field_g = f.strength_g * rng.range(0.97, 1.03) as f32;
+        self.inclination_rad = f.inclination_rad + deg(rng.range(-1.0, 1.0));
+        self.declination_rad = f.declination_rad + deg(rng.range(-1.0, 1.0));
+        self.declination_told_rad = f.declination_rad;
+        self.site = Some((position, date));
+        true
+    }
+
     /// The Earth field in NED (true north), gauss.
     pub fn earth_field_ned(&self) -> Vec3 {
         let (si, ci) = (self.inclination_rad as f64).sin_cos();
@@ -543,6 +585,21 @@ impl Scenario {
         s.sensors.gnss_rate_hz = [1.0, 2.0, 5.0, 10.0][(rng.range(0.0, 3.999)) as usize];
         s.sensors.gnss_latency_s = rng.range(0.05, 0.25) as f32;
         s.sensors.attitude_noise_rad = rng.range(0.5, 1.0).to_radians() as f32;
+        let (lat, lon) = SITES[(rng.range(0.0, SITES.len() as f64 - 1e-9)) as usize];
+        let placed = s.env.at_site(
+            crate::earth_field::GeoPosition {
+                latitude_deg: lat,
+                longitude_deg: lon,
+                altitude_m: 300.0,
+            },
+            crate::earth_field::CalendarDate {
+                year: 2026,
+                month: 6,
+                day: 1,
+            },
+            &mut rng,
+        );
+        debug_assert!(placed, "every site is inside the model");
         s
     }
 
@@ -839,6 +896,17 @@ impl Simulator {
 
     /// The trace metadata of this simulation.
     pub fn meta(&self) -> TraceMeta {
+        let mut meta = self.meta_without_site();
+        if let Some((_, d)) = self.sc.env.site {
+            meta.extra.push((
+                String::from("date"),
+                format!("{:04}-{:02}-{:02}", d.year, d.month, d.day),
+            ));
+        }
+        meta
+    }
+
+    fn meta_without_site(&self) -> TraceMeta {
         let kind = if self.sc.script == Script::MotorRamp {
             TraceKind::MotorRamp
         } else {
@@ -1152,6 +1220,12 @@ impl Simulator {
             believed_yaw_rad: wrap_pi(self.believed as f32),
             mag_age_s: delivered.map(|(_, age)| age),
         };
+        let site = self
+            .sc
+            .env
+            .site
+            .filter(|_| gnss)
+            .map(|(position, _)| position);
         let row = TraceRow {
             t_s: t,
             mag_g: delivered.map(|(m, _)| v3(m)),
@@ -1165,8 +1239,13 @@ impl Simulator {
             fwd_only,
             supply_v: Some((supply + 0.02 * self.rng.normal()) as f32),
             true_yaw_rad: Some(truth.yaw_rad),
-            true_hard_iron_g: Some(hi),
+            true_hard_iron_g: Some(truth.hard_iron_g),
             true_motor_g: Some(truth.motor_g),
+            // The site (the few hundred metres flown do not matter to the
+            // field model), on the rows with a GNSS sample.
+            lat_deg: site.map(|p| f64::from(p.latitude_deg)),
+            lon_deg: site.map(|p| f64::from(p.longitude_deg)),
+            alt_m: site.map(|p| p.altitude_m),
             ..TraceRow::default()
         };
         Some(SimTick { row, truth })

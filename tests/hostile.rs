@@ -5,14 +5,17 @@
 //! motor field (5–15 % of |B| at full command) unmodelled.
 //!
 //! Scored over the last 40 % of the standard flight against the truth, ten
-//! vehicles each. Measured (`cargo test --release --test hostile --
-//! --nocapture`): heading RMS median 2.9 deg, worst 4.4, with or without
-//! the ramp; the hard iron ends 3–10 % of |B| from the truth (soft iron
-//! moves the centre of the best sphere). The bounds are those with some
-//! margin, 3.5 deg median and 5.5 worst, and two that must hold whatever
-//! the vehicle: better than the raw compass, and the hard iron nearer the
-//! truth at the end than leaving it out. Beside them, the recorded flights
-//! (README): 1.8–7.9 deg with no ground calibration.
+//! vehicles each, at six real sites (the World Magnetic Model's field there
+//! with a local anomaly of +-3 % and +-1 deg: from a 0.23 G field with a
+//! shallow dip to a steep one at 64 deg north). Measured (`cargo test
+//! --release --test hostile -- --nocapture`): heading RMS median 2.9 deg,
+//! worst 5.5 (with the ramp) and 5.2 (without); the hard iron ends 3–12 %
+//! of |B| from the truth (soft iron moves the centre of the best sphere).
+//! The bounds are those with some margin, 3.5 deg median and 6.5 worst, and
+//! two that must hold whatever the vehicle: better than the raw compass,
+//! and the hard iron nearer the truth at the end than leaving it out.
+//! Beside them, the recorded flights (README): 1.8–10.9 deg with no ground
+//! calibration.
 
 use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::pipeline::{Calibration, PipelineConfig};
@@ -88,7 +91,7 @@ fn hostile_flights_with_a_ground_ramp() {
             (seed, sc)
         })
         .collect();
-    check("hostile", &scores, 3.5, 5.5);
+    check("hostile", &scores, 3.5, 6.5);
 }
 
 #[test]
@@ -108,5 +111,5 @@ fn hostile_flights_without_a_ground_ramp() {
             (seed, sc)
         })
         .collect();
-    check("no ramp", &scores, 3.5, 5.5);
+    check("no ramp", &scores, 3.5, 6.5);
 }
