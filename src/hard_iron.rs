@@ -63,6 +63,16 @@
 //!   `|B'| cos I * sigma_I`, `sigma_I` the model's own uncertainty and
 //!   [`HardIronConfig::inclination_sigma_rad`] in quadrature.
 //!
+//! A model that the flight contradicts is dropped rather than forced on
+//! it: when the constraint's innovation against the unconstrained solution
+//! exceeds [`CONSTRAINT_GATE_SIGMAS`] of its own and that solution's
+//! uncertainty, it stays out until the next
+//! [`HardIronEstimator::set_inclination`] and
+//! [`HardIronStatus::inclination_conflict`] says so. Handed the model of the
+//! wrong site (17 deg up for 63 deg down), the simulated flight would have
+//! moved its vertical offset 1.2 |B| and its heading 26 deg; with the check
+//! it is 0.03 deg from the flight with the right model.
+//!
 //! The model's **strength** is deliberately not used as a constraint. On
 //! the shared recorded flights the magnitude of the autopilot-calibrated
 //! field differs from the WMM strength by -41 % to +7 % (the Erle PXF's
@@ -181,6 +191,10 @@ const SENSOR_NOISE: f32 = 0.006;
 /// Horizontal 1-sigma, relative to `|B'|`, below which the inclination
 /// constraint is applied.
 const CONSTRAINT_AFTER_SIGMA: f32 = 0.1;
+
+/// Innovation of the inclination constraint, in its sigmas, beyond which
+/// the model is taken to contradict the flight and is dropped.
+pub const CONSTRAINT_GATE_SIGMAS: f32 = 4.0;
 
 /// Number of unknowns: `s_x, s_y, s_z, k, v`.
 const DIM: usize = 5;
@@ -362,6 +376,10 @@ pub struct HardIronStatus {
     pub gated_rows: u32,
     /// The inclination prior of the World Magnetic Model is in use.
     pub inclination_prior: bool,
+    /// The inclination prior was dropped: this flight's data contradict it
+    /// by more than [`CONSTRAINT_GATE_SIGMAS`] (a model for the wrong place
+    /// or date, or a local anomaly beyond its allowance).
+    pub inclination_conflict: bool,
 }
 
 /// The inclination prior: `sin I`, `cos I` and the 1-sigma, rad.
@@ -403,6 +421,9 @@ pub struct HardIronEstimator {
     r_norm: f32,
     r_vert: f32,
     inclination: Option<InclinationPrior>,
+    /// The data contradicted the inclination prior; it stays out until the
+    /// next [`HardIronEstimator::set_inclination`].
+    inclination_conflict: bool,
     /// Block being averaged: dt-weighted sums of `b` and `d`, and weight.
     block_b: Vec3,
     block_d: Vec3,
@@ -440,6 +461,7 @@ impl HardIronEstimator {
             r_norm: -1.0,
             r_vert: -1.0,
             inclination: None,
+            inclination_conflict: false,
             block_b: Vec3::ZERO,
             block_d: Vec3::ZERO,
             block_w: 0.0,
@@ -491,6 +513,7 @@ impl HardIronEstimator {
     /// [`HardIronConfig::inclination_sigma_rad`] is added in quadrature. A
     /// non-finite value clears it. Takes effect at the next solve.
     pub fn set_inclination(&mut self, inclination: Option<(f32, f32)>) {
+        self.inclination_conflict = false;
         self.inclination = inclination.and_then(|(i, sigma)| {
             let extra = self.config.inclination_sigma_rad;
             let s = math::sqrt(sigma * sigma + extra * extra);
@@ -583,7 +606,8 @@ impl HardIronEstimator {
             updates: self.updates,
             rejected_spikes: self.rejected_spikes,
             gated_rows: self.gated_rows,
-            inclination_prior: self.inclination.is_some(),
+            inclination_prior: self.inclination.is_some() && !self.inclination_conflict,
+            inclination_conflict: self.inclination_conflict,
         }
     }
 
@@ -834,7 +858,7 @@ impl HardIronEstimator {
     /// The inclination constraint linearised at `x`: the row `g`, its
     /// value and its variance; `None` while it does not apply.
     fn constraint(&self, x: &[f32; DIM]) -> Option<([f32; DIM], f32, f32)> {
-        let p = self.inclination?;
+        let p = self.inclination.filter(|_| !self.inclination_conflict)?;
         let f = math::sqrt(math::max(
             x[3] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
             0.0,
@@ -881,7 +905,14 @@ impl HardIronEstimator {
             if denom.is_nan() || denom <= 0.0 {
                 break;
             }
-            let gain = (y - dot5(&g, &x_free)) / denom;
+            let nu = y - dot5(&g, &x_free);
+            // The constraint's innovation against everything else known: a
+            // model that the data contradict is dropped, not forced on them.
+            if last.is_none() && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
+                self.inclination_conflict = true;
+                break;
+            }
+            let gain = nu / denom;
             for i in 0..DIM {
                 x[i] = x_free[i] + cg[i] * gain;
             }

@@ -14,8 +14,10 @@
 //! 3. **Hard iron** (eq. 16–19): the estimator learns from `b_m` and the
 //!    corrected field is `c = b_m - s_hat`.
 //! 4. **Disturbance check** (the paper's fourth class, navigation-frame
-//!    dynamic interference): once the hard iron has converged, the field
-//!    strength and inclination of `c` are compared with their learned values;
+//!    dynamic interference): once the hard iron has settled, the field
+//!    strength and inclination of `c` are compared with their learned values
+//!    (and the inclination with the World Magnetic Model's, when one was
+//!    handed in and the hard-iron estimator has not found it contradicted);
 //!    a departure beyond [`DisturbanceConfig`] flags the heading
 //!    [`Status::DEGRADED`] and freezes both learners while it lasts.
 //! 5. **Heading** (eq. 5, corrected): `psi_m = heading(c_f) + declination`,
@@ -482,6 +484,9 @@ pub struct CompassPipeline<const N: usize> {
     /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
     /// when the tolerance is pi or more), so the per-tick test needs no angle.
     inclination_tolerance_cos: f32,
+    /// The World Magnetic Model's inclination and the cosine of the
+    /// tolerance around it, while the disturbance check compares with it.
+    model_inclination: Option<(Inclination, f32)>,
     /// Learning time since the inclination learner last ran, s.
     inclination_pending_s: f32,
     disturbed_s: f32,
@@ -542,6 +547,7 @@ impl<const N: usize> CompassPipeline<N> {
             last_time_us: None,
             inclination: None,
             inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
+            model_inclination: None,
             inclination_pending_s: 0.0,
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
@@ -605,6 +611,19 @@ impl<const N: usize> CompassPipeline<N> {
             })
             .and_then(|f| Some((*f, Declination::new(f.declination_rad)?)));
         self.earth_field = usable.map(|(f, _)| f);
+        // The model's inclination with the check's tolerance widened by three
+        // of the model's sigmas and of the local deviation the hard-iron
+        // estimator allows (3 deg by default): 15 deg in all, where the
+        // recorded flights' compasses sit within 2-8 deg of the model.
+        self.model_inclination = usable.map(|(f, _)| {
+            let local = self.hard_iron.config().inclination_sigma_rad;
+            let sigma =
+                math::sqrt(f.inclination_sigma_rad * f.inclination_sigma_rad + local * local);
+            (
+                Inclination::new(f.inclination_rad),
+                tolerance_cos(self.config.disturbance.inclination_tolerance_rad + 3.0 * sigma),
+            )
+        });
         self.hard_iron
             .set_inclination(usable.map(|(f, _)| (f.inclination_rad, f.inclination_sigma_rad)));
         if !self.declination_fixed
@@ -725,8 +744,11 @@ impl<const N: usize> CompassPipeline<N> {
                     0.0
                 };
                 if self.disturbed_s > self.config.disturbance.recovery_s {
-                    // A lasting change is the new normal, not a disturbance.
+                    // A lasting change is the new normal, not a disturbance:
+                    // a local anomaly the model does not know, too, until
+                    // the next model field is handed in.
                     self.inclination = None;
+                    self.model_inclination = None;
                     self.disturbed_s = 0.0;
                 }
             }
@@ -975,7 +997,16 @@ impl<const N: usize> CompassPipeline<N> {
         let incl_off = self
             .inclination
             .is_some_and(|i| probe.cos_from_below(&i, self.inclination_tolerance_cos * probe.norm));
-        strength_off || incl_off
+        // The learned inclination follows a change slower than its time
+        // constant; the model's does not.
+        // Not once the hard-iron estimator has found the model contradicted
+        // by the flight's own data: then the model is wrong (the wrong place
+        // or date), not the field disturbed.
+        let model_off = self
+            .model_inclination
+            .filter(|_| !self.hard_iron.status().inclination_conflict)
+            .is_some_and(|(i, k)| probe.cos_from_below(&i, k * probe.norm));
+        strength_off || incl_off || model_off
     }
 
     fn learn_inclination(&mut self, probe: &Probe, dt_s: f32) {

@@ -22,6 +22,57 @@ fn scenario(seed: u64) -> (Scenario, Calibration<N>) {
     )
 }
 
+/// A World Magnetic Model field for the wrong site (Singapore's, 17 deg of
+/// upward inclination, for a flight at Zurich, 63 deg down) is found out by
+/// the hard-iron estimator, which drops its inclination prior instead of
+/// forcing the vertical offset 1.2 |B| away (26 deg of heading error when it
+/// did), and the disturbance check does not take the model's error for a
+/// disturbance. The right site's model raises no alarm.
+#[test]
+fn a_model_for_the_wrong_site_is_found_out_and_does_no_harm() {
+    use multirotor_compass::earth_field::{CalendarDate, GeoPosition};
+    let (mut s, cal) = scenario(3);
+    let date = CalendarDate {
+        year: 2026,
+        month: 6,
+        day: 1,
+    };
+    let at = |lat: f32, lon: f32| GeoPosition {
+        latitude_deg: lat,
+        longitude_deg: lon,
+        altitude_m: 400.0,
+    };
+    let mut rng = multirotor_compass::sim::Rng::new(9);
+    assert!(s.env.at_site(at(47.4, 8.5), date, &mut rng));
+    let run = |s: &Scenario| {
+        let rec = fly_with(s, &cal, PipelineConfig::default(), |_, _| {});
+        let flagged = rec
+            .outputs
+            .iter()
+            .filter(|o| o.status.contains(Status::DEGRADED))
+            .count();
+        let conflict = rec
+            .final_diagnostics
+            .expect("diagnostics")
+            .hard_iron
+            .inclination_conflict;
+        (flagged, conflict, rec.final_stats(0.4).rms)
+    };
+    let (right, right_conflict, right_rms) = run(&s);
+    // The field stays Zurich's; the model handed in is Singapore's.
+    s.env.site = Some((at(1.35, 103.8), date));
+    let (wrong, wrong_conflict, wrong_rms) = run(&s);
+    println!(
+        "right model: {right} ticks flagged, conflict {right_conflict}, RMS {right_rms:.2} deg; \
+         wrong model: {wrong} ticks flagged, conflict {wrong_conflict}, RMS {wrong_rms:.2} deg"
+    );
+    assert_eq!(right, 0, "false alarms with the right model");
+    assert!(!right_conflict);
+    assert!(wrong_conflict, "the wrong model was not found out");
+    assert_eq!(wrong, 0, "the wrong model taken for a disturbance");
+    assert!(wrong_rms < right_rms + 0.5, "{wrong_rms:.2} deg");
+}
+
 /// A 15 s disturbance of 0.15 G (30 % of the Earth field) late in the flight
 /// is detected on almost every tick, freezes both learners, and there are no
 /// false alarms on the undisturbed converged part.
