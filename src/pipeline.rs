@@ -342,59 +342,49 @@ pub enum NoHeading {
     Heading(HeadingError),
 }
 
-/// Status flags of one output, for logs and for the autopilot's health checks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct Status(u16);
-
-impl Status {
-    /// The tick was rejected whole.
-    pub const REJECTED: u16 = 1 << 0;
-    /// A navigation-frame disturbance is present: heading degraded, learning frozen.
-    pub const DEGRADED: u16 = 1 << 1;
-    /// A motor command was outside [0, 1] and was clamped.
-    pub const MOTOR_CLAMPED: u16 = 1 << 2;
-    /// The hard-iron estimate has converged.
-    pub const HARD_IRON_CONVERGED: u16 = 1 << 3;
-    /// The heading-bias estimate has converged.
-    pub const YAW_BIAS_CONVERGED: u16 = 1 << 4;
-    /// The hard-iron stage learned on this tick.
-    pub const HARD_IRON_LEARNED: u16 = 1 << 5;
-    /// The heading-bias stage learned on this tick.
-    pub const YAW_BIAS_LEARNED: u16 = 1 << 6;
-    /// An optional input (GNSS, gyro, accelerometer, voltage) was non-finite and dropped.
-    pub const INPUT_DROPPED: u16 = 1 << 7;
-    /// The field sample was a spike.
-    pub const SPIKE: u16 = 1 << 8;
-    /// The gap since the previous tick, or since the previous compass
-    /// sample, exceeded [`PipelineConfig::max_dt_s`].
-    pub const TIME_GAP: u16 = 1 << 9;
-    /// The motor model was scaled by the supply voltage.
-    pub const VOLTAGE_SCALED: u16 = 1 << 10;
-    /// The heading-bias stage cannot learn for a reason the caller controls:
-    /// the last GNSS sample came with an absurd speed accuracy, or with no
-    /// usable accelerometer and no forward-only stick report.
-    /// [`Diagnostics::yaw_bias`]`.blocked` says which.
-    pub const YAW_BIAS_BLOCKED: u16 = 1 << 11;
-    /// The tick carried a compass sample and it was used.
-    pub const FIELD_FRESH: u16 = 1 << 12;
-
-    /// The raw bits.
-    pub const fn bits(self) -> u16 {
-        self.0
+bitflags::bitflags! {
+    /// Status flags of one output, for logs and for the autopilot's health
+    /// checks: a typed flag set (`contains`, `|`, `bits`, iteration over the
+    /// set flags by name).
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Hash)]
+    pub struct Status: u16 {
+        /// The tick was rejected whole.
+        const REJECTED = 1 << 0;
+        /// A navigation-frame disturbance is present: heading degraded, learning frozen.
+        const DEGRADED = 1 << 1;
+        /// A motor command was outside [0, 1] and was clamped.
+        const MOTOR_CLAMPED = 1 << 2;
+        /// The hard-iron estimate has converged.
+        const HARD_IRON_CONVERGED = 1 << 3;
+        /// The heading-bias estimate has converged.
+        const YAW_BIAS_CONVERGED = 1 << 4;
+        /// The hard-iron stage learned on this tick.
+        const HARD_IRON_LEARNED = 1 << 5;
+        /// The heading-bias stage learned on this tick.
+        const YAW_BIAS_LEARNED = 1 << 6;
+        /// An optional input (GNSS, gyro, accelerometer, voltage) was non-finite and dropped.
+        const INPUT_DROPPED = 1 << 7;
+        /// The field sample was a spike.
+        const SPIKE = 1 << 8;
+        /// The gap since the previous tick, or since the previous compass
+        /// sample, exceeded [`PipelineConfig::max_dt_s`].
+        const TIME_GAP = 1 << 9;
+        /// The motor model was scaled by the supply voltage.
+        const VOLTAGE_SCALED = 1 << 10;
+        /// The heading-bias stage cannot learn for a reason the caller controls:
+        /// the last GNSS sample came with an absurd speed accuracy, or with no
+        /// usable accelerometer and no forward-only stick report.
+        /// [`Diagnostics::yaw_bias`]`.blocked` says which.
+        const YAW_BIAS_BLOCKED = 1 << 11;
+        /// The tick carried a compass sample and it was used.
+        const FIELD_FRESH = 1 << 12;
     }
+}
 
-    /// `true` when every bit of `flag` is set.
-    pub const fn contains(self, flag: u16) -> bool {
-        self.0 & flag == flag
-    }
-
-    fn set(&mut self, flag: u16, on: bool) {
-        if on {
-            self.0 |= flag;
-        } else {
-            self.0 &= !flag;
-        }
+#[cfg(feature = "defmt")]
+impl defmt::Format for Status {
+    fn format(&self, f: defmt::Formatter) {
+        defmt::write!(f, "Status({=u16:#b})", self.bits());
     }
 }
 
