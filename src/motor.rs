@@ -266,6 +266,33 @@ impl<const N: usize> MotorModel<N> {
         })
     }
 
+    /// What [`interference`](Self::interference) says of `commands` without
+    /// evaluating the model: the same error for a non-finite command, and
+    /// the same `clamped` and `voltage_scaled` flags (its `field_g` is
+    /// zero). For the ticks that carry no compass sample, where the field
+    /// is not needed but the commands are still checked.
+    pub fn check_commands(
+        &self,
+        commands: &[f32; N],
+        supply_v: Option<f32>,
+    ) -> Result<Interference, MotorError> {
+        let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
+        let hi = command_limit(ratio);
+        let hi_bits = hi.to_bits();
+        let in_range = commands
+            .iter()
+            .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits));
+        if !in_range && commands.iter().any(|u| !u.is_finite()) {
+            return Err(self.non_finite_sum_error(commands));
+        }
+        Ok(Interference {
+            field_g: Vec3::ZERO,
+            // -0 fails the bit test but is not moved by the clamp.
+            clamped: !in_range && commands.iter().any(|&u| u < 0.0 || u > hi),
+            voltage_scaled: ratio.is_some(),
+        })
+    }
+
     /// `sum poly_k(arg(u_k))` over the motors, for commands already known to
     /// be within [0, `hi`].
     #[inline(always)]
@@ -364,6 +391,42 @@ fn check_motor(k: usize, motor: &[[f32; 3]; 3]) -> Result<(), MotorError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn check_commands_agrees_with_interference() {
+        let mut m = MotorModel::<3>::zero();
+        m.coeffs[1][0] = [0.01, 0.002, -0.001];
+        let cases: [[f32; 3]; 8] = [
+            [0.1, 0.5, 0.9],
+            [0.0, -0.0, 1.0],
+            [-0.1, 0.5, 0.5],
+            [0.5, 1.2, 0.5],
+            [f32::NAN, 0.5, 0.5],
+            [0.5, f32::INFINITY, 0.5],
+            [0.5, 0.5, f32::NEG_INFINITY],
+            [0.99, 0.99, 0.99],
+        ];
+        for reference in [None, Some(25.2)] {
+            m.reference_voltage_v = reference;
+            for supply in [None, Some(22.0), Some(f32::NAN)] {
+                for u in &cases {
+                    let full = m.interference(u, supply);
+                    let check = m.check_commands(u, supply);
+                    match (full, check) {
+                        (Ok(a), Ok(b)) => {
+                            assert_eq!(
+                                (a.clamped, a.voltage_scaled),
+                                (b.clamped, b.voltage_scaled),
+                                "{u:?} {supply:?}"
+                            );
+                        }
+                        (Err(a), Err(b)) => assert_eq!(a, b, "{u:?}"),
+                        (a, b) => panic!("{u:?} {supply:?}: {a:?} against {b:?}"),
+                    }
+                }
+            }
+        }
+    }
 
     fn model() -> MotorModel<2> {
         MotorModel {

@@ -951,10 +951,14 @@ impl<const N: usize> CompassPipeline<N> {
         let tilt = tilt.map_err(TickError::Attitude)?;
         let mut dropped = false;
         let supply_v = keep_finite(tick.supply_v, |&v| math::is_finite(v), &mut dropped);
-        let interference = self
-            .motor
-            .interference(&tick.motors, supply_v)
-            .map_err(TickError::Motor)?;
+        // The model is evaluated only for a compass sample; the commands are
+        // checked on every tick.
+        let interference = if tick.field_g.is_some() {
+            self.motor.interference(&tick.motors, supply_v)
+        } else {
+            self.motor.check_commands(&tick.motors, supply_v)
+        }
+        .map_err(TickError::Motor)?;
         status.set(Status::MOTOR_CLAMPED, interference.clamped);
         status.set(Status::VOLTAGE_SCALED, interference.voltage_scaled);
         let gnss = keep_finite(tick.gnss, GnssVelocity::is_finite, &mut dropped);
