@@ -11,11 +11,16 @@
 //! pipeline is then warmed on the first [`WARM_S`] seconds of the flight, so
 //! the timed ticks run the converged estimators' steady path.
 //!
-//! - `step/N/stream`: the rest of the flight tick after tick (GNSS ticks
-//!   included, one in 40), restarting from the warm state when it runs out.
-//! - `step/N/plain`, `step/N/gnss`: one tick without (with) a GNSS sample,
-//!   each on a fresh copy of the pipeline as it was just before that tick,
-//!   cycling through 64 such ticks spread over the flight; copying is not timed.
+//! The flights run a 400 Hz IMU, a 100 Hz compass and 5 Hz GNSS.
+//!
+//! - `step/N/stream`: the rest of the flight tick after tick (a compass
+//!   sample on one in four, GNSS on one in 80), restarting from the warm
+//!   state when it runs out: the mean per IMU tick.
+//! - `step/N/imu-only`, `step/N/compass`, `step/N/gnss`: one tick with no
+//!   sample, with a compass sample, with a GNSS sample (and its compass
+//!   sample), each on a fresh copy of the pipeline as it was just before
+//!   that tick, cycling through 64 such ticks spread over the flight;
+//!   copying is not timed.
 //! - `stage/...`: each stage alone on the same data (N = 6), and
 //!   `MotorFit::push` over the whole ground ramp.
 
@@ -58,7 +63,10 @@ fn ticks<const N: usize>(scenario: Scenario) -> Vec<Tick<N>> {
         .collect()
 }
 
-fn data<const N: usize>(scenario: Scenario) -> Data<N> {
+fn data<const N: usize>(mut scenario: Scenario) -> Data<N> {
+    // The rates firmware meets: a 400 Hz IMU, a 100 Hz compass, 5 Hz GNSS.
+    scenario.sensors.imu_rate_hz = 400.0;
+    scenario.sensors.mag_rate_hz = Some(100.0);
     let model = fit_motor_model::<N>(&scenario.vehicle, SEED)
         .expect("simulated ramp fits")
         .model;
@@ -125,12 +133,17 @@ fn step_benches<const N: usize>(c: &mut Criterion, d: &Data<N>) {
     }
     let warm = p.clone();
     let rest = &d.flight[w..];
-    // States just before a spread of plain and GNSS ticks.
+    // States just before a spread of IMU-only, compass and GNSS ticks.
     let stride = (rest.len() / PAIRS).max(1);
-    let (mut plain, mut gnss) = (Vec::new(), Vec::new());
+    let (mut imu_only, mut compass, mut gnss) = (Vec::new(), Vec::new(), Vec::new());
     for (i, t) in rest.iter().enumerate() {
-        if i % stride == 0 && plain.len() < PAIRS && t.gnss.is_none() {
-            plain.push((p.clone(), *t));
+        let kind = if t.field_g.is_some() {
+            &mut compass
+        } else {
+            &mut imu_only
+        };
+        if t.gnss.is_none() && kind.len() < PAIRS && (i / stride) >= kind.len() {
+            kind.push((p.clone(), *t));
         }
         if gnss.len() < PAIRS && t.gnss.is_some() && (i / stride) >= gnss.len() {
             gnss.push((p.clone(), *t));
@@ -143,8 +156,13 @@ fn step_benches<const N: usize>(c: &mut Criterion, d: &Data<N>) {
             black_box(p.step(t));
         })
     });
-    g.bench_function("plain", |b| {
-        single(b, &plain, |p, t| {
+    g.bench_function("imu-only", |b| {
+        single(b, &imu_only, |p, t| {
+            black_box(p.step(t));
+        })
+    });
+    g.bench_function("compass", |b| {
+        single(b, &compass, |p, t| {
             black_box(p.step(t));
         })
     });
