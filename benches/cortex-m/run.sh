@@ -54,6 +54,8 @@ qemu=(qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic -monitor non
     -semihosting-config enable=on,target=native -icount shift=0,align=off,sleep=off)
 
 text_bytes() { arm-none-eabi-size -A "$1" | awk '$1 == ".text" { print $2 }'; }
+# Code and its constant tables: what flash holds for it.
+code_bytes() { arm-none-eabi-size -A "$1" | awk '$1 == ".text" || $1 == ".rodata" { n += $2 } END { print n }'; }
 
 if [ "${1:-}" = --breakdown ]; then
     cargo build --release --quiet --features "breakdown${2:+,$2}" --bin compass-cortex-m-bench
@@ -77,11 +79,15 @@ for features in "" fast-math; do
     cargo build --release --quiet "${flags[@]}" --bin compass-cortex-m-bench
     cargo build --release --quiet "${flags[@]}" --bin size-probe
     with=$(text_bytes "$elf_dir/size-probe")
+    with_code=$(code_bytes "$elf_dir/size-probe")
     cargo build --release --quiet --features "baseline${features:+,$features}" --bin size-probe
     without=$(text_bytes "$elf_dir/size-probe")
+    without_code=$(code_bytes "$elf_dir/size-probe")
     echo
     echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), maths: ${features:-default}"
     "${qemu[@]}" -kernel "$elf_dir/compass-cortex-m-bench"
     printf '%-14s%8d%8s  %-10s%s\n' text $((with - without)) "" "<= 12288" \
-        "bytes of .text that CompassPipeline::new + step add to a firmware ($with with, $without without: size-probe)"
+        "bytes of .text that CompassPipeline::new + step add to a firmware ($with with, $without without: size-probe, down vector)"
+    printf '%-14s%8d%8s  %-10s%s\n' "text+rodata" $((with_code - without_code)) "" "" \
+        "bytes of flash with their constant tables"
 done

@@ -2,7 +2,8 @@
 //! twice, as it is and with `--features baseline` (the same program without
 //! the pipeline), and the difference of the two `.text` sizes is what
 //! `CompassPipeline::new` and `step`, with everything they call, cost in flash.
-//! Both builds decode and touch the same ticks, so the harness cancels out.
+//! Both builds decode and touch the same ticks (attitude as the down vector,
+//! the cost table's first column), so the harness cancels out.
 
 #![no_std]
 #![no_main]
@@ -37,13 +38,13 @@ fn main() -> ! {
             reference_voltage_v: flight::MOTOR_REFERENCE_V,
         };
         if let Ok(mut p) = CompassPipeline::new(black_box(config), black_box(model)) {
-            for tick in Flight::new(flight::euler) {
+            for tick in Flight::new(flight::down) {
                 seen += u32::from(p.step(&tick).heading_rad.is_ok());
             }
         }
     }
     #[cfg(feature = "baseline")]
-    for tick in Flight::new(flight::euler) {
+    for tick in Flight::new(flight::down) {
         seen += u32::from(black_box(&tick).time_us & 1 == 0);
     }
     hprintln!("{}", seen);
