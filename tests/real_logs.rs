@@ -16,11 +16,11 @@ mod common;
 
 use std::path::PathBuf;
 
-use multirotor_compass::heading::{HeadingConfig, true_heading};
+use multirotor_compass::host::report::compass_heading;
 use multirotor_compass::pipeline::{Calibration, Output};
 use multirotor_compass::replay::replay;
 use multirotor_compass::trace::{Trace, TraceRow, read_trace_file};
-use multirotor_compass::{Tilt, Vec3, with_motor_count};
+use multirotor_compass::{Vec3, with_motor_count};
 
 const FLY_COMMAND: f32 = 0.15;
 const SKIP_S: f64 = 10.0;
@@ -54,11 +54,6 @@ fn run(trace: &Trace, hard_iron_g: Vec3) -> Vec<Output> {
         replay(trace, &cal).expect("default config")
     })
     .expect("1 to 12 motors")
-}
-
-fn compass_heading(field: Vec3, row: &TraceRow, declination_rad: f32) -> Option<f32> {
-    let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).ok()?;
-    true_heading(field, &tilt, declination_rad, &HeadingConfig::default()).ok()
 }
 
 fn flown(row: &TraceRow) -> bool {

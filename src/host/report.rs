@@ -40,7 +40,10 @@ pub struct HeadingErrors {
     pub autopilot: Vec<(f64, f64, bool)>,
 }
 
-fn compass_heading(field: Vec3, row: &TraceRow, declination_rad: f32) -> Option<f32> {
+/// The true heading, rad, of `field` tilt-compensated with `row`'s roll and
+/// pitch, `declination_rad` added: how the raw and the autopilot-calibrated
+/// compasses are scored. `None` where the geometry gives none.
+pub fn compass_heading(field: Vec3, row: &TraceRow, declination_rad: f32) -> Option<f32> {
     let tilt = Tilt::from_euler(row.roll_rad, row.pitch_rad).ok()?;
     true_heading(field, &tilt, declination_rad, &HeadingConfig::default()).ok()
 }
