@@ -203,7 +203,7 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
                 heading_rad: h + out.yaw_bias_rad,
                 tilt,
                 gnss: t.gnss,
-                fwd_only: t.fwd_only,
+                forward_only: t.forward_only,
                 gyro_rad_s: t.gyro_rad_s,
                 accel_m_s2: t.accel_m_s2,
                 heading_sin_cos: None,

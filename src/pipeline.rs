@@ -235,7 +235,7 @@ pub struct Tick<const N: usize> {
     pub gnss: Option<GnssVelocity>,
     /// The pilot commands forward/backward velocity alone (pitch stick) in a
     /// velocity mode; `None` when firmware does not report it.
-    pub fwd_only: Option<bool>,
+    pub forward_only: Option<bool>,
     /// Body rates, FRD, rad/s.
     pub gyro_rad_s: Option<Vec3>,
     /// Specific force, body FRD, m/s^2 (about `(0, 0, -9.81)` level and still).
@@ -256,7 +256,7 @@ impl<const N: usize> Tick<N> {
             motors,
             supply_v: None,
             gnss: None,
-            fwd_only: None,
+            forward_only: None,
             gyro_rad_s: None,
             accel_m_s2: None,
         }
@@ -306,8 +306,8 @@ impl<const N: usize> Tick<N> {
 
     /// With the pilot's forward-only stick report.
     #[must_use]
-    pub const fn with_fwd_only(mut self, fwd_only: bool) -> Self {
-        self.fwd_only = Some(fwd_only);
+    pub const fn with_fwd_only(mut self, forward_only: bool) -> Self {
+        self.forward_only = Some(forward_only);
         self
     }
 }
@@ -813,7 +813,7 @@ impl<const N: usize> CompassPipeline<N> {
                 heading_rad: heading,
                 tilt: checked.tilt,
                 gnss: checked.gnss,
-                fwd_only: tick.fwd_only,
+                forward_only: tick.forward_only,
                 gyro_rad_s: checked.gyro,
                 accel_m_s2: checked.accel,
                 heading_sin_cos: Some(heading_sin_cos),

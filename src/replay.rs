@@ -60,7 +60,7 @@ pub fn tick_from_row<const N: usize>(row: &TraceRow, time_us: u64) -> Tick<N> {
         motors,
         supply_v: row.supply_v,
         gnss,
-        fwd_only: row.fwd_only,
+        forward_only: row.forward_only,
         gyro_rad_s: row.gyro_rad_s,
         accel_m_s2: row.acc_m_s2,
     }

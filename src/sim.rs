@@ -423,7 +423,7 @@ pub enum Steering {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Script {
     /// About 175 s: hover, yaw turns both ways, +-15 deg roll/pitch manoeuvres,
-    /// four forward-and-back runs (`fwd_only`) at four headings, mixed-stick
+    /// four forward-and-back runs (`forward_only`) at four headings, mixed-stick
     /// turns, hover.
     Standard,
     /// Hover 1 s, then yaw at 30 deg/s for 59 s (the paper's Fig. 6 case).
@@ -455,8 +455,8 @@ pub struct Segment {
     pub right_m_s: f64,
     /// Pilot yaw-rate command, rad/s (clockwise positive).
     pub yaw_rate_rad_s: f64,
-    /// Reported `fwd_only` flag.
-    pub fwd_only: bool,
+    /// Reported `forward_only` flag.
+    pub forward_only: bool,
     /// Roll/pitch manoeuvre amplitude, rad: when non-zero the tilt follows a
     /// sine pattern (attitude mode) instead of the velocity loop.
     pub wobble_rad: f64,
@@ -470,7 +470,7 @@ impl Segment {
             forward_m_s: 0.0,
             right_m_s: 0.0,
             yaw_rate_rad_s: 0.0,
-            fwd_only: false,
+            forward_only: false,
             wobble_rad: 0.0,
         }
     }
@@ -507,7 +507,7 @@ impl Segment {
     pub fn run(speed_m_s: f64, duration_s: f64) -> Self {
         Self {
             forward_m_s: speed_m_s,
-            fwd_only: true,
+            forward_only: true,
             ..Self::hover(duration_s)
         }
     }
@@ -994,7 +994,7 @@ impl Simulator {
         let ground = self.sc.script == Script::MotorRamp;
 
         // Autopilot and dynamics.
-        let mut fwd_only = None;
+        let mut forward_only = None;
         let commands: Vec<f64>;
         let mut accel_ned = [0.0; 3];
         if ground {
@@ -1002,7 +1002,7 @@ impl Simulator {
             self.vel = [0.0; 3];
         } else {
             let seg = self.segment_at(t);
-            fwd_only = Some(seg.fwd_only);
+            forward_only = Some(seg.forward_only);
             let (roll_d, pitch_d) = if seg.wobble_rad > 0.0 {
                 let w = seg.wobble_rad;
                 (
@@ -1236,7 +1236,7 @@ impl Simulator {
             motors: commands.iter().map(|&u| u as f32).collect(),
             gnss,
             vel_ned_m_s: vel_out,
-            fwd_only,
+            forward_only,
             supply_v: Some((supply + 0.02 * self.rng.normal()) as f32),
             true_yaw_rad: Some(truth.yaw_rad),
             true_hard_iron_g: Some(truth.hard_iron_g),

@@ -34,7 +34,7 @@
 //! | `gyro_x/_y/_z`, `acc_x/_y/_z` | no | `gyro_rad_s`, `acc_m_s2` |
 //! | `gnss` | no, `0` or `1` (empty = `0`) | `gnss` |
 //! | `vel_n`, `vel_e`, `vel_d` | no | `vel_ned_m_s` |
-//! | `fwd_only` | no, `0` or `1` (empty = not known) | `fwd_only` |
+//! | `fwd_only` | no, `0` or `1` (empty = not known) | `forward_only` |
 //! | `supply_v` | no | `supply_v` (this crate's extension, see below) |
 //! | `lat_deg`, `lon_deg`, `alt_m` | no, on GNSS rows | `lat_deg`, `lon_deg`, `alt_m` |
 //! | `true_yaw`, `true_hard_iron_x/_y/_z`, `true_motor_x/_y/_z`, `ref_yaw`, `ap_mag_x/_y/_z`, `armed` | no | reference fields |
@@ -174,7 +174,7 @@ pub struct TraceRow {
     /// `vel_n`, `vel_e`, `vel_d`, m/s (NED).
     pub vel_ned_m_s: Option<[f32; 3]>,
     /// `fwd_only`: `Some` only when the column is present and the field not empty.
-    pub fwd_only: Option<bool>,
+    pub forward_only: Option<bool>,
     /// `supply_v`: battery voltage, V. A column this crate adds to format 1
     /// (unknown columns are ignored by other readers).
     pub supply_v: Option<f32>,
@@ -344,7 +344,7 @@ struct Columns {
     acc: [Option<usize>; 3],
     gnss: Option<usize>,
     vel: [Option<usize>; 3],
-    fwd_only: Option<usize>,
+    forward_only: Option<usize>,
     supply_v: Option<usize>,
     true_yaw: Option<usize>,
     true_hard_iron: [Option<usize>; 3],
@@ -448,7 +448,7 @@ impl Columns {
             acc: group("acc_", ["x", "y", "z"]),
             gnss: find("gnss"),
             vel: group("vel_", ["n", "e", "d"]),
-            fwd_only: find("fwd_only"),
+            forward_only: find("fwd_only"),
             supply_v: find("supply_v"),
             true_yaw: find("true_yaw"),
             true_hard_iron: group("true_hard_iron_", ["x", "y", "z"]),
@@ -551,7 +551,7 @@ impl RowFields<'_> {
             motors,
             gnss: self.flag(c.gnss)?.unwrap_or(false),
             vel_ned_m_s: self.vec3(c.vel)?,
-            fwd_only: self.flag(c.fwd_only)?,
+            forward_only: self.flag(c.forward_only)?,
             supply_v: self.opt(c.supply_v)?,
             true_yaw_rad: self.opt(c.true_yaw)?,
             true_hard_iron_g: self.vec3(c.true_hard_iron)?.map(Vec3::from_array),
@@ -716,7 +716,7 @@ struct Present {
     gyro: bool,
     acc: bool,
     gnss: bool,
-    fwd_only: bool,
+    forward_only: bool,
     supply_v: bool,
     true_yaw: bool,
     true_hard_iron: bool,
@@ -734,7 +734,7 @@ impl Present {
             gyro: any(|r| r.gyro_rad_s.is_some()),
             acc: any(|r| r.acc_m_s2.is_some()),
             gnss: any(|r| r.gnss || r.vel_ned_m_s.is_some()),
-            fwd_only: any(|r| r.fwd_only.is_some()),
+            forward_only: any(|r| r.forward_only.is_some()),
             supply_v: any(|r| r.supply_v.is_some()),
             true_yaw: any(|r| r.true_yaw_rad.is_some()),
             true_hard_iron: any(|r| r.true_hard_iron_g.is_some()),
@@ -815,7 +815,7 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
         line.push_str(&format!(",m{k}"));
     }
     names(&mut line, p.gnss, &["gnss", "vel_n", "vel_e", "vel_d"]);
-    names(&mut line, p.fwd_only, &["fwd_only"]);
+    names(&mut line, p.forward_only, &["fwd_only"]);
     names(&mut line, p.supply_v, &["supply_v"]);
     names(&mut line, p.true_yaw, &["true_yaw"]);
     names(
@@ -852,8 +852,8 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
             line.push_str(if r.gnss { ",1" } else { ",0" });
             opt_group(&mut line, r.vel_ned_m_s);
         }
-        if p.fwd_only {
-            opt_field(&mut line, r.fwd_only.map(u8::from));
+        if p.forward_only {
+            opt_field(&mut line, r.forward_only.map(u8::from));
         }
         if p.supply_v {
             opt_field(&mut line, r.supply_v);
@@ -928,7 +928,7 @@ mod tests {
         assert_eq!(r.mag_g, Some(Vec3::new(1.0, 2.0, 3.0)));
         assert_eq!(r.motors, [0.5]);
         assert!(!r.gnss);
-        assert_eq!(r.fwd_only, None);
+        assert_eq!(r.forward_only, None);
     }
 
     #[test]

@@ -64,7 +64,7 @@
 //!
 //! ## Gating (why each gate exists)
 //!
-//! * `fwd_only == Some(true)` on every tick of the run: a multirotor can fly
+//! * `forward_only == Some(true)` on every tick of the run: a multirotor can fly
 //!   sideways, so the course says nothing about the nose unless the pilot
 //!   commands forward/backward velocity alone.
 //! * Early phase only. The velocity loop soon pulls the course toward the
@@ -109,7 +109,7 @@
 //! `z_F conj(z_v) = e^{i rho} |dv|^2` and `rho = arg(sum z_F conj(z_v))`. Neither
 //! the velocity loop nor a steady wind bends this relation, so the method is
 //! unbiased in closed and open loop alike, and needs no pilot input: it is
-//! allowed when `fwd_only` is `Some(true)` or `None` (a source that does not
+//! allowed when `forward_only` is `Some(true)` or `None` (a source that does not
 //! report the stick, such as a recorded log), never when `Some(false)`.
 //!
 //! * Latency: a GNSS velocity is `L` old when it arrives, so `dv` between two
@@ -120,7 +120,7 @@
 //!   lost tick or an accelerometer fault shows up as a mismatch.
 //! * An interval whose delayed window `[t_{k-1} - L, t_k]` holds a tick
 //!   without a usable accelerometer, with a yaw rate above the gate, or with
-//!   `fwd_only == Some(false)` is skipped (the window reaches into the sample
+//!   `forward_only == Some(false)` is skipped (the window reaches into the sample
 //!   period before, so one bad tick costs one or two intervals). Only bad ticks
 //!   store anything: the time of the last of each kind.
 //!
@@ -675,7 +675,7 @@ pub struct YawBiasInput {
     pub gnss: Option<GnssVelocity>,
     /// `Some(true)` while the pilot commands forward/backward velocity alone,
     /// `Some(false)` otherwise, `None` if the source does not report it.
-    pub fwd_only: Option<bool>,
+    pub forward_only: Option<bool>,
     /// Body rates, FRD, rad/s.
     pub gyro_rad_s: Option<Vec3>,
     /// Specific force, body FRD, m/s^2 (reads about `(0, 0, -9.81)` level and still).
@@ -711,7 +711,7 @@ impl core::fmt::Display for YawBiasInputError {
 pub enum YawBiasSkip {
     /// Learning is frozen by the caller (`learn == false`).
     Frozen,
-    /// The pilot input does not allow it (`fwd_only` is `Some(false)`, or not
+    /// The pilot input does not allow it (`forward_only` is `Some(false)`, or not
     /// `Some(true)` for the course method).
     NotForwardOnly,
     /// No usable accelerometer over the interval (acceleration method), or the
@@ -877,7 +877,7 @@ pub struct YawBiasEstimator {
     latency_s: f32,
     latency_intervals: u32,
     /// Clock times at which the last tick without a usable accelerometer,
-    /// with a yaw rate above the gate, and with `fwd_only == Some(false)`
+    /// with a yaw rate above the gate, and with `forward_only == Some(false)`
     /// ended, s ([`NEVER_S`] if none since the last break).
     no_accel_s: f32,
     yaw_s: f32,
@@ -904,7 +904,7 @@ pub struct YawBiasEstimator {
     start_v: [f32; 2],
     last_v: [f32; 2],
     last_speed: f32,
-    /// A tick since the last GNSS sample broke the course gates (fwd_only, yaw).
+    /// A tick since the last GNSS sample broke the course gates (forward_only, yaw).
     course_broken: bool,
     course_yaw: bool,
 
@@ -1134,7 +1134,7 @@ impl YawBiasEstimator {
         let yaw_ok = input
             .gyro_rad_s
             .is_none_or(|w| w.dot(down).abs() <= max_yaw_rate);
-        let stick_ok = input.fwd_only != Some(false);
+        let stick_ok = input.forward_only != Some(false);
 
         if dt > self.config.max_gnss_gap_s {
             // A stalled caller: nothing before this tick connects to what follows.
@@ -1180,7 +1180,7 @@ impl YawBiasEstimator {
         }
         self.push_snapshot();
 
-        if input.fwd_only != Some(true) {
+        if input.forward_only != Some(true) {
             self.course_broken = true;
         }
         if !yaw_ok {
@@ -1220,7 +1220,7 @@ impl YawBiasEstimator {
         let sample = self.take_sample(gnss);
         self.blocked = if matches!(sample, Sample::Skipped(YawBiasSkip::SpeedAccuracy)) {
             Some(YawBiasSkip::SpeedAccuracy)
-        } else if !accel_ok && input.fwd_only != Some(true) {
+        } else if !accel_ok && input.forward_only != Some(true) {
             Some(YawBiasSkip::NoAccelerometer)
         } else {
             None
@@ -1247,7 +1247,7 @@ impl YawBiasEstimator {
                     var_dv,
                     dt_s,
                 };
-                let acc = self.acceleration_vote(now, &interval, learn, input.fwd_only);
+                let acc = self.acceleration_vote(now, &interval, learn, input.forward_only);
                 let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
@@ -1461,7 +1461,7 @@ impl YawBiasEstimator {
         now: Option<[[f32; 2]; DELAYS]>,
         interval: &Interval,
         learn: bool,
-        fwd_only: Option<bool>,
+        forward_only: Option<bool>,
     ) -> YawBiasVerdict {
         let cfg = self.config;
         let prev_valid = self.bank_valid;
@@ -1495,13 +1495,13 @@ impl YawBiasEstimator {
         }
         let start = t_ref - latency;
         if self.no_accel_s > start {
-            return YawBiasVerdict::Skipped(if fwd_only == Some(false) {
+            return YawBiasVerdict::Skipped(if forward_only == Some(false) {
                 YawBiasSkip::NotForwardOnly
             } else {
                 YawBiasSkip::NoAccelerometer
             });
         }
-        if fwd_only == Some(false) || self.stick_s > start {
+        if forward_only == Some(false) || self.stick_s > start {
             return YawBiasVerdict::Skipped(YawBiasSkip::NotForwardOnly);
         }
         if self.yaw_s > start {
@@ -2050,7 +2050,7 @@ mod tests {
         rho: f32,
         seconds: f32,
         with_accel: bool,
-        fwd_only: Option<bool>,
+        forward_only: Option<bool>,
         seed: u64,
     ) {
         let mut rng = Rng(seed);
@@ -2083,7 +2083,7 @@ mod tests {
                 heading_rad: wrap_pi(psi + rho + 0.01 * rng.gauss()),
                 tilt: Tilt::LEVEL,
                 gnss,
-                fwd_only,
+                forward_only,
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: with_accel.then_some(accel),
                 heading_sin_cos: None,
@@ -2209,7 +2209,7 @@ mod tests {
             heading_rad: 0.0,
             tilt: Tilt::LEVEL,
             gnss: None,
-            fwd_only: None,
+            forward_only: None,
             gyro_rad_s: None,
             accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.81)),
             heading_sin_cos: None,
@@ -2293,7 +2293,7 @@ mod tests {
                 heading_rad: heading,
                 tilt,
                 gnss,
-                fwd_only: None,
+                forward_only: None,
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: Some(accel),
                 heading_sin_cos: None,
@@ -2368,7 +2368,7 @@ mod tests {
                 down_m_s: 0.0,
                 speed_accuracy_m_s: None,
             }),
-            fwd_only: Some(true),
+            forward_only: Some(true),
             gyro_rad_s: None,
             accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
             heading_sin_cos: None,
@@ -2394,7 +2394,7 @@ mod tests {
                 down_m_s: 0.0,
                 speed_accuracy_m_s: Some(0.1),
             }),
-            fwd_only: Some(true),
+            forward_only: Some(true),
             gyro_rad_s: Some(Vec3::ZERO),
             accel_m_s2: Some(Vec3::new(1.0, 0.0, -9.8)),
             heading_sin_cos: None,
@@ -2447,7 +2447,7 @@ mod tests {
                     down_m_s: huge,
                     speed_accuracy_m_s: Some(0.0),
                 }),
-                fwd_only: None,
+                forward_only: None,
                 gyro_rad_s: Some(Vec3::new(huge, huge, huge)),
                 accel_m_s2: Some(Vec3::new(huge, 0.0, huge)),
                 heading_sin_cos: None,
@@ -2483,7 +2483,7 @@ mod tests {
                 heading_rad: 0.4 + rho,
                 tilt: Tilt::LEVEL,
                 gnss: None,
-                fwd_only: None,
+                forward_only: None,
                 gyro_rad_s: Some(Vec3::ZERO),
                 accel_m_s2: Some(Vec3::new(0.0, 0.0, -9.81)),
                 heading_sin_cos: None,

@@ -6,7 +6,7 @@
 //! times worse than on the same flight without the glitches.
 //!
 //! The GNSS glitches are placed on GNSS ticks inside forward-and-back runs
-//! (`fwd_only`), where the heading-bias estimator is listening, so they would
+//! (`forward_only`), where the heading-bias estimator is listening, so they would
 //! hurt if they got through.
 
 use multirotor_compass::Vec3;
@@ -53,7 +53,7 @@ impl Injector {
     fn inject(&mut self, i: usize, t: &mut Tick<N>) {
         let now_us = t.time_us;
         let now_s = now_us as f64 * 1e-6;
-        let in_run = t.gnss.is_some() && t.fwd_only == Some(true);
+        let in_run = t.gnss.is_some() && t.forward_only == Some(true);
         let mut glitch = None;
 
         if self.nan_again {

@@ -154,7 +154,7 @@ fn tick() -> impl Strategy<Value = (Time, Tick<N>)> {
                 motors,
                 supply_v,
                 gnss,
-                fwd_only,
+                forward_only,
                 gyro,
                 accel,
             )| {
@@ -168,7 +168,7 @@ fn tick() -> impl Strategy<Value = (Time, Tick<N>)> {
                         motors,
                         supply_v,
                         gnss,
-                        fwd_only,
+                        forward_only,
                         gyro_rad_s: gyro,
                         accel_m_s2: accel,
                     },
@@ -380,7 +380,7 @@ fn check_decoded(bytes: &[u8]) -> Result<Result<(), persist::PersistError>, Test
         motors: [0.5; N],
         supply_v: Some(22.0),
         gnss: None,
-        fwd_only: None,
+        forward_only: None,
         gyro_rad_s: None,
         accel_m_s2: None,
     });

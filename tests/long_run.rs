@@ -363,7 +363,7 @@ fn state_is_small_and_fixed_and_counters_saturate() {
             down_m_s: 0.0,
             speed_accuracy_m_s: None,
         }),
-        fwd_only: None,
+        forward_only: None,
         gyro_rad_s: None,
         accel_m_s2: None,
     };

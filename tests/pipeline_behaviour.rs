@@ -295,7 +295,7 @@ fn a_blocked_heading_bias_stage_says_so() {
                 }
                 Some(_) => {
                     tick.accel_m_s2 = None;
-                    tick.fwd_only = None;
+                    tick.forward_only = None;
                 }
                 None => {
                     if let Some(g) = tick.gnss.as_mut() {

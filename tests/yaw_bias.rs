@@ -29,8 +29,8 @@ struct Flight {
     rho: f64,
     /// `rho_hat` per tick, rad.
     bias: Vec<f32>,
-    /// `fwd_only` per tick.
-    fwd_only: Vec<Option<bool>>,
+    /// `forward_only` per tick.
+    forward_only: Vec<Option<bool>>,
     status: YawBiasStatus,
 }
 
@@ -76,7 +76,7 @@ fn fly_with(
             heading_rad: psi_m,
             tilt,
             gnss,
-            fwd_only: row.fwd_only,
+            forward_only: row.forward_only,
             gyro_rad_s: row.gyro_rad_s,
             accel_m_s2: if feed.accel { row.acc_m_s2 } else { None },
             heading_sin_cos: None,
@@ -88,7 +88,7 @@ fn fly_with(
             max_err = max_err.max(common::angle_err(b as f64, rho).abs());
         }
         bias.push(b);
-        fwd.push(row.fwd_only);
+        fwd.push(row.forward_only);
         believed = Some(est.corrected(psi_m));
     }
     Flight {
@@ -96,7 +96,7 @@ fn fly_with(
         max_err,
         rho,
         bias,
-        fwd_only: fwd,
+        forward_only: fwd,
         status: est.status(),
     }
 }
@@ -260,7 +260,7 @@ fn mixed_stick_turns_change_nothing() {
             );
             let mut mixed = 0;
             for k in 1..f.bias.len() {
-                if f.fwd_only[k] == Some(false) {
+                if f.forward_only[k] == Some(false) {
                     mixed += 1;
                     assert_eq!(
                         f.bias[k],
@@ -451,7 +451,7 @@ fn reported_speed_accuracy_weighs_never_silences() {
 
 #[test]
 fn unreported_stick_learns_from_the_accelerometer_only() {
-    // A recorded log without the `fwd_only` column.
+    // A recorded log without the `forward_only` column.
     for steering in [Steering::ClosedLoop, Steering::OpenLoop] {
         for seed in 1..=5 {
             let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
@@ -462,7 +462,7 @@ fn unreported_stick_learns_from_the_accelerometer_only() {
                     accel: true,
                 },
                 &mut est,
-                |_, i| i.fwd_only = None,
+                |_, i| i.forward_only = None,
             );
             assert_eq!(f.status.course_votes, 0);
             assert!(
@@ -478,7 +478,7 @@ fn unreported_stick_learns_from_the_accelerometer_only() {
                     accel: false,
                 },
                 &mut est,
-                |_, i| i.fwd_only = None,
+                |_, i| i.forward_only = None,
             );
             assert_eq!(f.bias.last().copied(), Some(0.0));
         }
@@ -496,7 +496,7 @@ fn early_course_errors(rho_deg: f32, seed: u64) -> Vec<f32> {
     let (mut rest_v, mut used) = ([0.0f32; 2], false);
     while let Some(tick) = sim.step(None) {
         let row = &tick.row;
-        let (Some(v), true, Some(true)) = (row.vel_ned_m_s, row.gnss, row.fwd_only) else {
+        let (Some(v), true, Some(true)) = (row.vel_ned_m_s, row.gnss, row.forward_only) else {
             continue;
         };
         let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
@@ -688,7 +688,7 @@ fn inconsistent_votes_leave_the_applied_bias_alone() {
             heading_rad: 0.3,
             tilt: Tilt::LEVEL,
             gnss,
-            fwd_only: None,
+            forward_only: None,
             gyro_rad_s: Some(multirotor_compass::Vec3::ZERO),
             accel_m_s2: Some(accel),
             heading_sin_cos: None,

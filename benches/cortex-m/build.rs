@@ -81,7 +81,7 @@ fn main() {
             flags |= record::GNSS;
             put_f32s(&mut gnss, &[g.north_m_s, g.east_m_s, g.down_m_s]);
         }
-        if let Some(f) = t.fwd_only {
+        if let Some(f) = t.forward_only {
             flags |= record::FWD_KNOWN | if f { record::FWD_ONLY } else { 0 };
         }
         let gyro = t

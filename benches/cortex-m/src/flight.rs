@@ -123,7 +123,7 @@ impl Iterator for Flight {
             motors: motors_at(b, 28),
             supply_v: has(record::SUPPLY).then(|| f32_at(b, off + 24)),
             gnss,
-            fwd_only: has(record::FWD_KNOWN).then(|| has(record::FWD_ONLY)),
+            forward_only: has(record::FWD_KNOWN).then(|| has(record::FWD_ONLY)),
             gyro_rad_s: has(record::GYRO).then(|| vec_at(b, off)),
             accel_m_s2: has(record::ACCEL).then(|| vec_at(b, off + 12)),
         })

@@ -21,7 +21,7 @@ pub const RAMP_LEN: usize = 4 + 4 * (3 + MOTORS + 1);
 
 /// A new GNSS sample arrives on this tick.
 pub const GNSS: u32 = 1 << 0;
-/// `fwd_only` is known on this tick ...
+/// `forward_only` is known on this tick ...
 pub const FWD_KNOWN: u32 = 1 << 1;
 /// ... and this is its value.
 pub const FWD_ONLY: u32 = 1 << 2;

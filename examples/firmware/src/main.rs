@@ -157,7 +157,7 @@ fn compass_tick(cs: &CriticalSection, time_us: u64) {
         field_age_us: board::magnetometer_age_us(),
         supply_v: board::supply_v(),
         gnss: board::take_gnss_velocity(),
-        fwd_only: board::pilot_forward_only(),
+        forward_only: board::pilot_forward_only(),
         gyro_rad_s: board::gyro_rad_s(),
         accel_m_s2: board::accel_m_s2(),
         ..Tick::new(time_us, board::attitude(), board::motor_commands())
