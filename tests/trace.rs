@@ -158,7 +158,7 @@ fn writer_header_and_metadata() {
         lines.next(),
         Some(
             "t,mag_x,mag_y,mag_z,roll,pitch,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z,\
-             m1,m2,m3,m4,m5,m6,gnss,vel_n,vel_e,vel_d,forward_only,supply_v,true_yaw,\
+             m1,m2,m3,m4,m5,m6,gnss,vel_n,vel_e,vel_d,fwd_only,supply_v,true_yaw,\
              true_hard_iron_x,true_hard_iron_y,true_hard_iron_z,\
              true_motor_x,true_motor_y,true_motor_z,ref_yaw,\
              lat_deg,lon_deg,alt_m,ap_mag_x,ap_mag_y,ap_mag_z,armed"
@@ -258,7 +258,7 @@ proptest! {
 #[test]
 fn columns_in_any_order_and_unknown_columns_ignored() {
     let text = "\
-junk,m2,ref_yaw,pitch,gyro_z,vel_d,m1,gnss,t,roll,mag_z,gyro_x,vel_e,mag_y,other,gyro_y,vel_n,mag_x,forward_only,supply_v\r\n\
+junk,m2,ref_yaw,pitch,gyro_z,vel_d,m1,gnss,t,roll,mag_z,gyro_x,vel_e,mag_y,other,gyro_y,vel_n,mag_x,fwd_only,supply_v\r\n\
 a,0.75,1.5,-0.25,0.3,0.9,0.5,1,10.5,0.125,0.45,0.1,0.8,-0.05,x,0.2,0.7,0.2,1,24.5\r\n\
 b,0.25,,0.5,,,1,0,10.75,0,0.5,0.1,,0,y,0.2,,0.1,,\r\n";
     let t = read(text).unwrap();
