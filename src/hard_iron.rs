@@ -588,6 +588,12 @@ impl HardIronEstimator {
         self.converged && self.sigma.z <= self.config.converged_sigma * self.strength()
     }
 
+    /// `status().inclination_conflict`, without building the rest of the
+    /// status.
+    pub fn has_inclination_conflict(&self) -> bool {
+        self.inclination_conflict
+    }
+
     /// `status().converged`, without building the rest of the status.
     pub fn is_converged(&self) -> bool {
         self.converged
@@ -617,7 +623,7 @@ impl HardIronEstimator {
 
     /// `|B'| = sqrt(k + |s|^2)`, gauss; 0 before the first sample.
     fn strength(&self) -> f32 {
-        math::sqrt(math::max(self.x[3] + self.s().norm_squared(), 0.0))
+        strength_of(&self.x)
     }
 
     /// One motor-compensated sample `field_g` (body FRD, gauss) with the
@@ -859,10 +865,7 @@ impl HardIronEstimator {
     /// value and its variance; `None` while it does not apply.
     fn constraint(&self, x: &[f32; DIM]) -> Option<([f32; DIM], f32, f32)> {
         let p = self.inclination.filter(|_| !self.inclination_conflict)?;
-        let f = math::sqrt(math::max(
-            x[3] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
-            0.0,
-        ));
+        let f = strength_of(x);
         // Only once the horizontal offset is known (from turns): before
         // that the constraint, linearised about an estimate that may be
         // half a field off, has nothing to pivot on, and in a long hover
@@ -964,6 +967,14 @@ impl HardIronEstimator {
         let limit = self.config.converged_sigma * self.strength();
         self.converged = sigma.x <= limit && sigma.y <= limit;
     }
+}
+
+/// `|B'| = sqrt(k + |s|^2)` of a solution `x`, gauss.
+fn strength_of(x: &[f32; DIM]) -> f32 {
+    math::sqrt(math::max(
+        x[3] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
+        0.0,
+    ))
 }
 
 fn dot5(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {

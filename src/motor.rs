@@ -202,6 +202,17 @@ pub fn voltage_ratio(reference_voltage_v: Option<f32>, supply_v: Option<f32>) ->
     (v > 0.0 && (MIN_VOLTAGE_RATIO..=MAX_VOLTAGE_RATIO).contains(&s)).then_some(s)
 }
 
+/// Every command within [0, `hi`], tested on the bits: non-negative floats
+/// order as their bit patterns, and -0, negatives, NaN and infinities all
+/// compare above. Nearly every tick passes, and then needs no clamp.
+#[inline(always)]
+fn all_within(commands: &[f32], hi: f32) -> bool {
+    let hi_bits = hi.to_bits();
+    commands
+        .iter()
+        .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits))
+}
+
 /// The largest command the model is evaluated at, `min(1, 1/s)` (1 without
 /// a ratio): clamping the command to [0, `min(1, 1/s)`] is clamping `u s` to
 /// [0, 1], done before the product.
@@ -236,13 +247,7 @@ impl<const N: usize> MotorModel<N> {
     ) -> Result<Interference, MotorError> {
         let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
         let hi = command_limit(ratio);
-        // Nearly every tick has every command within [0, hi]: tested on the
-        // bits (non-negative floats order as their bit patterns; -0, negatives,
-        // NaN and infinities all compare above), that tick needs no clamp.
-        let hi_bits = hi.to_bits();
-        let in_range = commands
-            .iter()
-            .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits));
+        let in_range = all_within(commands, hi);
         // One loop for each case rather than a test of `ratio` per motor.
         let (field, clamped) = match (in_range, ratio) {
             (true, Some(s)) => (self.sum_unclamped(commands, |u| u * s), false),
@@ -278,10 +283,7 @@ impl<const N: usize> MotorModel<N> {
     ) -> Result<Interference, MotorError> {
         let ratio = voltage_ratio(self.reference_voltage_v, supply_v);
         let hi = command_limit(ratio);
-        let hi_bits = hi.to_bits();
-        let in_range = commands
-            .iter()
-            .fold(true, |ok, u| ok & (u.to_bits() <= hi_bits));
+        let in_range = all_within(commands, hi);
         if !in_range && commands.iter().any(|u| !u.is_finite()) {
             return Err(self.non_finite_sum_error(commands));
         }

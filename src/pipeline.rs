@@ -712,6 +712,7 @@ impl<const N: usize> CompassPipeline<N> {
         // The compass sample, when this tick brings one (eq. 8–9 applied).
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();
+        let mut spike = false;
         if let Some(FieldSample {
             motor_free,
             dt_s: field_dt,
@@ -743,7 +744,6 @@ impl<const N: usize> CompassPipeline<N> {
                 }
             }
             // Eq. 16–19.
-            let mut spike = false;
             if let Some(dt) = field_dt {
                 match self.hard_iron.update(
                     motor_free,
@@ -756,17 +756,12 @@ impl<const N: usize> CompassPipeline<N> {
                     _ => {}
                 }
             }
-            status.set(Status::SPIKE, spike);
-            status.set(Status::DEGRADED, self.degraded);
-            status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
-            if spike {
-                self.propagate_field(None, checked.gyro, dt_s, gap);
-                self.age_field(elapsed_s);
-                return self.output(Err(NoHeading::Spike), status);
+            if !spike {
+                self.last_field = self.hard_iron.corrected(motor_free);
+                self.field_age_s = Some(age_s);
             }
-            self.last_field = self.hard_iron.corrected(motor_free);
-            self.field_age_s = Some(age_s);
             if let Some(dt) = field_dt
+                && !spike
                 && self.hard_iron.is_settled()
                 && learn
                 && !self.degraded
@@ -779,10 +774,17 @@ impl<const N: usize> CompassPipeline<N> {
                     self.inclination_pending_s = 0.0;
                 }
             }
-        } else {
+        }
+        status.set(Status::SPIKE, spike);
+        status.set(Status::DEGRADED, self.degraded);
+        status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
+        if spike {
+            self.propagate_field(None, checked.gyro, dt_s, gap);
             self.age_field(elapsed_s);
-            status.set(Status::DEGRADED, self.degraded);
-            status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
+            return self.output(Err(NoHeading::Spike), status);
+        }
+        if !fresh {
+            self.age_field(elapsed_s);
         }
         status.set(Status::FIELD_FRESH, fresh);
         if self.field_age_s.is_none() {
@@ -790,7 +792,6 @@ impl<const N: usize> CompassPipeline<N> {
         }
         let smoothed =
             self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
-        let disturbed = self.degraded;
 
         // Eq. 5 with declination, then eq. 27–30.
         let (heading, heading_sin_cos) = match true_heading_sin_cos_per_nose(
@@ -822,7 +823,7 @@ impl<const N: usize> CompassPipeline<N> {
             // `check` validated every input the estimator would check again;
             // the sine and cosine are per nose length (`per_nose`).
             self.yaw_bias
-                .update_valid(&input, learn && !disturbed, true);
+                .update_valid(&input, learn && !self.degraded, true);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
@@ -998,7 +999,7 @@ impl<const N: usize> CompassPipeline<N> {
         // or date), not the field disturbed.
         let model_off = self
             .model_inclination
-            .filter(|_| !self.hard_iron.status().inclination_conflict)
+            .filter(|_| !self.hard_iron.has_inclination_conflict())
             .is_some_and(|(i, k)| probe.cos_from_below(&i, k * probe.norm));
         strength_off || incl_off || model_off
     }
