@@ -46,7 +46,10 @@
 //!
 //! One evaluation is a degree-12 spherical-harmonic synthesis (about 90
 //! coefficients and their rates) with a handful of libm `sin`/`cos` calls:
-//! far too dear for every IMU tick, cheap once a minute. The pipeline never
+//! on a Cortex-M4F 13 760 instructions and 676 bytes of stack, with 14.0
+//! KiB of code and 4.4 KiB of tables in flash (`benches/cortex-m/run.sh`
+//! measures it). That is far too dear for every IMU tick, and cheap once a
+//! minute. The pipeline never
 //! evaluates it in `step`: the caller does, from the GNSS task, when the
 //! vehicle has moved (see [`EarthField::needs_update`]), and hands the result
 //! to [`crate::pipeline::CompassPipeline::set_earth_field`].

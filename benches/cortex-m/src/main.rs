@@ -195,6 +195,22 @@ fn atan2_of(y: f32, x: f32) -> f32 {
 }
 
 #[inline(never)]
+fn earth_field_at(lat: f32, lon: f32) -> Option<f32> {
+    use multirotor_compass::{CalendarDate, EarthField, GeoPosition};
+    let position = GeoPosition {
+        latitude_deg: lat,
+        longitude_deg: lon,
+        altitude_m: 400.0,
+    };
+    let date = CalendarDate {
+        year: 2026,
+        month: 6,
+        day: 1,
+    };
+    EarthField::at(position, date).ok().map(|f| f.strength_g)
+}
+
+#[inline(never)]
 fn tilt_of(roll: f32, pitch: f32) -> Option<Tilt> {
     Tilt::from_euler(roll, pitch).ok()
 }
@@ -350,6 +366,13 @@ fn run() {
         per_call(&atan2),
         SCALAR_REPS
     );
+    let mut wmm = Stats::new();
+    for (lat, lon) in [(47.4, 8.5), (-33.9, 151.2), (64.1, -21.9), (1.35, 103.8)] {
+        let (f, m) = measure(|| earth_field_at(black_box(lat), black_box(lon)));
+        black_box(f);
+        wmm.add(m);
+    }
+    one("EarthField::at (WMM2025)", &wmm);
     one("Tilt::from_euler", &tilt);
     one("magnetic_heading", &heading);
     one("MotorFit::push (ground ramp)", &fit_stats);
