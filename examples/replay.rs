@@ -138,6 +138,22 @@ fn run() -> Result<(), String> {
         gauss(field_strength_g),
         deg(diagnostics.inclination_rad)
     );
+    let hi = &diagnostics.hard_iron;
+    let (m, e, sd) = (hi.motor_field_g, hi.motor_estimate_g, hi.motor_sigma_g);
+    println!(
+        "collective motor field at motor term 1: applied ({:.4}, {:.4}, {:.4}) G, estimate ({:.4}, {:.4}, {:.4}) +- ({:.4}, {:.4}, {:.4}) G, reference term {}",
+        m.x,
+        m.y,
+        m.z,
+        e.x,
+        e.y,
+        e.z,
+        sd.x,
+        sd.y,
+        sd.z,
+        hi.motor_reference
+            .map_or("unknown".to_string(), |h| format!("{h:.3}"))
+    );
     report_against_reference(&trace, &outputs, plot_path.as_deref())
 }
 

@@ -76,7 +76,8 @@ pub struct FlightRecord<const N: usize> {
     pub yaw_bias_error_deg: Vec<f64>,
     /// Per tick: the true motor interference, % of |B|.
     pub motor_field_pct: Vec<f64>,
-    /// Per tick: what the motor model leaves of it (`|model - truth|`), % of |B|.
+    /// Per tick: what the motor model and the motor field learned in flight
+    /// leave of it (`|model + learned - truth|`), % of |B|.
     pub motor_residual_pct: Vec<f64>,
     /// Every pipeline output, for bit-for-bit comparisons.
     pub outputs: Vec<Output>,
@@ -216,7 +217,8 @@ pub fn fly_with<const N: usize>(
         let stages = [
             row.mag_g.and_then(heading),
             row.mag_g.and_then(|b| heading(b - motor)),
-            row.mag_g.and_then(|b| heading(b - motor - out.hard_iron_g)),
+            row.mag_g
+                .and_then(|b| heading(b - motor - out.hard_iron_g - out.learned_motor_g)),
             out.heading_rad.ok(),
         ];
         for (e, h) in rec.stage_error_deg.iter_mut().zip(stages) {
@@ -230,7 +232,7 @@ pub fn fly_with<const N: usize>(
         rec.motor_field_pct
             .push(100.0 * f64::from(st.truth.motor_g.norm()) / field);
         rec.motor_residual_pct
-            .push(100.0 * f64::from((motor - st.truth.motor_g).norm()) / field);
+            .push(100.0 * f64::from((motor + out.learned_motor_g - st.truth.motor_g).norm()) / field);
         rec.outputs.push(out);
     }
     rec.final_diagnostics = Some(pipeline.diagnostics());

@@ -185,6 +185,9 @@ use crate::math;
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
 pub const MAX_DT_S: f32 = 1.0;
 
+/// Largest accepted motor term `h` (a cubic of commands in [0, 1]).
+pub const MAX_MOTOR_TERM: f32 = 10.0;
+
 /// A compass's own noise relative to the field: 3 mG in 0.5 G.
 const SENSOR_NOISE: f32 = 0.006;
 
@@ -196,8 +199,24 @@ const CONSTRAINT_AFTER_SIGMA: f32 = 0.1;
 /// the model is taken to contradict the flight and is dropped.
 pub const CONSTRAINT_GATE_SIGMAS: f32 = 4.0;
 
-/// Number of unknowns: `s_x, s_y, s_z, k, v`.
-const DIM: usize = 5;
+/// Number of unknowns: `s` (3), `m` (3), `k0`, `k1`, `v`.
+const DIM: usize = 9;
+/// Index of `m_x` in the solution.
+const M: usize = 3;
+/// Index of `k0`.
+const K0: usize = 6;
+/// Index of `k1`.
+const K1: usize = 7;
+/// Index of `v`.
+const V: usize = 8;
+
+/// Time constant of the reference motor term `h_ref`, s: the flight's
+/// typical collective, about which the offset is applied.
+const REFERENCE_TAU_S: f32 = 60.0;
+
+/// Below this prior (relative to `|B'|`) the motor term counts as off; its
+/// prior information is capped there so the solve stays well conditioned.
+const MOTOR_SIGMA_MIN: f32 = 1e-4;
 
 /// Tuning of the [`HardIronEstimator`]. Relative figures are fractions of
 /// the field strength `|B'|`, so nothing depends on the field's unit.
@@ -269,6 +288,12 @@ pub struct HardIronConfig {
     /// Largest 1-sigma on every axis for the offset to count as converged,
     /// relative to `|B'|`, in [0.001, 1]. Default 0.03.
     pub converged_sigma: f32,
+    /// 1-sigma of the collective motor field `m` before any data (the field
+    /// at motor term `h = 1`, see the module docs), relative to `|B'|`, in
+    /// [0, 10]. Default 0.2: the motor field of the shared recorded flights
+    /// and of the simulated vehicles without a ground ramp is 5-17 % of
+    /// `|B'|` at full command. 0 turns the in-flight motor learner off.
+    pub motor_prior_sigma: f32,
 }
 
 impl Default for HardIronConfig {
@@ -290,6 +315,7 @@ impl Default for HardIronConfig {
             spike_threshold: 0.2,
             spike_recovery_s: 1.0,
             converged_sigma: 0.03,
+            motor_prior_sigma: 0.2,
         }
     }
 }
@@ -329,6 +355,7 @@ impl HardIronConfig {
         check_range("spike_threshold", self.spike_threshold, 0.01, 10.0)?;
         check_range("spike_recovery_s", self.spike_recovery_s, 0.0, 60.0)?;
         check_range("converged_sigma", self.converged_sigma, 0.001, 1.0)?;
+        check_range("motor_prior_sigma", self.motor_prior_sigma, 0.0, 10.0)?;
         Ok(())
     }
 }
@@ -358,11 +385,23 @@ pub struct HardIronStatus {
     /// The horizontal axes of the estimate and the field strength are known
     /// to [`HardIronConfig::converged_sigma`] or better.
     pub converged: bool,
-    /// 1-sigma of the estimate on each body axis, gauss.
+    /// 1-sigma of the offset on each body axis at the reference motor term
+    /// (the flight's typical collective), gauss.
     pub sigma_g: Vec3,
-    /// The estimated change from the prior before shrinking, gauss (the
-    /// applied offset is [`HardIronEstimator::offset_g`]).
+    /// The estimated change of the offset at zero motor command from the
+    /// prior before shrinking, gauss (the applied offset is
+    /// [`HardIronEstimator::offset_g`]).
     pub estimate_g: Vec3,
+    /// The collective motor field at motor term `h = 1` as applied, gauss
+    /// ([`HardIronEstimator::motor_field_g`]).
+    pub motor_field_g: Vec3,
+    /// Its estimate before shrinking, gauss.
+    pub motor_estimate_g: Vec3,
+    /// 1-sigma of the motor field on each body axis, gauss.
+    pub motor_sigma_g: Vec3,
+    /// The reference motor term `h_ref` (see the module docs); `None`
+    /// before the first block with motors running.
+    pub motor_reference: Option<f32>,
     /// Learned scatter of `|b - s|` that the model does not explain,
     /// relative to `|B'|`; `None` before the first block.
     pub spread: Option<f32>,
@@ -398,6 +437,8 @@ pub struct HardIronEstimator {
     config: HardIronConfig,
     /// Prior offset `s_0`, body FRD, gauss.
     prior_offset: Vec3,
+    /// Prior motor field `m_0`, body FRD, gauss at `h = 1`.
+    prior_motor: Vec3,
     /// 1-sigma of the prior offset, gauss; 0 until the scale is known.
     prior_sigma_g: f32,
     /// The prior's information (diagonal) and mean, set at the first sample.
@@ -410,12 +451,23 @@ pub struct HardIronEstimator {
     x_free: [f32; DIM],
     /// Current solution `x`, the constraint included.
     x: [f32; DIM],
-    /// 1-sigma of `s` per axis, gauss.
+    /// 1-sigma per axis of the offset at `h_ref`, `s + h_ref m`, gauss.
     sigma: Vec3,
+    /// 1-sigma of `m` per axis, gauss.
+    motor_sigma: Vec3,
     /// Covariance of the current solution `x`.
     cov: [[f32; DIM]; DIM],
-    /// Offset applied to the field, gauss.
+    /// Offset applied to the field at `h_ref`, gauss.
     applied: Vec3,
+    /// Motor field applied per unit of `h`, gauss.
+    applied_motor: Vec3,
+    /// Reference motor term: a moving mean of `h` over the learned blocks;
+    /// 0 until the first, which sets it.
+    h_ref: f32,
+    /// Learned time behind `h_ref`, s; 0 before the first block.
+    h_ref_s: f32,
+    /// Motor term of the last accepted sample.
+    h_last: f32,
     /// Learned noise variances of the norm row (on `|b|^2`) and the
     /// vertical row; negative before the first block.
     r_norm: f32,
@@ -427,6 +479,7 @@ pub struct HardIronEstimator {
     /// Block being averaged: dt-weighted sums of `b` and `d`, and weight.
     block_b: Vec3,
     block_d: Vec3,
+    block_h: f32,
     block_w: f32,
     /// Mean of the previous block, to tell turns from hover; zero before
     /// the first.
@@ -449,6 +502,7 @@ impl HardIronEstimator {
         Ok(Self {
             config,
             prior_offset: Vec3::ZERO,
+            prior_motor: Vec3::ZERO,
             prior_sigma_g: 0.0,
             prior_info: [0.0; DIM],
             prior_mean: [0.0; DIM],
@@ -456,14 +510,20 @@ impl HardIronEstimator {
             x_free: [0.0; DIM],
             x: [0.0; DIM],
             sigma: Vec3::ZERO,
+            motor_sigma: Vec3::ZERO,
             cov: [[0.0; DIM]; DIM],
             applied: Vec3::ZERO,
+            applied_motor: Vec3::ZERO,
+            h_ref: 0.0,
+            h_ref_s: 0.0,
+            h_last: 0.0,
             r_norm: -1.0,
             r_vert: -1.0,
             inclination: None,
             inclination_conflict: false,
             block_b: Vec3::ZERO,
             block_d: Vec3::ZERO,
+            block_h: 0.0,
             block_w: 0.0,
             last_block: Vec3::ZERO,
             last_norm: 0.0,
@@ -477,21 +537,29 @@ impl HardIronEstimator {
         })
     }
 
-    /// Warm start from a saved offset `s_0` (body FRD, gauss) and field
-    /// strength (gauss, `None` if unknown). The saved offset is the prior,
-    /// with 1-sigma [`HardIronConfig::restored_sigma`], and is applied from
-    /// the first sample. A non-finite offset, or a field strength that is
-    /// not finite and positive, is refused with `parameter` `"offset_g"` or
-    /// `"field_strength_g"`.
+    /// Warm start from a saved offset `s_0` (body FRD, gauss), collective
+    /// motor field `m_0` (gauss at `h = 1`, zero if none was learned) and
+    /// field strength (gauss, `None` if unknown). The saved offset is the
+    /// prior, with 1-sigma [`HardIronConfig::restored_sigma`], the motor
+    /// field keeps [`HardIronConfig::motor_prior_sigma`], and both are
+    /// applied from the first sample. A non-finite offset or motor field, or
+    /// a field strength that is not finite and positive, is refused with
+    /// `parameter` `"offset_g"`, `"motor_field_g"` or `"field_strength_g"`.
     pub fn restore(
         config: HardIronConfig,
         offset_g: Vec3,
+        motor_field_g: Vec3,
         field_strength_g: Option<f32>,
     ) -> Result<Self, ConfigError> {
         let mut est = Self::new(config)?;
         if !offset_g.norm_squared().is_finite() {
             return Err(ConfigError {
                 parameter: "offset_g",
+            });
+        }
+        if !motor_field_g.norm_squared().is_finite() {
+            return Err(ConfigError {
+                parameter: "motor_field_g",
             });
         }
         if let Some(f) = field_strength_g
@@ -502,8 +570,11 @@ impl HardIronEstimator {
             });
         }
         est.prior_offset = offset_g;
+        est.prior_motor = motor_field_g;
         est.applied = offset_g;
-        est.x = [offset_g.x, offset_g.y, offset_g.z, 0.0, 0.0];
+        est.applied_motor = motor_field_g;
+        let (s, m) = (offset_g, motor_field_g);
+        est.x = [s.x, s.y, s.z, m.x, m.y, m.z, 0.0, 0.0, 0.0];
         est.field_restored = field_strength_g;
         Ok(est)
     }
@@ -533,16 +604,41 @@ impl HardIronEstimator {
         &self.config
     }
 
-    /// The offset applied to the field, body FRD, gauss: the prior plus the
-    /// part of the estimated change its evidence supports.
+    /// The static offset applied to the field, body FRD, gauss: the hard
+    /// iron at zero motor command, the prior plus the part of the estimated
+    /// change its evidence supports.
     pub fn offset_g(&self) -> Vec3 {
-        self.applied
+        self.applied - self.applied_motor * self.h_ref
     }
 
-    /// `field_g - offset_g()`. Plain arithmetic: validate the input first
-    /// if it may be non-finite.
+    /// The collective motor field applied per unit of the motor term `h`,
+    /// body FRD, gauss: zero until the flight's data support it.
+    pub fn motor_field_g(&self) -> Vec3 {
+        self.applied_motor
+    }
+
+    /// The motor field applied to the last accepted sample, `h
+    /// motor_field_g()` at its motor term, gauss.
+    pub fn motor_correction_g(&self) -> Vec3 {
+        self.applied_motor * self.h_last
+    }
+
+    /// The whole offset applied at motor term `h`: `offset_g() + h
+    /// motor_field_g()`, gauss.
+    pub fn correction_at(&self, motor_term: f32) -> Vec3 {
+        self.applied + self.applied_motor * (motor_term - self.h_ref)
+    }
+
+    /// `field_g - correction_at(h)` with the motor term `h` of the last
+    /// accepted sample. Plain arithmetic: validate the input first if it
+    /// may be non-finite.
     pub fn corrected(&self, field_g: Vec3) -> Vec3 {
-        field_g - self.applied
+        field_g - self.correction_at(self.h_last)
+    }
+
+    /// `field_g - correction_at(motor_term)`.
+    pub fn corrected_at(&self, field_g: Vec3, motor_term: f32) -> Vec3 {
+        field_g - self.correction_at(motor_term)
     }
 
     /// The learned field strength `|B'|` as this sensor sees it, gauss:
@@ -565,9 +661,16 @@ impl HardIronEstimator {
     /// amount that depends on the attitude; this is the norm row's own
     /// prediction, `|b - a|^2 = 2 b . (s - a) + k + |a|^2`, which allows for
     /// it.
-    pub fn expected_strength_g(&self, field_g: Vec3) -> Option<f32> {
-        let a = self.applied;
-        let e2 = 2.0 * field_g.dot(self.s() - a) + self.x[3] + a.norm_squared();
+    ///
+    /// With the motor term the offset is `o = s + h m` and `|B'|^2 - |o|^2
+    /// = k0 + h k1 - h^2 |m|^2`, the same prediction at `h`.
+    pub fn expected_strength_g(&self, field_g: Vec3, motor_term: f32) -> Option<f32> {
+        let h = motor_term;
+        let a = self.correction_at(h);
+        let m = self.m();
+        let o = self.s() + m * h;
+        let k = self.x[K0] + h * self.x[K1] - h * h * m.norm_squared();
+        let e2 = 2.0 * field_g.dot(o - a) + k + a.norm_squared();
         (self.converged && e2 > 0.0).then(|| math::sqrt(e2))
     }
 
@@ -576,8 +679,8 @@ impl HardIronEstimator {
         let f = self.strength();
         (self.converged && f > 0.0).then(|| {
             math::atan2(
-                self.x[4],
-                math::sqrt(math::max(f * f - self.x[4] * self.x[4], 0.0)),
+                self.x[V],
+                math::sqrt(math::max(f * f - self.x[V] * self.x[V], 0.0)),
             )
         })
     }
@@ -607,6 +710,10 @@ impl HardIronEstimator {
             converged: self.converged,
             sigma_g: self.sigma,
             estimate_g: self.s() - self.prior_offset,
+            motor_field_g: self.applied_motor,
+            motor_estimate_g: self.m(),
+            motor_sigma_g: self.motor_sigma,
+            motor_reference: (self.h_ref_s > 0.0).then_some(self.h_ref),
             spread: rel(self.r_norm, 2.0 * f * f),
             vertical_spread: rel(self.r_vert, f),
             updates: self.updates,
@@ -621,31 +728,46 @@ impl HardIronEstimator {
         Vec3::new(self.x[0], self.x[1], self.x[2])
     }
 
+    fn m(&self) -> Vec3 {
+        Vec3::new(self.x[M], self.x[M + 1], self.x[M + 2])
+    }
+
     /// `|B'| = sqrt(k + |s|^2)`, gauss; 0 before the first sample.
     fn strength(&self) -> f32 {
         strength_of(&self.x)
     }
 
-    /// One motor-compensated sample `field_g` (body FRD, gauss) with the
-    /// body-frame down vector `down` (unit, from the attitude), `dt_s` (s)
-    /// after the previous one. `learn = false` holds learning (the caller's
-    /// disturbance detector, a vehicle on the ground) while spike tracking
-    /// goes on.
-    pub fn update(&mut self, field_g: Vec3, down: Vec3, dt_s: f32, learn: bool) -> HardIronUpdate {
+    /// One motor-compensated sample `field_g` (body FRD, gauss) with its
+    /// motor term `motor_term` (`h`, see the module docs; 0 when the motor
+    /// field is not learned), the body-frame down vector `down` (unit, from
+    /// the attitude), `dt_s` (s) after the previous one. `learn = false`
+    /// holds learning (the caller's disturbance detector, a vehicle on the
+    /// ground) while spike tracking goes on.
+    pub fn update(
+        &mut self,
+        field_g: Vec3,
+        motor_term: f32,
+        down: Vec3,
+        dt_s: f32,
+        learn: bool,
+    ) -> HardIronUpdate {
         let b2 = field_g.norm_squared();
         let d2 = down.norm_squared();
         let positive_finite = |x: f32| x > 0.0 && x <= f32::MAX;
-        let norm = math::sqrt((field_g - self.applied).norm_squared());
+        let h = motor_term;
+        let norm = math::sqrt((field_g - self.correction_at(h)).norm_squared());
         if !(positive_finite(b2)
             && (0.9..=1.1).contains(&d2)
             && dt_s > 0.0
             && dt_s <= MAX_DT_S
+            && (0.0..=MAX_MOTOR_TERM).contains(&h)
             && positive_finite(norm))
         {
             return HardIronUpdate::RejectedInvalid;
         }
+        self.h_last = h;
         if !self.started {
-            self.start(field_g, down);
+            self.start(field_g, h, down);
             self.last_norm = norm;
             return HardIronUpdate::Idle;
         }
@@ -669,14 +791,16 @@ impl HardIronEstimator {
         let w = math::min(dt_s, math::max(cfg.block_s, 0.1));
         self.block_b += field_g * w;
         self.block_d += down * w;
+        self.block_h += h * w;
         self.block_w += w;
         if self.block_w + 0.5 * w < cfg.block_s {
             return HardIronUpdate::Idle;
         }
         let k = 1.0 / self.block_w;
         let (b, d, span) = (self.block_b * k, self.block_d * k, self.block_w);
+        let h = self.block_h * k;
         self.clear_block();
-        self.learn_block(b, d, span)
+        self.learn_block(b, h, d, span)
     }
 
     /// A break in the stream (a freeze, a change of level): the next block
@@ -689,12 +813,13 @@ impl HardIronEstimator {
     fn clear_block(&mut self) {
         self.block_b = Vec3::ZERO;
         self.block_d = Vec3::ZERO;
+        self.block_h = 0.0;
         self.block_w = 0.0;
     }
 
     /// The prior, scaled by the first sample's field strength.
-    fn start(&mut self, b: Vec3, d: Vec3) {
-        let c = b - self.prior_offset;
+    fn start(&mut self, b: Vec3, h: f32, d: Vec3) {
+        let c = b - self.prior_offset - self.prior_motor * h;
         let f = math::max(math::sqrt(c.norm_squared()), 1e-6);
         let f = self.field_restored.unwrap_or(f);
         let cfg = &self.config;
@@ -710,13 +835,32 @@ impl HardIronEstimator {
         // sensor's gain can be tens of per cent off): half the field.
         let sig_k = 2.0 * f * (0.5 * f);
         let sig_v = 0.5 * f;
-        self.prior_mean = [s0.x, s0.y, s0.z, f * f - s0.norm_squared(), d.dot(c)];
+        let m0 = self.prior_motor;
+        let sig_m = f * math::max(cfg.motor_prior_sigma, MOTOR_SIGMA_MIN);
+        // k1 = -2 s . m: as unsure as the product of the two.
+        let sig_k1 = 2.0 * (sig_s + math::sqrt(s0.norm_squared())) * sig_m;
+        let info = |sig: f32| 1.0 / (sig * sig);
+        self.prior_mean = [
+            s0.x,
+            s0.y,
+            s0.z,
+            m0.x,
+            m0.y,
+            m0.z,
+            f * f - s0.norm_squared(),
+            -2.0 * s0.dot(m0),
+            d.dot(c),
+        ];
         self.prior_info = [
-            1.0 / (sig_s * sig_s),
-            1.0 / (sig_s * sig_s),
-            1.0 / (sig_s * sig_s),
-            1.0 / (sig_k * sig_k),
-            1.0 / (sig_v * sig_v),
+            info(sig_s),
+            info(sig_s),
+            info(sig_s),
+            info(sig_m),
+            info(sig_m),
+            info(sig_m),
+            info(sig_k),
+            info(sig_k1),
+            info(sig_v),
         ];
         self.info = [[0.0; DIM]; DIM];
         for i in 0..DIM {
@@ -725,10 +869,12 @@ impl HardIronEstimator {
         self.x_free = self.prior_mean;
         self.x = self.prior_mean;
         self.sigma = Vec3::new(sig_s, sig_s, sig_s);
+        self.motor_sigma = Vec3::new(sig_m, sig_m, sig_m);
         for i in 0..DIM {
             self.cov[i][i] = 1.0 / self.prior_info[i];
         }
-        self.applied = s0;
+        self.applied = s0 + m0 * self.h_ref;
+        self.applied_motor = m0;
         self.started = true;
     }
 
@@ -736,7 +882,7 @@ impl HardIronEstimator {
         clippy::needless_range_loop,
         reason = "matrix and vector entries by index read as the algebra"
     )]
-    fn learn_block(&mut self, b: Vec3, d: Vec3, span_s: f32) -> HardIronUpdate {
+    fn learn_block(&mut self, b: Vec3, h: f32, d: Vec3, span_s: f32) -> HardIronUpdate {
         let cfg = self.config;
         let dn = d.norm_squared();
         if dn.is_nan() || dn <= 0.5 {
@@ -790,10 +936,38 @@ impl HardIronEstimator {
         let min_move = cfg.min_rotation_rate_rad_s * span_s * f;
         let turning = self.last_block != Vec3::ZERO && moved >= min_move * min_move;
         self.last_block = b;
+        // The mean of every block so far, becoming a moving mean over
+        // REFERENCE_TAU_S: the first blocks (a take-off) do not set it.
+        self.h_ref_s += span_s;
+        let alpha = math::min(span_s / math::min(self.h_ref_s, REFERENCE_TAU_S), 1.0);
+        self.h_ref += alpha * (h - self.h_ref);
+        let x = self.x;
+        let m2 = x[M] * x[M] + x[M + 1] * x[M + 1] + x[M + 2] * x[M + 2];
+        // Variance of the offset at `h` on a horizontal axis.
+        let var_at = |i: usize| {
+            let c = &self.cov;
+            math::max(
+                c[i][i] + 2.0 * h * c[i][M + i] + h * h * c[M + i][M + i],
+                0.0,
+            )
+        };
         let rows = [
+            // |b|^2 = 2 b . s + 2 h b . m + k0 + h k1 - h^2 |m|^2, the last
+            // term (a few per cent of |B'|^2 at most) taken from the current
+            // estimate.
             (
-                [2.0 * b.x, 2.0 * b.y, 2.0 * b.z, 1.0, 0.0],
-                b.norm_squared(),
+                [
+                    2.0 * b.x,
+                    2.0 * b.y,
+                    2.0 * b.z,
+                    2.0 * h * b.x,
+                    2.0 * h * b.y,
+                    2.0 * h * b.z,
+                    1.0,
+                    h,
+                    0.0,
+                ],
+                b.norm_squared() + h * h * m2,
                 floor_norm,
                 0,
             ),
@@ -804,13 +978,9 @@ impl HardIronEstimator {
             // there moved a ten-minute hover's offset away from the truth
             // (0.12 -> 0.27 |B| on one simulated vehicle).
             (
-                [0.0, 0.0, d.z, 0.0, 1.0],
-                d.dot(b) - d.x * self.x[0] - d.y * self.x[1],
-                math::sqrt(
-                    floor_vert * floor_vert
-                        + d.x * d.x * self.sigma.x * self.sigma.x
-                        + d.y * d.y * self.sigma.y * self.sigma.y,
-                ),
+                [0.0, 0.0, d.z, 0.0, 0.0, h * d.z, 0.0, 0.0, 1.0],
+                d.dot(b) - d.x * (x[0] + h * x[M]) - d.y * (x[1] + h * x[M + 1]),
+                math::sqrt(floor_vert * floor_vert + d.x * d.x * var_at(0) + d.y * d.y * var_at(1)),
                 1,
             ),
         ];
@@ -818,7 +988,7 @@ impl HardIronEstimator {
             if which == 0 && !turning {
                 continue;
             }
-            let predicted = dot5(&a, &self.x);
+            let predicted = dot(&a, &self.x);
             let nu = y - predicted;
             let r = if which == 0 {
                 &mut self.r_norm
@@ -833,8 +1003,8 @@ impl HardIronEstimator {
             // back for 60 s (heading RMS 7 deg where 1 is reached), and
             // recorded flight log171 ended at 13.6 deg instead of 7.9.
             let var = math::max(*r, floor * floor);
-            let ca: [f32; DIM] = core::array::from_fn(|i| dot5(&self.cov[i], &a));
-            let sample = math::max(nu * nu - dot5(&a, &ca), 0.0);
+            let ca: [f32; DIM] = core::array::from_fn(|i| dot(&self.cov[i], &a));
+            let sample = math::max(nu * nu - dot(&a, &ca), 0.0);
             *r = if *r < 0.0 {
                 math::max(sample, floor * floor)
             } else {
@@ -849,7 +1019,7 @@ impl HardIronEstimator {
             } else {
                 share(cfg.vertical_correlation_s)
             } / var;
-            let nu_free = y - dot5(&a, &self.x_free);
+            let nu_free = y - dot(&a, &self.x_free);
             for i in 0..DIM {
                 for j in 0..DIM {
                     self.info[i][j] += w * a[i] * a[j];
@@ -874,26 +1044,32 @@ impl HardIronEstimator {
         if !(f > 0.0 && self.sigma.x <= known && self.sigma.y <= known) {
             return None;
         }
-        // v - sin I sqrt(k + |s|^2) = 0, linearised at x:
-        // g . x = sin I k / (2 |B'|), g = (-sin I s / |B'|, -sin I / (2 |B'|), 1).
+        // v - sin I sqrt(k0 + |s|^2) = 0, linearised at x:
+        // g . x = sin I k0 / (2 |B'|), with g = -sin I s / |B'| on s,
+        // -sin I / (2 |B'|) on k0 and 1 on v.
         let k = p.sin / f;
-        let g = [-k * x[0], -k * x[1], -k * x[2], -0.5 * k, 1.0];
+        let mut g = [0.0; DIM];
+        g[0] = -k * x[0];
+        g[1] = -k * x[1];
+        g[2] = -k * x[2];
+        g[K0] = -0.5 * k;
+        g[V] = 1.0;
         let sc = f * p.cos * p.sigma_rad;
-        Some((g, 0.5 * k * x[3], sc * sc))
+        Some((g, 0.5 * k * x[K0], sc * sc))
     }
 
     /// Steps `x_free` by `L^-1 rhs`, then adds the inclination constraint
     /// (two Gauss-Newton steps, each a rank-one update of the covariance).
     fn solve(&mut self, rhs: &[f32; DIM]) {
-        let Some(l) = cholesky5(&self.info) else {
+        let Some(l) = cholesky(&self.info) else {
             return;
         };
-        let dx = cholesky_solve5(&l, rhs);
+        let dx = cholesky_solve(&l, rhs);
         let mut x_free = self.x_free;
         for i in 0..DIM {
             x_free[i] += dx[i];
         }
-        let mut cov = inverse_from_cholesky5(&l);
+        let mut cov = inverse_from_cholesky(&l);
         // Two Gauss-Newton steps: the first only moves the linearisation
         // point; the second's rank-one update is applied to the covariance
         // in place (no second 5x5 copy on the stack).
@@ -903,12 +1079,12 @@ impl HardIronEstimator {
             let Some((g, y, var)) = self.constraint(&x) else {
                 break;
             };
-            let cg: [f32; DIM] = core::array::from_fn(|i| dot5(&cov[i], &g));
-            let denom = var + dot5(&g, &cg);
+            let cg: [f32; DIM] = core::array::from_fn(|i| dot(&cov[i], &g));
+            let denom = var + dot(&g, &cg);
             if denom.is_nan() || denom <= 0.0 {
                 break;
             }
-            let nu = y - dot5(&g, &x_free);
+            let nu = y - dot(&g, &x_free);
             // The constraint's innovation against everything else known: a
             // model that the data contradict is dropped, not forced on them.
             if last.is_none() && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
@@ -928,12 +1104,23 @@ impl HardIronEstimator {
                 }
             }
         }
-        let sigma = Vec3::new(
-            math::sqrt(math::max(cov[0][0], 0.0)),
-            math::sqrt(math::max(cov[1][1], 0.0)),
-            math::sqrt(math::max(cov[2][2], 0.0)),
+        // The offset is applied about the flight's typical collective
+        // `h_ref`, where it is known best: `o = s + h_ref m`. A motor field
+        // the data do not support then stays out without taking the hover
+        // part of it, which the offset at `h_ref` holds, out with it.
+        let hr = self.h_ref;
+        let sd = |v: f32| math::sqrt(math::max(v, 0.0));
+        let sigma_at = |i: usize| {
+            sd(cov[i][i] + 2.0 * hr * cov[i][M + i] + hr * hr * cov[M + i][M + i])
+        };
+        let sigma = Vec3::new(sigma_at(0), sigma_at(1), sigma_at(2));
+        let motor_sigma = Vec3::new(
+            sd(cov[M][M]),
+            sd(cov[M + 1][M + 1]),
+            sd(cov[M + 2][M + 2]),
         );
         if !(sigma.is_finite()
+            && motor_sigma.is_finite()
             && x.iter().all(|v| math::is_finite(*v))
             && x_free.iter().all(|v| math::is_finite(*v)))
         {
@@ -942,10 +1129,12 @@ impl HardIronEstimator {
         self.x_free = x_free;
         self.x = x;
         self.sigma = sigma;
+        self.motor_sigma = motor_sigma;
         self.cov = cov;
         self.updates = self.updates.saturating_add(1);
         let n = self.config.apply_sigmas;
-        let ds = self.s() - self.prior_offset;
+        let dm = self.m() - self.prior_motor;
+        let ds = self.s() - self.prior_offset + dm * hr;
         // A change of `r` sigmas is applied as `1 - (n / r)^2` of itself,
         // and not at all below `n` sigmas.
         let shrink = |v: f32, s: f32| {
@@ -954,10 +1143,17 @@ impl HardIronEstimator {
             if v2 > ns2 { v * (1.0 - ns2 / v2) } else { 0.0 }
         };
         self.applied = self.prior_offset
+            + self.prior_motor * hr
             + Vec3::new(
                 shrink(ds.x, sigma.x),
                 shrink(ds.y, sigma.y),
                 shrink(ds.z, sigma.z),
+            );
+        self.applied_motor = self.prior_motor
+            + Vec3::new(
+                shrink(dm.x, motor_sigma.x),
+                shrink(dm.y, motor_sigma.y),
+                shrink(dm.z, motor_sigma.z),
             );
         // Converged is what the heading needs: the horizontal offset. The
         // vertical offset can stay unknown for a whole level flight without
@@ -972,12 +1168,12 @@ impl HardIronEstimator {
 /// `|B'| = sqrt(k + |s|^2)` of a solution `x`, gauss.
 fn strength_of(x: &[f32; DIM]) -> f32 {
     math::sqrt(math::max(
-        x[3] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
+        x[K0] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
         0.0,
     ))
 }
 
-fn dot5(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
+fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
@@ -987,7 +1183,7 @@ fn dot5(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     clippy::needless_range_loop,
     reason = "matrix entries by index read as the algebra"
 )]
-fn cholesky5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
+fn cholesky(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
     let mut l = [[0.0f32; DIM]; DIM];
     for i in 0..DIM {
         for j in 0..=i {
@@ -1009,7 +1205,7 @@ fn cholesky5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
 }
 
 /// Solves `L L^T x = e` for a Cholesky factor `l`.
-fn cholesky_solve5(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
+fn cholesky_solve(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
     let mut y = [0.0f32; DIM];
     for i in 0..DIM {
         let mut s = e[i];
@@ -1030,22 +1226,22 @@ fn cholesky_solve5(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
 }
 
 #[cfg(test)]
-fn solve5(m: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> Option<[f32; DIM]> {
-    Some(cholesky_solve5(&cholesky5(m)?, e))
+fn solve_spd(m: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> Option<[f32; DIM]> {
+    Some(cholesky_solve(&cholesky(m)?, e))
 }
 
 #[cfg(test)]
-fn inverse5(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
-    Some(inverse_from_cholesky5(&cholesky5(m)?))
+fn inverse_spd(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
+    Some(inverse_from_cholesky(&cholesky(m)?))
 }
 
 /// The inverse of `L L^T` for a Cholesky factor `l`.
-fn inverse_from_cholesky5(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
+fn inverse_from_cholesky(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
     let mut inv = [[0.0f32; DIM]; DIM];
     for j in 0..DIM {
         let mut e = [0.0f32; DIM];
         e[j] = 1.0;
-        let col = cholesky_solve5(l, &e);
+        let col = cholesky_solve(l, &e);
         for i in 0..DIM {
             inv[i][j] = col[i];
         }
@@ -1063,19 +1259,20 @@ mod tests {
         reason = "matrix entries by index read as the algebra"
     )]
     fn cholesky_solves_and_inverts() {
-        let m = [
-            [4.0, 1.0, 0.5, 0.0, 0.2],
-            [1.0, 3.0, 0.1, 0.3, 0.0],
-            [0.5, 0.1, 2.0, 0.0, 0.4],
-            [0.0, 0.3, 0.0, 1.5, 0.1],
-            [0.2, 0.0, 0.4, 0.1, 1.0],
-        ];
-        let e = [1.0, -2.0, 0.5, 3.0, -1.0];
-        let x = solve5(&m, &e).unwrap();
+        // A symmetric positive definite matrix: A A^T + I.
+        let a: [[f32; DIM]; DIM] =
+            core::array::from_fn(|i| core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5));
+        let m: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                (0..DIM).map(|k| a[i][k] * a[j][k]).sum::<f32>() + if i == j { 1.0 } else { 0.0 }
+            })
+        });
+        let e: [f32; DIM] = core::array::from_fn(|i| i as f32 - 3.0);
+        let x = solve_spd(&m, &e).unwrap();
         for i in 0..DIM {
-            assert!((dot5(&m[i], &x) - e[i]).abs() < 1e-5);
+            assert!((dot(&m[i], &x) - e[i]).abs() < 1e-5);
         }
-        let inv = inverse5(&m).unwrap();
+        let inv = inverse_spd(&m).unwrap();
         for i in 0..DIM {
             for j in 0..DIM {
                 let p: f32 = (0..DIM).map(|k| m[i][k] * inv[k][j]).sum();
@@ -1085,9 +1282,9 @@ mod tests {
         }
         let mut bad = m;
         bad[2][2] = -1.0;
-        assert!(cholesky5(&bad).is_none());
+        assert!(cholesky(&bad).is_none());
         bad[2][2] = f32::NAN;
-        assert!(cholesky5(&bad).is_none());
+        assert!(cholesky(&bad).is_none());
     }
 
     #[test]
@@ -1113,9 +1310,9 @@ mod tests {
 
     #[test]
     fn state_is_small() {
-        // The 5x5 information matrix and the solution's covariance (kept
-        // for the noise estimate), the prior and the configuration: 480
-        // bytes. Guard against it growing.
-        assert!(core::mem::size_of::<HardIronEstimator>() <= 512);
+        // The 9x9 information matrix and the solution's covariance (kept
+        // for the noise estimate), the prior and the configuration: about
+        // 1 KiB. Guard against it growing.
+        assert!(core::mem::size_of::<HardIronEstimator>() <= 1024);
     }
 }

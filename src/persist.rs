@@ -12,10 +12,15 @@
 //! | 9 | 36 N | per motor, axes x, y, z, each `[a, b, c]`: nine `f32` |
 //! | 9 + 36 N | 4 | reference voltage, V (`f32`, zero when absent) |
 //! | 13 + 36 N | 12 | hard iron x, y, z, gauss |
-//! | 25 + 36 N | 4 | heading bias, rad |
-//! | 29 + 36 N | 4 | field strength, gauss (zero when absent) |
-//! | 33 + 36 N | 4 | inclination, rad (zero when absent) |
-//! | 37 + 36 N | 4 | CRC-32 (ISO-HDLC, the zlib/PNG one) of every byte before it |
+//! | 25 + 36 N | 12 | collective motor field learned in flight x, y, z, gauss at motor term 1 |
+//! | 37 + 36 N | 4 | heading bias, rad |
+//! | 41 + 36 N | 4 | field strength, gauss (zero when absent) |
+//! | 45 + 36 N | 4 | inclination, rad (zero when absent) |
+//! | 49 + 36 N | 4 | CRC-32 (ISO-HDLC, the zlib/PNG one) of every byte before it |
+//!
+//! A version-1 blob (before the collective motor field) is 12 bytes shorter
+//! and is refused as [`PersistError::Length`], which is checked first; one
+//! of the right length with another version as [`PersistError::Version`].
 //!
 //! [`from_bytes`] trusts nothing: length, magic, version, motor count, flags,
 //! checksum and then every value (finite and in range) are checked, in that
@@ -34,10 +39,10 @@ use crate::pipeline::Calibration;
 /// Blob magic.
 pub const MAGIC: [u8; 4] = *b"MCAL";
 /// Format version written and the only one read.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// Length of the blob for `n` motors, bytes.
 pub const fn blob_len(n: usize) -> usize {
-    41 + 36 * n
+    53 + 36 * n
 }
 /// Length of the longest blob (12 motors), bytes: size a flash buffer with it.
 pub const MAX_LEN: usize = blob_len(12);
@@ -117,6 +122,7 @@ pub fn to_bytes<const N: usize>(
     }
     w.f32(cal.motor.reference_voltage_v.unwrap_or(0.0));
     w.vec3(cal.hard_iron_g);
+    w.vec3(cal.motor_collective_g);
     w.f32(cal.yaw_bias_rad);
     w.f32(cal.field_strength_g.unwrap_or(0.0));
     w.f32(cal.inclination_rad.unwrap_or(0.0));
@@ -183,6 +189,7 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     motor.reference_voltage_v = (flags & 1 != 0).then_some(vref);
     motor.validate().map_err(|_| PersistError::Value("motor"))?;
     let hard_iron_g = r.vec3();
+    let motor_collective_g = r.vec3();
     let yaw_bias_rad = r.f32();
     let strength = r.f32();
     let incl = r.f32();
@@ -192,6 +199,13 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
         && hard_iron_g.z.abs() <= MAX_HARD_IRON_G)
     {
         return Err(PersistError::Value("hard_iron_g"));
+    }
+    if !(motor_collective_g.is_finite()
+        && motor_collective_g.x.abs() <= MAX_HARD_IRON_G
+        && motor_collective_g.y.abs() <= MAX_HARD_IRON_G
+        && motor_collective_g.z.abs() <= MAX_HARD_IRON_G)
+    {
+        return Err(PersistError::Value("motor_collective_g"));
     }
     if !(yaw_bias_rad.is_finite() && yaw_bias_rad.abs() <= core::f32::consts::PI) {
         return Err(PersistError::Value("yaw_bias_rad"));
@@ -215,6 +229,7 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     Ok(Calibration {
         motor,
         hard_iron_g,
+        motor_collective_g,
         yaw_bias_rad,
         field_strength_g,
         inclination_rad,

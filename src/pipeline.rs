@@ -149,6 +149,13 @@ pub struct PipelineConfig {
     /// Largest plausible field magnitude, gauss. Default 8 G, the full scale of
     /// common compass chips: anything beyond is a fault, not a field.
     pub max_field_g: f32,
+    /// Shape of the collective motor field learned in flight: the
+    /// coefficients `(c1, c2, c3)` of the cubic `g(u) = c1 u + c2 u^2 + c3
+    /// u^3`, each in [-10, 10]. The motor term the hard-iron stage learns
+    /// against is `h = mean_i g(u_i)` (see [`crate::hard_iron`]). Default
+    /// `(0, 1, 0)`: a motor's current, and with it its field, grows about
+    /// as its thrust, the square of the command.
+    pub motor_shape: [f32; 3],
 }
 
 impl Default for PipelineConfig {
@@ -163,6 +170,7 @@ impl Default for PipelineConfig {
             field_filter_tau_s: 0.1,
             max_dt_s: 0.25,
             max_field_g: 8.0,
+            motor_shape: [0.0, 1.0, 0.0],
         }
     }
 }
@@ -178,6 +186,9 @@ impl PipelineConfig {
             )?;
         }
         check_range("learn_min_command", self.learn_min_command, 0.0, 1.0)?;
+        for c in self.motor_shape {
+            check_range("motor_shape", c, -10.0, 10.0)?;
+        }
         check_range(
             "heading.min_horizontal_ratio",
             self.heading.min_horizontal_ratio,
@@ -399,6 +410,11 @@ pub struct Output {
     pub field_g: Vec3,
     /// Current hard-iron estimate, gauss.
     pub hard_iron_g: Vec3,
+    /// The collective motor field learned in flight as removed from the
+    /// last compass sample (at its motor commands), body FRD, gauss: zero
+    /// until the flight's data support one. The whole body-frame correction
+    /// is the motor model's field, `hard_iron_g` and this.
+    pub learned_motor_g: Vec3,
     /// Current heading-bias estimate `rho_hat`, rad.
     pub yaw_bias_rad: f32,
     /// Age of the compass sample behind the heading, s: 0 on a tick with a
@@ -417,6 +433,10 @@ pub struct Calibration<const N: usize> {
     pub motor: MotorModel<N>,
     /// Hard-iron estimate, body FRD, gauss.
     pub hard_iron_g: Vec3,
+    /// Collective motor field learned in flight, body FRD, gauss at motor
+    /// term `h = 1` (see [`PipelineConfig::motor_shape`]), on top of
+    /// `motor`; zero until a flight's data support one.
+    pub motor_collective_g: Vec3,
     /// Heading-bias estimate, rad.
     pub yaw_bias_rad: f32,
     /// Learned field strength, gauss, when known.
@@ -431,6 +451,7 @@ impl<const N: usize> Calibration<N> {
         Self {
             motor: MotorModel::zero(),
             hard_iron_g: Vec3::ZERO,
+            motor_collective_g: Vec3::ZERO,
             yaw_bias_rad: 0.0,
             field_strength_g: None,
             inclination_rad: None,
@@ -527,6 +548,7 @@ impl<const N: usize> CompassPipeline<N> {
                 max_dt_s: config.max_dt_s,
                 max_field_g: config.max_field_g,
                 learn_min_command: config.learn_min_command,
+                motor_shape: config.motor_shape,
             },
             declination,
             declination_fixed: config.declination_rad.is_some(),
@@ -562,6 +584,7 @@ impl<const N: usize> CompassPipeline<N> {
         let hard_iron = HardIronEstimator::restore(
             *self.hard_iron.config(),
             cal.hard_iron_g,
+            cal.motor_collective_g,
             cal.field_strength_g,
         )?;
         let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)?;
@@ -638,6 +661,7 @@ impl<const N: usize> CompassPipeline<N> {
         Calibration {
             motor: self.motor,
             hard_iron_g: self.hard_iron.offset_g(),
+            motor_collective_g: self.hard_iron.motor_field_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_strength_g: self.hard_iron.field_strength_g(),
             inclination_rad: self.inclination.map(|i| i.rad),
@@ -650,6 +674,7 @@ impl<const N: usize> CompassPipeline<N> {
         PipelineConfig {
             declination_rad: self.declination_fixed.then_some(self.declination.rad),
             learn_min_command: c.learn_min_command,
+            motor_shape: c.motor_shape,
             heading: c.heading,
             hard_iron: *self.hard_iron.config(),
             yaw_bias: *self.yaw_bias.config(),
@@ -715,6 +740,7 @@ impl<const N: usize> CompassPipeline<N> {
         let mut spike = false;
         if let Some(FieldSample {
             motor_free,
+            motor_term,
             dt_s: field_dt,
             gap: field_gap,
             age_s,
@@ -726,8 +752,11 @@ impl<const N: usize> CompassPipeline<N> {
             // The same probe feeds the inclination learner below: one
             // hard-iron step later the sample differs by far less than that
             // learner averages.
-            let probe = Probe::new(self.hard_iron.corrected(motor_free), &checked.tilt);
-            self.degraded = self.disturbed(&probe, motor_free);
+            let probe = Probe::new(
+                self.hard_iron.corrected_at(motor_free, motor_term),
+                &checked.tilt,
+            );
+            self.degraded = self.disturbed(&probe, motor_free, motor_term);
             if let Some(dt) = field_dt {
                 self.disturbed_s = if self.degraded {
                     self.disturbed_s + dt
@@ -747,6 +776,7 @@ impl<const N: usize> CompassPipeline<N> {
             if let Some(dt) = field_dt {
                 match self.hard_iron.update(
                     motor_free,
+                    motor_term,
                     checked.tilt.down(),
                     dt,
                     learn && !self.degraded,
@@ -757,7 +787,7 @@ impl<const N: usize> CompassPipeline<N> {
                 }
             }
             if !spike {
-                self.last_field = self.hard_iron.corrected(motor_free);
+                self.last_field = self.hard_iron.corrected_at(motor_free, motor_term);
                 self.field_age_s = Some(age_s);
             }
             if let Some(dt) = field_dt
@@ -869,6 +899,7 @@ impl<const N: usize> CompassPipeline<N> {
             heading_rad,
             field_g: self.last_field,
             hard_iron_g: self.hard_iron.offset_g(),
+            learned_motor_g: self.hard_iron.motor_correction_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_age_s: self.field_age_s,
             status,
@@ -897,13 +928,14 @@ impl<const N: usize> CompassPipeline<N> {
         }
         self.last_field_time_us = Some(measured_us);
         let mut motor_free = raw - checked.motor_field_g;
+        let motor_term = motor_term(&tick.motors, &self.config.motor_shape);
         if let Some(w) = checked.gyro
             && tick.field_age_us > 0
         {
             // The Earth's part turns with the body (`db/dt = -w x b`); the
-            // body-fixed hard iron does not. An absurd rate leaves the
-            // sample as it was measured.
-            let earth = motor_free - self.hard_iron.offset_g();
+            // body-fixed hard iron and motor field do not. An absurd rate
+            // leaves the sample as it was measured.
+            let earth = self.hard_iron.corrected_at(motor_free, motor_term);
             let turned = motor_free - w.cross(earth) * age_s;
             if turned.is_finite() {
                 motor_free = turned;
@@ -913,6 +945,7 @@ impl<const N: usize> CompassPipeline<N> {
         let dt = prev.map(|p| micros_to_s(measured_us - p));
         Some(FieldSample {
             motor_free,
+            motor_term,
             dt_s: dt.map(|d| math::min(d, max_dt)),
             gap: dt.is_some_and(|d| d > max_dt),
             age_s,
@@ -975,7 +1008,7 @@ impl<const N: usize> CompassPipeline<N> {
         })
     }
 
-    fn disturbed(&self, probe: &Probe, motor_free: Vec3) -> bool {
+    fn disturbed(&self, probe: &Probe, motor_free: Vec3, motor_term: f32) -> bool {
         // Only once the whole offset is known: while the vertical offset is
         // still being applied, the corrected field's inclination moves with
         // it, and the check would take that for a disturbance and freeze the
@@ -986,7 +1019,7 @@ impl<const N: usize> CompassPipeline<N> {
         let cfg = &self.config.disturbance;
         let strength_off = self
             .hard_iron
-            .expected_strength_g(motor_free)
+            .expected_strength_g(motor_free, motor_term)
             .is_some_and(|b| (probe.norm - b).abs() > cfg.field_tolerance * b);
         // |angle| > tolerance as cos(angle) < cos(tolerance), both scaled by |c|.
         let incl_off = self
@@ -1135,10 +1168,22 @@ impl Probe {
     }
 }
 
+/// The motor term `h = mean_i g(u_i)` of the collective motor field, with
+/// `g(u) = c1 u + c2 u^2 + c3 u^3` (Horner); 0 with no motors.
+fn motor_term<const N: usize>(commands: &[f32; N], shape: &[f32; 3]) -> f32 {
+    if N == 0 {
+        return 0.0;
+    }
+    let [c1, c2, c3] = *shape;
+    let sum: f32 = commands.iter().map(|&u| u * (c1 + u * (c2 + u * c3))).sum();
+    sum * (1.0 / N as f32)
+}
+
 /// The part of [`PipelineConfig`] the pipeline itself uses.
 #[derive(Clone, Copy, Debug)]
 struct Settings {
     learn_min_command: f32,
+    motor_shape: [f32; 3],
     heading: HeadingConfig,
     disturbance: DisturbanceConfig,
     field_filter_tau_s: f32,
@@ -1150,6 +1195,8 @@ struct Settings {
 struct FieldSample {
     /// Motor-compensated field at the tick's time, body FRD, G.
     motor_free: Vec3,
+    /// The motor term `h` of the collective motor field learned in flight.
+    motor_term: f32,
     /// Interval since the previous sample's measurement, at most
     /// [`PipelineConfig::max_dt_s`]; `None` for the first.
     dt_s: Option<f32>,

@@ -98,10 +98,11 @@ pub fn replay_run<const N: usize>(
     cal: &Calibration<N>,
     earth_field: bool,
 ) -> Result<ReplayRun, crate::ConfigError> {
-    let config = PipelineConfig {
+    let mut config = PipelineConfig {
         declination_rad: Some(trace.meta.declination_rad as f32),
         ..PipelineConfig::default()
     };
+    if let Ok(v) = std::env::var("XMOTOR") { config.hard_iron.motor_prior_sigma = v.parse().unwrap(); }
     let mut pipeline = CompassPipeline::with_calibration(config, cal)?;
     let mut time = TimeBase::default();
     let date = trace

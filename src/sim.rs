@@ -460,6 +460,10 @@ pub struct Segment {
     /// Roll/pitch manoeuvre amplitude, rad: when non-zero the tilt follows a
     /// sine pattern (attitude mode) instead of the velocity loop.
     pub wobble_rad: f64,
+    /// Pilot climb-rate command, m/s (up positive). The vertical loop
+    /// accelerates at up to 3 m/s^2, so the collective thrust, and with it
+    /// the motor currents, change while the climb rate does.
+    pub climb_m_s: f64,
 }
 
 impl Segment {
@@ -472,6 +476,15 @@ impl Segment {
             yaw_rate_rad_s: 0.0,
             forward_only: false,
             wobble_rad: 0.0,
+            climb_m_s: 0.0,
+        }
+    }
+
+    /// Climb (`speed` > 0) or descend at `speed_m_s` for `duration_s`.
+    pub fn climb(speed_m_s: f64, duration_s: f64) -> Self {
+        Self {
+            climb_m_s: speed_m_s,
+            ..Self::hover(duration_s)
         }
     }
 
@@ -608,18 +621,32 @@ impl Scenario {
     /// hover), which the pipeline, flown without a motor model, does not
     /// know.
     pub fn hostile_no_ramp(seed: u64) -> Self {
-        let mut s = Self::hostile(seed);
+        let mut s = Self::hostile(seed).with_motor_field_for_no_ramp(seed);
         s.name = String::from("hostile-no-ramp");
+        s
+    }
+
+    /// [`Scenario::standard`] on a vehicle that never had a ground ramp:
+    /// its motors add 5-15 % of |B| at full command, unmodelled.
+    pub fn standard_no_ramp(seed: u64) -> Self {
+        let mut s = Self::standard(seed).with_motor_field_for_no_ramp(seed);
+        s.name = String::from("standard-no-ramp");
+        s
+    }
+
+    /// The same scenario with a motor field of 5-15 % of |B| at full
+    /// command (about a third of that at hover), drawn from `seed`.
+    fn with_motor_field_for_no_ramp(mut self, seed: u64) -> Self {
         let mut rng = Rng::new(seed ^ 0x0_4A3B);
         let full = rng.range(0.05, 0.15);
-        let p = f64::from(s.vehicle.current_exponent);
+        let p = f64::from(self.vehicle.current_exponent);
         let hover = full * (1.0f64 / 3.0).sqrt().powf(p);
-        let field = f64::from(s.env.field_g);
+        let field = f64::from(self.env.field_g);
         let fresh =
             Vehicle::random_with(Airframe::Hex, seed, 0.1..0.6, hover..hover * 1.0001, field);
-        s.vehicle.motor_field_g = fresh.motor_field_g;
-        s.vehicle.current_exponent = fresh.current_exponent;
-        s
+        self.vehicle.motor_field_g = fresh.motor_field_g;
+        self.vehicle.current_exponent = fresh.current_exponent;
+        self
     }
 
     /// Standard, with a 6 m/s wind from a random direction and 1.5 m/s gusts.
@@ -737,7 +764,10 @@ impl Scenario {
                     let turn = rng.range(60.0, 150.0) * rng.sign();
                     v.extend([
                         Segment::turn(deg(turn), deg(45.0)),
-                        Segment::hover(3.0),
+                        // A climb and a descent: the collective changes with
+                        // the climb rate, as in every real flight.
+                        Segment::climb(2.0, 1.5),
+                        Segment::climb(-2.0, 1.5),
                         Segment::run(5.0, 6.0),
                         Segment::run(0.0, 4.0),
                         Segment::run(-5.0, 6.0),
@@ -1020,7 +1050,10 @@ impl Simulator {
             // Mixer: thrust for altitude hold plus differential torques.
             let thrust_to_weight = 3.0;
             let tilt_cos = (self.roll.cos() * self.pitch.cos()).max(0.5);
-            let collective = (1.0 / tilt_cos) / thrust_to_weight; // fraction of max thrust
+            // Vertical loop: climb-rate error to an upward acceleration.
+            let up_acc = (1.5 * (seg.climb_m_s + self.vel[2])).clamp(-3.0, 3.0);
+            // Fraction of the maximum thrust.
+            let collective = ((G + up_acc) / G / tilt_cos) / thrust_to_weight;
             let m_roll = 0.15 * roll_rate.clamp(-3.0, 3.0) / 3.0;
             let m_pitch = 0.15 * pitch_rate.clamp(-3.0, 3.0) / 3.0;
             let m_yaw = (0.08 * yaw_acc / 2.0 + 0.05 * self.yaw_rate).clamp(-0.15, 0.15);
@@ -1047,7 +1080,7 @@ impl Simulator {
             let (sr, cr) = self.roll.sin_cos();
             let (sp, cp) = self.pitch.sin_cos();
             let (sy, cy) = self.yaw.sin_cos();
-            let thrust = G / (cr * cp).max(0.5);
+            let thrust = (G + up_acc) / (cr * cp).max(0.5);
             // R * (0, 0, -thrust): the body -z axis in NED.
             let up_body = [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr];
             self.gust_step(dt);
@@ -1059,10 +1092,11 @@ impl Simulator {
             accel_ned = [
                 -thrust * up_body[0] - drag * air[0],
                 -thrust * up_body[1] - drag * air[1],
-                0.0,
+                -up_acc,
             ];
             self.vel[0] += accel_ned[0] * dt;
             self.vel[1] += accel_ned[1] * dt;
+            self.vel[2] += accel_ned[2] * dt;
         }
         // Motor currents lag the commands.
         let p = self.sc.vehicle.current_exponent as f64;

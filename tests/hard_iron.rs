@@ -26,6 +26,12 @@ fn sample(tick: &SimTick) -> Vec3 {
     tick.row.mag_g.expect("compass sample") - tick.truth.motor_g * MOTOR_COMPENSATION
 }
 
+/// The motor term of the pipeline's default shape: the mean squared command.
+fn motor_term(tick: &SimTick) -> f32 {
+    let u = &tick.row.motors;
+    u.iter().map(|c| c * c).sum::<f32>() / u.len().max(1) as f32
+}
+
 fn down(tick: &SimTick) -> Vec3 {
     Tilt::from_euler(tick.row.roll_rad, tick.row.pitch_rad)
         .expect("simulated attitude")
@@ -54,7 +60,13 @@ fn fly_with(
         if let Some(t0) = last_t {
             seen(
                 i,
-                est.update(b, down(&tick), (tick.row.t_s - t0) as f32, true),
+                est.update(
+                    b,
+                    motor_term(&tick),
+                    down(&tick),
+                    (tick.row.t_s - t0) as f32,
+                    true,
+                ),
             );
         }
         last_t = Some(tick.row.t_s);
@@ -264,7 +276,7 @@ fn a_restored_calibration_is_kept() {
         let scenario = Scenario::standard(seed);
         let mut sim = Simulator::new(scenario.clone());
         let truth = sim.step(None).unwrap().truth.hard_iron_g;
-        let mut est = HardIronEstimator::restore(HardIronConfig::default(), truth, None).unwrap();
+        let mut est = HardIronEstimator::restore(HardIronConfig::default(), truth, Vec3::ZERO, None).unwrap();
         let run = fly_with(scenario, &mut est, true, |_, b| b, |_, _| {});
         let worst = run.iter().map(Point::rel).fold(0.0, f32::max);
         assert!(
@@ -319,8 +331,16 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
         (Vec3::new(f32::MAX, f32::MAX, 0.0), d, 0.01),
     ] {
         assert_eq!(
-            est.update(f, down, dt, true),
+            est.update(f, 0.3, down, dt, true),
             HardIronUpdate::RejectedInvalid
+        );
+        assert_eq!(est, before);
+    }
+    for h in [f32::NAN, -0.1, f32::INFINITY, 11.0] {
+        assert_eq!(
+            est.update(Vec3::new(0.2, 0.0, 0.4), h, d, 0.01, true),
+            HardIronUpdate::RejectedInvalid,
+            "motor term {h}"
         );
         assert_eq!(est, before);
     }
@@ -330,11 +350,24 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
         HardIronEstimator::restore(
             HardIronConfig::default(),
             Vec3::new(f32::NAN, 0.0, 0.0),
+            Vec3::ZERO,
             None
         )
         .is_err()
     );
-    assert!(HardIronEstimator::restore(HardIronConfig::default(), Vec3::ZERO, Some(-1.0)).is_err());
+    assert!(
+        HardIronEstimator::restore(
+            HardIronConfig::default(),
+            Vec3::ZERO,
+            Vec3::new(0.0, f32::INFINITY, 0.0),
+            None
+        )
+        .is_err()
+    );
+    assert!(
+        HardIronEstimator::restore(HardIronConfig::default(), Vec3::ZERO, Vec3::ZERO, Some(-1.0))
+            .is_err()
+    );
 }
 
 #[test]
@@ -346,6 +379,7 @@ fn learn_false_holds_the_offset() {
         if let Some(t0) = last {
             let u = est.update(
                 sample(&tick),
+                motor_term(&tick),
                 down(&tick),
                 (tick.row.t_s - t0) as f32,
                 false,
@@ -371,7 +405,13 @@ fn debug_hover() {
     let mut i = 0;
     while let Some(tick) = sim.step(None) {
         if let Some(t0) = last {
-            est.update(sample(&tick), down(&tick), (tick.row.t_s - t0) as f32, true);
+            est.update(
+                sample(&tick),
+                motor_term(&tick),
+                down(&tick),
+                (tick.row.t_s - t0) as f32,
+                true,
+            );
         }
         last = Some(tick.row.t_s);
         if i % 400 == 0 {

@@ -185,16 +185,18 @@ fn start() -> impl Strategy<Value = Calibration<N>> {
             prop::array::uniform6(prop::array::uniform3(prop::array::uniform3(-0.05f32..0.05))),
             prop::option::of(18.0f32..26.0),
             vec3(-0.3f32..0.3),
+            vec3(-0.1f32..0.1),
             -3.0f32..3.0,
             prop::option::of(0.3f32..0.7),
             prop::option::of(-1.2f32..1.2),
         )
-            .prop_map(|(coeffs, vref, hi, rho, strength, incl)| Calibration {
+            .prop_map(|(coeffs, vref, hi, motor, rho, strength, incl)| Calibration {
                 motor: MotorModel {
                     coeffs,
                     reference_voltage_v: vref,
                 },
                 hard_iron_g: hi,
+                motor_collective_g: motor,
                 yaw_bias_rad: rho,
                 field_strength_g: strength,
                 inclination_rad: incl,

@@ -46,6 +46,11 @@ fn synthetic<const N: usize>(seed: u64, optional: u8) -> Calibration<N> {
             range(&mut rng, -0.6, 0.6),
             range(&mut rng, -0.6, 0.6),
         ),
+        motor_collective_g: Vec3::new(
+            range(&mut rng, -0.1, 0.1),
+            range(&mut rng, -0.1, 0.1),
+            range(&mut rng, -0.1, 0.1),
+        ),
         yaw_bias_rad: range(&mut rng, -3.1, 3.1),
         field_strength_g: (optional & 2 != 0).then(|| range(&mut rng, 0.2, 0.7)),
         inclination_rad: (optional & 4 != 0).then(|| range(&mut rng, -1.5, 1.5)),
@@ -279,6 +284,20 @@ fn wrong_header_fields_give_their_typed_errors_even_with_a_valid_crc() {
         })
     );
 
+    // A version-1 blob (before the collective motor field) is 12 bytes
+    // shorter: refused, whatever its checksum, before any value is read.
+    let mut v1 = b[..b.len() - 16].to_vec();
+    v1[4..6].copy_from_slice(&1u16.to_le_bytes());
+    v1.extend_from_slice(&[0; 4]);
+    fix_crc(&mut v1);
+    assert_eq!(
+        from_bytes::<6>(&v1),
+        Err(PersistError::Length {
+            expected: blob_len(6),
+            actual: blob_len(6) - 12
+        })
+    );
+
     // Checks run in the documented order: a bad magic hides a bad version.
     let mut c = b.clone();
     c[0] = 0;
@@ -290,6 +309,7 @@ fn wrong_header_fields_give_their_typed_errors_even_with_a_valid_crc() {
 struct Layout {
     vref: usize,
     hard_iron: usize,
+    motor_collective: usize,
     yaw_bias: usize,
     strength: usize,
     inclination: usize,
@@ -300,9 +320,10 @@ fn layout(n: usize) -> Layout {
     Layout {
         vref,
         hard_iron: vref + 4,
-        yaw_bias: vref + 16,
-        strength: vref + 20,
-        inclination: vref + 24,
+        motor_collective: vref + 16,
+        yaw_bias: vref + 28,
+        strength: vref + 32,
+        inclination: vref + 36,
     }
 }
 
@@ -316,6 +337,7 @@ fn assert_value_error<const N: usize>(base: &[u8], offset: usize, v: f32, name: 
         Err(PersistError::Value(match name {
             "motor" => "motor",
             "hard_iron_g" => "hard_iron_g",
+            "motor_collective_g" => "motor_collective_g",
             "yaw_bias_rad" => "yaw_bias_rad",
             "field_strength_g" => "field_strength_g",
             _ => "inclination_rad",
@@ -340,6 +362,12 @@ fn bad_values_are_rejected_for<const N: usize>() {
     for axis in 0..3 {
         for v in non_finite.into_iter().chain([8.5, -9.0, 1e30]) {
             assert_value_error::<N>(&base, l.hard_iron + 4 * axis, v, "hard_iron_g");
+            assert_value_error::<N>(
+                &base,
+                l.motor_collective + 4 * axis,
+                v,
+                "motor_collective_g",
+            );
         }
     }
     for v in non_finite.into_iter().chain([3.2, -3.2, 100.0]) {
