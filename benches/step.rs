@@ -213,7 +213,7 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     let mut hi = HardIronEstimator::new(HardIronConfig::default()).expect("default config");
     let hw = w.min(hard_iron_in.len());
     for (f, down, dt) in &hard_iron_in[..hw] {
-        hi.update(*f, 0.33, *down, *dt, true);
+        hi.update(*f, 0.33, *down, None, *dt, true);
     }
     let mut yb = YawBiasEstimator::new(d.config.yaw_bias).expect("default config");
     let yw = w.min(yaw_in.len());
@@ -230,7 +230,7 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     });
     g.bench_function("hard-iron update", |b| {
         stream(b, &hi, &hard_iron_in[hw..], |s, (f, down, dt)| {
-            black_box(s.update(*f, 0.33, *down, *dt, true));
+            black_box(s.update(*f, 0.33, *down, None, *dt, true));
         })
     });
     g.bench_function("magnetic_heading", |b| {

@@ -36,7 +36,8 @@
 //! d . b = d . s + v                                     (vertical row)
 //! ```
 //!
-//! The unknowns are `x = (s_x, s_y, s_z, k, v)`. Both rows are linear in
+//! With the collective motor field (below) the unknowns are `x = (s, m,
+//! k0, k1, v)`, nine numbers; without it `k = k0`. Both rows are linear in
 //! `x`, so the least-squares solution has no linearisation to go wrong: an
 //! extended Kalman filter on `|b - s| = |B'|` from a zero start was tried and
 //! diverged on every recorded flight (the circle's centre and radius slide
@@ -154,6 +155,83 @@
 //! corrected field should have, with whatever part of the offset is still
 //! held back.
 //!
+//! # The collective motor field, learned in flight
+//!
+//! A vehicle that never had a ground ramp ([`crate::motor`]) carries its
+//! motors' field unmodelled: in hover it is simply taken for hard iron, and
+//! every change of throttle afterwards becomes a heading error. The
+//! estimator learns one collective term on top of whatever motor model
+//! there is (none, or the ramp's, which it then only refines):
+//!
+//! ```text
+//! b = R^T B' + s + h m + n,      h = mean_i g(u_i)
+//! ```
+//!
+//! `m` (body FRD, gauss) is the field at `h = 1`, and `g` a cubic without
+//! constant term of each motor's command (`PipelineConfig::motor_shape`,
+//! default `u^2`: a motor's current grows about as its thrust). The rows
+//! become
+//!
+//! ```text
+//! |b|^2 = 2 b . s + 2 h b . m + k0 + h k1 - h^2 |m|^2     (norm row)
+//! d . b = d . s + h d . m + v                            (vertical row)
+//! ```
+//!
+//! with `k0 = |B'|^2 - |s|^2` and `k1 = -2 s . m` as unknowns, so that the
+//! rows stay linear; the last term of the norm row (a few per cent of
+//! `|B'|^2` at most) comes from the current estimate.
+//!
+//! Those rows see the motor field only along `b` and `d`. A change of
+//! collective at a steady attitude changes the field by `dh m` on all three
+//! axes, and the gyro tells how the body turned meanwhile. So each block is
+//! also compared with the one [`MOTOR_ROW_S`] (1 s) before it, the older
+//! one turned by the gyro's rotation `t` since (to second order, and only
+//! while `|t|` stays below [`MOTOR_ROW_MAX_TURN_RAD`]):
+//!
+//! ```text
+//! b - (b_a - t x b_a + t x (t x b_a) / 2) - t x s - h_a t x m = (h - h_a) m
+//! ```
+//!
+//! (the **motor row**, one per axis). The offset and the older block's
+//! share of the motor field come from the current estimate, their
+//! uncertainty added to the row's noise. The noise floor is both blocks'
+//! sensor noise, [`TURN_ERROR`] of the turned field (soft iron, a
+//! misaligned compass) and a gyro bias of [`GYRO_BIAS_RAD_S`]; above it the
+//! scatter is learned as for the other rows. The rows at a steady
+//! collective teach nothing about `m` but set that scatter, and one outlier
+//! (a yaw kick's differential motor field, tens of mG for a few blocks)
+//! counts at most as the gate. On the simulated vehicles the motor rows
+//! brought the 1-sigma of `m` from the prior's 0.1 G down to 6-12 mG; the
+//! norm and vertical rows alone left it at 50-80 mG (a standard flight's
+//! throttle moves `h` by 0.1 for a second at a time). Baselines of 0.5 and
+//! 2 s did worse than 1 s.
+//!
+//! **Applied about the flight's typical collective.** The data determine
+//! the offset best at the motor term they were taken at, `h_ref` (the mean
+//! over the learned blocks, then a moving mean over [`REFERENCE_TAU_S`]).
+//! The estimator applies `o = s + h_ref m` and `m` each shrunk by its own
+//! evidence, as the offset below, and corrects a sample at motor term `h`
+//! by `o + m (h - h_ref)`. A motor field the data do not support thus stays
+//! out without taking the hover part of it, which `o` holds, along: the
+//! estimator then behaves as without the term. [`HardIronEstimator::offset_g`]
+//! is the offset at zero command, `s`: the hard iron proper, what a ground
+//! calibration with the motors stopped measures.
+//!
+//! **Per motor** is not learned: the flight's data hardly tell the motors
+//! apart (a yaw or roll manoeuvre moves them by about 15 % for a fraction
+//! of a second, while the body turns too fast for a motor row), and it
+//! would take `3 N` unknowns. Nor is the current: the pipeline has no
+//! input for it.
+//!
+//! Measured on ten simulated hexacopters without a ramp
+//! (`sim::Scenario::standard_no_ramp`, 5-15 % of |B| at full
+//! command; `cargo test --release --test motor_learner -- --nocapture`):
+//! 11-54 % of the motor field is left at the end (median 30 %); the hard
+//! iron ends 0.7-3.0 % of |B| from the truth (median 1.6 %), against
+//! 1.1-6.7 % (median 3.6 %) with the term off (`motor_prior_sigma = 0`).
+//! On the recorded flights it applies a motor field on four of the eight
+//! and moves the heading RMS by -0.2 to +0.3 deg (README).
+//!
 //! # Measured
 //!
 //! On the ten shared recorded flights, replayed with no ground calibration
@@ -165,7 +243,8 @@
 //!
 //! Per sample: the spike check (one square root) and the block sums. Per
 //! block ([`HardIronConfig::block_s`], 0.1 s): two rank-one updates of a
-//! 5x5 matrix, two Cholesky solves and one inverse. Plain `Copy` data.
+//! 9x9 matrix, the motor rows' three diagonal entries, a Cholesky
+//! factorisation, solves and one inverse. Plain `Copy` data.
 //!
 //! # Robustness
 //!
@@ -210,9 +289,28 @@ const K1: usize = 7;
 /// Index of `v`.
 const V: usize = 8;
 
+/// Baseline of a motor row, s: a block is compared with the one this long
+/// before it (see the module docs).
+pub const MOTOR_ROW_S: f32 = 1.0;
+
+/// Largest rotation over a motor row's baseline, rad: beyond it the
+/// second-order turn of the older block is not accurate enough.
+pub const MOTOR_ROW_MAX_TURN_RAD: f32 = 0.1;
+
+/// What a turn does to the field that the model does not explain (soft
+/// iron, a misaligned compass), relative to the turned field: 6 %.
+pub const TURN_ERROR: f32 = 0.06;
+
+/// Gyro bias allowed for in the motor rows, rad/s (0.17 deg/s).
+pub const GYRO_BIAS_RAD_S: f32 = 0.003;
+
+/// How far the moving mean of the motor term may leave the centre of the
+/// unknowns before they are centred on it again.
+pub const RECENTRE_STEP: f32 = 0.02;
+
 /// Time constant of the reference motor term `h_ref`, s: the flight's
 /// typical collective, about which the offset is applied.
-const REFERENCE_TAU_S: f32 = 60.0;
+pub const REFERENCE_TAU_S: f32 = 60.0;
 
 /// Below this prior (relative to `|B'|`) the motor term counts as off; its
 /// prior information is capped there so the solve stays well conditioned.
@@ -402,6 +500,10 @@ pub struct HardIronStatus {
     /// The reference motor term `h_ref` (see the module docs); `None`
     /// before the first block with motors running.
     pub motor_reference: Option<f32>,
+    /// Motor rows learned from (saturating).
+    pub motor_rows: u32,
+    /// Learned 1-sigma of a motor row's axis, relative to `|B'|`.
+    pub motor_spread: Option<f32>,
     /// Learned scatter of `|b - s|` that the model does not explain,
     /// relative to `|B'|`; `None` before the first block.
     pub spread: Option<f32>,
@@ -419,6 +521,17 @@ pub struct HardIronStatus {
     /// by more than [`CONSTRAINT_GATE_SIGMAS`] (a model for the wrong place
     /// or date, or a local anomaly beyond its allowance).
     pub inclination_conflict: bool,
+}
+
+/// An earlier block for a motor row: its mean field, motor term and
+/// 1-sigma of noise, and the body's rotation and time since.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Anchor {
+    b: Vec3,
+    h: f32,
+    sigma_g: f32,
+    turn: Vec3,
+    age_s: f32,
 }
 
 /// The inclination prior: `sin I`, `cos I` and the 1-sigma, rad.
@@ -451,13 +564,13 @@ pub struct HardIronEstimator {
     x_free: [f32; DIM],
     /// Current solution `x`, the constraint included.
     x: [f32; DIM],
-    /// 1-sigma per axis of the offset at `h_ref`, `s + h_ref m`, gauss.
+    /// 1-sigma per axis of the offset at `h0`, `o = s + h0 m`, gauss.
     sigma: Vec3,
     /// 1-sigma of `m` per axis, gauss.
     motor_sigma: Vec3,
     /// Covariance of the current solution `x`.
     cov: [[f32; DIM]; DIM],
-    /// Offset applied to the field at `h_ref`, gauss.
+    /// Offset applied to the field at `h0`, gauss.
     applied: Vec3,
     /// Motor field applied per unit of `h`, gauss.
     applied_motor: Vec3,
@@ -466,6 +579,9 @@ pub struct HardIronEstimator {
     h_ref: f32,
     /// Learned time behind `h_ref`, s; 0 before the first block.
     h_ref_s: f32,
+    /// The motor term the unknowns are centred on: `x` holds `o = s + h0 m`,
+    /// and `k0`, `k1` about it (see [`HardIronEstimator::recentre`]).
+    h0: f32,
     /// Motor term of the last accepted sample.
     h_last: f32,
     /// Learned noise variances of the norm row (on `|b|^2`) and the
@@ -484,6 +600,18 @@ pub struct HardIronEstimator {
     /// Mean of the previous block, to tell turns from hover; zero before
     /// the first.
     last_block: Vec3,
+    /// Rotation of the body over the block, from the gyro, rad; `None`
+    /// when a sample of the block had no gyro reading.
+    block_turn: Option<Vec3>,
+    /// Samples in the block.
+    block_n: u32,
+    /// The block a motor row compares with (see the module docs).
+    anchor: Option<Anchor>,
+    /// Learned noise variance of a motor row's axis; negative before the
+    /// first.
+    r_motor: f32,
+    /// Motor rows used (saturating).
+    motor_rows: u32,
     /// `|b - s|` of the last accepted sample; 0 before the first.
     last_norm: f32,
     spike_s: f32,
@@ -516,6 +644,7 @@ impl HardIronEstimator {
             applied_motor: Vec3::ZERO,
             h_ref: 0.0,
             h_ref_s: 0.0,
+            h0: 0.0,
             h_last: 0.0,
             r_norm: -1.0,
             r_vert: -1.0,
@@ -526,6 +655,11 @@ impl HardIronEstimator {
             block_h: 0.0,
             block_w: 0.0,
             last_block: Vec3::ZERO,
+            block_turn: Some(Vec3::ZERO),
+            block_n: 0,
+            anchor: None,
+            r_motor: -1.0,
+            motor_rows: 0,
             last_norm: 0.0,
             spike_s: 0.0,
             updates: 0,
@@ -608,7 +742,7 @@ impl HardIronEstimator {
     /// iron at zero motor command, the prior plus the part of the estimated
     /// change its evidence supports.
     pub fn offset_g(&self) -> Vec3 {
-        self.applied - self.applied_motor * self.h_ref
+        self.applied - self.applied_motor * self.h0
     }
 
     /// The collective motor field applied per unit of the motor term `h`,
@@ -617,16 +751,10 @@ impl HardIronEstimator {
         self.applied_motor
     }
 
-    /// The motor field applied to the last accepted sample, `h
-    /// motor_field_g()` at its motor term, gauss.
-    pub fn motor_correction_g(&self) -> Vec3 {
-        self.applied_motor * self.h_last
-    }
-
     /// The whole offset applied at motor term `h`: `offset_g() + h
     /// motor_field_g()`, gauss.
     pub fn correction_at(&self, motor_term: f32) -> Vec3 {
-        self.applied + self.applied_motor * (motor_term - self.h_ref)
+        self.applied + self.applied_motor * (motor_term - self.h0)
     }
 
     /// `field_g - correction_at(h)` with the motor term `h` of the last
@@ -665,11 +793,11 @@ impl HardIronEstimator {
     /// With the motor term the offset is `o = s + h m` and `|B'|^2 - |o|^2
     /// = k0 + h k1 - h^2 |m|^2`, the same prediction at `h`.
     pub fn expected_strength_g(&self, field_g: Vec3, motor_term: f32) -> Option<f32> {
-        let h = motor_term;
-        let a = self.correction_at(h);
+        let a = self.correction_at(motor_term);
+        let dh = motor_term - self.h0;
         let m = self.m();
-        let o = self.s() + m * h;
-        let k = self.x[K0] + h * self.x[K1] - h * h * m.norm_squared();
+        let o = self.o() + m * dh;
+        let k = self.x[K0] + dh * self.x[K1] - dh * dh * m.norm_squared();
         let e2 = 2.0 * field_g.dot(o - a) + k + a.norm_squared();
         (self.converged && e2 > 0.0).then(|| math::sqrt(e2))
     }
@@ -688,7 +816,7 @@ impl HardIronEstimator {
     /// Converged, and the vertical offset known as well as the horizontal
     /// one: the whole offset is applied, nothing of it is still arriving.
     pub fn is_settled(&self) -> bool {
-        self.converged && self.sigma.z <= self.config.converged_sigma * self.strength()
+        self.converged && self.sigma.z <= self.known_limit()
     }
 
     /// `status().inclination_conflict`, without building the rest of the
@@ -714,6 +842,8 @@ impl HardIronEstimator {
             motor_estimate_g: self.m(),
             motor_sigma_g: self.motor_sigma,
             motor_reference: (self.h_ref_s > 0.0).then_some(self.h_ref),
+            motor_rows: self.motor_rows,
+            motor_spread: rel(self.r_motor, f),
             spread: rel(self.r_norm, 2.0 * f * f),
             vertical_spread: rel(self.r_vert, f),
             updates: self.updates,
@@ -724,23 +854,43 @@ impl HardIronEstimator {
         }
     }
 
-    fn s(&self) -> Vec3 {
+    /// The offset at `h0`.
+    fn o(&self) -> Vec3 {
         Vec3::new(self.x[0], self.x[1], self.x[2])
+    }
+
+    /// The offset at zero command, `s = o - h0 m`.
+    fn s(&self) -> Vec3 {
+        self.o() - self.m() * self.h0
     }
 
     fn m(&self) -> Vec3 {
         Vec3::new(self.x[M], self.x[M + 1], self.x[M + 2])
     }
 
-    /// `|B'| = sqrt(k + |s|^2)`, gauss; 0 before the first sample.
+    /// The 1-sigma at or below which an axis of the offset counts as known,
+    /// gauss: [`HardIronConfig::converged_sigma`] of the field, or a
+    /// restored offset's own prior sigma if larger (what it was restored
+    /// with is known to that, and the motor field's share of it must not
+    /// push it over a limit it was restored at).
+    fn known_limit(&self) -> f32 {
+        let restored = self.prior_offset != Vec3::ZERO || self.field_restored.is_some();
+        let own = if restored { self.prior_sigma_g } else { 0.0 };
+        math::max(self.config.converged_sigma * self.strength(), own)
+    }
+
+    /// `|B'|`, gauss, at the reference motor term; 0 before the first
+    /// sample.
     fn strength(&self) -> f32 {
-        strength_of(&self.x)
+        strength_of(&self.x, self.h_ref - self.h0)
     }
 
     /// One motor-compensated sample `field_g` (body FRD, gauss) with its
     /// motor term `motor_term` (`h`, see the module docs; 0 when the motor
     /// field is not learned), the body-frame down vector `down` (unit, from
-    /// the attitude), `dt_s` (s) after the previous one. `learn = false`
+    /// the attitude), the body rates `gyro_rad_s` (rad/s, FRD; `None` when
+    /// there is no reading: the motor rows then wait for the next block with
+    /// one), `dt_s` (s) after the previous one. `learn = false`
     /// holds learning (the caller's disturbance detector, a vehicle on the
     /// ground) while spike tracking goes on.
     pub fn update(
@@ -748,6 +898,7 @@ impl HardIronEstimator {
         field_g: Vec3,
         motor_term: f32,
         down: Vec3,
+        gyro_rad_s: Option<Vec3>,
         dt_s: f32,
         learn: bool,
     ) -> HardIronUpdate {
@@ -793,14 +944,21 @@ impl HardIronEstimator {
         self.block_d += down * w;
         self.block_h += h * w;
         self.block_w += w;
+        self.block_n = self.block_n.saturating_add(1);
+        // The rotation over the whole interval, not the capped weight.
+        self.block_turn = match (self.block_turn, gyro_rad_s) {
+            (Some(t), Some(g)) if g.is_finite() => Some(t + g * dt_s),
+            _ => None,
+        };
         if self.block_w + 0.5 * w < cfg.block_s {
             return HardIronUpdate::Idle;
         }
         let k = 1.0 / self.block_w;
         let (b, d, span) = (self.block_b * k, self.block_d * k, self.block_w);
         let h = self.block_h * k;
+        let (turn, n) = (self.block_turn, self.block_n);
         self.clear_block();
-        self.learn_block(b, h, d, span)
+        self.learn_block(b, h, d, span, turn, n)
     }
 
     /// A break in the stream (a freeze, a change of level): the next block
@@ -808,6 +966,7 @@ impl HardIronEstimator {
     fn break_blocks(&mut self) {
         self.clear_block();
         self.last_block = Vec3::ZERO;
+        self.anchor = None;
     }
 
     fn clear_block(&mut self) {
@@ -815,10 +974,13 @@ impl HardIronEstimator {
         self.block_d = Vec3::ZERO;
         self.block_h = 0.0;
         self.block_w = 0.0;
+        self.block_turn = Some(Vec3::ZERO);
+        self.block_n = 0;
     }
 
     /// The prior, scaled by the first sample's field strength.
     fn start(&mut self, b: Vec3, h: f32, d: Vec3) {
+        self.h0 = h;
         let c = b - self.prior_offset - self.prior_motor * h;
         let f = math::max(math::sqrt(c.norm_squared()), 1e-6);
         let f = self.field_restored.unwrap_or(f);
@@ -830,7 +992,9 @@ impl HardIronEstimator {
             cfg.prior_sigma
         };
         self.prior_sigma_g = sig_s;
-        let s0 = self.prior_offset;
+        // The unknowns are centred on this sample's motor term: the offset
+        // there, `o0 = s0 + h m0`, and k0, k1 about it.
+        let s0 = self.prior_offset + self.prior_motor * h;
         // The strength and vertical component are only loosely known (a
         // sensor's gain can be tens of per cent off): half the field.
         let sig_k = 2.0 * f * (0.5 * f);
@@ -873,16 +1037,73 @@ impl HardIronEstimator {
         for i in 0..DIM {
             self.cov[i][i] = 1.0 / self.prior_info[i];
         }
-        self.applied = s0 + m0 * self.h_ref;
+        self.applied = s0;
         self.applied_motor = m0;
         self.started = true;
+    }
+
+    /// Moves the centre of the unknowns to `h0 + dh`: `o' = o + dh m`,
+    /// `k0' = k0 + dh k1 - dh^2 |m|^2`, `k1' = k1 - 2 dh |m|^2` (the
+    /// quadratic parts from the estimate), and the information, covariance
+    /// and prior with them (`L' = T^-T L T^-1`, `C' = T C T^T`).
+    ///
+    /// The rows hold `h - h0`; with `h0` far from where the flight's data
+    /// lie, the offset and the motor field enter every row nearly in the
+    /// same proportion, and in `f32` the information matrix lost the
+    /// difference: an hour of simulated hover with `h0 = 0` ended in a
+    /// failed factorisation and a frozen estimate 38 % of |B| off.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix entries by index read as the algebra"
+    )]
+    fn recentre(&mut self, dh: f32) {
+        let shift = |x: &mut [f32; DIM]| {
+            let m2 = x[M] * x[M] + x[M + 1] * x[M + 1] + x[M + 2] * x[M + 2];
+            for i in 0..3 {
+                x[i] += dh * x[M + i];
+            }
+            x[K0] += dh * x[K1] - dh * dh * m2;
+            x[K1] -= 2.0 * dh * m2;
+        };
+        shift(&mut self.x);
+        shift(&mut self.x_free);
+        shift(&mut self.prior_mean);
+        // T = I + dh E with E taking m to o and k1 to k0 (E^2 = 0), so
+        // T^-1 = I - dh E: columns then rows of L, rows then columns of C.
+        let pairs = [(0, M), (1, M + 1), (2, M + 2), (K0, K1)];
+        for &(to, from) in &pairs {
+            for r in 0..DIM {
+                self.info[r][from] -= dh * self.info[r][to];
+                self.cov[to][r] += dh * self.cov[from][r];
+            }
+        }
+        for &(to, from) in &pairs {
+            for c in 0..DIM {
+                self.info[from][c] -= dh * self.info[to][c];
+                self.cov[c][to] += dh * self.cov[c][from];
+            }
+        }
+        // The prior stays diagonal in the new unknowns, with the same
+        // precisions: it is broad, and where it is all there is (the motor
+        // field in a flight without throttle changes) the two agree to
+        // `dh^2` of the offset's prior.
+        self.applied += self.applied_motor * dh;
+        self.h0 += dh;
     }
 
     #[allow(
         clippy::needless_range_loop,
         reason = "matrix and vector entries by index read as the algebra"
     )]
-    fn learn_block(&mut self, b: Vec3, h: f32, d: Vec3, span_s: f32) -> HardIronUpdate {
+    fn learn_block(
+        &mut self,
+        b: Vec3,
+        h: f32,
+        d: Vec3,
+        span_s: f32,
+        turn: Option<Vec3>,
+        samples: u32,
+    ) -> HardIronUpdate {
         let cfg = self.config;
         let dn = d.norm_squared();
         if dn.is_nan() || dn <= 0.5 {
@@ -939,35 +1160,40 @@ impl HardIronEstimator {
         // The mean of every block so far, becoming a moving mean over
         // REFERENCE_TAU_S: the first blocks (a take-off) do not set it.
         self.h_ref_s += span_s;
-        let alpha = math::min(span_s / math::min(self.h_ref_s, REFERENCE_TAU_S), 1.0);
-        self.h_ref += alpha * (h - self.h_ref);
+        let k_ref = math::min(span_s / math::min(self.h_ref_s, REFERENCE_TAU_S), 1.0);
+        self.h_ref += k_ref * (h - self.h_ref);
+        if (self.h_ref - self.h0).abs() > RECENTRE_STEP {
+            self.recentre(self.h_ref - self.h0);
+        }
+        // The rows see the motor term about the centre.
+        let dh = h - self.h0;
         let x = self.x;
         let m2 = x[M] * x[M] + x[M + 1] * x[M + 1] + x[M + 2] * x[M + 2];
         // Variance of the offset at `h` on a horizontal axis.
         let var_at = |i: usize| {
             let c = &self.cov;
             math::max(
-                c[i][i] + 2.0 * h * c[i][M + i] + h * h * c[M + i][M + i],
+                c[i][i] + 2.0 * dh * c[i][M + i] + dh * dh * c[M + i][M + i],
                 0.0,
             )
         };
         let rows = [
-            // |b|^2 = 2 b . s + 2 h b . m + k0 + h k1 - h^2 |m|^2, the last
-            // term (a few per cent of |B'|^2 at most) taken from the current
-            // estimate.
+            // |b|^2 = 2 b . o + 2 dh b . m + k0 + dh k1 - dh^2 |m|^2 with
+            // `dh = h - h0`, the last term (well below a per cent of
+            // |B'|^2) taken from the current estimate.
             (
                 [
                     2.0 * b.x,
                     2.0 * b.y,
                     2.0 * b.z,
-                    2.0 * h * b.x,
-                    2.0 * h * b.y,
-                    2.0 * h * b.z,
+                    2.0 * dh * b.x,
+                    2.0 * dh * b.y,
+                    2.0 * dh * b.z,
                     1.0,
-                    h,
+                    dh,
                     0.0,
                 ],
-                b.norm_squared() + h * h * m2,
+                b.norm_squared() + dh * dh * m2,
                 floor_norm,
                 0,
             ),
@@ -978,8 +1204,8 @@ impl HardIronEstimator {
             // there moved a ten-minute hover's offset away from the truth
             // (0.12 -> 0.27 |B| on one simulated vehicle).
             (
-                [0.0, 0.0, d.z, 0.0, 0.0, h * d.z, 0.0, 0.0, 1.0],
-                d.dot(b) - d.x * (x[0] + h * x[M]) - d.y * (x[1] + h * x[M + 1]),
+                [0.0, 0.0, d.z, 0.0, 0.0, dh * d.z, 0.0, 0.0, 1.0],
+                d.dot(b) - d.x * (x[0] + dh * x[M]) - d.y * (x[1] + dh * x[M + 1]),
                 math::sqrt(floor_vert * floor_vert + d.x * d.x * var_at(0) + d.y * d.y * var_at(1)),
                 1,
             ),
@@ -1027,15 +1253,126 @@ impl HardIronEstimator {
                 rhs[i] += w * a[i] * nu_free;
             }
         }
+        let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
+        self.motor_row(b, h, sigma_b, span_s, turn, &mut rhs);
         self.solve(&rhs);
         HardIronUpdate::Learned
+    }
+
+    /// The motor row: this block against the one [`MOTOR_ROW_S`] before
+    /// it, the older one turned by the gyro's rotation since (see the module
+    /// docs). It adds to the motor field's three diagonal entries only.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "vector entries by index read as the algebra"
+    )]
+    fn motor_row(
+        &mut self,
+        b: Vec3,
+        h: f32,
+        sigma_b: f32,
+        span_s: f32,
+        turn: Option<Vec3>,
+        rhs: &mut [f32; DIM],
+    ) {
+        let here = Anchor {
+            b,
+            h,
+            sigma_g: sigma_b,
+            turn: Vec3::ZERO,
+            age_s: 0.0,
+        };
+        let (Some(turn), Some(mut a)) = (turn, self.anchor) else {
+            self.anchor = turn.map(|_| here);
+            return;
+        };
+        a.turn += turn;
+        a.age_s += span_s;
+        let angle2 = a.turn.norm_squared();
+        if angle2 > MOTOR_ROW_MAX_TURN_RAD * MOTOR_ROW_MAX_TURN_RAD {
+            self.anchor = Some(here);
+            return;
+        }
+        if a.age_s + 0.5 * span_s < MOTOR_ROW_S {
+            self.anchor = Some(a);
+            return;
+        }
+        self.anchor = Some(here);
+        let dh = h - a.h;
+        if self.config.motor_prior_sigma <= 0.0 {
+            return;
+        }
+        // b - s - h m = R^T (b_a - s - h_a m), R^T to second order in the
+        // rotation t: v - t x v + (t x (t x v)) / 2. With the offset and the
+        // older term's turn from the current estimate, what is left is
+        // `(h - h_a) m` on each axis.
+        let t = a.turn;
+        let rot = |v: Vec3| v - t.cross(v) + t.cross(t.cross(v)) * 0.5;
+        let (o, m) = (self.o(), self.m());
+        let ha = a.h - self.h0;
+        let y = b - rot(a.b) - t.cross(o) - t.cross(m) * ha;
+        let e = a.b - o - m * ha;
+        let ms = self.motor_sigma.norm_squared();
+        let ss = self.sigma.norm_squared();
+        let e2 = e.norm_squared();
+        let gyro = GYRO_BIAS_RAD_S * a.age_s;
+        // The noise: both blocks' sensor noise, what a turn does that the
+        // model does not explain, a gyro bias; and apart from it, what the
+        // estimates taken as known add (learning the noise from the
+        // innovation less that part, Mehra's estimate as for the other rows).
+        let floor = sigma_b * sigma_b
+            + a.sigma_g * a.sigma_g
+            + TURN_ERROR * TURN_ERROR * angle2 * e2
+            + gyro * gyro * e2;
+        let known = angle2 * (ss + ha * ha * ms);
+        let var = math::max(self.r_motor, floor) + known;
+        let cfg = self.config;
+        let alpha = math::min(a.age_s / cfg.residual_tau_s, 1.0);
+        let yv = [y.x, y.y, y.z];
+        let mut sample = 0.0;
+        let mut used = false;
+        // Rows at a steady collective (`dh` near 0) teach nothing about `m`
+        // but still tell the noise: the start of a flight sets it in hover
+        // rather than on the first manoeuvre.
+        let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
+        for i in 0..3 {
+            let j = M + i;
+            let nu = yv[i] - dh * self.x[j];
+            let own = math::max(nu * nu - dh * dh * self.cov[j][j] - known, 0.0);
+            // One yaw kick's differential motor field (tens of mG for a
+            // few blocks) would otherwise set the noise for minutes: an
+            // outlier counts as the gate, so a lasting misfit still widens it.
+            sample += math::min(own, gate) * (1.0 / 3.0);
+            if own > gate {
+                self.gated_rows = self.gated_rows.saturating_add(1);
+                continue;
+            }
+            if dh == 0.0 {
+                continue;
+            }
+            let w = 1.0 / var;
+            self.info[j][j] += w * dh * dh;
+            rhs[j] += w * dh * (yv[i] - dh * self.x_free[j]);
+            used = true;
+        }
+        // Learned as the other rows' noise: differential motor fields, a
+        // lagging current, whatever the floor leaves out.
+        self.r_motor = if self.r_motor < 0.0 {
+            floor
+        } else {
+            self.r_motor + alpha * (sample - self.r_motor)
+        };
+        if used {
+            self.motor_rows = self.motor_rows.saturating_add(1);
+        }
     }
 
     /// The inclination constraint linearised at `x`: the row `g`, its
     /// value and its variance; `None` while it does not apply.
     fn constraint(&self, x: &[f32; DIM]) -> Option<([f32; DIM], f32, f32)> {
         let p = self.inclination.filter(|_| !self.inclination_conflict)?;
-        let f = strength_of(x);
+        let h = self.h_ref - self.h0;
+        let f = strength_of(x, h);
         // Only once the horizontal offset is known (from turns): before
         // that the constraint, linearised about an estimate that may be
         // half a field off, has nothing to pivot on, and in a long hover
@@ -1044,18 +1381,23 @@ impl HardIronEstimator {
         if !(f > 0.0 && self.sigma.x <= known && self.sigma.y <= known) {
             return None;
         }
-        // v - sin I sqrt(k0 + |s|^2) = 0, linearised at x:
-        // g . x = sin I k0 / (2 |B'|), with g = -sin I s / |B'| on s,
-        // -sin I / (2 |B'|) on k0 and 1 on v.
+        // v - sin I |B'| = 0 with |B'|^2 = k0 + h k1 + |s|^2 + 2 h s . m
+        // at h = h_ref (the same at every h in the model; at h_ref the data
+        // determine it, at zero command it would rest on the motor field's
+        // extrapolation), linearised at x: g . x = sin I (k0 + h k1) /
+        // (2 |B'|), g = -sin I / |B'| times (s + h m) on s, h s on m, 1/2 on
+        // k0 and h/2 on k1, and 1 on v.
         let k = p.sin / f;
         let mut g = [0.0; DIM];
-        g[0] = -k * x[0];
-        g[1] = -k * x[1];
-        g[2] = -k * x[2];
+        for i in 0..3 {
+            g[i] = -k * (x[i] + h * x[M + i]);
+            g[M + i] = -k * h * x[i];
+        }
         g[K0] = -0.5 * k;
+        g[K1] = -0.5 * k * h;
         g[V] = 1.0;
         let sc = f * p.cos * p.sigma_rad;
-        Some((g, 0.5 * k * x[K0], sc * sc))
+        Some((g, 0.5 * k * (x[K0] + h * x[K1]), sc * sc))
     }
 
     /// Steps `x_free` by `L^-1 rhs`, then adds the inclination constraint
@@ -1104,16 +1446,12 @@ impl HardIronEstimator {
                 }
             }
         }
-        // The offset is applied about the flight's typical collective
-        // `h_ref`, where it is known best: `o = s + h_ref m`. A motor field
-        // the data do not support then stays out without taking the hover
-        // part of it, which the offset at `h_ref` holds, out with it.
-        let hr = self.h_ref;
+        // The offset is applied at the centre `h0`, the flight's typical
+        // collective, where it is known best. A motor field the data do not
+        // support then stays out without taking the hover part of it, which
+        // the offset there holds, out with it.
         let sd = |v: f32| math::sqrt(math::max(v, 0.0));
-        let sigma_at = |i: usize| {
-            sd(cov[i][i] + 2.0 * hr * cov[i][M + i] + hr * hr * cov[M + i][M + i])
-        };
-        let sigma = Vec3::new(sigma_at(0), sigma_at(1), sigma_at(2));
+        let sigma = Vec3::new(sd(cov[0][0]), sd(cov[1][1]), sd(cov[2][2]));
         let motor_sigma = Vec3::new(
             sd(cov[M][M]),
             sd(cov[M + 1][M + 1]),
@@ -1133,8 +1471,10 @@ impl HardIronEstimator {
         self.cov = cov;
         self.updates = self.updates.saturating_add(1);
         let n = self.config.apply_sigmas;
-        let dm = self.m() - self.prior_motor;
-        let ds = self.s() - self.prior_offset + dm * hr;
+        let pm = &self.prior_mean;
+        let dm = self.m() - Vec3::new(pm[M], pm[M + 1], pm[M + 2]);
+        let prior_o = Vec3::new(pm[0], pm[1], pm[2]);
+        let ds = self.o() - prior_o;
         // A change of `r` sigmas is applied as `1 - (n / r)^2` of itself,
         // and not at all below `n` sigmas.
         let shrink = |v: f32, s: f32| {
@@ -1142,8 +1482,7 @@ impl HardIronEstimator {
             let ns2 = n * n * s * s;
             if v2 > ns2 { v * (1.0 - ns2 / v2) } else { 0.0 }
         };
-        self.applied = self.prior_offset
-            + self.prior_motor * hr
+        self.applied = prior_o
             + Vec3::new(
                 shrink(ds.x, sigma.x),
                 shrink(ds.y, sigma.y),
@@ -1160,17 +1499,17 @@ impl HardIronEstimator {
         // a field model, and reaches the heading only through the tilt; the
         // field strength is then as unsure as the vertical offset (their
         // errors trade one for the other at a fixed vertical reading).
-        let limit = self.config.converged_sigma * self.strength();
+        let limit = self.known_limit();
         self.converged = sigma.x <= limit && sigma.y <= limit;
     }
 }
 
-/// `|B'| = sqrt(k + |s|^2)` of a solution `x`, gauss.
-fn strength_of(x: &[f32; DIM]) -> f32 {
-    math::sqrt(math::max(
-        x[K0] + x[0] * x[0] + x[1] * x[1] + x[2] * x[2],
-        0.0,
-    ))
+/// `|B'|` of a solution `x` at motor term `h`, gauss: `|B'|^2 = k0 + h k1
+/// + |s|^2 + 2 h s . m`, which is `|b - s - h m|^2` by the norm row.
+fn strength_of(x: &[f32; DIM], h: f32) -> f32 {
+    let s2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
+    let sm = x[0] * x[M] + x[1] * x[M + 1] + x[2] * x[M + 2];
+    math::sqrt(math::max(x[K0] + h * x[K1] + s2 + 2.0 * h * sm, 0.0))
 }
 
 fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
@@ -1312,7 +1651,8 @@ mod tests {
     fn state_is_small() {
         // The 9x9 information matrix and the solution's covariance (kept
         // for the noise estimate), the prior and the configuration: about
-        // 1 KiB. Guard against it growing.
-        assert!(core::mem::size_of::<HardIronEstimator>() <= 1024);
+        // 1.1 KiB. Guard against it growing.
+        let size = core::mem::size_of::<HardIronEstimator>();
+        assert!(size <= 1152, "{size} bytes");
     }
 }

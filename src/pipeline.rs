@@ -489,6 +489,8 @@ pub struct CompassPipeline<const N: usize> {
     earth_field: Option<EarthField>,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
+    /// Motor term of the last compass sample.
+    motor_term: f32,
     yaw_bias: YawBiasEstimator,
     last_time_us: Option<u64>,
     inclination: Option<Inclination>,
@@ -555,6 +557,7 @@ impl<const N: usize> CompassPipeline<N> {
             earth_field: None,
             motor: cal.motor,
             hard_iron: HardIronEstimator::new(config.hard_iron)?,
+            motor_term: 0.0,
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
             last_time_us: None,
             inclination: None,
@@ -747,6 +750,7 @@ impl<const N: usize> CompassPipeline<N> {
         }) = sample
         {
             status.set(Status::TIME_GAP, gap || field_gap);
+            self.motor_term = motor_term;
             let learn = learn && !field_gap;
             // Disturbance check against what was learned before this sample.
             // The same probe feeds the inclination learner below: one
@@ -778,6 +782,7 @@ impl<const N: usize> CompassPipeline<N> {
                     motor_free,
                     motor_term,
                     checked.tilt.down(),
+                    checked.gyro,
                     dt,
                     learn && !self.degraded,
                 ) {
@@ -899,7 +904,7 @@ impl<const N: usize> CompassPipeline<N> {
             heading_rad,
             field_g: self.last_field,
             hard_iron_g: self.hard_iron.offset_g(),
-            learned_motor_g: self.hard_iron.motor_correction_g(),
+            learned_motor_g: self.hard_iron.motor_field_g() * self.motor_term,
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_age_s: self.field_age_s,
             status,
@@ -1169,13 +1174,20 @@ impl Probe {
 }
 
 /// The motor term `h = mean_i g(u_i)` of the collective motor field, with
-/// `g(u) = c1 u + c2 u^2 + c3 u^3` (Horner); 0 with no motors.
+/// `g(u) = c1 u + c2 u^2 + c3 u^3` and each command clamped to [0, 1], as
+/// the motor model clamps it; 0 with no motors.
 fn motor_term<const N: usize>(commands: &[f32; N], shape: &[f32; 3]) -> f32 {
     if N == 0 {
         return 0.0;
     }
     let [c1, c2, c3] = *shape;
-    let sum: f32 = commands.iter().map(|&u| u * (c1 + u * (c2 + u * c3))).sum();
+    let sum: f32 = commands
+        .iter()
+        .map(|&u| {
+            let u = math::min(math::max(u, 0.0), 1.0);
+            u * (c1 + u * (c2 + u * c3))
+        })
+        .sum();
     sum * (1.0 / N as f32)
 }
 

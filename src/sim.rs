@@ -766,8 +766,9 @@ impl Scenario {
                         Segment::turn(deg(turn), deg(45.0)),
                         // A climb and a descent: the collective changes with
                         // the climb rate, as in every real flight.
-                        Segment::climb(2.0, 1.5),
-                        Segment::climb(-2.0, 1.5),
+                        Segment::climb(3.0, 2.0),
+                        Segment::climb(-3.0, 2.0),
+                        Segment::hover(3.0),
                         Segment::run(5.0, 6.0),
                         Segment::run(0.0, 4.0),
                         Segment::run(-5.0, 6.0),

@@ -64,6 +64,7 @@ fn fly_with(
                     b,
                     motor_term(&tick),
                     down(&tick),
+                    tick.row.gyro_rad_s,
                     (tick.row.t_s - t0) as f32,
                     true,
                 ),
@@ -331,14 +332,14 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
         (Vec3::new(f32::MAX, f32::MAX, 0.0), d, 0.01),
     ] {
         assert_eq!(
-            est.update(f, 0.3, down, dt, true),
+            est.update(f, 0.3, down, None, dt, true),
             HardIronUpdate::RejectedInvalid
         );
         assert_eq!(est, before);
     }
     for h in [f32::NAN, -0.1, f32::INFINITY, 11.0] {
         assert_eq!(
-            est.update(Vec3::new(0.2, 0.0, 0.4), h, d, 0.01, true),
+            est.update(Vec3::new(0.2, 0.0, 0.4), h, d, None, 0.01, true),
             HardIronUpdate::RejectedInvalid,
             "motor term {h}"
         );
@@ -381,6 +382,7 @@ fn learn_false_holds_the_offset() {
                 sample(&tick),
                 motor_term(&tick),
                 down(&tick),
+                tick.row.gyro_rad_s,
                 (tick.row.t_s - t0) as f32,
                 false,
             );
@@ -409,6 +411,7 @@ fn debug_hover() {
                 sample(&tick),
                 motor_term(&tick),
                 down(&tick),
+                tick.row.gyro_rad_s,
                 (tick.row.t_s - t0) as f32,
                 true,
             );

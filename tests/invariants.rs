@@ -321,7 +321,7 @@ fn from_bytes_checks_every_value_behind_a_valid_crc() {
     let value = prop_oneof![60 => -1.5f32..1.5, 1 => any_f32()];
     let strategy = (
         prop_oneof![8 => 0u8..8, 1 => any::<u8>()],
-        prop::collection::vec(value, 9 * N + 7),
+        prop::collection::vec(value, 9 * N + 10),
     );
     run(512, strategy, |(flags, values)| {
         let len = blob_len(N);

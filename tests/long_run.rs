@@ -435,3 +435,4 @@ fn a_large_time_offset_gives_bit_identical_outputs() {
     });
     assert!(same_bits(&base.outputs, &stretched.outputs).is_some());
 }
+

@@ -1,44 +1,208 @@
-//! The collective motor field learned in flight (`hard_iron`, motor term):
-//! vehicles that never had a ground ramp.
+//! The collective motor field learned in flight (the motor term of
+//! `hard_iron`): vehicles that never had a ground ramp, a fitted ramp that
+//! is only refined, and the learner kept out where its evidence is missing.
+//!
+//! Scored on [`Scenario::standard_no_ramp`] (a random hexacopter whose
+//! motors add 5-15 % of |B| at full command, each motor its own direction
+//! and current exponent, nothing modelled), over the last 40 % of the
+//! standard flight. Measured (`cargo test --release --test motor_learner --
+//! --nocapture`): of the motor field, 11-54 % is left (median 30 %); the
+//! hard iron ends 0.7-3.0 % of |B| from the truth (median 1.6 %) against
+//! 1.1-6.7 % (median 3.6 %) with the learner off; the heading is within
+//! 1.0-1.2x of the same vehicle flown with its ramp fitted.
 
+use multirotor_compass::Vec3;
 use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
-use multirotor_compass::pipeline::{Calibration, PipelineConfig};
-use multirotor_compass::sim::Scenario;
+use multirotor_compass::hard_iron::HardIronConfig;
+use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig};
+use multirotor_compass::replay::{TimeBase, tick_from_row};
+use multirotor_compass::sim::{Scenario, Script, Simulator};
 
 const N: usize = 6;
+const SEEDS: u64 = 10;
 
-fn mean_from(v: &[f64], t: &[f64], from: f64) -> f64 {
-    let x: Vec<f64> = v.iter().zip(t).filter(|(_, t)| **t >= from).map(|(v, _)| *v).collect();
+fn learner_off() -> PipelineConfig {
+    PipelineConfig {
+        hard_iron: HardIronConfig {
+            motor_prior_sigma: 0.0,
+            ..HardIronConfig::default()
+        },
+        ..PipelineConfig::default()
+    }
+}
+
+/// Mean of `v` over the ticks from `from_s` on.
+fn mean_from(rec: &FlightRecord<N>, v: &[f64], from_s: f64) -> f64 {
+    let x: Vec<f64> = v
+        .iter()
+        .zip(&rec.t_s)
+        .filter(|(_, t)| **t >= from_s)
+        .map(|(v, _)| *v)
+        .collect();
     x.iter().sum::<f64>() / x.len().max(1) as f64
 }
 
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn last(v: &[f64]) -> f64 {
+    *v.last().expect("ticks")
+}
+
 #[test]
-fn explore() {
-    for seed in 0..10 {
+fn vehicles_without_a_ramp_learn_their_motor_field() {
+    let mut left = Vec::new();
+    let mut hard_iron = Vec::new();
+    for seed in 0..SEEDS {
         let s = Scenario::standard_no_ramp(seed);
-        let off = PipelineConfig {
-            hard_iron: multirotor_compass::hard_iron::HardIronConfig {
-                motor_prior_sigma: 0.0,
-                ..Default::default()
-            },
-            ..PipelineConfig::default()
-        };
-        let learned: FlightRecord<N> = fly_with(&s, &Calibration::empty(), PipelineConfig::default(), |_, _| {});
-        let plain: FlightRecord<N> = fly_with(&s, &Calibration::empty(), off, |_, _| {});
-        let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17).expect("fit").model;
+        let on: FlightRecord<N> =
+            fly_with(&s, &Calibration::empty(), PipelineConfig::default(), |_, _| {});
+        let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, _| {});
+        let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17)
+            .expect("motor fit")
+            .model;
         let ramp = fly::<N>(&s, &model);
-        let from = 0.6 * learned.duration_s;
-        let field = mean_from(&learned.motor_field_pct, &learned.t_s, from);
-        let left = mean_from(&learned.motor_residual_pct, &learned.t_s, from);
-        let hi = *learned.hard_iron_error_pct.last().unwrap();
-        let hi_plain = *plain.hard_iron_error_pct.last().unwrap();
-        let d = learned.final_diagnostics.unwrap().hard_iron;
-        println!(
-            "seed {seed}: motor field {field:.2} % left {left:.2} % | HI {hi:.2} % (off {hi_plain:.2}) | heading {:.2} off {:.2} ramp {:.2} | m {:?} sd {:?} est {:?}",
-            learned.final_stats(0.4).rms,
-            plain.final_stats(0.4).rms,
+        assert!(!on.non_finite, "seed {seed}");
+        let from = 0.6 * on.duration_s;
+        let ratio =
+            mean_from(&on, &on.motor_residual_pct, from) / mean_from(&on, &on.motor_field_pct, from);
+        let (hi, hi_off) = (last(&on.hard_iron_error_pct), last(&off.hard_iron_error_pct));
+        let (rms, rms_off, rms_ramp) = (
+            on.final_stats(0.4).rms,
+            off.final_stats(0.4).rms,
             ramp.final_stats(0.4).rms,
-            d.motor_field_g, d.motor_sigma_g, d.motor_estimate_g
         );
+        let d = on.final_diagnostics.expect("diagnostics").hard_iron;
+        println!(
+            "seed {seed}: {:.0} % of the motor field left, hard iron {hi:.2} % of |B| off ({hi_off:.2} % with the learner off), heading RMS {rms:.2} deg ({rms_off:.2} off, {rms_ramp:.2} with the ramp), {} motor rows",
+            100.0 * ratio,
+            d.motor_rows
+        );
+        assert!(
+            rms <= 1.5 * rms_ramp,
+            "seed {seed}: heading {rms:.2} deg, {rms_ramp:.2} with the ramp fitted"
+        );
+        assert!(
+            ratio <= 0.7,
+            "seed {seed}: {:.0} % of the motor field left",
+            100.0 * ratio
+        );
+        assert!(
+            hi <= hi_off + 0.3,
+            "seed {seed}: hard iron {hi:.2} % of |B| off, {hi_off:.2} % with the learner off"
+        );
+        left.push(ratio);
+        hard_iron.push(hi);
     }
+    let (left, hard_iron) = (median(left), median(hard_iron));
+    println!(
+        "median: {:.0} % of the motor field left, hard iron {hard_iron:.2} % of |B| off",
+        100.0 * left
+    );
+    assert!(left <= 0.4, "median {:.0} % left", 100.0 * left);
+    assert!(hard_iron <= 2.0, "median hard iron {hard_iron:.2} % off");
+}
+
+#[test]
+fn a_fitted_ramp_is_refined_not_undone() {
+    for seed in 0..4 {
+        let s = Scenario::standard(seed);
+        let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17)
+            .expect("motor fit")
+            .model;
+        let cal = Calibration {
+            motor: model,
+            ..Calibration::empty()
+        };
+        let on: FlightRecord<N> = fly_with(&s, &cal, PipelineConfig::default(), |_, _| {});
+        let off: FlightRecord<N> = fly_with(&s, &cal, learner_off(), |_, _| {});
+        let from = 0.6 * on.duration_s;
+        let (left, left_off) = (
+            mean_from(&on, &on.motor_residual_pct, from),
+            mean_from(&off, &off.motor_residual_pct, from),
+        );
+        let (rms, rms_off) = (on.final_stats(0.4).rms, off.final_stats(0.4).rms);
+        println!(
+            "seed {seed}: motor residual {left:.2} % of |B| ({left_off:.2} % with the learner off), heading {rms:.2} deg ({rms_off:.2})"
+        );
+        assert!(
+            left <= left_off + 0.2,
+            "seed {seed}: the learner added {:.2} % of |B| to a fitted model",
+            left - left_off
+        );
+        assert!(rms <= rms_off + 0.1, "seed {seed}: {rms:.2} against {rms_off:.2}");
+    }
+}
+
+#[test]
+fn without_a_gyro_there_are_no_motor_rows_and_no_harm() {
+    let s = Scenario::standard_no_ramp(3);
+    let on: FlightRecord<N> = fly_with(
+        &s,
+        &Calibration::empty(),
+        PipelineConfig::default(),
+        |_, t| t.gyro_rad_s = None,
+    );
+    let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, t| {
+        t.gyro_rad_s = None;
+    });
+    let d = on.final_diagnostics.expect("diagnostics").hard_iron;
+    assert_eq!(d.motor_rows, 0);
+    let (rms, rms_off) = (on.final_stats(0.4).rms, off.final_stats(0.4).rms);
+    println!("no gyro: heading {rms:.2} deg ({rms_off:.2} with the learner off)");
+    assert!(rms <= rms_off + 0.1, "{rms:.2} against {rms_off:.2}");
+}
+
+#[test]
+fn the_learner_off_leaves_no_motor_field() {
+    let s = Scenario::standard_no_ramp(5);
+    let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, _| {});
+    let cal = off.final_calibration.expect("calibration");
+    assert_eq!(cal.motor_collective_g, Vec3::ZERO);
+    assert_eq!(
+        off.final_diagnostics.expect("diagnostics").hard_iron.motor_rows,
+        0
+    );
+}
+
+/// A learned motor field is saved with the calibration and applied from
+/// the first sample after a restart; a hover, which cannot tell it apart
+/// from the hard iron, does not move it.
+#[test]
+fn a_learned_motor_field_is_restored_and_kept_in_hover() {
+    let s = Scenario::standard_no_ramp(5);
+    let first: FlightRecord<N> =
+        fly_with(&s, &Calibration::empty(), PipelineConfig::default(), |_, _| {});
+    let saved = first.final_calibration.expect("calibration");
+    assert!(
+        saved.motor_collective_g.norm() > 0.02,
+        "nothing learned to restore: {:?}",
+        saved.motor_collective_g
+    );
+    let config = PipelineConfig {
+        declination_rad: Some(s.env.declination_told_rad),
+        ..PipelineConfig::default()
+    };
+    let mut p = CompassPipeline::<N>::with_calibration(config, &saved).expect("restore");
+    assert_eq!(p.calibration().motor_collective_g, saved.motor_collective_g);
+    let hover = s.clone().with_script(Script::Hover { duration_s: 60.0 });
+    let mut sim = Simulator::new(hover);
+    let mut time = TimeBase::default();
+    let mut first_out = None;
+    while let Some(st) = sim.step(None) {
+        let out = p.step(&tick_from_row::<N>(&st.row, time.time_us(st.row.t_s)));
+        first_out.get_or_insert(out);
+    }
+    let out = first_out.expect("ticks");
+    assert!(
+        out.learned_motor_g.norm() > 0.0,
+        "the restored motor field is applied from the first sample"
+    );
+    let moved = (p.calibration().motor_collective_g - saved.motor_collective_g).norm();
+    assert!(
+        moved <= 0.1 * saved.motor_collective_g.norm(),
+        "a minute of hover moved the motor field by {moved} G"
+    );
 }
