@@ -569,7 +569,14 @@ pub struct HardIronEstimator {
     /// 1-sigma of `m` per axis, gauss.
     motor_sigma: Vec3,
     /// Covariance of the current solution `x`.
-    cov: [[f32; DIM]; DIM],
+    /// The covariance of `x` as `C = A^T A - c c^T / d`: `A` the inverse of
+    /// the information's Cholesky factor (triangular until a
+    /// [`HardIronEstimator::recentre`]), `(c, 1 / d)` the inclination
+    /// constraint's rank-one step. Entries are formed where needed; the
+    /// full inverse cost a 9x9 product on every block.
+    cov_a: [[f32; DIM]; DIM],
+    cov_c: [f32; DIM],
+    cov_inv_d: f32,
     /// Offset applied to the field at `h0`, gauss.
     applied: Vec3,
     /// Motor field applied per unit of `h`, gauss.
@@ -582,6 +589,9 @@ pub struct HardIronEstimator {
     /// The motor term the unknowns are centred on: `x` holds `o = s + h0 m`,
     /// and `k0`, `k1` about it (see [`HardIronEstimator::recentre`]).
     h0: f32,
+    /// `|B'|` of the current solution at `h_ref`, gauss (kept: the
+    /// disturbance check asks for it on every sample).
+    strength_g: f32,
     /// Motor term of the last accepted sample.
     h_last: f32,
     /// Learned noise variances of the norm row (on `|b|^2`) and the
@@ -639,12 +649,15 @@ impl HardIronEstimator {
             x: [0.0; DIM],
             sigma: Vec3::ZERO,
             motor_sigma: Vec3::ZERO,
-            cov: [[0.0; DIM]; DIM],
+            cov_a: [[0.0; DIM]; DIM],
+            cov_c: [0.0; DIM],
+            cov_inv_d: 0.0,
             applied: Vec3::ZERO,
             applied_motor: Vec3::ZERO,
             h_ref: 0.0,
             h_ref_s: 0.0,
             h0: 0.0,
+            strength_g: 0.0,
             h_last: 0.0,
             r_norm: -1.0,
             r_vert: -1.0,
@@ -854,6 +867,28 @@ impl HardIronEstimator {
         }
     }
 
+    /// Entry `(i, j)` of the covariance of `x`.
+    fn cov_at(&self, i: usize, j: usize) -> f32 {
+        let a = &self.cov_a;
+        (0..DIM).map(|k| a[k][i] * a[k][j]).sum::<f32>()
+            - self.cov_c[i] * self.cov_c[j] * self.cov_inv_d
+    }
+
+    /// `v^T C v`: `|A v|^2 - (c . v)^2 / d`.
+    fn quadratic(&self, v: &[f32; DIM]) -> f32 {
+        let mut av = [0.0f32; DIM];
+        for (j, &vj) in v.iter().enumerate() {
+            if vj != 0.0 {
+                for (k, row) in self.cov_a.iter().enumerate() {
+                    av[k] += row[j] * vj;
+                }
+            }
+        }
+        let av2: f32 = av.iter().map(|t| t * t).sum();
+        let cv = dot(&self.cov_c, v);
+        av2 - cv * cv * self.cov_inv_d
+    }
+
     /// The offset at `h0`.
     fn o(&self) -> Vec3 {
         Vec3::new(self.x[0], self.x[1], self.x[2])
@@ -882,7 +917,11 @@ impl HardIronEstimator {
     /// `|B'|`, gauss, at the reference motor term; 0 before the first
     /// sample.
     fn strength(&self) -> f32 {
-        strength_of(&self.x, self.h_ref - self.h0)
+        self.strength_g
+    }
+
+    fn update_strength(&mut self) {
+        self.strength_g = strength_of(&self.x, self.h_ref - self.h0);
     }
 
     /// One motor-compensated sample `field_g` (body FRD, gauss) with its
@@ -1034,12 +1073,16 @@ impl HardIronEstimator {
         self.x = self.prior_mean;
         self.sigma = Vec3::new(sig_s, sig_s, sig_s);
         self.motor_sigma = Vec3::new(sig_m, sig_m, sig_m);
+        self.cov_a = [[0.0; DIM]; DIM];
         for i in 0..DIM {
-            self.cov[i][i] = 1.0 / self.prior_info[i];
+            self.cov_a[i][i] = 1.0 / math::sqrt(self.prior_info[i]);
         }
+        self.cov_c = [0.0; DIM];
+        self.cov_inv_d = 0.0;
         self.applied = s0;
         self.applied_motor = m0;
         self.started = true;
+        self.update_strength();
     }
 
     /// Moves the centre of the unknowns to `h0 + dh`: `o' = o + dh m`,
@@ -1068,19 +1111,26 @@ impl HardIronEstimator {
         shift(&mut self.x);
         shift(&mut self.x_free);
         shift(&mut self.prior_mean);
+        // The rows update the lower triangle only; the transform needs both.
+        for i in 0..DIM {
+            for j in 0..i {
+                self.info[j][i] = self.info[i][j];
+            }
+        }
         // T = I + dh E with E taking m to o and k1 to k0 (E^2 = 0), so
         // T^-1 = I - dh E: columns then rows of L, rows then columns of C.
         let pairs = [(0, M), (1, M + 1), (2, M + 2), (K0, K1)];
         for &(to, from) in &pairs {
             for r in 0..DIM {
                 self.info[r][from] -= dh * self.info[r][to];
-                self.cov[to][r] += dh * self.cov[from][r];
+                // C = A^T A: A' = A T^T, column `to` gains `dh` column `from`.
+                self.cov_a[r][to] += dh * self.cov_a[r][from];
             }
+            self.cov_c[to] += dh * self.cov_c[from];
         }
         for &(to, from) in &pairs {
             for c in 0..DIM {
                 self.info[from][c] -= dh * self.info[to][c];
-                self.cov[c][to] += dh * self.cov[c][from];
             }
         }
         // The prior stays diagonal in the new unknowns, with the same
@@ -1089,6 +1139,7 @@ impl HardIronEstimator {
         // `dh^2` of the offset's prior.
         self.applied += self.applied_motor * dh;
         self.h0 += dh;
+        self.update_strength();
     }
 
     #[allow(
@@ -1132,10 +1183,11 @@ impl HardIronEstimator {
         let keep = 1.0 - math::min(span_s / cfg.memory_s, 1.0);
         let mut rhs = [0.0f32; DIM];
         for i in 0..DIM {
-            for j in 0..DIM {
-                let p = if i == j { self.prior_info[i] } else { 0.0 };
-                self.info[i][j] = p + (self.info[i][j] - p) * keep;
+            for j in 0..i {
+                self.info[i][j] *= keep;
             }
+            let p = self.prior_info[i];
+            self.info[i][i] = p + (self.info[i][i] - p) * keep;
             rhs[i] = (1.0 - keep) * self.prior_info[i] * (self.prior_mean[i] - self.x_free[i]);
         }
         let share = |c: f32| {
@@ -1171,9 +1223,8 @@ impl HardIronEstimator {
         let m2 = x[M] * x[M] + x[M + 1] * x[M + 1] + x[M + 2] * x[M + 2];
         // Variance of the offset at `h` on a horizontal axis.
         let var_at = |i: usize| {
-            let c = &self.cov;
             math::max(
-                c[i][i] + 2.0 * dh * c[i][M + i] + dh * dh * c[M + i][M + i],
+                self.cov_at(i, i) + 2.0 * dh * self.cov_at(i, M + i) + dh * dh * self.cov_at(M + i, M + i),
                 0.0,
             )
         };
@@ -1216,6 +1267,7 @@ impl HardIronEstimator {
             }
             let predicted = dot(&a, &self.x);
             let nu = y - predicted;
+            let own = self.quadratic(&a);
             let r = if which == 0 {
                 &mut self.r_norm
             } else {
@@ -1229,8 +1281,7 @@ impl HardIronEstimator {
             // back for 60 s (heading RMS 7 deg where 1 is reached), and
             // recorded flight log171 ended at 13.6 deg instead of 7.9.
             let var = math::max(*r, floor * floor);
-            let ca: [f32; DIM] = core::array::from_fn(|i| dot(&self.cov[i], &a));
-            let sample = math::max(nu * nu - dot(&a, &ca), 0.0);
+            let sample = math::max(nu * nu - own, 0.0);
             *r = if *r < 0.0 {
                 math::max(sample, floor * floor)
             } else {
@@ -1246,11 +1297,17 @@ impl HardIronEstimator {
                 share(cfg.vertical_correlation_s)
             } / var;
             let nu_free = y - dot(&a, &self.x_free);
+            // The lower triangle only (the factorisation reads no more), and
+            // the vertical row has three entries of nine.
             for i in 0..DIM {
-                for j in 0..DIM {
-                    self.info[i][j] += w * a[i] * a[j];
+                if a[i] == 0.0 {
+                    continue;
                 }
-                rhs[i] += w * a[i] * nu_free;
+                let wa = w * a[i];
+                for j in 0..=i {
+                    self.info[i][j] += wa * a[j];
+                }
+                rhs[i] += wa * nu_free;
             }
         }
         let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
@@ -1338,7 +1395,7 @@ impl HardIronEstimator {
         for i in 0..3 {
             let j = M + i;
             let nu = yv[i] - dh * self.x[j];
-            let own = math::max(nu * nu - dh * dh * self.cov[j][j] - known, 0.0);
+            let own = math::max(nu * nu - dh * dh * self.cov_at(j, j) - known, 0.0);
             // One yaw kick's differential motor field (tens of mG for a
             // few blocks) would otherwise set the noise for minutes: an
             // outlier counts as the gate, so a lasting misfit still widens it.
@@ -1411,17 +1468,21 @@ impl HardIronEstimator {
         for i in 0..DIM {
             x_free[i] += dx[i];
         }
-        let mut cov = inverse_from_cholesky(&l);
+        let a = lower_inverse(&l);
+        // C g = A^T (A g).
+        let cov_times = |g: &[f32; DIM]| -> [f32; DIM] {
+            let ag: [f32; DIM] = core::array::from_fn(|k| dot(&a[k], g));
+            core::array::from_fn(|i| (0..DIM).map(|k| a[k][i] * ag[k]).sum())
+        };
         // Two Gauss-Newton steps: the first only moves the linearisation
-        // point; the second's rank-one update is applied to the covariance
-        // in place (no second 5x5 copy on the stack).
+        // point; the second's rank-one step is kept beside `A`.
         let mut x = x_free;
         let mut last = None;
         for _ in 0..2 {
             let Some((g, y, var)) = self.constraint(&x) else {
                 break;
             };
-            let cg: [f32; DIM] = core::array::from_fn(|i| dot(&cov[i], &g));
+            let cg = cov_times(&g);
             let denom = var + dot(&g, &cg);
             if denom.is_nan() || denom <= 0.0 {
                 break;
@@ -1439,24 +1500,17 @@ impl HardIronEstimator {
             }
             last = Some((cg, denom));
         }
-        if let Some((cg, denom)) = last {
-            for i in 0..DIM {
-                for j in 0..DIM {
-                    cov[i][j] -= cg[i] * cg[j] / denom;
-                }
-            }
-        }
+        let (cov_c, cov_inv_d) = last.map_or(([0.0; DIM], 0.0), |(cg, denom)| (cg, 1.0 / denom));
+        let cov = |i: usize| -> f32 {
+            (0..DIM).map(|k| a[k][i] * a[k][i]).sum::<f32>() - cov_c[i] * cov_c[i] * cov_inv_d
+        };
         // The offset is applied at the centre `h0`, the flight's typical
         // collective, where it is known best. A motor field the data do not
         // support then stays out without taking the hover part of it, which
         // the offset there holds, out with it.
         let sd = |v: f32| math::sqrt(math::max(v, 0.0));
-        let sigma = Vec3::new(sd(cov[0][0]), sd(cov[1][1]), sd(cov[2][2]));
-        let motor_sigma = Vec3::new(
-            sd(cov[M][M]),
-            sd(cov[M + 1][M + 1]),
-            sd(cov[M + 2][M + 2]),
-        );
+        let sigma = Vec3::new(sd(cov(0)), sd(cov(1)), sd(cov(2)));
+        let motor_sigma = Vec3::new(sd(cov(M)), sd(cov(M + 1)), sd(cov(M + 2)));
         if !(sigma.is_finite()
             && motor_sigma.is_finite()
             && x.iter().all(|v| math::is_finite(*v))
@@ -1468,7 +1522,10 @@ impl HardIronEstimator {
         self.x = x;
         self.sigma = sigma;
         self.motor_sigma = motor_sigma;
-        self.cov = cov;
+        self.cov_a = a;
+        self.cov_c = cov_c;
+        self.cov_inv_d = cov_inv_d;
+        self.update_strength();
         self.updates = self.updates.saturating_add(1);
         let n = self.config.apply_sigmas;
         let pm = &self.prior_mean;
@@ -1574,7 +1631,29 @@ fn inverse_spd(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
     Some(inverse_from_cholesky(&cholesky(m)?))
 }
 
+/// `L^-1` of a lower-triangular `l` with a positive diagonal (a Cholesky
+/// factor), by forward substitution column by column.
+#[allow(
+    clippy::needless_range_loop,
+    reason = "matrix entries by index read as the algebra"
+)]
+fn lower_inverse(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
+    let mut inv = [[0.0f32; DIM]; DIM];
+    for j in 0..DIM {
+        inv[j][j] = 1.0 / l[j][j];
+        for i in j + 1..DIM {
+            let mut s = 0.0;
+            for k in j..i {
+                s -= l[i][k] * inv[k][j];
+            }
+            inv[i][j] = s / l[i][i];
+        }
+    }
+    inv
+}
+
 /// The inverse of `L L^T` for a Cholesky factor `l`.
+#[cfg(test)]
 fn inverse_from_cholesky(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
     let mut inv = [[0.0f32; DIM]; DIM];
     for j in 0..DIM {
@@ -1619,6 +1698,14 @@ mod tests {
                 assert!((p - want).abs() < 1e-5, "{i},{j}: {p}");
             }
         }
+        // A^T A with A = L^-1 is the same inverse.
+        let a = lower_inverse(&cholesky(&m).unwrap());
+        for i in 0..DIM {
+            for j in 0..DIM {
+                let p: f32 = (0..DIM).map(|k| a[k][i] * a[k][j]).sum();
+                assert!((p - inv[i][j]).abs() < 1e-5, "{i},{j}: {p}");
+            }
+        }
         let mut bad = m;
         bad[2][2] = -1.0;
         assert!(cholesky(&bad).is_none());
@@ -1649,10 +1736,10 @@ mod tests {
 
     #[test]
     fn state_is_small() {
-        // The 9x9 information matrix and the solution's covariance (kept
-        // for the noise estimate), the prior and the configuration: about
+        // The 9x9 information matrix and the covariance's factor (kept for
+        // the noise estimate), the prior and the configuration: about
         // 1.1 KiB. Guard against it growing.
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1152, "{size} bytes");
+        assert!(size <= 1200, "{size} bytes");
     }
 }

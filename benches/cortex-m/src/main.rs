@@ -512,20 +512,23 @@ mod marks {
     mark!(mark_8, 8);
     mark!(mark_9, 9);
     mark!(mark_10, 10);
+    mark!(mark_11, 11);
+    mark!(mark_12, 12);
 }
 
 /// Steps the flight (Down attitude) and brackets with markers: the first
 /// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4: no GNSS, no
 /// hard-iron step), the first
-/// GNSS tick from then (5 -> 6), and the same two ticks again with Euler
-/// attitude on a copy of the pipeline (7 -> 8, 9 -> 10).
+/// GNSS tick from then (5 -> 6), the same two ticks again with Euler
+/// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), and the first tick
+/// from then with a hard-iron block step (11 -> 12).
 #[cfg(feature = "breakdown")]
 fn run() {
     let Ok(mut p) = CompassPipeline::new(config(), model()) else {
         return;
     };
     let mut euler = Flight::new(flight::euler);
-    let (mut first, mut typical, mut gnss) = (true, false, false);
+    let (mut first, mut typical, mut gnss, mut block) = (true, false, false, false);
     for tick in Flight::new(flight::down) {
         let as_euler = euler.next();
         let warm = tick.time_us >= WARM_US;
@@ -538,6 +541,13 @@ fn run() {
                 .status
                 .contains(multirotor_compass::pipeline::Status::HARD_IRON_LEARNED);
         let pick_gnss = warm && !gnss && tick.gnss.is_some();
+        let pick_block = warm
+            && !block
+            && !pick_typical
+            && !pick_gnss
+            && step(&mut p.clone(), &tick)
+                .status
+                .contains(multirotor_compass::pipeline::Status::HARD_IRON_LEARNED);
         if (pick_typical || pick_gnss)
             && let Some(te) = as_euler
         {
@@ -557,6 +567,8 @@ fn run() {
             (marks::mark_3, marks::mark_4)
         } else if pick_gnss {
             (marks::mark_5, marks::mark_6)
+        } else if pick_block {
+            (marks::mark_11, marks::mark_12)
         } else {
             black_box(step(black_box(&mut p), black_box(&tick)));
             continue;
@@ -567,7 +579,8 @@ fn run() {
         first = false;
         typical |= pick_typical;
         gnss |= pick_gnss;
-        if typical && gnss {
+        block |= pick_block;
+        if typical && gnss && block {
             break;
         }
     }
