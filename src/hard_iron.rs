@@ -523,6 +523,18 @@ pub struct HardIronStatus {
     pub inclination_conflict: bool,
 }
 
+/// A block's solve still to do (see [`HardIronEstimator::advance`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Pending {
+    Idle,
+    /// The rows are in: factorise, with this right-hand side.
+    Factor([f32; DIM]),
+    /// Factorised (`cov_a` holds `L`): invert.
+    Invert,
+    /// Factorised: add the constraint and apply.
+    Constrain,
+}
+
 /// An earlier block for a motor row: its mean field, motor term and
 /// 1-sigma of noise, and the body's rotation and time since.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -571,9 +583,10 @@ pub struct HardIronEstimator {
     /// Covariance of the current solution `x`.
     /// The covariance of `x` as `C = A^T A - c c^T / d`: `A` the inverse of
     /// the information's Cholesky factor (triangular until a
-    /// [`HardIronEstimator::recentre`]), `(c, 1 / d)` the inclination
-    /// constraint's rank-one step. Entries are formed where needed; the
-    /// full inverse cost a 9x9 product on every block.
+    /// [`HardIronEstimator::recentre`]; the factor itself between the two
+    /// parts of a solve), `(c, 1 / d)` the inclination constraint's
+    /// rank-one step. Entries are formed where needed; the full inverse cost
+    /// a 9x9 product on every block.
     cov_a: [[f32; DIM]; DIM],
     cov_c: [f32; DIM],
     cov_inv_d: f32,
@@ -622,6 +635,7 @@ pub struct HardIronEstimator {
     r_motor: f32,
     /// Motor rows used (saturating).
     motor_rows: u32,
+    pending: Pending,
     /// `|b - s|` of the last accepted sample; 0 before the first.
     last_norm: f32,
     spike_s: f32,
@@ -673,6 +687,7 @@ impl HardIronEstimator {
             anchor: None,
             r_motor: -1.0,
             motor_rows: 0,
+            pending: Pending::Idle,
             last_norm: 0.0,
             spike_s: 0.0,
             updates: 0,
@@ -1155,6 +1170,7 @@ impl HardIronEstimator {
         turn: Option<Vec3>,
         samples: u32,
     ) -> HardIronUpdate {
+        self.finish_pending();
         let cfg = self.config;
         let dn = d.norm_squared();
         if dn.is_nan() || dn <= 0.5 {
@@ -1312,8 +1328,44 @@ impl HardIronEstimator {
         }
         let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
         self.motor_row(b, h, sigma_b, span_s, turn, &mut rhs);
-        self.solve(&rhs);
+        // The solve waits for the next calls of `advance`, one half each.
+        self.pending = Pending::Factor(rhs);
         HardIronUpdate::Learned
+    }
+
+    /// Does the next part of a block's solve, if one is waiting: the
+    /// factorisation on the first call after the block, the covariance on
+    /// the second, the constraint and the applied offset on the third. Call
+    /// it on every tick (the pipeline does): the block's rows and the three
+    /// parts then cost about a quarter each instead of all falling on one
+    /// sample. A block that ends with work still waiting finishes it
+    /// first, so a caller that never calls this gets each solve one block
+    /// late. Returns `true` when a solve completed.
+    pub fn advance(&mut self) -> bool {
+        match self.pending {
+            Pending::Idle => false,
+            Pending::Factor(rhs) => {
+                self.pending = Pending::Idle;
+                self.factor(&rhs);
+                false
+            }
+            Pending::Invert => {
+                self.invert();
+                false
+            }
+            Pending::Constrain => {
+                self.pending = Pending::Idle;
+                self.constrain();
+                true
+            }
+        }
+    }
+
+    /// Finishes any waiting solve.
+    fn finish_pending(&mut self) {
+        while self.pending != Pending::Idle {
+            self.advance();
+        }
     }
 
     /// The motor row: this block against the one [`MOTOR_ROW_S`] before
@@ -1457,9 +1509,12 @@ impl HardIronEstimator {
         Some((g, 0.5 * k * (x[K0] + h * x[K1]), sc * sc))
     }
 
-    /// Steps `x_free` by `L^-1 rhs`, then adds the inclination constraint
-    /// (two Gauss-Newton steps, each a rank-one update of the covariance).
-    fn solve(&mut self, rhs: &[f32; DIM]) {
+    /// The first part of a block's solve: factorises the information and
+    /// steps `x_free` by `L^-1 rhs`; `cov_a` holds `L` until
+    /// [`HardIronEstimator::invert`]. A factorisation that fails (it
+    /// cannot, with a positive prior, but the check is cheap) or a step that
+    /// is not finite leaves everything as it was.
+    fn factor(&mut self, rhs: &[f32; DIM]) {
         let Some(l) = cholesky(&self.info) else {
             return;
         };
@@ -1468,7 +1523,44 @@ impl HardIronEstimator {
         for i in 0..DIM {
             x_free[i] += dx[i];
         }
-        let a = lower_inverse(&l);
+        if !x_free.iter().all(|v| math::is_finite(*v)) {
+            return;
+        }
+        self.x_free = x_free;
+        self.cov_a = l;
+        self.pending = Pending::Invert;
+    }
+
+    /// The second part: `cov_a = L^-1`, the covariance without the
+    /// constraint. Should it not be finite (pivots near the limits of
+    /// `f32`), the prior's covariance stands in for it: an estimate that
+    /// claims too little rather than too much.
+    fn invert(&mut self) {
+        let a = lower_inverse(&self.cov_a);
+        self.cov_a = if a.iter().all(|row| row.iter().all(|v| math::is_finite(*v))) {
+            a
+        } else {
+            core::array::from_fn(|i| {
+                core::array::from_fn(|j| {
+                    if i == j {
+                        1.0 / math::sqrt(self.prior_info[i])
+                    } else {
+                        0.0
+                    }
+                })
+            })
+        };
+        self.cov_c = [0.0; DIM];
+        self.cov_inv_d = 0.0;
+        self.pending = Pending::Constrain;
+    }
+
+    /// The second half: adds the inclination constraint to `x_free` (two
+    /// Gauss-Newton steps, each a rank-one update of the covariance), and
+    /// applies what the evidence supports.
+    fn constrain(&mut self) {
+        let a = self.cov_a;
+        let x_free = self.x_free;
         // C g = A^T (A g).
         let cov_times = |g: &[f32; DIM]| -> [f32; DIM] {
             let ag: [f32; DIM] = core::array::from_fn(|k| dot(&a[k], g));
@@ -1511,18 +1603,12 @@ impl HardIronEstimator {
         let sd = |v: f32| math::sqrt(math::max(v, 0.0));
         let sigma = Vec3::new(sd(cov(0)), sd(cov(1)), sd(cov(2)));
         let motor_sigma = Vec3::new(sd(cov(M)), sd(cov(M + 1)), sd(cov(M + 2)));
-        if !(sigma.is_finite()
-            && motor_sigma.is_finite()
-            && x.iter().all(|v| math::is_finite(*v))
-            && x_free.iter().all(|v| math::is_finite(*v)))
-        {
+        if !(sigma.is_finite() && motor_sigma.is_finite() && x.iter().all(|v| math::is_finite(*v))) {
             return;
         }
-        self.x_free = x_free;
         self.x = x;
         self.sigma = sigma;
         self.motor_sigma = motor_sigma;
-        self.cov_a = a;
         self.cov_c = cov_c;
         self.cov_inv_d = cov_inv_d;
         self.update_strength();
@@ -1740,6 +1826,6 @@ mod tests {
         // the noise estimate), the prior and the configuration: about
         // 1.1 KiB. Guard against it growing.
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1200, "{size} bytes");
+        assert!(size <= 1280, "{size} bytes");
     }
 }

@@ -737,6 +737,9 @@ impl<const N: usize> CompassPipeline<N> {
         let command_sum: f32 = tick.motors.iter().sum();
         let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
 
+        // The hard-iron stage's last block solve, spread over the ticks
+        // after it (on the ticks between compass samples where there are).
+        self.hard_iron.advance();
         // The compass sample, when this tick brings one (eq. 8–9 applied).
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();

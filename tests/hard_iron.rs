@@ -69,6 +69,8 @@ fn fly_with(
                     true,
                 ),
             );
+            // As the pipeline does: the solve spread over the next samples.
+            est.advance();
         }
         last_t = Some(tick.row.t_s);
         out.push(Point {

@@ -514,14 +514,19 @@ mod marks {
     mark!(mark_10, 10);
     mark!(mark_11, 11);
     mark!(mark_12, 12);
+    mark!(mark_13, 13);
+    mark!(mark_14, 14);
+    mark!(mark_15, 15);
+    mark!(mark_16, 16);
 }
 
 /// Steps the flight (Down attitude) and brackets with markers: the first
 /// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4: no GNSS, no
 /// hard-iron step), the first
 /// GNSS tick from then (5 -> 6), the same two ticks again with Euler
-/// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), and the first tick
-/// from then with a hard-iron block step (11 -> 12).
+/// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), the first tick
+/// from then with a hard-iron block step (11 -> 12) and the two after it,
+/// which carry the block's solve (13 -> 14, 15 -> 16).
 #[cfg(feature = "breakdown")]
 fn run() {
     let Ok(mut p) = CompassPipeline::new(config(), model()) else {
@@ -529,6 +534,7 @@ fn run() {
     };
     let mut euler = Flight::new(flight::euler);
     let (mut first, mut typical, mut gnss, mut block) = (true, false, false, false);
+    let mut after_block = 0u8;
     for tick in Flight::new(flight::down) {
         let as_euler = euler.next();
         let warm = tick.time_us >= WARM_US;
@@ -569,6 +575,10 @@ fn run() {
             (marks::mark_5, marks::mark_6)
         } else if pick_block {
             (marks::mark_11, marks::mark_12)
+        } else if after_block == 1 {
+            (marks::mark_13, marks::mark_14)
+        } else if after_block == 2 {
+            (marks::mark_15, marks::mark_16)
         } else {
             black_box(step(black_box(&mut p), black_box(&tick)));
             continue;
@@ -579,8 +589,14 @@ fn run() {
         first = false;
         typical |= pick_typical;
         gnss |= pick_gnss;
+        after_block = match (pick_block, after_block) {
+            (true, _) => 1,
+            (false, 1) => 2,
+            (false, 2) => 3,
+            (_, n) => n,
+        };
         block |= pick_block;
-        if typical && gnss && block {
+        if typical && gnss && block && after_block == 3 {
             break;
         }
     }
