@@ -231,8 +231,9 @@ pub fn fly_with<const N: usize>(
             .push(angle_diff(out.yaw_bias_rad, st.truth.heading_bias_rad).to_degrees() as f64);
         rec.motor_field_pct
             .push(100.0 * f64::from(st.truth.motor_g.norm()) / field);
-        rec.motor_residual_pct
-            .push(100.0 * f64::from((motor + out.learned_motor_g - st.truth.motor_g).norm()) / field);
+        rec.motor_residual_pct.push(
+            100.0 * f64::from((motor + out.learned_motor_g - st.truth.motor_g).norm()) / field,
+        );
         rec.outputs.push(out);
     }
     rec.final_diagnostics = Some(pipeline.diagnostics());

@@ -1240,7 +1240,9 @@ impl HardIronEstimator {
         // Variance of the offset at `h` on a horizontal axis.
         let var_at = |i: usize| {
             math::max(
-                self.cov_at(i, i) + 2.0 * dh * self.cov_at(i, M + i) + dh * dh * self.cov_at(M + i, M + i),
+                self.cov_at(i, i)
+                    + 2.0 * dh * self.cov_at(i, M + i)
+                    + dh * dh * self.cov_at(M + i, M + i),
                 0.0,
             )
         };
@@ -1603,7 +1605,8 @@ impl HardIronEstimator {
         let sd = |v: f32| math::sqrt(math::max(v, 0.0));
         let sigma = Vec3::new(sd(cov(0)), sd(cov(1)), sd(cov(2)));
         let motor_sigma = Vec3::new(sd(cov(M)), sd(cov(M + 1)), sd(cov(M + 2)));
-        if !(sigma.is_finite() && motor_sigma.is_finite() && x.iter().all(|v| math::is_finite(*v))) {
+        if !(sigma.is_finite() && motor_sigma.is_finite() && x.iter().all(|v| math::is_finite(*v)))
+        {
             return;
         }
         self.x = x;
@@ -1764,8 +1767,9 @@ mod tests {
     )]
     fn cholesky_solves_and_inverts() {
         // A symmetric positive definite matrix: A A^T + I.
-        let a: [[f32; DIM]; DIM] =
-            core::array::from_fn(|i| core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5));
+        let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
+        });
         let m: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
             core::array::from_fn(|j| {
                 (0..DIM).map(|k| a[i][k] * a[j][k]).sum::<f32>() + if i == j { 1.0 } else { 0.0 }

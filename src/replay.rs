@@ -98,11 +98,10 @@ pub fn replay_run<const N: usize>(
     cal: &Calibration<N>,
     earth_field: bool,
 ) -> Result<ReplayRun, crate::ConfigError> {
-    let mut config = PipelineConfig {
+    let config = PipelineConfig {
         declination_rad: Some(trace.meta.declination_rad as f32),
         ..PipelineConfig::default()
     };
-    if let Ok(v) = std::env::var("XMOTOR") { config.hard_iron.motor_prior_sigma = v.parse().unwrap(); }
     let mut pipeline = CompassPipeline::with_calibration(config, cal)?;
     let mut time = TimeBase::default();
     let date = trace

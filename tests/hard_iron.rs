@@ -279,7 +279,8 @@ fn a_restored_calibration_is_kept() {
         let scenario = Scenario::standard(seed);
         let mut sim = Simulator::new(scenario.clone());
         let truth = sim.step(None).unwrap().truth.hard_iron_g;
-        let mut est = HardIronEstimator::restore(HardIronConfig::default(), truth, Vec3::ZERO, None).unwrap();
+        let mut est =
+            HardIronEstimator::restore(HardIronConfig::default(), truth, Vec3::ZERO, None).unwrap();
         let run = fly_with(scenario, &mut est, true, |_, b| b, |_, _| {});
         let worst = run.iter().map(Point::rel).fold(0.0, f32::max);
         assert!(
@@ -368,8 +369,13 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
         .is_err()
     );
     assert!(
-        HardIronEstimator::restore(HardIronConfig::default(), Vec3::ZERO, Vec3::ZERO, Some(-1.0))
-            .is_err()
+        HardIronEstimator::restore(
+            HardIronConfig::default(),
+            Vec3::ZERO,
+            Vec3::ZERO,
+            Some(-1.0)
+        )
+        .is_err()
     );
 }
 

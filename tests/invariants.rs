@@ -190,17 +190,19 @@ fn start() -> impl Strategy<Value = Calibration<N>> {
             prop::option::of(0.3f32..0.7),
             prop::option::of(-1.2f32..1.2),
         )
-            .prop_map(|(coeffs, vref, hi, motor, rho, strength, incl)| Calibration {
-                motor: MotorModel {
-                    coeffs,
-                    reference_voltage_v: vref,
-                },
-                hard_iron_g: hi,
-                motor_collective_g: motor,
-                yaw_bias_rad: rho,
-                field_strength_g: strength,
-                inclination_rad: incl,
-            }),
+            .prop_map(
+                |(coeffs, vref, hi, motor, rho, strength, incl)| Calibration {
+                    motor: MotorModel {
+                        coeffs,
+                        reference_voltage_v: vref,
+                    },
+                    hard_iron_g: hi,
+                    motor_collective_g: motor,
+                    yaw_bias_rad: rho,
+                    field_strength_g: strength,
+                    inclination_rad: incl,
+                }
+            ),
     ]
 }
 

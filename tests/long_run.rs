@@ -435,4 +435,3 @@ fn a_large_time_offset_gives_bit_identical_outputs() {
     });
     assert!(same_bits(&base.outputs, &stretched.outputs).is_some());
 }
-

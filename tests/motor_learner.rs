@@ -57,8 +57,12 @@ fn vehicles_without_a_ramp_learn_their_motor_field() {
     let mut hard_iron = Vec::new();
     for seed in 0..SEEDS {
         let s = Scenario::standard_no_ramp(seed);
-        let on: FlightRecord<N> =
-            fly_with(&s, &Calibration::empty(), PipelineConfig::default(), |_, _| {});
+        let on: FlightRecord<N> = fly_with(
+            &s,
+            &Calibration::empty(),
+            PipelineConfig::default(),
+            |_, _| {},
+        );
         let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, _| {});
         let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17)
             .expect("motor fit")
@@ -66,9 +70,12 @@ fn vehicles_without_a_ramp_learn_their_motor_field() {
         let ramp = fly::<N>(&s, &model);
         assert!(!on.non_finite, "seed {seed}");
         let from = 0.6 * on.duration_s;
-        let ratio =
-            mean_from(&on, &on.motor_residual_pct, from) / mean_from(&on, &on.motor_field_pct, from);
-        let (hi, hi_off) = (last(&on.hard_iron_error_pct), last(&off.hard_iron_error_pct));
+        let ratio = mean_from(&on, &on.motor_residual_pct, from)
+            / mean_from(&on, &on.motor_field_pct, from);
+        let (hi, hi_off) = (
+            last(&on.hard_iron_error_pct),
+            last(&off.hard_iron_error_pct),
+        );
         let (rms, rms_off, rms_ramp) = (
             on.final_stats(0.4).rms,
             off.final_stats(0.4).rms,
@@ -132,7 +139,10 @@ fn a_fitted_ramp_is_refined_not_undone() {
             "seed {seed}: the learner added {:.2} % of |B| to a fitted model",
             left - left_off
         );
-        assert!(rms <= rms_off + 0.1, "seed {seed}: {rms:.2} against {rms_off:.2}");
+        assert!(
+            rms <= rms_off + 0.1,
+            "seed {seed}: {rms:.2} against {rms_off:.2}"
+        );
     }
 }
 
@@ -162,7 +172,10 @@ fn the_learner_off_leaves_no_motor_field() {
     let cal = off.final_calibration.expect("calibration");
     assert_eq!(cal.motor_collective_g, Vec3::ZERO);
     assert_eq!(
-        off.final_diagnostics.expect("diagnostics").hard_iron.motor_rows,
+        off.final_diagnostics
+            .expect("diagnostics")
+            .hard_iron
+            .motor_rows,
         0
     );
 }
@@ -173,8 +186,12 @@ fn the_learner_off_leaves_no_motor_field() {
 #[test]
 fn a_learned_motor_field_is_restored_and_kept_in_hover() {
     let s = Scenario::standard_no_ramp(5);
-    let first: FlightRecord<N> =
-        fly_with(&s, &Calibration::empty(), PipelineConfig::default(), |_, _| {});
+    let first: FlightRecord<N> = fly_with(
+        &s,
+        &Calibration::empty(),
+        PipelineConfig::default(),
+        |_, _| {},
+    );
     let saved = first.final_calibration.expect("calibration");
     assert!(
         saved.motor_collective_g.norm() > 0.02,

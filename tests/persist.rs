@@ -485,8 +485,14 @@ fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
             println!(
                 "after 1 s: restored - saved field {field_deg:.4} deg, heading bias {bias_deg:.3} deg; heading restored - cold {d_cold:.2} deg"
             );
-            assert!(field_deg < 0.05, "restored vs saved field {field_deg:.4} deg");
-            assert!(bias_deg.abs() < 0.3, "restored vs saved heading bias {bias_deg:.3} deg");
+            assert!(
+                field_deg < 0.05,
+                "restored vs saved field {field_deg:.4} deg"
+            );
+            assert!(
+                bias_deg.abs() < 0.3,
+                "restored vs saved heading bias {bias_deg:.3} deg"
+            );
             assert!(
                 d_cold.abs() > 5.0,
                 "restored vs cold heading {d_cold:.2} deg"

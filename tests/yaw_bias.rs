@@ -200,7 +200,10 @@ fn twenty_random_vehicles_within_1p5_deg_and_95_percent() {
                 i + 1
             );
             if !(0.95..=1.05).contains(&recovered) {
-                println!("{steering:?} seed {}: {recovered:.3} of the bias recovered", i + 1);
+                println!(
+                    "{steering:?} seed {}: {recovered:.3} of the bias recovered",
+                    i + 1
+                );
                 outside += 1;
             }
             assert!(f.status.converged, "{:?}", f.status);
@@ -869,4 +872,3 @@ fn a_wrong_fixed_latency_biases_the_estimate() {
         "median {med:.2}, max {hi:.2} deg"
     );
 }
-
