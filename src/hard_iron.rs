@@ -224,13 +224,15 @@
 //! input for it.
 //!
 //! Measured on ten simulated hexacopters without a ramp
-//! (`sim::Scenario::standard_no_ramp`, 5-15 % of |B| at full
-//! command; `cargo test --release --test motor_learner -- --nocapture`):
-//! 11-54 % of the motor field is left at the end (median 30 %); the hard
-//! iron ends 0.7-3.0 % of |B| from the truth (median 1.6 %), against
-//! 1.1-6.7 % (median 3.6 %) with the term off (`motor_prior_sigma = 0`).
-//! On the recorded flights it applies a motor field on four of the eight
-//! and moves the heading RMS by -0.2 to +0.3 deg (README).
+//! (`sim::Scenario::standard_no_ramp`, 5-15 % of |B| at full command, the
+//! standard flight with a climb and a descent after each turn; `cargo test
+//! --release --test motor_learner -- --nocapture`): 5-43 % of the motor
+//! field is left at the end (median 23 %); the hard iron ends 0.4-3.1 % of
+//! |B| from the truth (median 1.5 %), against 1.4-6.3 % (median 4.3 %) with
+//! the term off (`motor_prior_sigma = 0`); the heading is within 0.93-1.14x
+//! of the same vehicle with its ramp fitted. On the recorded flights it
+//! applies a motor field on four of the eight and moves the heading RMS by
+//! -0.2 to +0.4 deg against the term off (README).
 //!
 //! # Measured
 //!

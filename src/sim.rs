@@ -426,6 +426,11 @@ pub enum Script {
     /// four forward-and-back runs (`forward_only`) at four headings, mixed-stick
     /// turns, hover.
     Standard,
+    /// [`Script::Standard`] with a climb and a descent at 3 m/s after each
+    /// of its four turns (and 3 s of hover before the run), about 200 s: the
+    /// collective changes with the climb rate, as in every real flight, so
+    /// that an in-flight motor learner has something to learn from.
+    StandardClimbs,
     /// Hover 1 s, then yaw at 30 deg/s for 59 s (the paper's Fig. 6 case).
     PaperHardIron,
     /// Nose north, two forward-and-back runs (the paper's Fig. 8 case), about 45 s.
@@ -626,10 +631,13 @@ impl Scenario {
         s
     }
 
-    /// [`Scenario::standard`] on a vehicle that never had a ground ramp:
-    /// its motors add 5-15 % of |B| at full command, unmodelled.
+    /// [`Scenario::standard`] flown with its climbs
+    /// ([`Script::StandardClimbs`]) on a vehicle that never had a ground
+    /// ramp: its motors add 5-15 % of |B| at full command, unmodelled.
     pub fn standard_no_ramp(seed: u64) -> Self {
-        let mut s = Self::standard(seed).with_motor_field_for_no_ramp(seed);
+        let mut s = Self::standard(seed)
+            .with_script(Script::StandardClimbs)
+            .with_motor_field_for_no_ramp(seed);
         s.name = String::from("standard-no-ramp");
         s
     }
@@ -757,17 +765,17 @@ impl Scenario {
                 Segment::turn(deg(540.0), deg(20.0)),
                 Segment::hover(2.0),
             ],
-            Script::Standard => {
+            Script::Standard | Script::StandardClimbs => {
+                let climbs = self.script == Script::StandardClimbs;
                 let mut rng = Rng::new(self.seed ^ 0x5C21);
                 let mut v = Segment::opening();
                 for _ in 0..4 {
                     let turn = rng.range(60.0, 150.0) * rng.sign();
+                    v.push(Segment::turn(deg(turn), deg(45.0)));
+                    if climbs {
+                        v.extend([Segment::climb(3.0, 2.0), Segment::climb(-3.0, 2.0)]);
+                    }
                     v.extend([
-                        Segment::turn(deg(turn), deg(45.0)),
-                        // A climb and a descent: the collective changes with
-                        // the climb rate, as in every real flight.
-                        Segment::climb(3.0, 2.0),
-                        Segment::climb(-3.0, 2.0),
                         Segment::hover(3.0),
                         Segment::run(5.0, 6.0),
                         Segment::run(0.0, 4.0),

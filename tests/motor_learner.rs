@@ -4,12 +4,15 @@
 //!
 //! Scored on [`Scenario::standard_no_ramp`] (a random hexacopter whose
 //! motors add 5-15 % of |B| at full command, each motor its own direction
-//! and current exponent, nothing modelled), over the last 40 % of the
-//! standard flight. Measured (`cargo test --release --test motor_learner --
-//! --nocapture`): of the motor field, 11-54 % is left (median 30 %); the
-//! hard iron ends 0.7-3.0 % of |B| from the truth (median 1.6 %) against
-//! 1.1-6.7 % (median 3.6 %) with the learner off; the heading is within
-//! 1.0-1.2x of the same vehicle flown with its ramp fitted.
+//! and current exponent, nothing modelled, flying the standard flight with
+//! a climb and a descent after each turn), over the last 40 % of the
+//! flight. Measured (`cargo test --release --test motor_learner --
+//! --nocapture`): of the motor field, 5-43 % is left (median 23 %; the
+//! issue's goal of 30 % is met on seven of ten, so the bounds below are
+//! 70 % for each and 40 % for the median); the hard iron ends 0.4-3.1 % of
+//! |B| from the truth (median 1.5 %) against 1.4-6.3 % (median 4.3 %) with
+//! the learner off; the heading is within 0.93-1.14x of the same vehicle
+//! flown with its ramp fitted.
 
 use multirotor_compass::Vec3;
 use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
@@ -115,7 +118,7 @@ fn vehicles_without_a_ramp_learn_their_motor_field() {
 #[test]
 fn a_fitted_ramp_is_refined_not_undone() {
     for seed in 0..4 {
-        let s = Scenario::standard(seed);
+        let s = Scenario::standard(seed).with_script(Script::StandardClimbs);
         let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17)
             .expect("motor fit")
             .model;

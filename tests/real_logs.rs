@@ -199,15 +199,15 @@ fn recorded_flights_from_cold_do_no_harm() {
         );
         assert!(s.pipeline <= s.raw + 0.3, "{name}: {s:?}");
         // The goal is 2 deg; the code does not reach it on four flights
-        // (log171 8.4, 218 8.2, 112 7.6, 16 6.0 deg: see the README), so the
+        // (218 8.6, log171 8.3, 112 7.3, 16 5.4 deg: see the README), so the
         // bound here is what it does, with a little margin, to catch it
         // getting worse.
         assert!(s.worst_10s <= 10.0, "{name}: {s:?}");
         if trace.meta.autopilot_hard_iron_g().is_some() {
             // The horizontal offset heads for the autopilot's. The goal is
-            // 5 % of |B|; flight 16 ends at 9.2 % (the autopilot's
-            // calibration there also corrects soft iron, which this crate
-            // does not model), the others at 0.4-6.9 %. The bound is what
+            // 5 % of |B|; flights 16 and 218 end at 7.0 and 7.2 % (the
+            // autopilot's calibration on 16 also corrects soft iron, which
+            // this crate does not model), the others at 2.0-5.9 %. The bound is what
             // the code does, with a little margin, to catch it getting
             // worse. The vertical one is not asserted: it ends 8-32 % off
             // (see the hard_iron module).
@@ -239,7 +239,7 @@ fn recorded_flights_keep_a_good_calibration() {
         );
         assert!(warm.pipeline <= warm.raw + 0.3, "{name}: {warm:?}");
         // The goal is 5 % of |B|: met on every flight but 218, which ends
-        // 6.6 % away (the heading still 7.3 deg against the autopilot's 5.8
+        // 6.5 % away (the heading still 7.4 deg against the autopilot's 5.8
         // and the raw compass's 10.6).
         assert!(warm.hard_iron_h <= 0.07, "{name}: {warm:?}");
     }

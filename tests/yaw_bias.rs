@@ -174,17 +174,9 @@ fn paper_case_two_runs_within_2_deg() {
     }
 }
 
-/// Every vehicle within 1.5 deg and 90 % of its bias, 19 of 20 within 95 %
-/// in each steering mode. The one outside 95 % is seed 4, in both modes:
-/// 0.74 deg off a 14.6 deg bias (94.9 % closed loop, 94.8 % open), 1.2 of
-/// its own sigmas. Since the standard flight got its climbs (7 s longer a
-/// loop), its votes fall differently; with hovers in place of the climbs it
-/// ends 0.741 deg off too, so it is the timeline and not the climbs. All
-/// twenty were within 95 % before (worst 97.0 %).
 #[test]
 fn twenty_random_vehicles_within_1p5_deg_and_95_percent() {
     for (steering, flights) in both_modes("20 vehicles", 1..=20, Scenario::standard, true) {
-        let mut outside = 0;
         for (i, f) in flights.iter().enumerate() {
             let rho = f.rho.abs();
             assert!(
@@ -195,20 +187,12 @@ fn twenty_random_vehicles_within_1p5_deg_and_95_percent() {
             assert_final_within(f, i, 1.5, &format!("{steering:?}"));
             let recovered = 1.0 + f.final_err / f.rho;
             assert!(
-                (0.90..=1.10).contains(&recovered),
+                (0.95..=1.05).contains(&recovered),
                 "{steering:?} seed {}: {recovered:.3}",
                 i + 1
             );
-            if !(0.95..=1.05).contains(&recovered) {
-                println!(
-                    "{steering:?} seed {}: {recovered:.3} of the bias recovered",
-                    i + 1
-                );
-                outside += 1;
-            }
             assert!(f.status.converged, "{:?}", f.status);
         }
-        assert!(outside <= 1, "{steering:?}: {outside} of 20 outside 95 %");
         let rec: Vec<f64> = flights.iter().map(|f| 1.0 + f.final_err / f.rho).collect();
         report_fraction(&format!("20 vehicles, {steering:?}"), &rec);
     }
