@@ -244,9 +244,13 @@
 //! # Cost and size
 //!
 //! Per sample: the spike check (one square root) and the block sums. Per
-//! block ([`HardIronConfig::block_s`], 0.1 s): two rank-one updates of a
-//! 9x9 matrix, the motor rows' three diagonal entries, a Cholesky
-//! factorisation, solves and one inverse. Plain `Copy` data.
+//! block ([`HardIronConfig::block_s`], 0.1 s): two rank-one updates of the
+//! lower triangle of a 9x9 matrix and the motor rows' three diagonal
+//! entries on the sample that ends it; then, one part on each of the next
+//! three calls of [`HardIronEstimator::advance`], a Cholesky factorisation
+//! with the solution's step, the factor's inverse, and the constraint with
+//! the shrinkage (on a Cortex-M4F about 1350, 3300 and 760 instructions:
+//! the README). Plain `Copy` data, 1.2 KiB.
 //!
 //! # Robustness
 //!

@@ -11,8 +11,13 @@
 //!    inputs (GNSS, gyro, accelerometer, supply voltage) that are non-finite
 //!    are dropped (treated as absent) and flagged; the tick goes on without them.
 //! 2. **Motor interference** (eq. 8–9): `b_m = b_raw - sum_i dm_i(u_i)`.
-//! 3. **Hard iron** (eq. 16–19): the estimator learns from `b_m` and the
-//!    corrected field is `c = b_m - s_hat`.
+//! 3. **Hard iron** (eq. 16–19), with a collective motor field learned in
+//!    flight: the estimator learns from `b_m`, the motor term
+//!    `h = mean_i g(u_i)` ([`PipelineConfig::motor_shape`]) and the gyro,
+//!    and the corrected field is `c = b_m - s_hat - h m_hat` (`m_hat` zero
+//!    until the data support it). Its block solve is spread over the ticks
+//!    after the block ([`HardIronEstimator::advance`], called first on every
+//!    tick).
 //! 4. **Disturbance check** (the paper's fourth class, navigation-frame
 //!    dynamic interference): once the hard iron has settled, the field
 //!    strength and inclination of `c` are compared with their learned values
