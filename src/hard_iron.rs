@@ -270,7 +270,7 @@ use crate::math;
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
 pub const MAX_DT_S: f32 = 1.0;
 
-/// Largest accepted motor term `h` (a cubic of commands in [0, 1]).
+/// Largest accepted motor term `|h|` (a cubic of commands in [0, 1]).
 pub const MAX_MOTOR_TERM: f32 = 10.0;
 
 /// A compass's own noise relative to the field: 3 mG in 0.5 G.
@@ -971,7 +971,7 @@ impl HardIronEstimator {
             && (0.9..=1.1).contains(&d2)
             && dt_s > 0.0
             && dt_s <= MAX_DT_S
-            && (0.0..=MAX_MOTOR_TERM).contains(&h)
+            && h.abs() <= MAX_MOTOR_TERM
             && positive_finite(norm))
         {
             return HardIronUpdate::RejectedInvalid;

@@ -156,7 +156,7 @@ pub struct PipelineConfig {
     pub max_field_g: f32,
     /// Shape of the collective motor field learned in flight: the
     /// coefficients `(c1, c2, c3)` of the cubic `g(u) = c1 u + c2 u^2 + c3
-    /// u^3`, each in [-10, 10]. The motor term the hard-iron stage learns
+    /// u^3`, with `|c1| + |c2| + |c3|` at most 10. The motor term the hard-iron stage learns
     /// against is `h = mean_i g(u_i)` (see [`crate::hard_iron`]). Default
     /// `(0, 1, 0)`: a motor's current, and with it its field, grows about
     /// as its thrust, the square of the command.
@@ -191,9 +191,10 @@ impl PipelineConfig {
             )?;
         }
         check_range("learn_min_command", self.learn_min_command, 0.0, 1.0)?;
-        for c in self.motor_shape {
-            check_range("motor_shape", c, -10.0, 10.0)?;
-        }
+        // |g(u)| <= |c1| + |c2| + |c3| on [0, 1]: within what the hard-iron
+        // stage accepts as a motor term.
+        let reach: f32 = self.motor_shape.iter().map(|c| c.abs()).sum();
+        check_range("motor_shape", reach, 0.0, crate::hard_iron::MAX_MOTOR_TERM)?;
         check_range(
             "heading.min_horizontal_ratio",
             self.heading.min_horizontal_ratio,

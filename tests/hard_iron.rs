@@ -340,7 +340,7 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
         );
         assert_eq!(est, before);
     }
-    for h in [f32::NAN, -0.1, f32::INFINITY, 11.0] {
+    for h in [f32::NAN, -11.0, f32::INFINITY, 11.0] {
         assert_eq!(
             est.update(Vec3::new(0.2, 0.0, 0.4), h, d, None, 0.01, true),
             HardIronUpdate::RejectedInvalid,

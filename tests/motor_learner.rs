@@ -226,3 +226,21 @@ fn a_learned_motor_field_is_restored_and_kept_in_hover() {
         "a minute of hover moved the motor field by {moved} G"
     );
 }
+
+#[test]
+fn a_motor_shape_beyond_the_accepted_terms_is_refused() {
+    use multirotor_compass::motor::MotorModel;
+    for shape in [[20.0, 0.0, 0.0], [4.0, -4.0, 4.0], [f32::NAN, 1.0, 0.0]] {
+        let config = PipelineConfig {
+            motor_shape: shape,
+            ..PipelineConfig::default()
+        };
+        let err = CompassPipeline::<N>::new(config, MotorModel::zero()).err();
+        assert_eq!(err.map(|e| e.parameter), Some("motor_shape"), "{shape:?}");
+    }
+    let config = PipelineConfig {
+        motor_shape: [0.5, 0.0, 0.5],
+        ..PipelineConfig::default()
+    };
+    assert!(CompassPipeline::<N>::new(config, MotorModel::zero()).is_ok());
+}
