@@ -8,7 +8,7 @@
 //! a climb and a descent after each turn), over the last 40 % of the
 //! flight. Measured (`cargo test --release --test motor_learner --
 //! --nocapture`): of the motor field, 5-43 % is left (median 23 %; the
-//! issue's goal of 30 % is met on seven of ten, so the bounds below are
+//! goal of 30 % is met on eight of ten, so the bounds below are
 //! 70 % for each and 40 % for the median); the hard iron ends 0.4-3.1 % of
 //! |B| from the truth (median 1.5 %) against 1.4-6.3 % (median 4.3 %) with
 //! the learner off; the heading is within 0.93-1.14x of the same vehicle
