@@ -1140,18 +1140,32 @@ impl HardIronEstimator {
         }
         // T = I + dh E with E taking m to o and k1 to k0 (E^2 = 0), so
         // T^-1 = I - dh E: columns then rows of L, rows then columns of C.
+        // Checked access: the pairs are constants, but the loop over them is
+        // not unrolled and indexing would keep its panics.
         let pairs = [(0, M), (1, M + 1), (2, M + 2), (K0, K1)];
         for &(to, from) in &pairs {
-            for r in 0..DIM {
-                self.info[r][from] -= dh * self.info[r][to];
+            // `v[dst] += k v[src]`, without a panic path.
+            let axpy = |v: &mut [f32; DIM], dst: usize, src: usize, k: f32| {
+                if let Some(&x) = v.get(src)
+                    && let Some(y) = v.get_mut(dst)
+                {
+                    *y += k * x;
+                }
+            };
+            for (l, a) in self.info.iter_mut().zip(self.cov_a.iter_mut()) {
+                axpy(l, from, to, -dh);
                 // C = A^T A: A' = A T^T, column `to` gains `dh` column `from`.
-                self.cov_a[r][to] += dh * self.cov_a[r][from];
+                axpy(a, to, from, dh);
             }
-            self.cov_c[to] += dh * self.cov_c[from];
+            axpy(&mut self.cov_c, to, from, dh);
         }
         for &(to, from) in &pairs {
-            for c in 0..DIM {
-                self.info[from][c] -= dh * self.info[to][c];
+            if let Some(src) = self.info.get(to).copied()
+                && let Some(dst) = self.info.get_mut(from)
+            {
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d -= dh * s;
+                }
             }
         }
         // The prior stays diagonal in the new unknowns, with the same
