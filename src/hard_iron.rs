@@ -204,7 +204,11 @@
 //! brought the 1-sigma of `m` from the prior's 0.1 G down to 6-12 mG; the
 //! norm and vertical rows alone left it at 50-80 mG (a standard flight's
 //! throttle moves `h` by 0.1 for a second at a time). Baselines of 0.5 and
-//! 2 s did worse than 1 s.
+//! 2 s did worse than 1 s. The other way round, the motor rows alone (the
+//! norm and vertical rows seeing the field with the applied motor field
+//! removed and learning nothing of `m`), left 54 % of the simulated motor
+//! fields (median) where the joint rows leave 23 %, and moved recorded
+//! flight log171 to 8.6 deg: the norm rows' share of the evidence matters.
 //!
 //! **Applied about the flight's typical collective.** The data determine
 //! the offset best at the motor term they were taken at, `h_ref` (the mean
