@@ -615,8 +615,6 @@ pub struct HardIronEstimator {
     /// `|B'|` of the current solution at `h_ref`, gauss (kept: the
     /// disturbance check asks for it on every sample).
     strength_g: f32,
-    /// Motor term of the last accepted sample.
-    h_last: f32,
     /// Learned noise variances of the norm row (on `|b|^2`) and the
     /// vertical row; negative before the first block.
     r_norm: f32,
@@ -682,7 +680,6 @@ impl HardIronEstimator {
             h_ref_s: 0.0,
             h0: 0.0,
             strength_g: 0.0,
-            h_last: 0.0,
             r_norm: -1.0,
             r_vert: -1.0,
             inclination: None,
@@ -795,15 +792,9 @@ impl HardIronEstimator {
         self.applied + self.applied_motor * (motor_term - self.h0)
     }
 
-    /// `field_g - correction_at(h)` with the motor term `h` of the last
-    /// accepted sample. Plain arithmetic: validate the input first if it
-    /// may be non-finite.
-    pub fn corrected(&self, field_g: Vec3) -> Vec3 {
-        field_g - self.correction_at(self.h_last)
-    }
-
-    /// `field_g - correction_at(motor_term)`.
-    pub fn corrected_at(&self, field_g: Vec3, motor_term: f32) -> Vec3 {
+    /// `field_g - correction_at(motor_term)`. Plain arithmetic: validate
+    /// the input first if it may be non-finite.
+    pub fn corrected(&self, field_g: Vec3, motor_term: f32) -> Vec3 {
         field_g - self.correction_at(motor_term)
     }
 
@@ -934,9 +925,18 @@ impl HardIronEstimator {
     /// with is known to that, and the motor field's share of it must not
     /// push it over a limit it was restored at).
     fn known_limit(&self) -> f32 {
-        let restored = self.prior_offset != Vec3::ZERO || self.field_restored.is_some();
-        let own = if restored { self.prior_sigma_g } else { 0.0 };
+        let own = if self.is_restored() {
+            self.prior_sigma_g
+        } else {
+            0.0
+        };
         math::max(self.config.converged_sigma * self.strength(), own)
+    }
+
+    /// Started from a saved calibration ([`HardIronEstimator::restore`]
+    /// with an offset or a field strength).
+    fn is_restored(&self) -> bool {
+        self.prior_offset != Vec3::ZERO || self.field_restored.is_some()
     }
 
     /// `|B'|`, gauss, at the reference motor term; 0 before the first
@@ -980,7 +980,6 @@ impl HardIronEstimator {
         {
             return HardIronUpdate::RejectedInvalid;
         }
-        self.h_last = h;
         if !self.started {
             self.start(field_g, h, down);
             self.last_norm = norm;
@@ -1049,8 +1048,7 @@ impl HardIronEstimator {
         let f = math::max(math::sqrt(c.norm_squared()), 1e-6);
         let f = self.field_restored.unwrap_or(f);
         let cfg = &self.config;
-        let restored = self.prior_offset != Vec3::ZERO || self.field_restored.is_some();
-        let sig_s = f * if restored {
+        let sig_s = f * if self.is_restored() {
             cfg.restored_sigma
         } else {
             cfg.prior_sigma
@@ -1410,6 +1408,9 @@ impl HardIronEstimator {
         turn: Option<Vec3>,
         rhs: &mut [f32; DIM],
     ) {
+        if self.config.motor_prior_sigma <= 0.0 {
+            return;
+        }
         let here = Anchor {
             b,
             h,
@@ -1434,9 +1435,6 @@ impl HardIronEstimator {
         }
         self.anchor = Some(here);
         let dh = h - a.h;
-        if self.config.motor_prior_sigma <= 0.0 {
-            return;
-        }
         // b - s - h m = R^T (b_a - s - h_a m), R^T to second order in the
         // rotation t: v - t x v + (t x (t x v)) / 2. With the offset and the
         // older term's turn from the current estimate, what is left is

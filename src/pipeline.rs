@@ -766,7 +766,7 @@ impl<const N: usize> CompassPipeline<N> {
             // hard-iron step later the sample differs by far less than that
             // learner averages.
             let probe = Probe::new(
-                self.hard_iron.corrected_at(motor_free, motor_term),
+                self.hard_iron.corrected(motor_free, motor_term),
                 &checked.tilt,
             );
             self.degraded = self.disturbed(&probe, motor_free, motor_term);
@@ -801,7 +801,7 @@ impl<const N: usize> CompassPipeline<N> {
                 }
             }
             if !spike {
-                self.last_field = self.hard_iron.corrected_at(motor_free, motor_term);
+                self.last_field = self.hard_iron.corrected(motor_free, motor_term);
                 self.field_age_s = Some(age_s);
             }
             if let Some(dt) = field_dt
@@ -949,7 +949,7 @@ impl<const N: usize> CompassPipeline<N> {
             // The Earth's part turns with the body (`db/dt = -w x b`); the
             // body-fixed hard iron and motor field do not. An absurd rate
             // leaves the sample as it was measured.
-            let earth = self.hard_iron.corrected_at(motor_free, motor_term);
+            let earth = self.hard_iron.corrected(motor_free, motor_term);
             let turned = motor_free - w.cross(earth) * age_s;
             if turned.is_finite() {
                 motor_free = turned;
