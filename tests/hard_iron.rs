@@ -350,33 +350,16 @@ fn spikes_are_rejected_and_bad_input_changes_nothing() {
     }
     est.set_inclination(Some((f32::NAN, 0.01)));
     assert!(!est.status().inclination_prior);
-    assert!(
-        HardIronEstimator::restore(
-            HardIronConfig::default(),
-            Vec3::new(f32::NAN, 0.0, 0.0),
-            Vec3::ZERO,
-            None
-        )
-        .is_err()
-    );
-    assert!(
-        HardIronEstimator::restore(
-            HardIronConfig::default(),
-            Vec3::ZERO,
-            Vec3::new(0.0, f32::INFINITY, 0.0),
-            None
-        )
-        .is_err()
-    );
-    assert!(
-        HardIronEstimator::restore(
-            HardIronConfig::default(),
-            Vec3::ZERO,
-            Vec3::ZERO,
-            Some(-1.0)
-        )
-        .is_err()
-    );
+    for (offset, motor, strength) in [
+        (Vec3::new(f32::NAN, 0.0, 0.0), Vec3::ZERO, None),
+        (Vec3::ZERO, Vec3::new(0.0, f32::INFINITY, 0.0), None),
+        (Vec3::ZERO, Vec3::ZERO, Some(-1.0)),
+    ] {
+        assert!(
+            HardIronEstimator::restore(HardIronConfig::default(), offset, motor, strength).is_err(),
+            "{offset:?} {motor:?} {strength:?}"
+        );
+    }
 }
 
 #[test]

@@ -34,6 +34,11 @@ fn learner_off() -> PipelineConfig {
     }
 }
 
+/// `s` flown with no ground ramp and `config`.
+fn fly_no_ramp(s: &Scenario, config: PipelineConfig) -> FlightRecord<N> {
+    fly_with(s, &Calibration::empty(), config, |_, _| {})
+}
+
 /// Mean of `v` over the ticks from `from_s` on.
 fn mean_from(rec: &FlightRecord<N>, v: &[f64], from_s: f64) -> f64 {
     let x: Vec<f64> = v
@@ -60,13 +65,8 @@ fn vehicles_without_a_ramp_learn_their_motor_field() {
     let mut hard_iron = Vec::new();
     for seed in 0..SEEDS {
         let s = Scenario::standard_no_ramp(seed);
-        let on: FlightRecord<N> = fly_with(
-            &s,
-            &Calibration::empty(),
-            PipelineConfig::default(),
-            |_, _| {},
-        );
-        let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, _| {});
+        let on = fly_no_ramp(&s, PipelineConfig::default());
+        let off = fly_no_ramp(&s, learner_off());
         let model = fit_motor_model::<N>(&s.vehicle, seed ^ 0xF17)
             .expect("motor fit")
             .model;
@@ -171,7 +171,7 @@ fn without_a_gyro_there_are_no_motor_rows_and_no_harm() {
 #[test]
 fn the_learner_off_leaves_no_motor_field() {
     let s = Scenario::standard_no_ramp(5);
-    let off: FlightRecord<N> = fly_with(&s, &Calibration::empty(), learner_off(), |_, _| {});
+    let off = fly_no_ramp(&s, learner_off());
     let cal = off.final_calibration.expect("calibration");
     assert_eq!(cal.motor_collective_g, Vec3::ZERO);
     assert_eq!(
@@ -189,12 +189,7 @@ fn the_learner_off_leaves_no_motor_field() {
 #[test]
 fn a_learned_motor_field_is_restored_and_kept_in_hover() {
     let s = Scenario::standard_no_ramp(5);
-    let first: FlightRecord<N> = fly_with(
-        &s,
-        &Calibration::empty(),
-        PipelineConfig::default(),
-        |_, _| {},
-    );
+    let first = fly_no_ramp(&s, PipelineConfig::default());
     let saved = first.final_calibration.expect("calibration");
     assert!(
         saved.motor_collective_g.norm() > 0.02,
