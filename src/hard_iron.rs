@@ -537,12 +537,55 @@ pub struct HardIronStatus {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Pending {
     Idle,
-    /// The rows are in: factorise, with this right-hand side.
-    Factor([f32; DIM]),
-    /// Factorised (`cov_a` holds `L`): invert.
-    Invert,
-    /// Factorised: add the constraint and apply.
-    Constrain,
+    /// A block is in: fade the information and add its rows.
+    Rows(Block),
+    /// The rows are in: rows `from..` of the factor, `y` the forward
+    /// substitution so far.
+    Factor {
+        from: u8,
+        y: [f32; DIM],
+    },
+    /// Factorised (`cov_a` holds `L`): step `x_free`.
+    Step([f32; DIM]),
+    /// Rows `from..` of `cov_a = L^-1`.
+    Invert(u8),
+    /// The constraint's next step, from the last one's linearisation.
+    Constrain(Option<Linearised>),
+    /// Apply the last step's solution.
+    Apply(Option<Linearised>),
+}
+
+/// A block's means, waiting for its rows.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Block {
+    /// Field, body FRD, gauss.
+    b: Vec3,
+    /// Motor term.
+    h: f32,
+    /// Down, body FRD, unit.
+    down: Vec3,
+    span_s: f32,
+    /// The body's rotation over the block, rad (`None` without a gyro).
+    turn: Option<Vec3>,
+    samples: u32,
+}
+
+/// A constraint step: the solution, `C g` and `g^T C g + var`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Linearised {
+    x: [f32; DIM],
+    cg: [f32; DIM],
+    denom: f32,
+}
+
+/// Where the factorisation's and the inversion's parts end, rows: about
+/// equal work each (row `i` costs about `i^2 / 2` products).
+const FACTOR_PARTS: [usize; 3] = [6, 8, DIM];
+const INVERT_PARTS: [usize; 2] = [7, DIM];
+
+/// The first part end after `from`.
+fn next_part(parts: &[usize], from: usize) -> usize {
+    parts.iter().copied().find(|&p| p > from).unwrap_or(DIM)
 }
 
 /// An earlier block for a motor row: its mean field, motor term and
@@ -885,8 +928,9 @@ impl HardIronEstimator {
 
     /// Entry `(i, j)` of the covariance of `x`.
     fn cov_at(&self, i: usize, j: usize) -> f32 {
+        // `A` is lower triangular.
         let a = &self.cov_a;
-        (0..DIM).map(|k| a[k][i] * a[k][j]).sum::<f32>()
+        (i.max(j)..DIM).map(|k| a[k][i] * a[k][j]).sum::<f32>()
             - self.cov_c[i] * self.cov_c[j] * self.cov_inv_d
     }
 
@@ -894,8 +938,9 @@ impl HardIronEstimator {
     fn quadratic(&self, v: &[f32; DIM]) -> f32 {
         let mut av = [0.0f32; DIM];
         for (j, &vj) in v.iter().enumerate() {
+            // `A` is lower triangular: column `j` starts at row `j`.
             if vj != 0.0 {
-                for (k, row) in self.cov_a.iter().enumerate() {
+                for (k, row) in self.cov_a.iter().enumerate().skip(j) {
                     av[k] += row[j] * vj;
                 }
             }
@@ -1019,9 +1064,25 @@ impl HardIronEstimator {
         let k = 1.0 / self.block_w;
         let (b, d, span) = (self.block_b * k, self.block_d * k, self.block_w);
         let h = self.block_h * k;
-        let (turn, n) = (self.block_turn, self.block_n);
+        let (turn, samples) = (self.block_turn, self.block_n);
         self.clear_block();
-        self.learn_block(b, h, d, span, turn, n)
+        // The previous block's solve first: this block's rows start from it.
+        self.finish_pending();
+        let dn = d.norm_squared();
+        let f = self.strength();
+        if dn.is_nan() || dn <= 0.5 || f.is_nan() || f <= 0.0 {
+            return HardIronUpdate::Idle;
+        }
+        // Its rows and solve wait for the next calls of `advance`.
+        self.pending = Pending::Rows(Block {
+            b,
+            h,
+            down: d * (1.0 / math::sqrt(dn)),
+            span_s: span,
+            turn,
+            samples,
+        });
+        HardIronUpdate::Learned
     }
 
     /// A break in the stream (a freeze, a change of level): the next block
@@ -1096,10 +1157,7 @@ impl HardIronEstimator {
         self.x = self.prior_mean;
         self.sigma = Vec3::new(sig_s, sig_s, sig_s);
         self.motor_sigma = Vec3::new(sig_m, sig_m, sig_m);
-        self.cov_a = [[0.0; DIM]; DIM];
-        for i in 0..DIM {
-            self.cov_a[i][i] = 1.0 / math::sqrt(self.prior_info[i]);
-        }
+        self.cov_a = self.prior_cov_a();
         self.cov_c = [0.0; DIM];
         self.cov_inv_d = 0.0;
         self.applied = s0;
@@ -1183,26 +1241,17 @@ impl HardIronEstimator {
         clippy::needless_range_loop,
         reason = "matrix and vector entries by index read as the algebra"
     )]
-    fn learn_block(
-        &mut self,
-        b: Vec3,
-        h: f32,
-        d: Vec3,
-        span_s: f32,
-        turn: Option<Vec3>,
-        samples: u32,
-    ) -> HardIronUpdate {
-        self.finish_pending();
+    fn learn_rows(&mut self, block: &Block) {
+        let Block {
+            b,
+            h,
+            down: d,
+            span_s,
+            turn,
+            samples,
+        } = *block;
         let cfg = self.config;
-        let dn = d.norm_squared();
-        if dn.is_nan() || dn <= 0.5 {
-            return HardIronUpdate::Idle;
-        }
-        let d = d * (1.0 / math::sqrt(dn));
         let f = self.strength();
-        if f.is_nan() || f <= 0.0 {
-            return HardIronUpdate::Idle;
-        }
         // Old information fades back to the prior's precision, but about
         // the current estimate, not the prior's mean: confidence is lost,
         // the estimate is kept (fading towards the prior's mean pulled an
@@ -1352,34 +1401,48 @@ impl HardIronEstimator {
         }
         let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
         self.motor_row(b, h, sigma_b, span_s, turn, &mut rhs);
-        // The solve waits for the next calls of `advance`, one half each.
-        self.pending = Pending::Factor(rhs);
-        HardIronUpdate::Learned
+        self.pending = Pending::Factor { from: 0, y: rhs };
     }
 
-    /// Does the next part of a block's solve, if one is waiting: the
-    /// factorisation on the first call after the block, the covariance on
-    /// the second, the constraint and the applied offset on the third. Call
-    /// it on every tick (the pipeline does): the block's rows and the three
-    /// parts then cost about a quarter each instead of all falling on one
-    /// sample. A block that ends with work still waiting finishes it
-    /// first, so a caller that never calls this gets each solve one block
-    /// late. Returns `true` when a solve completed.
+    /// Does the next part of a block's solve, if one is waiting. Call it on
+    /// every tick (the pipeline does): a block's rows, its factorisation
+    /// (in three parts), the step, the inverse factor (in two), the two
+    /// constraint steps and the applied offset then take one call each,
+    /// ten calls in all, instead of all falling on the sample that ends the
+    /// block. A block that ends with work still waiting finishes it first,
+    /// so a caller that calls this less often than ten times a block pays
+    /// the rest on that sample, and one that never calls it gets each solve
+    /// one block late. Returns `true` when a solve completed.
     pub fn advance(&mut self) -> bool {
         match self.pending {
             Pending::Idle => false,
-            Pending::Factor(rhs) => {
-                self.pending = Pending::Idle;
-                self.factor(&rhs);
+            Pending::Rows(block) => {
+                self.learn_rows(&block);
                 false
             }
-            Pending::Invert => {
-                self.invert();
+            Pending::Factor { from, y } => {
+                self.factor_rows(usize::from(from), y);
                 false
             }
-            Pending::Constrain => {
+            Pending::Step(y) => {
+                self.step_free(&y);
+                false
+            }
+            Pending::Invert(from) => {
+                self.invert_rows(usize::from(from));
+                false
+            }
+            Pending::Constrain(at) => {
+                self.pending = match self.gauss_newton(at.as_ref()) {
+                    Some(next) if at.is_none() => Pending::Constrain(Some(next)),
+                    Some(next) => Pending::Apply(Some(next)),
+                    None => Pending::Apply(at),
+                };
+                false
+            }
+            Pending::Apply(at) => {
                 self.pending = Pending::Idle;
-                self.constrain();
+                self.apply(at.as_ref());
                 true
             }
         }
@@ -1533,92 +1596,168 @@ impl HardIronEstimator {
         Some((g, 0.5 * k * (x[K0] + h * x[K1]), sc * sc))
     }
 
-    /// The first part of a block's solve: factorises the information and
-    /// steps `x_free` by `L^-1 rhs`; `cov_a` holds `L` until
-    /// [`HardIronEstimator::invert`]. A factorisation that fails (it
-    /// cannot, with a positive prior, but the check is cheap) or a step that
-    /// is not finite leaves everything as it was.
-    fn factor(&mut self, rhs: &[f32; DIM]) {
-        let Some(l) = cholesky(&self.info) else {
-            return;
-        };
-        let dx = cholesky_solve(&l, rhs);
-        let mut x_free = self.x_free;
-        for i in 0..DIM {
-            x_free[i] += dx[i];
+    /// Rows `from..` of the block's solve's first part, up to the next of
+    /// [`FACTOR_PARTS`]: the Cholesky factor `L` of the information, written
+    /// over `cov_a` (which nothing reads while a solve is pending), with
+    /// the forward substitution `L y = rhs` alongside (`y` holds `rhs` in
+    /// the rows not reached yet). An information that is not positive
+    /// definite (it cannot be, with a positive prior, but the check is
+    /// cheap) ends the solve with the estimate as it was and the prior's
+    /// covariance, an estimate that claims too little rather than too much.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix entries by index read as the algebra"
+    )]
+    fn factor_rows(&mut self, from: usize, mut y: [f32; DIM]) {
+        let to = next_part(&FACTOR_PARTS, from);
+        let (m, l) = (&self.info, &mut self.cov_a);
+        for i in from..to {
+            for j in 0..=i {
+                let mut sum = m[i][j];
+                for k in 0..j {
+                    sum -= l[i][k] * l[j][k];
+                }
+                if i == j {
+                    if !(sum > 0.0 && sum <= f32::MAX) {
+                        self.cov_a = self.prior_cov_a();
+                        self.pending = Pending::Idle;
+                        return;
+                    }
+                    l[i][i] = math::sqrt(sum);
+                } else {
+                    l[i][j] = sum / l[j][j];
+                }
+            }
+            for j in i + 1..DIM {
+                l[i][j] = 0.0;
+            }
+            let mut s = y[i];
+            for k in 0..i {
+                s -= l[i][k] * y[k];
+            }
+            y[i] = s / l[i][i];
         }
+        self.pending = if to < DIM {
+            Pending::Factor { from: to as u8, y }
+        } else {
+            Pending::Step(y)
+        };
+    }
+
+    /// The back substitution `L^T dx = y`, and `x_free` stepped by `dx`. A
+    /// step that is not finite ends the solve as a failed factorisation
+    /// does.
+    fn step_free(&mut self, y: &[f32; DIM]) {
+        let l = &self.cov_a;
+        let mut dx = [0.0f32; DIM];
+        for i in (0..DIM).rev() {
+            let mut s = y[i];
+            for k in i + 1..DIM {
+                s -= l[k][i] * dx[k];
+            }
+            dx[i] = s / l[i][i];
+        }
+        let x_free: [f32; DIM] = core::array::from_fn(|i| self.x_free[i] + dx[i]);
         if !x_free.iter().all(|v| math::is_finite(*v)) {
+            self.cov_a = self.prior_cov_a();
+            self.pending = Pending::Idle;
             return;
         }
         self.x_free = x_free;
-        self.cov_a = l;
-        self.pending = Pending::Invert;
+        self.pending = Pending::Invert(0);
     }
 
-    /// The second part: `cov_a = L^-1`, the covariance without the
-    /// constraint. Should it not be finite (pivots near the limits of
-    /// `f32`), the prior's covariance stands in for it: an estimate that
-    /// claims too little rather than too much.
-    fn invert(&mut self) {
-        let a = lower_inverse(&self.cov_a);
-        self.cov_a = if a.iter().all(|row| row.iter().all(|v| math::is_finite(*v))) {
-            a
-        } else {
-            core::array::from_fn(|i| {
-                core::array::from_fn(|j| {
-                    if i == j {
-                        1.0 / math::sqrt(self.prior_info[i])
-                    } else {
-                        0.0
-                    }
-                })
-            })
-        };
+    /// Rows `from..` of `A = L^-1`, up to the next of [`INVERT_PARTS`],
+    /// each written over the row of `L` it no longer needs (row `i` of `A`
+    /// takes row `i` of `L` and the rows of `A` above it). Should `A` not
+    /// be finite (pivots near the limits of `f32`), the prior's covariance
+    /// stands in for it.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix entries by index read as the algebra"
+    )]
+    fn invert_rows(&mut self, from: usize) {
+        let to = next_part(&INVERT_PARTS, from);
+        let a = &mut self.cov_a;
+        for i in from..to {
+            let inv_d = 1.0 / a[i][i];
+            let mut row = [0.0f32; DIM];
+            for j in 0..i {
+                let mut s = 0.0;
+                for k in j..i {
+                    s -= a[i][k] * a[k][j];
+                }
+                row[j] = s * inv_d;
+            }
+            row[i] = inv_d;
+            a[i] = row;
+        }
+        if to < DIM {
+            self.pending = Pending::Invert(to as u8);
+            return;
+        }
+        if !a.iter().all(|row| row.iter().all(|v| math::is_finite(*v))) {
+            self.cov_a = self.prior_cov_a();
+        }
         self.cov_c = [0.0; DIM];
         self.cov_inv_d = 0.0;
-        self.pending = Pending::Constrain;
+        self.pending = Pending::Constrain(None);
     }
 
-    /// The second half: adds the inclination constraint to `x_free` (two
-    /// Gauss-Newton steps, each a rank-one update of the covariance), and
-    /// applies what the evidence supports.
-    fn constrain(&mut self) {
-        let a = self.cov_a;
-        let x_free = self.x_free;
-        // C g = A^T (A g).
-        let cov_times = |g: &[f32; DIM]| -> [f32; DIM] {
-            let ag: [f32; DIM] = core::array::from_fn(|k| dot(&a[k], g));
-            core::array::from_fn(|i| (0..DIM).map(|k| a[k][i] * ag[k]).sum())
-        };
-        // Two Gauss-Newton steps: the first only moves the linearisation
-        // point; the second's rank-one step is kept beside `A`.
-        let mut x = x_free;
-        let mut last = None;
-        for _ in 0..2 {
-            let Some((g, y, var)) = self.constraint(&x) else {
-                break;
-            };
-            let cg = cov_times(&g);
-            let denom = var + dot(&g, &cg);
-            if denom.is_nan() || denom <= 0.0 {
-                break;
-            }
-            let nu = y - dot(&g, &x_free);
-            // The constraint's innovation against everything else known: a
-            // model that the data contradict is dropped, not forced on them.
-            if last.is_none() && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
-                self.inclination_conflict = true;
-                break;
-            }
-            let gain = nu / denom;
-            for i in 0..DIM {
-                x[i] = x_free[i] + cg[i] * gain;
-            }
-            last = Some((cg, denom));
+    /// The diagonal `A` of the prior's covariance.
+    fn prior_cov_a(&self) -> [[f32; DIM]; DIM] {
+        core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                if i == j {
+                    1.0 / math::sqrt(self.prior_info[i])
+                } else {
+                    0.0
+                }
+            })
+        })
+    }
+
+    /// One Gauss-Newton step of the inclination constraint on top of
+    /// `x_free`, linearised at `at` (at `x_free` itself for the first): the
+    /// first only moves the linearisation point, the second's rank-one step
+    /// is kept beside `A`. `None` when there is no constraint to add or the
+    /// step fails; the first step's innovation against everything else
+    /// known also gates the constraint: a model that the data contradict is
+    /// dropped, not forced on them.
+    fn gauss_newton(&mut self, at: Option<&Linearised>) -> Option<Linearised> {
+        let x_free = &self.x_free;
+        let (g, y, var) = self.constraint(at.map_or(x_free, |l| &l.x))?;
+        let a = &self.cov_a;
+        // C g = A^T (A g), with `A` lower triangular.
+        let ag: [f32; DIM] = core::array::from_fn(|k| (0..=k).map(|i| a[k][i] * g[i]).sum());
+        let cg: [f32; DIM] = core::array::from_fn(|i| (i..DIM).map(|k| a[k][i] * ag[k]).sum());
+        let denom = var + dot(&g, &cg);
+        if denom.is_nan() || denom <= 0.0 {
+            return None;
         }
-        let (cov_c, cov_inv_d) = last.map_or(([0.0; DIM], 0.0), |(cg, denom)| (cg, 1.0 / denom));
+        let nu = y - dot(&g, x_free);
+        if at.is_none() && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
+            self.inclination_conflict = true;
+            return None;
+        }
+        let gain = nu / denom;
+        Some(Linearised {
+            x: core::array::from_fn(|i| x_free[i] + cg[i] * gain),
+            cg,
+            denom,
+        })
+    }
+
+    /// The block's solve's end: the solution `at` the last constraint step
+    /// (or `x_free` without one), its covariance, and what the evidence
+    /// supports of it applied.
+    fn apply(&mut self, at: Option<&Linearised>) {
+        let a = &self.cov_a;
+        let (x, cov_c, cov_inv_d) = at.map_or((self.x_free, [0.0; DIM], 0.0), |l| {
+            (l.x, l.cg, 1.0 / l.denom)
+        });
         let cov = |i: usize| -> f32 {
-            (0..DIM).map(|k| a[k][i] * a[k][i]).sum::<f32>() - cov_c[i] * cov_c[i] * cov_inv_d
+            (i..DIM).map(|k| a[k][i] * a[k][i]).sum::<f32>() - cov_c[i] * cov_c[i] * cov_inv_d
         };
         // The offset is applied at the centre `h0`, the flight's typical
         // collective, where it is known best. A motor field the data do not
@@ -1684,100 +1823,6 @@ fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Cholesky factor `L` (lower) of a symmetric positive definite `m`;
-/// `None` when it is not positive definite (or not finite).
-#[allow(
-    clippy::needless_range_loop,
-    reason = "matrix entries by index read as the algebra"
-)]
-fn cholesky(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
-    let mut l = [[0.0f32; DIM]; DIM];
-    for i in 0..DIM {
-        for j in 0..=i {
-            let mut sum = m[i][j];
-            for k in 0..j {
-                sum -= l[i][k] * l[j][k];
-            }
-            if i == j {
-                if !(sum > 0.0 && sum <= f32::MAX) {
-                    return None;
-                }
-                l[i][i] = math::sqrt(sum);
-            } else {
-                l[i][j] = sum / l[j][j];
-            }
-        }
-    }
-    Some(l)
-}
-
-/// Solves `L L^T x = e` for a Cholesky factor `l`.
-fn cholesky_solve(l: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> [f32; DIM] {
-    let mut y = [0.0f32; DIM];
-    for i in 0..DIM {
-        let mut s = e[i];
-        for k in 0..i {
-            s -= l[i][k] * y[k];
-        }
-        y[i] = s / l[i][i];
-    }
-    let mut x = [0.0f32; DIM];
-    for i in (0..DIM).rev() {
-        let mut s = y[i];
-        for k in i + 1..DIM {
-            s -= l[k][i] * x[k];
-        }
-        x[i] = s / l[i][i];
-    }
-    x
-}
-
-#[cfg(test)]
-fn solve_spd(m: &[[f32; DIM]; DIM], e: &[f32; DIM]) -> Option<[f32; DIM]> {
-    Some(cholesky_solve(&cholesky(m)?, e))
-}
-
-#[cfg(test)]
-fn inverse_spd(m: &[[f32; DIM]; DIM]) -> Option<[[f32; DIM]; DIM]> {
-    Some(inverse_from_cholesky(&cholesky(m)?))
-}
-
-/// `L^-1` of a lower-triangular `l` with a positive diagonal (a Cholesky
-/// factor), by forward substitution column by column.
-#[allow(
-    clippy::needless_range_loop,
-    reason = "matrix entries by index read as the algebra"
-)]
-fn lower_inverse(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
-    let mut inv = [[0.0f32; DIM]; DIM];
-    for j in 0..DIM {
-        inv[j][j] = 1.0 / l[j][j];
-        for i in j + 1..DIM {
-            let mut s = 0.0;
-            for k in j..i {
-                s -= l[i][k] * inv[k][j];
-            }
-            inv[i][j] = s / l[i][i];
-        }
-    }
-    inv
-}
-
-/// The inverse of `L L^T` for a Cholesky factor `l`.
-#[cfg(test)]
-fn inverse_from_cholesky(l: &[[f32; DIM]; DIM]) -> [[f32; DIM]; DIM] {
-    let mut inv = [[0.0f32; DIM]; DIM];
-    for j in 0..DIM {
-        let mut e = [0.0f32; DIM];
-        e[j] = 1.0;
-        let col = cholesky_solve(l, &e);
-        for i in 0..DIM {
-            inv[i][j] = col[i];
-        }
-    }
-    inv
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1787,7 +1832,7 @@ mod tests {
         clippy::needless_range_loop,
         reason = "matrix entries by index read as the algebra"
     )]
-    fn cholesky_solves_and_inverts() {
+    fn spread_solve_solves_and_inverts() {
         // A symmetric positive definite matrix: A A^T + I.
         let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
             core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
@@ -1798,31 +1843,57 @@ mod tests {
             })
         });
         let e: [f32; DIM] = core::array::from_fn(|i| i as f32 - 3.0);
-        let x = solve_spd(&m, &e).unwrap();
+        let solve = |info: [[f32; DIM]; DIM]| {
+            let mut est = HardIronEstimator::new(HardIronConfig::default()).unwrap();
+            est.prior_info = [4.0; DIM];
+            est.info = info;
+            est.pending = Pending::Factor { from: 0, y: e };
+            let mut calls = 0;
+            // No inclination prior: the constraint steps add nothing.
+            while !matches!(est.pending, Pending::Idle | Pending::Constrain(_)) {
+                est.advance();
+                calls += 1;
+            }
+            (est, calls)
+        };
+        let (est, calls) = solve(m);
+        assert_eq!(calls, FACTOR_PARTS.len() + 1 + INVERT_PARTS.len());
+        assert!(matches!(est.pending, Pending::Constrain(None)));
         for i in 0..DIM {
-            assert!((dot(&m[i], &x) - e[i]).abs() < 1e-5);
+            assert!((dot(&m[i], &est.x_free) - e[i]).abs() < 1e-5);
         }
-        let inv = inverse_spd(&m).unwrap();
+        // A^T A with A = L^-1 is the inverse.
         for i in 0..DIM {
             for j in 0..DIM {
-                let p: f32 = (0..DIM).map(|k| m[i][k] * inv[k][j]).sum();
+                let p: f32 = (0..DIM).map(|k| m[i][k] * est.cov_at(k, j)).sum();
                 let want = if i == j { 1.0 } else { 0.0 };
                 assert!((p - want).abs() < 1e-5, "{i},{j}: {p}");
+                // Lower triangular, as `cov_at` and `quadratic` assume.
+                if j > i {
+                    assert_eq!(est.cov_a[i][j], 0.0, "{i},{j}");
+                }
             }
         }
-        // A^T A with A = L^-1 is the same inverse.
-        let a = lower_inverse(&cholesky(&m).unwrap());
-        for i in 0..DIM {
-            for j in 0..DIM {
-                let p: f32 = (0..DIM).map(|k| a[k][i] * a[k][j]).sum();
-                assert!((p - inv[i][j]).abs() < 1e-5, "{i},{j}: {p}");
+        // Not positive definite, or not finite: nothing moves, and the
+        // covariance is the prior's.
+        for bad_value in [-1.0, f32::NAN] {
+            let mut bad = m;
+            bad[2][2] = bad_value;
+            let (est, _) = solve(bad);
+            assert_eq!(est.pending, Pending::Idle);
+            assert_eq!(
+                est.x_free,
+                HardIronEstimator::new(HardIronConfig::default())
+                    .unwrap()
+                    .x_free
+            );
+            for i in 0..DIM {
+                for j in 0..DIM {
+                    let want = if i == j { 0.5 } else { 0.0 };
+                    assert_eq!(est.cov_a[i][j], want, "{i},{j}");
+                }
             }
         }
-        let mut bad = m;
-        bad[2][2] = -1.0;
-        assert!(cholesky(&bad).is_none());
-        bad[2][2] = f32::NAN;
-        assert!(cholesky(&bad).is_none());
     }
 
     #[test]
