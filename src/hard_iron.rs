@@ -533,26 +533,28 @@ pub struct HardIronStatus {
     pub inclination_conflict: bool,
 }
 
-/// A block's solve still to do (see [`HardIronEstimator::advance`]).
+/// A block's solve still to do (see [`HardIronEstimator::advance`]). Its
+/// data are in the estimator's fields (`block`, `solve`, `solve_step`),
+/// not here: a payload in the enum was copied out, unaligned and byte by
+/// byte, on every call.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Pending {
     Idle,
-    /// A block is in: fade the information and add its rows.
-    Rows(Block),
-    /// The rows are in: rows `from..` of the factor, `y` the forward
+    /// A block is in (`block`): fade the information and add its rows.
+    Rows,
+    /// The rows are in: rows `from..` of the factor, `solve` the forward
     /// substitution so far.
-    Factor {
-        from: u8,
-        y: [f32; DIM],
-    },
+    Factor(u8),
     /// Factorised (`cov_a` holds `L`): step `x_free`.
-    Step([f32; DIM]),
+    Step,
     /// Rows `from..` of `cov_a = L^-1`.
     Invert(u8),
-    /// The constraint's next step, from the last one's linearisation.
-    Constrain(Option<Linearised>),
-    /// Apply the last step's solution.
-    Apply(Option<Linearised>),
+    /// The constraint's first step (`false`) or its second, from the first's
+    /// solution in `solve` (`true`).
+    Constrain(bool),
+    /// Apply the solution: the last constraint step's in `solve` (`true`),
+    /// or `x_free` (`false`).
+    Apply(bool),
 }
 
 /// A block's means, waiting for its rows.
@@ -568,14 +570,6 @@ struct Block {
     /// The body's rotation over the block, rad (`None` without a gyro).
     turn: Option<Vec3>,
     samples: u32,
-}
-
-/// A constraint step: the solution, `C g` and `g^T C g + var`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Linearised {
-    x: [f32; DIM],
-    cg: [f32; DIM],
-    denom: f32,
 }
 
 /// Where the factorisation's and the inversion's parts end, rows: about
@@ -687,6 +681,11 @@ pub struct HardIronEstimator {
     /// Motor rows used (saturating).
     motor_rows: u32,
     pending: Pending,
+    /// The block waiting for its rows ([`Pending::Rows`]).
+    block: Block,
+    /// A pending solve's vector: the forward substitution while it
+    /// factorises, the last constraint step's solution after.
+    solve: [f32; DIM],
     /// `|b - s|` of the last accepted sample; 0 before the first.
     last_norm: f32,
     spike_s: f32,
@@ -738,6 +737,15 @@ impl HardIronEstimator {
             r_motor: -1.0,
             motor_rows: 0,
             pending: Pending::Idle,
+            block: Block {
+                b: Vec3::ZERO,
+                h: 0.0,
+                down: Vec3::ZERO,
+                span_s: 0.0,
+                turn: None,
+                samples: 0,
+            },
+            solve: [0.0; DIM],
             last_norm: 0.0,
             spike_s: 0.0,
             updates: 0,
@@ -1074,14 +1082,15 @@ impl HardIronEstimator {
             return HardIronUpdate::Idle;
         }
         // Its rows and solve wait for the next calls of `advance`.
-        self.pending = Pending::Rows(Block {
+        self.block = Block {
             b,
             h,
             down: d * (1.0 / math::sqrt(dn)),
             span_s: span,
             turn,
             samples,
-        });
+        };
+        self.pending = Pending::Rows;
         HardIronUpdate::Learned
     }
 
@@ -1241,7 +1250,7 @@ impl HardIronEstimator {
         clippy::needless_range_loop,
         reason = "matrix and vector entries by index read as the algebra"
     )]
-    fn learn_rows(&mut self, block: &Block) {
+    fn learn_rows(&mut self) {
         let Block {
             b,
             h,
@@ -1249,7 +1258,7 @@ impl HardIronEstimator {
             span_s,
             turn,
             samples,
-        } = *block;
+        } = self.block;
         let cfg = self.config;
         let f = self.strength();
         // Old information fades back to the prior's precision, but about
@@ -1401,7 +1410,8 @@ impl HardIronEstimator {
         }
         let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
         self.motor_row(b, h, sigma_b, span_s, turn, &mut rhs);
-        self.pending = Pending::Factor { from: 0, y: rhs };
+        self.solve = rhs;
+        self.pending = Pending::Factor(0);
     }
 
     /// Does the next part of a block's solve, if one is waiting. Call it on
@@ -1416,33 +1426,35 @@ impl HardIronEstimator {
     pub fn advance(&mut self) -> bool {
         match self.pending {
             Pending::Idle => false,
-            Pending::Rows(block) => {
-                self.learn_rows(&block);
+            Pending::Rows => {
+                self.learn_rows();
                 false
             }
-            Pending::Factor { from, y } => {
-                self.factor_rows(usize::from(from), y);
+            Pending::Factor(from) => {
+                self.factor_rows(usize::from(from));
                 false
             }
-            Pending::Step(y) => {
-                self.step_free(&y);
+            Pending::Step => {
+                self.step_free();
                 false
             }
             Pending::Invert(from) => {
                 self.invert_rows(usize::from(from));
                 false
             }
-            Pending::Constrain(at) => {
-                self.pending = match self.gauss_newton(at.as_ref()) {
-                    Some(next) if at.is_none() => Pending::Constrain(Some(next)),
-                    Some(next) => Pending::Apply(Some(next)),
-                    None => Pending::Apply(at),
+            Pending::Constrain(second) => {
+                let stepped = self.gauss_newton(second);
+                self.pending = match (second, stepped) {
+                    (false, true) => Pending::Constrain(true),
+                    (false, false) => Pending::Apply(false),
+                    // A failed second step leaves the first's standing.
+                    (true, _) => Pending::Apply(true),
                 };
                 false
             }
-            Pending::Apply(at) => {
+            Pending::Apply(constrained) => {
                 self.pending = Pending::Idle;
-                self.apply(at.as_ref());
+                self.apply(constrained);
                 true
             }
         }
@@ -1608,9 +1620,9 @@ impl HardIronEstimator {
         clippy::needless_range_loop,
         reason = "matrix entries by index read as the algebra"
     )]
-    fn factor_rows(&mut self, from: usize, mut y: [f32; DIM]) {
+    fn factor_rows(&mut self, from: usize) {
         let to = next_part(&FACTOR_PARTS, from);
-        let (m, l) = (&self.info, &mut self.cov_a);
+        let (m, l, y) = (&self.info, &mut self.cov_a, &mut self.solve);
         for i in from..to {
             for j in 0..=i {
                 let mut sum = m[i][j];
@@ -1638,17 +1650,17 @@ impl HardIronEstimator {
             y[i] = s / l[i][i];
         }
         self.pending = if to < DIM {
-            Pending::Factor { from: to as u8, y }
+            Pending::Factor(to as u8)
         } else {
-            Pending::Step(y)
+            Pending::Step
         };
     }
 
     /// The back substitution `L^T dx = y`, and `x_free` stepped by `dx`. A
     /// step that is not finite ends the solve as a failed factorisation
     /// does.
-    fn step_free(&mut self, y: &[f32; DIM]) {
-        let l = &self.cov_a;
+    fn step_free(&mut self) {
+        let (l, y) = (&self.cov_a, &self.solve);
         let mut dx = [0.0f32; DIM];
         for i in (0..DIM).rev() {
             let mut s = y[i];
@@ -1701,7 +1713,7 @@ impl HardIronEstimator {
         }
         self.cov_c = [0.0; DIM];
         self.cov_inv_d = 0.0;
-        self.pending = Pending::Constrain(None);
+        self.pending = Pending::Constrain(false);
     }
 
     /// The diagonal `A` of the prior's covariance.
@@ -1718,47 +1730,48 @@ impl HardIronEstimator {
     }
 
     /// One Gauss-Newton step of the inclination constraint on top of
-    /// `x_free`, linearised at `at` (at `x_free` itself for the first): the
-    /// first only moves the linearisation point, the second's rank-one step
-    /// is kept beside `A`. `None` when there is no constraint to add or the
-    /// step fails; the first step's innovation against everything else
+    /// `x_free`, linearised at `x_free` itself for the first and at the
+    /// first's solution for the `second` (the first only moves the
+    /// linearisation point, the second's rank-one step is kept beside `A`),
+    /// into `solve` and the rank-one term (`cov_c`, `cov_inv_d`, which
+    /// nothing reads while a solve is pending). `false` when there is no
+    /// constraint to add or the step fails (all is then as it was); the first step's innovation against everything else
     /// known also gates the constraint: a model that the data contradict is
     /// dropped, not forced on them.
-    fn gauss_newton(&mut self, at: Option<&Linearised>) -> Option<Linearised> {
+    fn gauss_newton(&mut self, second: bool) -> bool {
         let x_free = &self.x_free;
-        let (g, y, var) = self.constraint(at.map_or(x_free, |l| &l.x))?;
+        let at = if second { &self.solve } else { x_free };
+        let Some((g, y, var)) = self.constraint(at) else {
+            return false;
+        };
         let a = &self.cov_a;
         // C g = A^T (A g), with `A` lower triangular.
         let ag: [f32; DIM] = core::array::from_fn(|k| (0..=k).map(|i| a[k][i] * g[i]).sum());
         let cg: [f32; DIM] = core::array::from_fn(|i| (i..DIM).map(|k| a[k][i] * ag[k]).sum());
         let denom = var + dot(&g, &cg);
         if denom.is_nan() || denom <= 0.0 {
-            return None;
+            return false;
         }
         let nu = y - dot(&g, x_free);
-        if at.is_none() && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
+        if !second && nu * nu > CONSTRAINT_GATE_SIGMAS * CONSTRAINT_GATE_SIGMAS * denom {
             self.inclination_conflict = true;
-            return None;
+            return false;
         }
         let gain = nu / denom;
-        Some(Linearised {
-            x: core::array::from_fn(|i| x_free[i] + cg[i] * gain),
-            cg,
-            denom,
-        })
+        self.solve = core::array::from_fn(|i| x_free[i] + cg[i] * gain);
+        self.cov_c = cg;
+        self.cov_inv_d = 1.0 / denom;
+        true
     }
 
-    /// The block's solve's end: the solution `at` the last constraint step
-    /// (or `x_free` without one), its covariance, and what the evidence
+    /// The block's solve's end: the solution of the last constraint step
+    /// (`constrained`) or `x_free`, its covariance, and what the evidence
     /// supports of it applied.
-    fn apply(&mut self, at: Option<&Linearised>) {
-        let a = &self.cov_a;
-        let (x, cov_c, cov_inv_d) = at.map_or((self.x_free, [0.0; DIM], 0.0), |l| {
-            (l.x, l.cg, 1.0 / l.denom)
-        });
-        let cov = |i: usize| -> f32 {
-            (i..DIM).map(|k| a[k][i] * a[k][i]).sum::<f32>() - cov_c[i] * cov_c[i] * cov_inv_d
-        };
+    fn apply(&mut self, constrained: bool) {
+        // Without a constraint step, the rank-one term is still the zero
+        // the inversion left.
+        let x = if constrained { self.solve } else { self.x_free };
+        let cov = |i: usize| self.cov_at(i, i);
         // The offset is applied at the centre `h0`, the flight's typical
         // collective, where it is known best. A motor field the data do not
         // support then stays out without taking the hover part of it, which
@@ -1773,8 +1786,6 @@ impl HardIronEstimator {
         self.x = x;
         self.sigma = sigma;
         self.motor_sigma = motor_sigma;
-        self.cov_c = cov_c;
-        self.cov_inv_d = cov_inv_d;
         self.update_strength();
         self.updates = self.updates.saturating_add(1);
         let n = self.config.apply_sigmas;
@@ -1847,7 +1858,8 @@ mod tests {
             let mut est = HardIronEstimator::new(HardIronConfig::default()).unwrap();
             est.prior_info = [4.0; DIM];
             est.info = info;
-            est.pending = Pending::Factor { from: 0, y: e };
+            est.solve = e;
+            est.pending = Pending::Factor(0);
             let mut calls = 0;
             // No inclination prior: the constraint steps add nothing.
             while !matches!(est.pending, Pending::Idle | Pending::Constrain(_)) {
@@ -1858,7 +1870,7 @@ mod tests {
         };
         let (est, calls) = solve(m);
         assert_eq!(calls, FACTOR_PARTS.len() + 1 + INVERT_PARTS.len());
-        assert!(matches!(est.pending, Pending::Constrain(None)));
+        assert_eq!(est.pending, Pending::Constrain(false));
         for i in 0..DIM {
             assert!((dot(&m[i], &est.x_free) - e[i]).abs() < 1e-5);
         }

@@ -843,6 +843,9 @@ pub struct YawBiasEstimator {
     bias: f32,
     /// The estimate, `arg(sum)`.
     target: f32,
+    /// Where the output goes: `target` shrunk by its sigma
+    /// ([`Self::shrunk_target`]), kept with the flags as the sum changes.
+    goal: f32,
     /// Information vector: `|sum|` is the information (rad^-2), `arg(sum)` the estimate.
     sum: [f32; 2],
     /// Total weight behind `sum`, discounted and capped with it (rad^-2):
@@ -972,6 +975,7 @@ impl YawBiasEstimator {
             config,
             bias,
             target: bias,
+            goal: bias,
             sum: [info * c, info * s],
             weight: info,
             spread2: 0.0,
@@ -1018,9 +1022,10 @@ impl YawBiasEstimator {
         estimator
     }
 
-    /// Recomputes [`Self::is_converged`] and [`Self::is_consistent`] from the
-    /// sum and weight, which change only here and in [`Self::vote`]: the
-    /// every-tick callers then read two flags.
+    /// Recomputes [`Self::is_converged`], [`Self::is_consistent`] and the
+    /// output's goal from the sum and weight, which change only here and in
+    /// [`Self::vote`]: the every-tick callers then read two flags and a
+    /// number.
     fn refresh_flags(&mut self) {
         // sigma = 1 / sqrt(I) <= converged_sigma, squared twice; consistency
         // >= min_consistency, squared (`min_consistency` is at most 1, so
@@ -1030,6 +1035,7 @@ impl YawBiasEstimator {
         self.consistent =
             self.weight <= 0.0 || info2 >= sq(self.config.min_consistency * self.weight);
         self.converged = info2 * sq(sq(self.config.converged_sigma_rad)) >= 1.0 && self.consistent;
+        self.goal = self.shrunk_target();
     }
 
     /// The configuration in use.
@@ -1767,6 +1773,11 @@ impl YawBiasEstimator {
     }
 
     /// The estimate's change from the prior's centre, shrunk by its sigma.
+    /// A correction it is unsure of stays out: the output goes to the
+    /// prior plus the estimated change shrunk by its sigma, so a change
+    /// smaller than its own uncertainty is not applied (on a recorded
+    /// flight, five scattered votes at take-off gave -4 deg +- 4 deg,
+    /// applied whole the heading was 3 deg worse for the whole flight).
     fn shrunk_target(&self) -> f32 {
         // A dropped prior (it conflicted with this flight) leaves no
         // correction to stay at but none.
@@ -1790,17 +1801,12 @@ impl YawBiasEstimator {
     /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
     /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
     fn slew(&mut self, dt: f32) {
-        // Most ticks: the output has reached the estimate and stays there
+        // Most ticks: the output has reached its goal and stays there
         // (exactly what the full step below would leave).
-        if self.bias == self.target || !self.is_consistent() {
+        let goal = self.goal;
+        if self.bias == goal || !self.is_consistent() {
             return;
         }
-        // A correction it is unsure of stays out: the output goes to the
-        // prior plus the estimated change shrunk by its sigma, so a change
-        // smaller than its own uncertainty is not applied (on a recorded
-        // flight, five scattered votes at take-off gave -4 deg +- 4 deg,
-        // applied whole the heading was 3 deg worse for the whole flight).
-        let goal = self.shrunk_target();
         let limit = self.config.max_slew_rad_s * dt;
         let gap = wrap_pi(goal - self.bias);
         // Within reach: land on the goal exactly.
@@ -2753,13 +2759,14 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        // Of the 324 bytes besides the configuration, the latency takes 164:
+        // Of the 328 bytes besides the configuration, the latency takes 164:
         // the ring of eight snapshots (96 bytes, 60 more than the three a
         // fixed latency needed), the bank of seven cumulative forces (56) and
-        // their costs (28).
-        assert!(size <= 420, "{size} bytes");
+        // their costs (28). Four hold the output's goal, kept so that the
+        // every-tick slew takes no root.
+        assert!(size <= 424, "{size} bytes");
         assert!(
-            size - config <= 324,
+            size - config <= 328,
             "{} bytes besides the configuration",
             size - config
         );

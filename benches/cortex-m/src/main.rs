@@ -518,15 +518,56 @@ mod marks {
     mark!(mark_14, 14);
     mark!(mark_15, 15);
     mark!(mark_16, 16);
+    mark!(mark_17, 17);
+    mark!(mark_18, 18);
+    mark!(mark_19, 19);
+    mark!(mark_20, 20);
+    mark!(mark_21, 21);
+    mark!(mark_22, 22);
+    mark!(mark_23, 23);
+    mark!(mark_24, 24);
+    mark!(mark_25, 25);
+    mark!(mark_26, 26);
+    mark!(mark_27, 27);
+    mark!(mark_28, 28);
+    mark!(mark_29, 29);
+    mark!(mark_30, 30);
+    mark!(mark_31, 31);
+    mark!(mark_32, 32);
+    mark!(mark_33, 33);
+    mark!(mark_34, 34);
 }
+
+/// Ticks after a block's tick that are bracketed: those that carry its
+/// solve ([`multirotor_compass::hard_iron::HardIronEstimator::advance`]).
+#[cfg(feature = "breakdown")]
+const AFTER_BLOCK: u8 = 11;
+
+#[cfg(feature = "breakdown")]
+type Marks = (extern "C" fn(), extern "C" fn());
+
+#[cfg(feature = "breakdown")]
+const AFTER_BLOCK_MARKS: [Marks; AFTER_BLOCK as usize] = [
+    (marks::mark_13, marks::mark_14),
+    (marks::mark_15, marks::mark_16),
+    (marks::mark_17, marks::mark_18),
+    (marks::mark_19, marks::mark_20),
+    (marks::mark_21, marks::mark_22),
+    (marks::mark_23, marks::mark_24),
+    (marks::mark_25, marks::mark_26),
+    (marks::mark_27, marks::mark_28),
+    (marks::mark_29, marks::mark_30),
+    (marks::mark_31, marks::mark_32),
+    (marks::mark_33, marks::mark_34),
+];
 
 /// Steps the flight (Down attitude) and brackets with markers: the first
 /// tick (1 -> 2), the first typical tick from t = 60 s (3 -> 4: no GNSS, no
 /// hard-iron step), the first
 /// GNSS tick from then (5 -> 6), the same two ticks again with Euler
 /// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), the first tick
-/// from then with a hard-iron block step (11 -> 12) and the two after it,
-/// which carry the block's solve (13 -> 14, 15 -> 16).
+/// from then with a hard-iron block step (11 -> 12) and the eleven after
+/// it, which carry the block's solve (13 -> 14 to 33 -> 34).
 #[cfg(feature = "breakdown")]
 fn run() {
     let Ok(mut p) = CompassPipeline::new(config(), model()) else {
@@ -575,10 +616,8 @@ fn run() {
             (marks::mark_5, marks::mark_6)
         } else if pick_block {
             (marks::mark_11, marks::mark_12)
-        } else if after_block == 1 {
-            (marks::mark_13, marks::mark_14)
-        } else if after_block == 2 {
-            (marks::mark_15, marks::mark_16)
+        } else if (1..=AFTER_BLOCK).contains(&after_block) {
+            AFTER_BLOCK_MARKS[usize::from(after_block - 1)]
         } else {
             black_box(step(black_box(&mut p), black_box(&tick)));
             continue;
@@ -591,12 +630,11 @@ fn run() {
         gnss |= pick_gnss;
         after_block = match (pick_block, after_block) {
             (true, _) => 1,
-            (false, 1) => 2,
-            (false, 2) => 3,
-            (_, n) => n,
+            (false, 0) => 0,
+            (false, n) => n.saturating_add(1),
         };
         block |= pick_block;
-        if typical && gnss && block && after_block == 3 {
+        if typical && gnss && block && after_block > AFTER_BLOCK {
             break;
         }
     }
