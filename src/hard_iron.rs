@@ -540,8 +540,9 @@ pub struct HardIronStatus {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Pending {
     Idle,
-    /// A block is in (`block`): fade the information and add its rows.
-    Rows,
+    /// A block is in (`block`): part `n` of fading the information and
+    /// adding its rows.
+    Rows(u8),
     /// The rows are in: rows `from..` of the factor, `solve` the forward
     /// substitution so far.
     Factor(u8),
@@ -570,12 +571,27 @@ struct Block {
     /// The body's rotation over the block, rad (`None` without a gyro).
     turn: Option<Vec3>,
     samples: u32,
+    /// The field moved since the last block: the norm row has a turn to
+    /// learn from.
+    turning: bool,
+}
+
+/// Which learned noise a row has.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum RowKind {
+    Norm,
+    Vertical,
 }
 
 /// Where the factorisation's and the inversion's parts end, rows: about
 /// equal work each (row `i` costs about `i^2 / 2` products).
 const FACTOR_PARTS: [usize; 3] = [6, 8, DIM];
 const INVERT_PARTS: [usize; 2] = [7, DIM];
+
+/// Calls of [`HardIronEstimator::advance`] that a block's solve takes: four
+/// for the rows, the factor's parts, the step, the inverse's parts, two
+/// constraint steps and the applied offset.
+pub const SOLVE_CALLS: usize = 4 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
 
 /// The first part end after `from`.
 fn next_part(parts: &[usize], from: usize) -> usize {
@@ -744,6 +760,7 @@ impl HardIronEstimator {
                 span_s: 0.0,
                 turn: None,
                 samples: 0,
+                turning: false,
             },
             solve: [0.0; DIM],
             last_norm: 0.0,
@@ -1081,6 +1098,10 @@ impl HardIronEstimator {
         if dn.is_nan() || dn <= 0.5 || f.is_nan() || f <= 0.0 {
             return HardIronUpdate::Idle;
         }
+        let moved = (b - self.last_block).norm_squared();
+        let min_move = self.config.min_rotation_rate_rad_s * span * f;
+        let turning = self.last_block != Vec3::ZERO && moved >= min_move * min_move;
+        self.last_block = b;
         // Its rows and solve wait for the next calls of `advance`.
         self.block = Block {
             b,
@@ -1089,8 +1110,9 @@ impl HardIronEstimator {
             span_s: span,
             turn,
             samples,
+            turning,
         };
-        self.pending = Pending::Rows;
+        self.pending = Pending::Rows(0);
         HardIronUpdate::Learned
     }
 
@@ -1246,65 +1268,67 @@ impl HardIronEstimator {
         self.update_strength();
     }
 
-    #[allow(
-        clippy::needless_range_loop,
-        reason = "matrix and vector entries by index read as the algebra"
-    )]
-    fn learn_rows(&mut self) {
-        let Block {
-            b,
-            h,
-            down: d,
-            span_s,
-            turn,
-            samples,
-        } = self.block;
-        let cfg = self.config;
-        let f = self.strength();
-        // Old information fades back to the prior's precision, but about
-        // the current estimate, not the prior's mean: confidence is lost,
-        // the estimate is kept (fading towards the prior's mean pulled an
-        // hour of hover back towards zero by 11 % of |B|).
-        // Old information fades back to the prior (precision and mean).
-        // Fading about the current estimate instead (the prior following
-        // the estimate) left the unobserved directions with nothing to hold
-        // them: ten minutes of hover random-walked the estimate a whole |B|.
-        //
-        // The information vector is never held: its entries grow with the
-        // flight (sums of 1e6 and more after an hour) and in f32 their
-        // rounding alone moved the vertical offset by several per cent of
-        // |B| in an hour of hover. The right-hand side `rhs` is what the
-        // fading and the rows add to `e - L x_free`, which is zero at the
-        // previous solution, so only small numbers are summed.
-        let keep = 1.0 - math::min(span_s / cfg.memory_s, 1.0);
-        let mut rhs = [0.0f32; DIM];
+    /// Part `part` of a block's rows: the fading (and the re-centring), the
+    /// norm row, the vertical row, the motor row, one a call. They read
+    /// the estimate and its covariance from the last solve, which none of
+    /// them changes, and add to the information and to `solve`, the
+    /// right-hand side.
+    fn learn_rows(&mut self, part: u8) {
+        let block = self.block;
+        self.pending = Pending::Rows(part + 1);
+        match part {
+            0 => self.fade(block.h, block.span_s),
+            1 if block.turning => {
+                let (a, y, floor) = self.norm_row(&block);
+                self.add_row(&a, y, floor, block.span_s, RowKind::Norm);
+            }
+            1 => {}
+            2 => {
+                let (a, y, floor) = self.vertical_row(&block);
+                self.add_row(&a, y, floor, block.span_s, RowKind::Vertical);
+            }
+            _ => {
+                let f = self.strength();
+                let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
+                let mut rhs = self.solve;
+                self.motor_row(
+                    block.b,
+                    block.h,
+                    sigma_b,
+                    block.span_s,
+                    block.turn,
+                    &mut rhs,
+                );
+                self.solve = rhs;
+                self.pending = Pending::Factor(0);
+            }
+        }
+    }
+
+    /// Old information fades back to the prior (precision and mean).
+    /// Fading about the current estimate instead (the prior following the
+    /// estimate) left the unobserved directions with nothing to hold them:
+    /// ten minutes of hover random-walked the estimate a whole |B|.
+    ///
+    /// The information vector is never held: its entries grow with the
+    /// flight (sums of 1e6 and more after an hour) and in f32 their
+    /// rounding alone moved the vertical offset by several per cent of |B|
+    /// in an hour of hover. The right-hand side (`solve`) is what the
+    /// fading and the rows add to `e - L x_free`, which is zero at the
+    /// previous solution, so only small numbers are summed.
+    ///
+    /// Then the block's motor term `h` moves the reference, and the
+    /// unknowns are re-centred when it has left their centre.
+    fn fade(&mut self, h: f32, span_s: f32) {
+        let keep = 1.0 - math::min(span_s / self.config.memory_s, 1.0);
         for i in 0..DIM {
-            for j in 0..i {
-                self.info[i][j] *= keep;
+            for v in &mut self.info[i][..i] {
+                *v *= keep;
             }
             let p = self.prior_info[i];
             self.info[i][i] = p + (self.info[i][i] - p) * keep;
-            rhs[i] = (1.0 - keep) * self.prior_info[i] * (self.prior_mean[i] - self.x_free[i]);
+            self.solve[i] = (1.0 - keep) * p * (self.prior_mean[i] - self.x_free[i]);
         }
-        let share = |c: f32| {
-            if c > 0.0 {
-                math::min(span_s / c, 1.0)
-            } else {
-                1.0
-            }
-        };
-        let cos_i = self.inclination.map_or(0.8, |p| p.cos);
-        // The sensor's own noise, 0.6 % of the field (3 mG in 0.5 G), in
-        // quadrature with each floor.
-        let noise = SENSOR_NOISE * SENSOR_NOISE;
-        let floor_norm = 2.0 * f * f * math::sqrt(cfg.norm_sigma * cfg.norm_sigma + noise);
-        let tilt = cos_i * cfg.tilt_sigma_rad;
-        let floor_vert = f * math::sqrt(tilt * tilt + noise);
-        let alpha = math::min(span_s / cfg.residual_tau_s, 1.0);
-        let moved = (b - self.last_block).norm_squared();
-        let min_move = cfg.min_rotation_rate_rad_s * span_s * f;
-        let turning = self.last_block != Vec3::ZERO && moved >= min_move * min_move;
-        self.last_block = b;
         // The mean of every block so far, becoming a moving mean over
         // REFERENCE_TAU_S: the first blocks (a take-off) do not set it.
         self.h_ref_s += span_s;
@@ -1313,10 +1337,46 @@ impl HardIronEstimator {
         if (self.h_ref - self.h0).abs() > RECENTRE_STEP {
             self.recentre(self.h_ref - self.h0);
         }
-        // The rows see the motor term about the centre.
-        let dh = h - self.h0;
-        let x = self.x;
+    }
+
+    /// The norm row: `|b|^2 = 2 b . o + 2 dh b . m + k0 + dh k1 - dh^2
+    /// |m|^2` with `dh = h - h0`, the last term (well below a per cent of
+    /// `|B'|^2`) taken from the current estimate. With its noise floor.
+    fn norm_row(&self, block: &Block) -> ([f32; DIM], f32, f32) {
+        let (b, dh, x) = (block.b, block.h - self.h0, &self.x);
         let m2 = x[M] * x[M] + x[M + 1] * x[M + 1] + x[M + 2] * x[M + 2];
+        let f = self.strength();
+        // The sensor's own noise, 0.6 % of the field (3 mG in 0.5 G), in
+        // quadrature.
+        let sigma = self.config.norm_sigma;
+        let floor = 2.0 * f * f * math::sqrt(sigma * sigma + SENSOR_NOISE * SENSOR_NOISE);
+        let a = [
+            2.0 * b.x,
+            2.0 * b.y,
+            2.0 * b.z,
+            2.0 * dh * b.x,
+            2.0 * dh * b.y,
+            2.0 * dh * b.z,
+            1.0,
+            dh,
+            0.0,
+        ];
+        (a, b.norm_squared() + dh * dh * m2, floor)
+    }
+
+    /// The vertical row: `d . b` against the vertical component, with the
+    /// horizontal offset taken from the norm rows' estimate rather than
+    /// learned here: its weight in this row is the tilt, a degree or two in
+    /// hover, no larger than the AHRS's tilt error and the tilt-correlated
+    /// motor field, and learning it from there moved a ten-minute hover's
+    /// offset away from the truth (0.12 -> 0.27 |B| on one simulated
+    /// vehicle). Its floor carries that offset's uncertainty.
+    fn vertical_row(&self, block: &Block) -> ([f32; DIM], f32, f32) {
+        let (b, d, dh, x) = (block.b, block.down, block.h - self.h0, &self.x);
+        let f = self.strength();
+        let cos_i = self.inclination.map_or(0.8, |p| p.cos);
+        let tilt = cos_i * self.config.tilt_sigma_rad;
+        let floor = f * math::sqrt(tilt * tilt + SENSOR_NOISE * SENSOR_NOISE);
         // Variance of the offset at `h` on a horizontal axis.
         let var_at = |i: usize| {
             math::max(
@@ -1326,108 +1386,88 @@ impl HardIronEstimator {
                 0.0,
             )
         };
-        let rows = [
-            // |b|^2 = 2 b . o + 2 dh b . m + k0 + dh k1 - dh^2 |m|^2 with
-            // `dh = h - h0`, the last term (well below a per cent of
-            // |B'|^2) taken from the current estimate.
-            (
-                [
-                    2.0 * b.x,
-                    2.0 * b.y,
-                    2.0 * b.z,
-                    2.0 * dh * b.x,
-                    2.0 * dh * b.y,
-                    2.0 * dh * b.z,
-                    1.0,
-                    dh,
-                    0.0,
-                ],
-                b.norm_squared() + dh * dh * m2,
-                floor_norm,
-                0,
-            ),
-            // The horizontal offset is taken from the norm rows' estimate
-            // rather than learned here: its weight in this row is the tilt,
-            // a degree or two in hover, no larger than the AHRS's tilt error
-            // and the tilt-correlated motor field, and learning it from
-            // there moved a ten-minute hover's offset away from the truth
-            // (0.12 -> 0.27 |B| on one simulated vehicle).
-            (
-                [0.0, 0.0, d.z, 0.0, 0.0, dh * d.z, 0.0, 0.0, 1.0],
-                d.dot(b) - d.x * (x[0] + dh * x[M]) - d.y * (x[1] + dh * x[M + 1]),
-                math::sqrt(floor_vert * floor_vert + d.x * d.x * var_at(0) + d.y * d.y * var_at(1)),
-                1,
-            ),
-        ];
-        for (a, y, floor, which) in rows {
-            if which == 0 && !turning {
-                continue;
-            }
-            let predicted = dot(&a, &self.x);
-            let nu = y - predicted;
-            let own = self.quadratic(&a);
-            let r = if which == 0 {
-                &mut self.r_norm
-            } else {
-                &mut self.r_vert
-            };
-            // The noise is the innovation's square less the part the
-            // estimate's own uncertainty predicts (`a^T C a`, Mehra's
-            // estimate). Keeping that part in weighed the first minute's
-            // large innovations into the noise for minutes afterwards: a
-            // simulated vehicle with 0.35 |B| of motor field held its offset
-            // back for 60 s (heading RMS 7 deg where 1 is reached), and
-            // recorded flight log171 ended at 13.6 deg instead of 7.9.
-            let var = math::max(*r, floor * floor);
-            let sample = math::max(nu * nu - own, 0.0);
-            *r = if *r < 0.0 {
-                math::max(sample, floor * floor)
-            } else {
-                *r + alpha * (sample - *r)
-            };
-            if sample > cfg.gate_sigmas * cfg.gate_sigmas * var {
-                self.gated_rows = self.gated_rows.saturating_add(1);
-                continue;
-            }
-            let w = if which == 0 {
-                share(cfg.correlation_s)
-            } else {
-                share(cfg.vertical_correlation_s)
-            } / var;
-            let nu_free = y - dot(&a, &self.x_free);
-            // The lower triangle only (the factorisation reads no more), and
-            // the vertical row has three entries of nine.
-            for i in 0..DIM {
-                if a[i] == 0.0 {
-                    continue;
-                }
-                let wa = w * a[i];
-                for j in 0..=i {
-                    self.info[i][j] += wa * a[j];
-                }
-                rhs[i] += wa * nu_free;
-            }
+        let a = [0.0, 0.0, d.z, 0.0, 0.0, dh * d.z, 0.0, 0.0, 1.0];
+        let y = d.dot(b) - d.x * (x[0] + dh * x[M]) - d.y * (x[1] + dh * x[M + 1]);
+        let floor = math::sqrt(floor * floor + d.x * d.x * var_at(0) + d.y * d.y * var_at(1));
+        (a, y, floor)
+    }
+
+    /// Adds row `a` with measurement `y` to the information and `solve`,
+    /// weighted by its learned noise (at least `floor`, 1-sigma) and the
+    /// share of its correlation time that the block spans; a row beyond
+    /// the gate only teaches the noise.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix and vector entries by index read as the algebra"
+    )]
+    fn add_row(&mut self, a: &[f32; DIM], y: f32, floor: f32, span_s: f32, kind: RowKind) {
+        let cfg = &self.config;
+        let (correlation_s, r) = match kind {
+            RowKind::Norm => (cfg.correlation_s, self.r_norm),
+            RowKind::Vertical => (cfg.vertical_correlation_s, self.r_vert),
+        };
+        let nu = y - dot(a, &self.x);
+        let own = self.quadratic(a);
+        // The noise is the innovation's square less the part the
+        // estimate's own uncertainty predicts (`a^T C a`, Mehra's
+        // estimate). Keeping that part in weighed the first minute's
+        // large innovations into the noise for minutes afterwards: a
+        // simulated vehicle with 0.35 |B| of motor field held its offset
+        // back for 60 s (heading RMS 7 deg where 1 is reached), and
+        // recorded flight log171 ended at 13.6 deg instead of 7.9.
+        let var = math::max(r, floor * floor);
+        let sample = math::max(nu * nu - own, 0.0);
+        let alpha = math::min(span_s / cfg.residual_tau_s, 1.0);
+        let r = if r < 0.0 {
+            math::max(sample, floor * floor)
+        } else {
+            r + alpha * (sample - r)
+        };
+        let gated = sample > cfg.gate_sigmas * cfg.gate_sigmas * var;
+        let share = if correlation_s > 0.0 {
+            math::min(span_s / correlation_s, 1.0)
+        } else {
+            1.0
+        };
+        match kind {
+            RowKind::Norm => self.r_norm = r,
+            RowKind::Vertical => self.r_vert = r,
         }
-        let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(samples as f32, 1.0));
-        self.motor_row(b, h, sigma_b, span_s, turn, &mut rhs);
-        self.solve = rhs;
-        self.pending = Pending::Factor(0);
+        if gated {
+            self.gated_rows = self.gated_rows.saturating_add(1);
+            return;
+        }
+        let w = share / var;
+        let nu_free = y - dot(a, &self.x_free);
+        // The lower triangle only (the factorisation reads no more), and
+        // the vertical row has three entries of nine.
+        for i in 0..DIM {
+            if a[i] == 0.0 {
+                continue;
+            }
+            let wa = w * a[i];
+            for j in 0..=i {
+                self.info[i][j] += wa * a[j];
+            }
+            self.solve[i] += wa * nu_free;
+        }
     }
 
     /// Does the next part of a block's solve, if one is waiting. Call it on
-    /// every tick (the pipeline does): a block's rows, its factorisation
-    /// (in three parts), the step, the inverse factor (in two), the two
-    /// constraint steps and the applied offset then take one call each,
-    /// ten calls in all, instead of all falling on the sample that ends the
-    /// block. A block that ends with work still waiting finishes it first,
-    /// so a caller that calls this less often than ten times a block pays
-    /// the rest on that sample, and one that never calls it gets each solve
-    /// one block late. Returns `true` when a solve completed.
+    /// every tick (the pipeline does): the fading and the block's three
+    /// rows, its factorisation (in three parts), the step, the inverse
+    /// factor (in two), the two constraint steps and the applied offset
+    /// then take one call each, [`SOLVE_CALLS`] in all, instead of all
+    /// falling on the sample that ends the block. A block that ends with
+    /// work still waiting finishes it first, so a caller that calls this
+    /// less often than that a block pays the rest on that sample, and one
+    /// that never calls it gets each solve one block late. Returns `true`
+    /// when a solve completed.
     pub fn advance(&mut self) -> bool {
         match self.pending {
             Pending::Idle => false,
-            Pending::Rows => {
-                self.learn_rows();
+            Pending::Rows(part) => {
+                self.learn_rows(part);
                 false
             }
             Pending::Factor(from) => {
