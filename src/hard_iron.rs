@@ -583,9 +583,12 @@ enum RowKind {
     Vertical,
 }
 
-/// Where the factorisation's and the inversion's parts end, rows: about
-/// equal work each (row `i` costs about `i^2 / 2` products).
-const FACTOR_PARTS: [usize; 3] = [6, 8, DIM];
+/// Where the factorisation's and the inversion's parts end, rows: 600 to
+/// 1300 instructions each on a Cortex-M4F, so that no part and a compass
+/// sample together cost more than 1.5 compass samples (a row's fixed part,
+/// its root or division and its zeros, is a few hundred; its products grow
+/// as `i^2 / 2`).
+const FACTOR_PARTS: [usize; 4] = [5, 7, 8, DIM];
 const INVERT_PARTS: [usize; 2] = [7, DIM];
 
 /// Calls of [`HardIronEstimator::advance`] that a block's solve takes: four

@@ -300,7 +300,7 @@ fn replay(attitude: AttitudeAs) -> Pass {
 
 fn print_row(name: &str, down: u64, euler: u64, target: &str, note: core::fmt::Arguments) {
     hprintln!(
-        "{:<14}{:>8}{:>8}  {:<10}{}",
+        "{:<18}{:>8}{:>8}  {:<17}{}",
         name,
         down,
         euler,
@@ -400,7 +400,7 @@ fn run() {
     hprintln!("");
     let (d, e) = (&down, &euler);
     hprintln!(
-        "{:<14}{:>8}{:>8}  {:<10}{}",
+        "{:<18}{:>8}{:>8}  {:<17}{}",
         "",
         "Down",
         "Euler",
@@ -451,6 +451,16 @@ fn run() {
         e.all.max_insns(ovh),
         "<= 1.5x compass",
         format_args!("instructions, the most expensive tick from t = 60 s"),
+    );
+    print_row(
+        "worst, no GNSS",
+        d.imu_only.max_insns(ovh).max(d.typical.max_insns(ovh)),
+        e.imu_only.max_insns(ovh).max(e.typical.max_insns(ovh)),
+        "<= 1.5x compass",
+        format_args!(
+            "instructions, the most expensive tick from t = 60 s without a GNSS sample (1.5x compass = {})",
+            d.typical.mean(ovh) * 3 / 2
+        ),
     );
     print_row(
         "mean per tick",
