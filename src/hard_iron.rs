@@ -247,14 +247,18 @@
 //!
 //! # Cost and size
 //!
-//! Per sample: the spike check (one square root) and the block sums. Per
-//! block ([`HardIronConfig::block_s`], 0.1 s): two rank-one updates of the
-//! lower triangle of a 9x9 matrix and the motor rows' three diagonal
-//! entries on the sample that ends it; then, one part on each of the next
-//! three calls of [`HardIronEstimator::advance`], a Cholesky factorisation
-//! with the solution's step, the factor's inverse, and the constraint with
-//! the shrinkage (on a Cortex-M4F about 1350, 3300 and 760 instructions:
-//! the README). Plain `Copy` data, 1.2 KiB.
+//! Per sample: the spike check (one square root) and the block sums; the
+//! sample that ends a block ([`HardIronConfig::block_s`], 0.1 s) only
+//! queues it. Its work then takes one part on each of the next
+//! [`SOLVE_CALLS`] calls of [`HardIronEstimator::advance`] (the pipeline
+//! calls it on every tick): the fading, the norm row and the vertical row
+//! (rank-one updates of the lower triangle of a 9x9 matrix), the motor rows'
+//! three diagonal entries, a Cholesky factorisation in four parts, the
+//! solution's step, the factor's inverse in two parts, the constraint's two
+//! steps and the shrinkage. On a Cortex-M4F no part costs more than about
+//! 1300 instructions, so that none of them and a compass sample together
+//! cost more than 1.5 compass samples (the README). Plain `Copy` data,
+//! 1.2 KiB.
 //!
 //! # Robustness
 //!
@@ -265,7 +269,9 @@
 //!   one is rejected as a spike; a level that lasts
 //!   [`HardIronConfig::spike_recovery_s`] is accepted as real.
 //! - A solve whose result is not finite (it cannot be, with a positive
-//!   prior, but the check is cheap) leaves the previous solution in place.
+//!   prior, but the check is cheap) leaves the previous solution in place,
+//!   with the prior's covariance (the factor is built over the old one):
+//!   an estimate that claims too little rather than too much.
 
 use crate::error::{ConfigError, check_range};
 use crate::frame::Vec3;

@@ -87,8 +87,8 @@ for features in "" fast-math; do
     echo
     echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), maths: ${features:-default}"
     "${qemu[@]}" -kernel "$elf_dir/compass-cortex-m-bench"
-    printf '%-14s%8d%8s  %-10s%s\n' text $((with - without)) "" "<= 12288" \
+    printf '%-18s%8d%8s  %-17s%s\n' text $((with - without)) "" "<= 12288" \
         "bytes of .text that CompassPipeline::new + step add to a firmware ($with with, $without without: size-probe, down vector)"
-    printf '%-14s%8d%8s  %-10s%s\n' "text+rodata" $((with_code - without_code)) "" "" \
+    printf '%-18s%8d%8s  %-17s%s\n' "text+rodata" $((with_code - without_code)) "" "" \
         "bytes of flash with their constant tables"
 done
