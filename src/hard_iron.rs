@@ -974,8 +974,8 @@ impl HardIronEstimator {
         for (j, &vj) in v.iter().enumerate() {
             // `A` is lower triangular: column `j` starts at row `j`.
             if vj != 0.0 {
-                for (k, row) in self.cov_a.iter().enumerate().skip(j) {
-                    av[k] += row[j] * vj;
+                for (a, row) in av.iter_mut().zip(&self.cov_a).skip(j) {
+                    *a += row[j] * vj;
                 }
             }
         }
@@ -1672,7 +1672,12 @@ impl HardIronEstimator {
     fn factor_rows(&mut self, from: usize) {
         let to = next_part(&FACTOR_PARTS, from);
         let (m, l, y) = (&self.info, &mut self.cov_a, &mut self.solve);
-        for i in from..to {
+        // Over all rows, the others skipped: a range the optimiser can see
+        // is within `DIM` leaves no index check, and no panic path.
+        for i in 0..DIM {
+            if i < from || i >= to {
+                continue;
+            }
             for j in 0..=i {
                 let mut sum = m[i][j];
                 for k in 0..j {
@@ -1740,7 +1745,11 @@ impl HardIronEstimator {
     fn invert_rows(&mut self, from: usize) {
         let to = next_part(&INVERT_PARTS, from);
         let a = &mut self.cov_a;
-        for i in from..to {
+        // Over all rows, as in `factor_rows`.
+        for i in 0..DIM {
+            if i < from || i >= to {
+                continue;
+            }
             let inv_d = 1.0 / a[i][i];
             let mut row = [0.0f32; DIM];
             for j in 0..i {

@@ -744,8 +744,11 @@ impl<const N: usize> CompassPipeline<N> {
         let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
 
         // The hard-iron stage's last block solve, spread over the ticks
-        // after it (on the ticks between compass samples where there are).
-        self.hard_iron.advance();
+        // after it, but not onto the tick that votes on a GNSS sample (the
+        // one after the sample's).
+        if !self.yaw_bias.has_deferred_sample() {
+            self.hard_iron.advance();
+        }
         // The compass sample, when this tick brings one (eq. 8–9 applied).
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();
@@ -867,7 +870,7 @@ impl<const N: usize> CompassPipeline<N> {
             // `check` validated every input the estimator would check again;
             // the sine and cosine are per nose length (`per_nose`).
             self.yaw_bias
-                .update_valid(&input, learn && !self.degraded, true);
+                .update_valid(&input, learn && !self.degraded, true, true);
             status.set(Status::YAW_BIAS_LEARNED, self.yaw_bias.bias_rad() != before);
         }
         status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());

@@ -835,6 +835,18 @@ enum Phase {
     Rising,
 }
 
+/// A GNSS sample handed in on one tick and voted on at the start of the
+/// next, with what its tick said (see [`YawBiasEstimator::update_valid`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct DeferredSample {
+    gnss: GnssVelocity,
+    heading_rad: f32,
+    learn: bool,
+    accel_ok: bool,
+    forward_only: Option<bool>,
+    accel_present: bool,
+}
+
 /// The heading-bias estimator. Plain data; see the module docs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct YawBiasEstimator {
@@ -886,6 +898,8 @@ pub struct YawBiasEstimator {
     yaw_s: f32,
     stick_s: f32,
     blocked: Option<YawBiasSkip>,
+    /// A GNSS sample whose votes wait for the next tick.
+    deferred: Option<DeferredSample>,
 
     // Last good GNSS sample.
     have_ref: bool,
@@ -996,6 +1010,7 @@ impl YawBiasEstimator {
             yaw_s: NEVER_S,
             stick_s: NEVER_S,
             blocked: None,
+            deferred: None,
             have_ref: false,
             ref_v: [0.0; 2],
             ref_var: sq(config.gnss_velocity_noise_m_s),
@@ -1065,6 +1080,11 @@ impl YawBiasEstimator {
     }
 
     /// `consistency() >= min_consistency`.
+    /// A GNSS sample waits for the next call of `update_valid`.
+    pub(crate) fn has_deferred_sample(&self) -> bool {
+        self.deferred.is_some()
+    }
+
     fn is_consistent(&self) -> bool {
         self.consistent
     }
@@ -1114,7 +1134,7 @@ impl YawBiasEstimator {
                 .filter(|(s, c)| s.is_finite() && c.is_finite()),
             ..*input
         };
-        self.update_valid(&input, learn, false)
+        self.update_valid(&input, learn, false, false)
     }
 
     /// [`update`](Self::update) for input the caller has already validated
@@ -1126,12 +1146,31 @@ impl YawBiasEstimator {
     /// horizontal length `c` (see `heading::true_heading_sin_cos_per_nose`),
     /// and the specific force is levelled without dividing by `c`: the same
     /// product, without a root and a division a tick.
+    ///
+    /// With `defer`, a GNSS sample is voted on at the start of the next call
+    /// instead (its verdicts are then not returned), with the state exactly
+    /// as this tick leaves it: its cost, the dearest of any tick's, then
+    /// falls on a tick without a GNSS or (between compass samples) a compass
+    /// sample, and the applied bias moves one tick later.
     pub(crate) fn update_valid(
         &mut self,
         input: &YawBiasInput,
         learn: bool,
         per_nose: bool,
+        defer: bool,
     ) -> YawBiasUpdate {
+        // A sample deferred from the last tick, voted on with the state as
+        // that tick left it: nothing below has moved it yet.
+        if let Some(d) = self.deferred.take() {
+            self.gnss_sample(
+                &d.gnss,
+                d.forward_only,
+                d.accel_present,
+                d.heading_rad,
+                d.learn,
+                d.accel_ok,
+            );
+        }
         let dt = input.dt_s;
         let heading = input.heading_rad;
         let down = input.tilt.down();
@@ -1196,9 +1235,28 @@ impl YawBiasEstimator {
             self.run_s += dt;
         }
 
+        let accel_present = input.accel_m_s2.is_some();
         let (acceleration, course) = match input.gnss {
             None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
-            Some(gnss) => self.gnss_sample(&gnss, input, heading, learn, level.is_some()),
+            Some(gnss) if defer => {
+                self.deferred = Some(DeferredSample {
+                    gnss,
+                    heading_rad: heading,
+                    learn,
+                    accel_ok: level.is_some(),
+                    forward_only: input.forward_only,
+                    accel_present,
+                });
+                (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample)
+            }
+            Some(gnss) => self.gnss_sample(
+                &gnss,
+                input.forward_only,
+                accel_present,
+                heading,
+                learn,
+                level.is_some(),
+            ),
         };
         // The applied bias moves only on ticks where learning is allowed, so a
         // mixed-stick turn or a frozen stretch changes it by exactly nothing.
@@ -1216,7 +1274,8 @@ impl YawBiasEstimator {
     fn gnss_sample(
         &mut self,
         gnss: &GnssVelocity,
-        input: &YawBiasInput,
+        forward_only: Option<bool>,
+        accel_present: bool,
         heading: f32,
         learn: bool,
         accel_ok: bool,
@@ -1226,7 +1285,7 @@ impl YawBiasEstimator {
         let sample = self.take_sample(gnss);
         self.blocked = if matches!(sample, Sample::Skipped(YawBiasSkip::SpeedAccuracy)) {
             Some(YawBiasSkip::SpeedAccuracy)
-        } else if !accel_ok && input.forward_only != Some(true) {
+        } else if !accel_ok && forward_only != Some(true) {
             Some(YawBiasSkip::NoAccelerometer)
         } else {
             None
@@ -1253,8 +1312,8 @@ impl YawBiasEstimator {
                     var_dv,
                     dt_s,
                 };
-                let acc = self.acceleration_vote(now, &interval, learn, input.forward_only);
-                let use_course = self.config.course_with_accel || input.accel_m_s2.is_none();
+                let acc = self.acceleration_vote(now, &interval, learn, forward_only);
+                let use_course = self.config.course_with_accel || !accel_present;
                 let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
                 (acc, course)
             }
@@ -2311,7 +2370,7 @@ mod tests {
                 heading_sin_cos: Some((s / c, co / c)),
                 ..input
             };
-            shared.update_valid(&per_nose, true, true);
+            shared.update_valid(&per_nose, true, true, false);
         }
         let (a, b) = (public.status(), shared.status());
         assert!(a.acceleration_votes >= 20, "{a:?}");
@@ -2759,14 +2818,15 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        // Of the 328 bytes besides the configuration, the latency takes 164:
+        // Of the 356 bytes besides the configuration, the latency takes 164:
         // the ring of eight snapshots (96 bytes, 60 more than the three a
         // fixed latency needed), the bank of seven cumulative forces (56) and
         // their costs (28). Four hold the output's goal, kept so that the
-        // every-tick slew takes no root.
-        assert!(size <= 424, "{size} bytes");
+        // every-tick slew takes no root, and 28 a GNSS sample deferred to
+        // the next tick.
+        assert!(size <= 452, "{size} bytes");
         assert!(
-            size - config <= 328,
+            size - config <= 356,
             "{} bytes besides the configuration",
             size - config
         );
