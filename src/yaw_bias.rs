@@ -247,10 +247,19 @@
 //! data are noise. The estimator therefore also keeps the total weight `W`
 //! behind `S` and its mean resultant length `R = |S| / W` (circular
 //! statistics: 1 when all votes agree, near 0 when they point anywhere).
-//! Below `min_consistency` the applied bias holds still and the estimate is not
-//! called converged: the estimator "stays put" on data where the method does
-//! not hold, such as recorded logs with the accelerometer averaged over 10 Hz
-//! rows, instead of steering the heading with noise.
+//! Below `min_consistency` the estimate is not called converged and the
+//! applied bias goes back (at the same bounded rate) to the prior's centre:
+//! on data where the method does not hold, such as recorded logs with the
+//! accelerometer averaged over 10 Hz rows, the estimator does not steer the
+//! heading with noise. It first held still instead, keeping whatever a
+//! moment of chance agreement had applied: on the recorded flights started
+//! from the autopilot's own calibration (`tests/real_logs.rs`), flights 16
+//! and 181 ended with -4.6 and -5.7 deg applied from votes that scattered by
+//! 60 and 93 deg (consistency 0.79 and 0.31), and the heading 5.3 and 5.8 deg
+//! RMS off where the calibration alone gives 2.4 and 1.9; going back, they
+//! end at 2.5 and 1.9. The price is on flights where such votes happened to
+//! offset a wrong hard iron: flight 16 from cold, 6.0 -> 8.0 deg (the raw
+//! compass 10.0), and flight 118 from the calibration, 5.9 -> 7.3.
 //!
 //! By default the course method votes only on GNSS ticks that carry no
 //! accelerometer; `course_with_accel` lets both vote (in closed loop that is
@@ -929,7 +938,7 @@ pub struct YawBiasEstimator {
     course_votes: u32,
     course_runs: u16,
     outliers: u16,
-    /// [`Self::is_consistent`], as of the last change of `sum` or `weight`.
+    /// the votes' consistency against `min_consistency`, as of the last change of `sum` or `weight`.
     consistent: bool,
     /// [`Self::is_converged`], likewise.
     converged: bool,
@@ -1037,7 +1046,7 @@ impl YawBiasEstimator {
         estimator
     }
 
-    /// Recomputes [`Self::is_converged`], [`Self::is_consistent`] and the
+    /// Recomputes [`Self::is_converged`], the consistency flag and the
     /// output's goal from the sum and weight, which change only here and in
     /// [`Self::vote`]: the every-tick callers then read two flags and a
     /// number.
@@ -1050,7 +1059,14 @@ impl YawBiasEstimator {
         self.consistent =
             self.weight <= 0.0 || info2 >= sq(self.config.min_consistency * self.weight);
         self.converged = info2 * sq(sq(self.config.converged_sigma_rad)) >= 1.0 && self.consistent;
-        self.goal = self.shrunk_target();
+        // Votes that disagree support no correction: the output goes back
+        // to the prior's centre rather than holding what a moment of chance
+        // agreement applied.
+        self.goal = if self.consistent {
+            self.shrunk_target()
+        } else {
+            self.base()
+        };
     }
 
     /// The configuration in use.
@@ -1083,10 +1099,6 @@ impl YawBiasEstimator {
     /// A GNSS sample waits for the next call of `update_valid`.
     pub(crate) fn has_deferred_sample(&self) -> bool {
         self.deferred.is_some()
-    }
-
-    fn is_consistent(&self) -> bool {
-        self.consistent
     }
 
     fn sigma(&self) -> f32 {
@@ -1831,6 +1843,16 @@ impl YawBiasEstimator {
         }
     }
 
+    /// The prior's centre: the correction to stay at without evidence. A
+    /// dropped prior (it conflicted with this flight) leaves none.
+    fn base(&self) -> f32 {
+        if self.prior == [0.0; 2] {
+            0.0
+        } else {
+            self.prior_rad
+        }
+    }
+
     /// The estimate's change from the prior's centre, shrunk by its sigma.
     /// A correction it is unsure of stays out: the output goes to the
     /// prior plus the estimated change shrunk by its sigma, so a change
@@ -1838,13 +1860,7 @@ impl YawBiasEstimator {
     /// flight, five scattered votes at take-off gave -4 deg +- 4 deg,
     /// applied whole the heading was 3 deg worse for the whole flight).
     fn shrunk_target(&self) -> f32 {
-        // A dropped prior (it conflicted with this flight) leaves no
-        // correction to stay at but none.
-        let base = if self.prior == [0.0; 2] {
-            0.0
-        } else {
-            self.prior_rad
-        };
+        let base = self.base();
         let change = wrap_pi(self.target - base);
         // A change of `r` sigmas is applied as `1 - 1/r^2` of itself, and
         // not at all below one sigma. A NaN or infinite sigma keeps the
@@ -1857,13 +1873,14 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Moves the output toward the estimate by at most `max_slew_rad_s * dt`,
-    /// and only while the votes agree (see [`YawBiasConfig::min_consistency`]).
+    /// Moves the output toward its goal by at most `max_slew_rad_s * dt`:
+    /// the shrunk estimate while the votes agree, the prior's centre while
+    /// they do not (see [`YawBiasConfig::min_consistency`]).
     fn slew(&mut self, dt: f32) {
         // Most ticks: the output has reached its goal and stays there
         // (exactly what the full step below would leave).
         let goal = self.goal;
-        if self.bias == goal || !self.is_consistent() {
+        if self.bias == goal {
             return;
         }
         let limit = self.config.max_slew_rad_s * dt;

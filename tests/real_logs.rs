@@ -198,8 +198,8 @@ fn recorded_flights_from_cold_do_no_harm() {
             100.0 * s.hard_iron_z
         );
         assert!(s.pipeline <= s.raw + 0.3, "{name}: {s:?}");
-        // The goal is 2 deg; the code does not reach it on four flights
-        // (218 8.6, log171 8.3, 112 7.3, 16 5.4 deg: see the README), so the
+        // The goal is 2 deg; the code does not reach it on three flights
+        // (218 8.6, log171 8.3, 112 7.6 deg: see the README), so the
         // bound here is what it does, with a little margin, to catch it
         // getting worse.
         assert!(s.worst_10s <= 10.0, "{name}: {s:?}");
@@ -223,6 +223,7 @@ fn recorded_flights_from_cold_do_no_harm() {
 /// kept, not learned away.
 #[test]
 fn recorded_flights_keep_a_good_calibration() {
+    let (mut kept, mut calibrated) = (0, 0);
     for (name, trace) in traces() {
         let Some(ap) = trace.meta.autopilot_hard_iron_g() else {
             continue;
@@ -230,7 +231,7 @@ fn recorded_flights_keep_a_good_calibration() {
         let warm = score(&name, &trace, &run(&trace, ap));
         let cold = score(&name, &trace, &run(&trace, Vec3::ZERO));
         println!(
-            "{name:<36} from the autopilot's hard iron {:5.1} deg (autopilot {:5.1}, from cold {:5.1}), ends {:.1} % / {:.1} % of |B| off",
+            "{name:<36} from the autopilot's hard iron {:5.2} deg (autopilot {:5.2}, from cold {:5.2}), ends {:.1} % / {:.1} % of |B| off",
             warm.pipeline,
             warm.autopilot.unwrap_or(f64::NAN),
             cold.pipeline,
@@ -238,9 +239,22 @@ fn recorded_flights_keep_a_good_calibration() {
             100.0 * warm.hard_iron_z
         );
         assert!(warm.pipeline <= warm.raw + 0.3, "{name}: {warm:?}");
+        if let Some(a) = warm.autopilot {
+            calibrated += 1;
+            kept += usize::from(warm.pipeline <= a + 0.3);
+        }
         // The goal is 5 % of |B|: met on every flight but 218, which ends
         // 6.5 % away (the heading still 7.4 deg against the autopilot's 5.8
         // and the raw compass's 10.6).
         assert!(warm.hard_iron_h <= 0.07, "{name}: {warm:?}");
+    }
+    // The goal is every flight within 0.3 deg of the autopilot's own
+    // calibration. Four of the seven are (112, 16, 181, log171); log0036
+    // ends 0.31 deg above it, 118 2.2 and 218 1.7 (see the README). Before
+    // the heading-bias stage went back to its prior on votes that disagree,
+    // two were.
+    println!("{kept} of {calibrated} flights within 0.3 deg of the autopilot's calibration");
+    if calibrated > 0 {
+        assert!(kept >= 4, "{kept} of {calibrated}");
     }
 }

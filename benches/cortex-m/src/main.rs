@@ -546,6 +546,8 @@ mod marks {
     mark!(mark_32, 32);
     mark!(mark_33, 33);
     mark!(mark_34, 34);
+    mark!(mark_35, 35);
+    mark!(mark_36, 36);
 }
 
 /// Ticks after a block's tick that are bracketed: those that carry its
@@ -577,7 +579,8 @@ const AFTER_BLOCK_MARKS: [Marks; AFTER_BLOCK as usize] = [
 /// GNSS tick from then (5 -> 6), the same two ticks again with Euler
 /// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), the first tick
 /// from then with a hard-iron block step (11 -> 12) and the eleven after
-/// it, which carry the block's solve (13 -> 14 to 33 -> 34).
+/// it, which carry the block's solve (13 -> 14 to 33 -> 34), and the tick
+/// after the GNSS tick, which votes on its sample (35 -> 36).
 #[cfg(feature = "breakdown")]
 fn run() {
     let Ok(mut p) = CompassPipeline::new(config(), model()) else {
@@ -586,6 +589,8 @@ fn run() {
     let mut euler = Flight::new(flight::euler);
     let (mut first, mut typical, mut gnss, mut block) = (true, false, false, false);
     let mut after_block = 0u8;
+    // The tick after the GNSS tick, which votes on its sample.
+    let mut after_gnss = false;
     for tick in Flight::new(flight::down) {
         let as_euler = euler.next();
         let warm = tick.time_us >= WARM_US;
@@ -624,6 +629,8 @@ fn run() {
             (marks::mark_3, marks::mark_4)
         } else if pick_gnss {
             (marks::mark_5, marks::mark_6)
+        } else if after_gnss {
+            (marks::mark_35, marks::mark_36)
         } else if pick_block {
             (marks::mark_11, marks::mark_12)
         } else if (1..=AFTER_BLOCK).contains(&after_block) {
@@ -637,6 +644,7 @@ fn run() {
         b();
         first = false;
         typical |= pick_typical;
+        after_gnss = pick_gnss;
         gnss |= pick_gnss;
         after_block = match (pick_block, after_block) {
             (true, _) => 1,
