@@ -598,6 +598,7 @@ fn run() {
         // 200 Hz; the step runs once per averaged block), checked on a copy.
         let pick_typical = warm
             && !typical
+            && !after_gnss
             && tick.gnss.is_none()
             && !step(&mut p.clone(), &tick)
                 .status
@@ -605,6 +606,7 @@ fn run() {
         let pick_gnss = warm && !gnss && tick.gnss.is_some();
         let pick_block = warm
             && !block
+            && !after_gnss
             && !pick_typical
             && !pick_gnss
             && step(&mut p.clone(), &tick)
@@ -627,10 +629,10 @@ fn run() {
             (marks::mark_1, marks::mark_2)
         } else if pick_typical {
             (marks::mark_3, marks::mark_4)
-        } else if pick_gnss {
-            (marks::mark_5, marks::mark_6)
         } else if after_gnss {
             (marks::mark_35, marks::mark_36)
+        } else if pick_gnss {
+            (marks::mark_5, marks::mark_6)
         } else if pick_block {
             (marks::mark_11, marks::mark_12)
         } else if (1..=AFTER_BLOCK).contains(&after_block) {
