@@ -844,14 +844,15 @@ enum Phase {
     Rising,
 }
 
-/// A GNSS sample handed in on one tick and voted on at the start of the
-/// next, with what its tick said (see [`YawBiasEstimator::update_valid`]).
+/// A GNSS sample's first half done ([`YawBiasEstimator::take_gnss`]),
+/// with what its tick said: the second half may wait for the next tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct DeferredSample {
-    gnss: GnssVelocity,
+struct TakenSample {
+    vel: [f32; 2],
+    now: Option<[[f32; 2]; DELAYS]>,
+    sample: Sample,
     heading_rad: f32,
     learn: bool,
-    accel_ok: bool,
     forward_only: Option<bool>,
     accel_present: bool,
 }
@@ -908,7 +909,7 @@ pub struct YawBiasEstimator {
     stick_s: f32,
     blocked: Option<YawBiasSkip>,
     /// A GNSS sample whose votes wait for the next tick.
-    deferred: Option<DeferredSample>,
+    deferred: Option<TakenSample>,
 
     // Last good GNSS sample.
     have_ref: bool,
@@ -954,6 +955,7 @@ struct Interval {
 }
 
 /// What a GNSS sample did to the shared reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Sample {
     /// Continuous with the last one: velocity change, its length, its per-axis
     /// variance for the weights and the time since.
@@ -1159,11 +1161,13 @@ impl YawBiasEstimator {
     /// and the specific force is levelled without dividing by `c`: the same
     /// product, without a root and a division a tick.
     ///
-    /// With `defer`, a GNSS sample is voted on at the start of the next call
-    /// instead (its verdicts are then not returned), with the state exactly
-    /// as this tick leaves it: its cost, the dearest of any tick's, then
-    /// falls on a tick without a GNSS or (between compass samples) a compass
-    /// sample, and the applied bias moves one tick later.
+    /// With `defer`, a GNSS sample is only taken on its tick (the forces at
+    /// the candidate delays and the velocity change, read as this tick has
+    /// them) and voted on at the start of the next call (its verdicts are
+    /// then not returned), with the state exactly as this tick leaves it:
+    /// the dearest tick's work is split in two, the votes fall on a tick
+    /// without a GNSS or (between compass samples) a compass sample, and
+    /// the applied bias moves one tick later.
     pub(crate) fn update_valid(
         &mut self,
         input: &YawBiasInput,
@@ -1173,15 +1177,8 @@ impl YawBiasEstimator {
     ) -> YawBiasUpdate {
         // A sample deferred from the last tick, voted on with the state as
         // that tick left it: nothing below has moved it yet.
-        if let Some(d) = self.deferred.take() {
-            self.gnss_sample(
-                &d.gnss,
-                d.forward_only,
-                d.accel_present,
-                d.heading_rad,
-                d.learn,
-                d.accel_ok,
-            );
+        if let Some(taken) = self.deferred.take() {
+            self.vote_on(&taken);
         }
         let dt = input.dt_s;
         let heading = input.heading_rad;
@@ -1251,14 +1248,15 @@ impl YawBiasEstimator {
         let (acceleration, course) = match input.gnss {
             None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
             Some(gnss) if defer => {
-                self.deferred = Some(DeferredSample {
-                    gnss,
-                    heading_rad: heading,
-                    learn,
-                    accel_ok: level.is_some(),
-                    forward_only: input.forward_only,
+                let taken = self.take_gnss(
+                    &gnss,
+                    input.forward_only,
                     accel_present,
-                });
+                    heading,
+                    learn,
+                    level.is_some(),
+                );
+                self.deferred = Some(taken);
                 (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample)
             }
             Some(gnss) => self.gnss_sample(
@@ -1292,7 +1290,23 @@ impl YawBiasEstimator {
         learn: bool,
         accel_ok: bool,
     ) -> (YawBiasVerdict, YawBiasVerdict) {
-        let vel = [gnss.north_m_s, gnss.east_m_s];
+        let taken = self.take_gnss(gnss, forward_only, accel_present, heading, learn, accel_ok);
+        self.vote_on(&taken)
+    }
+
+    /// The first half of a GNSS sample's work, which reads the integral as
+    /// the sample's tick has it: the cumulative forces at the candidate
+    /// delays, the velocity change since the reference, and why the stage
+    /// is blocked, if it is.
+    fn take_gnss(
+        &mut self,
+        gnss: &GnssVelocity,
+        forward_only: Option<bool>,
+        accel_present: bool,
+        heading: f32,
+        learn: bool,
+        accel_ok: bool,
+    ) -> TakenSample {
         let now = self.bank_now();
         let sample = self.take_sample(gnss);
         self.blocked = if matches!(sample, Sample::Skipped(YawBiasSkip::SpeedAccuracy)) {
@@ -1302,6 +1316,30 @@ impl YawBiasEstimator {
         } else {
             None
         };
+        TakenSample {
+            vel: [gnss.north_m_s, gnss.east_m_s],
+            now,
+            sample,
+            heading_rad: heading,
+            learn,
+            forward_only,
+            accel_present,
+        }
+    }
+
+    /// The second half: both methods' votes, and the integral rebased on
+    /// the sample. Exact on the tick after the sample's as well, as long as
+    /// it comes before that tick's integration.
+    fn vote_on(&mut self, taken: &TakenSample) -> (YawBiasVerdict, YawBiasVerdict) {
+        let TakenSample {
+            vel,
+            now,
+            sample,
+            heading_rad: heading,
+            learn,
+            forward_only,
+            accel_present,
+        } = *taken;
         let verdicts = match sample {
             Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
             Sample::Reanchored => {
@@ -2835,15 +2873,15 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        // Of the 356 bytes besides the configuration, the latency takes 164:
+        // Of the 428 bytes besides the configuration, the latency takes 164:
         // the ring of eight snapshots (96 bytes, 60 more than the three a
         // fixed latency needed), the bank of seven cumulative forces (56) and
         // their costs (28). Four hold the output's goal, kept so that the
-        // every-tick slew takes no root, and 28 a GNSS sample deferred to
-        // the next tick.
-        assert!(size <= 452, "{size} bytes");
+        // every-tick slew takes no root, and 100 a GNSS sample taken on its
+        // tick whose votes wait for the next (its seven forces among them).
+        assert!(size <= 524, "{size} bytes");
         assert!(
-            size - config <= 356,
+            size - config <= 428,
             "{} bytes besides the configuration",
             size - config
         );
