@@ -511,6 +511,11 @@ pub struct CompassPipeline<const N: usize> {
     disturbed_s: f32,
     last_field: Vec3,
     filtered_field: Option<Vec3>,
+    /// The body's rotation since `filtered_field` was last turned, rad.
+    filter_turn: Vec3,
+    /// The last tick's true heading and its per-nose sine and cosine, for
+    /// the ticks between compass samples to carry by the gyro.
+    carried: Option<(f32, (f32, f32))>,
     /// Measurement time of the last compass sample used, µs.
     last_field_time_us: Option<u64>,
     /// Age of the field behind the heading, s; `None` before the first.
@@ -573,6 +578,8 @@ impl<const N: usize> CompassPipeline<N> {
             disturbed_s: 0.0,
             last_field: Vec3::ZERO,
             filtered_field: None,
+            filter_turn: Vec3::ZERO,
+            carried: None,
             last_field_time_us: None,
             field_age_s: None,
             degraded: false,
@@ -625,6 +632,8 @@ impl<const N: usize> CompassPipeline<N> {
     /// unless the configuration fixes one.
     /// Cheap: no model evaluation happens here.
     pub fn set_earth_field(&mut self, field: Option<&EarthField>) {
+        // The declination may change: the next heading is computed whole.
+        self.carried = None;
         // The declination's sine and cosine are computed once, and double
         // as its validity test.
         let usable = field
@@ -837,16 +846,41 @@ impl<const N: usize> CompassPipeline<N> {
         if self.field_age_s.is_none() {
             return self.output(Err(NoHeading::NoField), status);
         }
-        let smoothed =
-            self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
-
-        // Eq. 5 with declination, then eq. 27–30.
-        let (heading, heading_sin_cos) = match true_heading_sin_cos_per_nose(
-            smoothed,
-            &checked.tilt,
-            &self.declination,
-            &self.config.heading,
-        ) {
+        // Between compass samples the heading is carried by the gyro (no
+        // trigonometry), and the filtered field turned only when the next
+        // sample needs it.
+        let carried = match (fresh || gap, self.carried, checked.gyro, dt_s) {
+            (false, Some(c), Some(w), Some(dt)) => {
+                carry_heading(c, w, checked.tilt.down(), dt, &self.config.heading)
+            }
+            _ => None,
+        };
+        let heading = match carried {
+            Some(c) => {
+                if let (Some(w), Some(dt)) = (checked.gyro, dt_s) {
+                    self.filter_turn += w * dt;
+                }
+                Ok(c)
+            }
+            None => {
+                let smoothed = self.propagate_field(
+                    fresh.then_some(self.last_field),
+                    checked.gyro,
+                    dt_s,
+                    gap,
+                );
+                // Eq. 5 with declination.
+                true_heading_sin_cos_per_nose(
+                    smoothed,
+                    &checked.tilt,
+                    &self.declination,
+                    &self.config.heading,
+                )
+            }
+        };
+        self.carried = heading.ok();
+        // Then eq. 27–30.
+        let (heading, heading_sin_cos) = match heading {
             Ok(h) => h,
             Err(e) => {
                 status.set(Status::YAW_BIAS_CONVERGED, self.yaw_bias.is_converged());
@@ -891,9 +925,12 @@ impl<const N: usize> CompassPipeline<N> {
         gap: bool,
     ) -> Vec3 {
         let tau = self.config.field_filter_tau_s;
+        // The rotation since the filter was last turned: this tick's and
+        // the carried ticks' before it.
+        let turn = core::mem::replace(&mut self.filter_turn, Vec3::ZERO);
         let next = match (self.filtered_field, gyro, dt_s) {
             (Some(f), Some(w), Some(dt)) if tau > 0.0 && !gap => {
-                let turned = f - w.cross(f) * dt;
+                let turned = f - (w * dt + turn).cross(f);
                 match measured {
                     Some(m) => turned + (m - turned) * math::min(dt / tau, 1.0),
                     None => turned,
@@ -911,7 +948,11 @@ impl<const N: usize> CompassPipeline<N> {
         next
     }
 
-    fn output(&self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
+    fn output(&mut self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
+        // A tick without a heading breaks the carried one.
+        if heading_rad.is_err() {
+            self.carried = None;
+        }
         Output {
             heading_rad,
             field_g: self.last_field,
@@ -1064,6 +1105,34 @@ impl<const N: usize> CompassPipeline<N> {
             None => Inclination::new(math::atan2(probe.vertical, probe.horizontal())),
         });
     }
+}
+
+/// The last tick's true heading `psi` and its per-nose `(sin, cos)`,
+/// carried over `dt` by the body rates `w` with the body's down vector `d`
+/// (unit): `dpsi/dt = (w_y d_y + w_z d_z) / (d_y^2 + d_z^2)`, which is the
+/// ZYX yaw rate `(q sin(roll) + r cos(roll)) / cos(pitch)`; the sine and
+/// cosine turned to first order. `None` with the nose near vertical, where
+/// the full computation gives its error.
+fn carry_heading(
+    (psi, (s, c)): (f32, (f32, f32)),
+    w: Vec3,
+    d: Vec3,
+    dt: f32,
+    config: &crate::HeadingConfig,
+) -> Option<(f32, (f32, f32))> {
+    let h2 = d.y * d.y + d.z * d.z;
+    let min = config.min_nose_horizontal;
+    if !(h2 >= min * min) {
+        return None;
+    }
+    let dpsi = (w.y * d.y + w.z * d.z) / h2 * dt;
+    if !math::is_finite(dpsi) {
+        return None;
+    }
+    Some((
+        crate::frame::wrap_pi(psi + dpsi),
+        (s + c * dpsi, c - s * dpsi),
+    ))
 }
 
 /// An optional input kept when `finite` says so, else dropped (treated as
