@@ -251,7 +251,8 @@
 //! sample that ends a block ([`HardIronConfig::block_s`], 0.1 s) only
 //! queues it. Its work then takes one part on each of the next
 //! [`SOLVE_CALLS`] calls of [`HardIronEstimator::advance`] (the pipeline
-//! calls it on every tick): the fading, the norm row and the vertical row
+//! calls it on the ticks between compass samples, or on every tick when
+//! each brings one): the fading, the norm row and the vertical row
 //! (rank-one updates of the lower triangle of a 9x9 matrix), the motor rows'
 //! three diagonal entries, a Cholesky factorisation in four parts, the
 //! solution's step, the factor's inverse in two parts, the constraint's two

@@ -17,7 +17,8 @@
 //!    and the corrected field is `c = b_m - s_hat - h m_hat` (`m_hat` zero
 //!    until the data support it). Its block solve is spread over the ticks
 //!    after the block ([`HardIronEstimator::advance`], called first on every
-//!    tick).
+//!    tick but a compass sample's, when the caller has ticks without one,
+//!    and the one after a GNSS sample's, which carries that sample's votes).
 //! 4. **Disturbance check** (the paper's fourth class, navigation-frame
 //!    dynamic interference): once the hard iron has settled, the field
 //!    strength and inclination of `c` are compared with their learned values
@@ -57,8 +58,13 @@
 //!   with the interval since the previous sample's measurement as its
 //!   weight. A sample not newer than the last one, or older than
 //!   [`PipelineConfig::max_dt_s`], is dropped ([`Status::INPUT_DROPPED`]).
-//! - **On the ticks between** the field is carried by the gyro (held without
-//!   one), the heading is computed from it with the tick's tilt, and the
+//! - **On the ticks between** the heading is carried by the gyro: the last
+//!   tick's heading turned by the ZYX yaw rate `(w_y d_y + w_z d_z) /
+//!   (d_y^2 + d_z^2)` (the body rates `w`, the down vector `d`), its sine
+//!   and cosine turned with it, no trigonometry; the filtered field is
+//!   turned by the rotation since only when the next sample needs it.
+//!   Without a gyro, after a gap or a tick without a heading, the heading
+//!   is computed from the held field with the tick's tilt instead. The
 //!   heading-bias stage runs as on any tick. [`Output::field_age_s`] is the
 //!   age of the field behind the heading; [`Status::FIELD_FRESH`] marks the
 //!   ticks with a sample. Before the first sample there is no heading
@@ -497,6 +503,8 @@ pub struct CompassPipeline<const N: usize> {
     hard_iron: HardIronEstimator,
     /// Motor term of the last compass sample.
     motor_term: f32,
+    /// The last accepted tick brought a compass sample.
+    last_tick_sampled: bool,
     yaw_bias: YawBiasEstimator,
     last_time_us: Option<u64>,
     inclination: Option<Inclination>,
@@ -569,6 +577,7 @@ impl<const N: usize> CompassPipeline<N> {
             motor: cal.motor,
             hard_iron: HardIronEstimator::new(config.hard_iron)?,
             motor_term: 0.0,
+            last_tick_sampled: false,
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
             last_time_us: None,
             inclination: None,
@@ -753,11 +762,15 @@ impl<const N: usize> CompassPipeline<N> {
         let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
 
         // The hard-iron stage's last block solve, spread over the ticks
-        // after it, but not onto the tick that votes on a GNSS sample (the
-        // one after the sample's).
-        if !self.yaw_bias.has_deferred_sample() {
+        // after it: not onto the tick that votes on a GNSS sample (the one
+        // after the sample's), and not onto a compass sample's tick when
+        // the caller has ticks without one, which take it instead.
+        let sampled = tick.field_g.is_some();
+        let between = !sampled || self.last_tick_sampled;
+        if between && !self.yaw_bias.has_deferred_sample() {
             self.hard_iron.advance();
         }
+        self.last_tick_sampled = sampled;
         // The compass sample, when this tick brings one (eq. 8–9 applied).
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();
@@ -863,12 +876,8 @@ impl<const N: usize> CompassPipeline<N> {
                 Ok(c)
             }
             None => {
-                let smoothed = self.propagate_field(
-                    fresh.then_some(self.last_field),
-                    checked.gyro,
-                    dt_s,
-                    gap,
-                );
+                let smoothed =
+                    self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
                 // Eq. 5 with declination.
                 true_heading_sin_cos_per_nose(
                     smoothed,
@@ -1122,7 +1131,8 @@ fn carry_heading(
 ) -> Option<(f32, (f32, f32))> {
     let h2 = d.y * d.y + d.z * d.z;
     let min = config.min_nose_horizontal;
-    if !(h2 >= min * min) {
+    // A NaN fails this too.
+    if h2.is_nan() || h2 < min * min {
         return None;
     }
     let dpsi = (w.y * d.y + w.z * d.z) / h2 * dt;
@@ -1305,4 +1315,51 @@ struct Checked {
     gnss: Option<GnssVelocity>,
     gyro: Option<Vec3>,
     accel: Option<Vec3>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{HeadingConfig, Tilt};
+
+    #[test]
+    fn carried_heading_turns_at_the_zyx_yaw_rate() {
+        let config = HeadingConfig::default();
+        for (roll, pitch) in [(0.0f32, 0.0f32), (0.3, -0.2), (-0.5, 0.4), (0.1, 1.2)] {
+            let d = Tilt::from_euler(roll, pitch).unwrap().down();
+            for w in [
+                Vec3::new(0.0, 0.0, 1.0),
+                Vec3::new(0.4, -0.7, 0.2),
+                Vec3::new(-1.0, 0.3, -0.5),
+            ] {
+                let ((sr, cr), (_, k)) = (math::sin_cos(roll), math::sin_cos(pitch));
+                let want = (w.y * sr + w.z * cr) / k;
+                let dt = 1e-3;
+                let psi = 3.1f32;
+                let (sp, cp) = math::sin_cos(psi);
+                let (next, (s1, c1)) =
+                    carry_heading((psi, (sp / k, cp / k)), w, d, dt, &config).unwrap();
+                let rate = crate::frame::wrap_pi(next - psi) / dt;
+                assert!(
+                    (rate - want).abs() <= 1e-3 * (1.0 + want.abs()),
+                    "{rate} {want}"
+                );
+                // The sine and cosine turn with it, per nose length.
+                let (sn, cn) = math::sin_cos(next);
+                assert!((s1 * k - sn).abs() < 1e-5 && (c1 * k - cn).abs() < 1e-5);
+            }
+        }
+        // Nose near vertical: not carried (the full heading gives its error).
+        let d = Tilt::from_euler(0.0, 1.5706).unwrap().down();
+        assert!(
+            carry_heading(
+                (0.0, (0.0, 1.0)),
+                Vec3::new(0.0, 0.0, 1.0),
+                d,
+                1e-3,
+                &config
+            )
+            .is_none()
+        );
+    }
 }
