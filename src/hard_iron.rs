@@ -257,9 +257,8 @@
 //! three diagonal entries, a Cholesky factorisation in four parts, the
 //! solution's step, the factor's inverse in two parts, the constraint's two
 //! steps and the shrinkage. On a Cortex-M4F no part costs more than about
-//! 1300 instructions, so that none of them and a compass sample together
-//! cost more than 1.5 compass samples (the README). Plain `Copy` data,
-//! 1.2 KiB.
+//! 1300 instructions, so that none of them and a tick's other work cost
+//! more than 1.5 compass samples (the README). Plain `Copy` data, 1.2 KiB.
 //!
 //! # Robustness
 //!
@@ -591,10 +590,10 @@ enum RowKind {
 }
 
 /// Where the factorisation's and the inversion's parts end, rows: 600 to
-/// 1300 instructions each on a Cortex-M4F, so that no part and a compass
-/// sample together cost more than 1.5 compass samples (a row's fixed part,
-/// its root or division and its zeros, is a few hundred; its products grow
-/// as `i^2 / 2`).
+/// 1300 instructions each on a Cortex-M4F, so that no part and a tick's
+/// other work cost more than 1.5 compass samples (a row's fixed part, its
+/// root or division and its zeros, is a few hundred; its products grow as
+/// `i^2 / 2`).
 const FACTOR_PARTS: [usize; 4] = [5, 7, 8, DIM];
 const INVERT_PARTS: [usize; 2] = [7, DIM];
 
