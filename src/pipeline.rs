@@ -631,6 +631,8 @@ impl<const N: usize> CompassPipeline<N> {
         self.inclination = cal.inclination_rad.map(Inclination::new);
         self.inclination_pending_s = 0.0;
         self.disturbed_s = 0.0;
+        // The offsets changed: the next heading is computed whole.
+        self.carried = None;
         Ok(())
     }
 
@@ -958,8 +960,9 @@ impl<const N: usize> CompassPipeline<N> {
     }
 
     fn output(&mut self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
-        // A tick without a heading breaks the carried one.
-        if heading_rad.is_err() {
+        // A tick without a heading breaks the carried one; a rejected tick
+        // changes nothing (time has not moved on for the next to carry).
+        if heading_rad.is_err_and(|e| !matches!(e, NoHeading::Rejected(_))) {
             self.carried = None;
         }
         Output {
@@ -1320,23 +1323,29 @@ struct Checked {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{HeadingConfig, Tilt};
+    use crate::HeadingConfig;
 
     #[test]
     fn carried_heading_turns_at_the_zyx_yaw_rate() {
         let config = HeadingConfig::default();
         for (roll, pitch) in [(0.0f32, 0.0f32), (0.3, -0.2), (-0.5, 0.4), (0.1, 1.2)] {
-            let d = Tilt::from_euler(roll, pitch).unwrap().down();
+            // The down vector of ZYX roll and pitch (as `Tilt::from_euler`
+            // gives it), from libm: exact whatever the `fast-math` feature.
+            let d = Vec3::new(
+                -libm::sinf(pitch),
+                libm::sinf(roll) * libm::cosf(pitch),
+                libm::cosf(roll) * libm::cosf(pitch),
+            );
             for w in [
                 Vec3::new(0.0, 0.0, 1.0),
                 Vec3::new(0.4, -0.7, 0.2),
                 Vec3::new(-1.0, 0.3, -0.5),
             ] {
-                let ((sr, cr), (_, k)) = (math::sin_cos(roll), math::sin_cos(pitch));
+                let (sr, cr, k) = (libm::sinf(roll), libm::cosf(roll), libm::cosf(pitch));
                 let want = (w.y * sr + w.z * cr) / k;
                 let dt = 1e-3;
                 let psi = 3.1f32;
-                let (sp, cp) = math::sin_cos(psi);
+                let (sp, cp) = (libm::sinf(psi), libm::cosf(psi));
                 let (next, (s1, c1)) =
                     carry_heading((psi, (sp / k, cp / k)), w, d, dt, &config).unwrap();
                 let rate = crate::frame::wrap_pi(next - psi) / dt;
@@ -1345,12 +1354,12 @@ mod tests {
                     "{rate} {want}"
                 );
                 // The sine and cosine turn with it, per nose length.
-                let (sn, cn) = math::sin_cos(next);
+                let (sn, cn) = (libm::sinf(next), libm::cosf(next));
                 assert!((s1 * k - sn).abs() < 1e-5 && (c1 * k - cn).abs() < 1e-5);
             }
         }
         // Nose near vertical: not carried (the full heading gives its error).
-        let d = Tilt::from_euler(0.0, 1.5706).unwrap().down();
+        let d = Vec3::new(-1.0, 0.0, 1e-4);
         assert!(
             carry_heading(
                 (0.0, (0.0, 1.0)),
