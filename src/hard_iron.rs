@@ -252,8 +252,9 @@
 //! queues it. Its work then takes one part on each of the next
 //! [`SOLVE_CALLS`] calls of [`HardIronEstimator::advance`] (the pipeline
 //! calls it on the ticks between compass samples, or on every tick when
-//! each brings one): the fading, the norm row and the vertical row
-//! (rank-one updates of the lower triangle of a 9x9 matrix), the motor rows'
+//! each brings one): the fading, the norm row (its weight, then its
+//! entries) and the vertical row (rank-one updates of the lower triangle
+//! of a 9x9 matrix), the motor rows'
 //! three diagonal entries, a Cholesky factorisation in four parts, the
 //! solution's step, the factor's inverse in two parts, the constraint's two
 //! steps and the shrinkage. On a Cortex-M4F no part costs more than about
@@ -597,10 +598,11 @@ enum RowKind {
 const FACTOR_PARTS: [usize; 4] = [5, 7, 8, DIM];
 const INVERT_PARTS: [usize; 2] = [7, DIM];
 
-/// Calls of [`HardIronEstimator::advance`] that a block's solve takes: four
-/// for the rows, the factor's parts, the step, the inverse's parts, two
-/// constraint steps and the applied offset.
-pub const SOLVE_CALLS: usize = 4 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
+/// Calls of [`HardIronEstimator::advance`] that a block's solve takes: five
+/// for the fading and the rows (the norm row in two), the factor's parts,
+/// the step, the inverse's parts, two constraint steps and the applied
+/// offset.
+pub const SOLVE_CALLS: usize = 5 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
 
 /// The first part end after `from`.
 fn next_part(parts: &[usize], from: usize) -> usize {
@@ -708,9 +710,12 @@ pub struct HardIronEstimator {
     pending: Pending,
     /// The block waiting for its rows ([`Pending::Rows`]).
     block: Block,
-    /// A pending solve's vector: the forward substitution while it
-    /// factorises, the last constraint step's solution after.
+    /// A pending solve's vector: the right-hand side while the rows go in,
+    /// the forward substitution while it factorises, the last constraint
+    /// step's solution after.
     solve: [f32; DIM],
+    /// The norm row's weight and innovation, between its two calls.
+    norm_weight: Option<(f32, f32)>,
     /// `|b - s|` of the last accepted sample; 0 before the first.
     last_norm: f32,
     spike_s: f32,
@@ -719,6 +724,8 @@ pub struct HardIronEstimator {
     gated_rows: u32,
     started: bool,
     converged: bool,
+    /// [`HardIronEstimator::is_settled`], as of the last solve.
+    settled: bool,
     field_restored: Option<f32>,
 }
 
@@ -772,6 +779,7 @@ impl HardIronEstimator {
                 turning: false,
             },
             solve: [0.0; DIM],
+            norm_weight: None,
             last_norm: 0.0,
             spike_s: 0.0,
             updates: 0,
@@ -779,6 +787,7 @@ impl HardIronEstimator {
             gated_rows: 0,
             started: false,
             converged: false,
+            settled: false,
             field_restored: None,
         })
     }
@@ -922,7 +931,9 @@ impl HardIronEstimator {
     /// Converged, and the vertical offset known as well as the horizontal
     /// one: the whole offset is applied, nothing of it is still arriving.
     pub fn is_settled(&self) -> bool {
-        self.converged && self.sigma.z <= self.known_limit()
+        // Kept with the solve, which alone moves the sigmas: every compass
+        // sample asks.
+        self.settled
     }
 
     /// `status().inclination_conflict`, without building the rest of the
@@ -970,16 +981,16 @@ impl HardIronEstimator {
 
     /// `v^T C v`: `|A v|^2 - (c . v)^2 / d`.
     fn quadratic(&self, v: &[f32; DIM]) -> f32 {
-        let mut av = [0.0f32; DIM];
-        for (j, &vj) in v.iter().enumerate() {
-            // `A` is lower triangular: column `j` starts at row `j`.
-            if vj != 0.0 {
-                for (a, row) in av.iter_mut().zip(&self.cov_a).skip(j) {
-                    *a += row[j] * vj;
-                }
-            }
-        }
-        let av2: f32 = av.iter().map(|t| t * t).sum();
+        // Whole rows (the zeros above the diagonal add nothing): loops of a
+        // fixed length, which the optimiser unrolls.
+        let av2: f32 = self
+            .cov_a
+            .iter()
+            .map(|row| {
+                let t = dot(row, v);
+                t * t
+            })
+            .sum();
         let cv = dot(&self.cov_c, v);
         av2 - cv * cv * self.cov_inv_d
     }
@@ -1278,7 +1289,8 @@ impl HardIronEstimator {
     }
 
     /// Part `part` of a block's rows: the fading (and the re-centring), the
-    /// norm row, the vertical row, the motor row, one a call. They read
+    /// norm row (its weight, then its entries), the vertical row, the motor
+    /// row, one a call. They read
     /// the estimate and its covariance from the last solve, which none of
     /// them changes, and add to the information and to `solve`, the
     /// right-hand side.
@@ -1287,14 +1299,26 @@ impl HardIronEstimator {
         self.pending = Pending::Rows(part + 1);
         match part {
             0 => self.fade(block.h, block.span_s),
+            // The norm row over two calls: its noise and weight, then its
+            // nine entries into the information.
             1 if block.turning => {
                 let (a, y, floor) = self.norm_row(&block);
-                self.add_row(&a, y, floor, block.span_s, RowKind::Norm);
+                self.norm_weight = self.weigh_row(&a, y, floor, block.span_s, RowKind::Norm);
             }
-            1 => {}
+            1 => self.norm_weight = None,
             2 => {
+                if let Some((w, nu_free)) = self.norm_weight.take() {
+                    let (a, _, _) = self.norm_row(&block);
+                    self.add_weighted(&a, w, nu_free);
+                }
+            }
+            3 => {
                 let (a, y, floor) = self.vertical_row(&block);
-                self.add_row(&a, y, floor, block.span_s, RowKind::Vertical);
+                if let Some((w, nu_free)) =
+                    self.weigh_row(&a, y, floor, block.span_s, RowKind::Vertical)
+                {
+                    self.add_weighted(&a, w, nu_free);
+                }
             }
             _ => {
                 let f = self.strength();
@@ -1401,15 +1425,18 @@ impl HardIronEstimator {
         (a, y, floor)
     }
 
-    /// Adds row `a` with measurement `y` to the information and `solve`,
-    /// weighted by its learned noise (at least `floor`, 1-sigma) and the
-    /// share of its correlation time that the block spans; a row beyond
-    /// the gate only teaches the noise.
-    #[allow(
-        clippy::needless_range_loop,
-        reason = "matrix and vector entries by index read as the algebra"
-    )]
-    fn add_row(&mut self, a: &[f32; DIM], y: f32, floor: f32, span_s: f32, kind: RowKind) {
+    /// The weight of row `a` with measurement `y` and its innovation
+    /// against `x_free`: its learned noise (at least `floor`, 1-sigma) and
+    /// the share of its correlation time that the block spans. `None` for a
+    /// row beyond the gate, which only teaches the noise.
+    fn weigh_row(
+        &mut self,
+        a: &[f32; DIM],
+        y: f32,
+        floor: f32,
+        span_s: f32,
+        kind: RowKind,
+    ) -> Option<(f32, f32)> {
         let cfg = &self.config;
         let (correlation_s, r) = match kind {
             RowKind::Norm => (cfg.correlation_s, self.r_norm),
@@ -1444,10 +1471,18 @@ impl HardIronEstimator {
         }
         if gated {
             self.gated_rows = self.gated_rows.saturating_add(1);
-            return;
+            return None;
         }
-        let w = share / var;
-        let nu_free = y - dot(a, &self.x_free);
+        Some((share / var, y - dot(a, &self.x_free)))
+    }
+
+    /// Adds row `a` with weight `w` and innovation `nu_free` to the
+    /// information and `solve`.
+    #[allow(
+        clippy::needless_range_loop,
+        reason = "matrix and vector entries by index read as the algebra"
+    )]
+    fn add_weighted(&mut self, a: &[f32; DIM], w: f32, nu_free: f32) {
         // The lower triangle only (the factorisation reads no more), and
         // the vertical row has three entries of nine.
         for i in 0..DIM {
@@ -1463,10 +1498,11 @@ impl HardIronEstimator {
     }
 
     /// Does the next part of a block's solve, if one is waiting. Call it on
-    /// every tick (the pipeline does): the fading and the block's three
-    /// rows, its factorisation (in three parts), the step, the inverse
-    /// factor (in two), the two constraint steps and the applied offset
-    /// then take one call each, [`SOLVE_CALLS`] in all, instead of all
+    /// every tick (the pipeline does, between compass samples): the fading
+    /// and the block's three rows (the norm row in two parts), its
+    /// factorisation (in four), the step, the inverse factor (in two), the
+    /// two constraint steps and the applied offset then take one call each,
+    /// [`SOLVE_CALLS`] in all, instead of all
     /// falling on the sample that ends the block. A block that ends with
     /// work still waiting finishes it first, so a caller that calls this
     /// less often than that a block pays the rest on that sample, and one
@@ -1877,6 +1913,7 @@ impl HardIronEstimator {
         // errors trade one for the other at a fixed vertical reading).
         let limit = self.known_limit();
         self.converged = sigma.x <= limit && sigma.y <= limit;
+        self.settled = self.converged && sigma.z <= limit;
     }
 }
 

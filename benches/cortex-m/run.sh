@@ -66,8 +66,8 @@ if [ "${1:-}" = --breakdown ]; then
     echo "exact instructions (exec log), N = 6, maths: ${2:-default}; markers:"
     echo "  1->2 first tick (Down), 3->4 typical tick (Down), 5->6 GNSS tick (Down),"
     echo "  7->8 the same typical tick with Euler attitude, 9->10 the same GNSS tick with Euler,"
-    echo "  11->12 a tick that ends a hard-iron block, 13->14 .. 33->34 the eleven ticks after it,"
-    echo "  35->36 the tick after the GNSS tick (which votes on its sample)"
+    echo "  11->12 a tick that ends a hard-iron block, 13->14 .. 51->52 the twenty ticks after it,"
+    echo "  53->54 the tick after the GNSS tick (which votes on its sample)"
     python3 insn_breakdown.py "$elf" "$fifo" &
     reader=$!
     "${qemu[@]}" -accel tcg,one-insn-per-tb=on -d exec,nochain -D "$fifo" -kernel "$elf"

@@ -548,12 +548,30 @@ mod marks {
     mark!(mark_34, 34);
     mark!(mark_35, 35);
     mark!(mark_36, 36);
+    mark!(mark_37, 37);
+    mark!(mark_38, 38);
+    mark!(mark_39, 39);
+    mark!(mark_40, 40);
+    mark!(mark_41, 41);
+    mark!(mark_42, 42);
+    mark!(mark_43, 43);
+    mark!(mark_44, 44);
+    mark!(mark_45, 45);
+    mark!(mark_46, 46);
+    mark!(mark_47, 47);
+    mark!(mark_48, 48);
+    mark!(mark_49, 49);
+    mark!(mark_50, 50);
+    mark!(mark_51, 51);
+    mark!(mark_52, 52);
+    mark!(mark_53, 53);
+    mark!(mark_54, 54);
 }
 
 /// Ticks after a block's tick that are bracketed: those that carry its
 /// solve ([`multirotor_compass::hard_iron::HardIronEstimator::advance`]).
 #[cfg(feature = "breakdown")]
-const AFTER_BLOCK: u8 = 11;
+const AFTER_BLOCK: u8 = 20;
 
 #[cfg(feature = "breakdown")]
 type Marks = (extern "C" fn(), extern "C" fn());
@@ -571,6 +589,15 @@ const AFTER_BLOCK_MARKS: [Marks; AFTER_BLOCK as usize] = [
     (marks::mark_29, marks::mark_30),
     (marks::mark_31, marks::mark_32),
     (marks::mark_33, marks::mark_34),
+    (marks::mark_35, marks::mark_36),
+    (marks::mark_37, marks::mark_38),
+    (marks::mark_39, marks::mark_40),
+    (marks::mark_41, marks::mark_42),
+    (marks::mark_43, marks::mark_44),
+    (marks::mark_45, marks::mark_46),
+    (marks::mark_47, marks::mark_48),
+    (marks::mark_49, marks::mark_50),
+    (marks::mark_51, marks::mark_52),
 ];
 
 /// Steps the flight (Down attitude) and brackets with markers: the first
@@ -578,9 +605,9 @@ const AFTER_BLOCK_MARKS: [Marks; AFTER_BLOCK as usize] = [
 /// hard-iron step), the first
 /// GNSS tick from then (5 -> 6), the same two ticks again with Euler
 /// attitude on a copy of the pipeline (7 -> 8, 9 -> 10), the first tick
-/// from then with a hard-iron block step (11 -> 12) and the eleven after
-/// it, which carry the block's solve (13 -> 14 to 33 -> 34), and the tick
-/// after the GNSS tick, which votes on its sample (35 -> 36).
+/// from then with a hard-iron block step (11 -> 12) and the twenty after
+/// it, which carry the block's solve (13 -> 14 to 51 -> 52), and the tick
+/// after the GNSS tick, which votes on its sample (53 -> 54).
 #[cfg(feature = "breakdown")]
 fn run() {
     let Ok(mut p) = CompassPipeline::new(config(), model()) else {
@@ -630,7 +657,7 @@ fn run() {
         } else if pick_typical {
             (marks::mark_3, marks::mark_4)
         } else if after_gnss {
-            (marks::mark_35, marks::mark_36)
+            (marks::mark_53, marks::mark_54)
         } else if pick_gnss {
             (marks::mark_5, marks::mark_6)
         } else if pick_block {
