@@ -939,7 +939,8 @@ pub struct YawBiasEstimator {
     course_votes: u32,
     course_runs: u16,
     outliers: u16,
-    /// the votes' consistency against `min_consistency`, as of the last change of `sum` or `weight`.
+    /// The votes' consistency reaches `min_consistency`, as of the last
+    /// change of `sum` or `weight`.
     consistent: bool,
     /// [`Self::is_converged`], likewise.
     converged: bool,
@@ -1097,7 +1098,6 @@ impl YawBiasEstimator {
         self.converged
     }
 
-    /// `consistency() >= min_consistency`.
     /// A GNSS sample waits for the next call of `update_valid`.
     pub(crate) fn has_deferred_sample(&self) -> bool {
         self.deferred.is_some()
