@@ -541,7 +541,7 @@ pub struct HardIronStatus {
 }
 
 /// A block's solve still to do (see [`HardIronEstimator::advance`]). Its
-/// data are in the estimator's fields (`block`, `solve`, `solve_step`),
+/// data are in the estimator's fields (`block`, `solve`, `norm_weight`),
 /// not here: a payload in the enum was copied out, unaligned and byte by
 /// byte, on every call.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -654,12 +654,11 @@ pub struct HardIronEstimator {
     sigma: Vec3,
     /// 1-sigma of `m` per axis, gauss.
     motor_sigma: Vec3,
-    /// Covariance of the current solution `x`.
-    /// The covariance of `x` as `C = A^T A - c c^T / d`: `A` the inverse of
-    /// the information's Cholesky factor (triangular until a
-    /// [`HardIronEstimator::recentre`]; the factor itself between the two
-    /// parts of a solve), `(c, 1 / d)` the inclination constraint's
-    /// rank-one step. Entries are formed where needed; the full inverse cost
+    /// The covariance of the current solution `x` as `C = A^T A - c c^T /
+    /// d`: `A` the inverse of the information's Cholesky factor, lower
+    /// triangular (the re-centring adds a column to one to its left, which
+    /// keeps it so; the factor itself while a solve is pending), `(c, 1 /
+    /// d)` the inclination constraint's rank-one step. Entries are formed where needed; the full inverse cost
     /// a 9x9 product on every block.
     cov_a: [[f32; DIM]; DIM],
     cov_c: [f32; DIM],
@@ -1323,16 +1322,7 @@ impl HardIronEstimator {
             _ => {
                 let f = self.strength();
                 let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
-                let mut rhs = self.solve;
-                self.motor_row(
-                    block.b,
-                    block.h,
-                    sigma_b,
-                    block.span_s,
-                    block.turn,
-                    &mut rhs,
-                );
-                self.solve = rhs;
+                self.motor_row(block.b, block.h, sigma_b, block.span_s, block.turn);
                 self.pending = Pending::Factor(0);
             }
         }
@@ -1498,7 +1488,8 @@ impl HardIronEstimator {
     }
 
     /// Does the next part of a block's solve, if one is waiting. Call it on
-    /// every tick (the pipeline does, between compass samples): the fading
+    /// every tick, or on those between compass samples as the pipeline
+    /// does: the fading
     /// and the block's three rows (the norm row in two parts), its
     /// factorisation (in four), the step, the inverse factor (in two), the
     /// two constraint steps and the applied offset then take one call each,
@@ -1559,15 +1550,7 @@ impl HardIronEstimator {
         clippy::needless_range_loop,
         reason = "vector entries by index read as the algebra"
     )]
-    fn motor_row(
-        &mut self,
-        b: Vec3,
-        h: f32,
-        sigma_b: f32,
-        span_s: f32,
-        turn: Option<Vec3>,
-        rhs: &mut [f32; DIM],
-    ) {
+    fn motor_row(&mut self, b: Vec3, h: f32, sigma_b: f32, span_s: f32, turn: Option<Vec3>) {
         if self.config.motor_prior_sigma <= 0.0 {
             return;
         }
@@ -1645,7 +1628,7 @@ impl HardIronEstimator {
             }
             let w = 1.0 / var;
             self.info[j][j] += w * dh * dh;
-            rhs[j] += w * dh * (yv[i] - dh * self.x_free[j]);
+            self.solve[j] += w * dh * (yv[i] - dh * self.x_free[j]);
             used = true;
         }
         // Learned as the other rows' noise: differential motor fields, a
@@ -1829,9 +1812,10 @@ impl HardIronEstimator {
     /// linearisation point, the second's rank-one step is kept beside `A`),
     /// into `solve` and the rank-one term (`cov_c`, `cov_inv_d`, which
     /// nothing reads while a solve is pending). `false` when there is no
-    /// constraint to add or the step fails (all is then as it was); the first step's innovation against everything else
-    /// known also gates the constraint: a model that the data contradict is
-    /// dropped, not forced on them.
+    /// constraint to add or the step fails (all is then as it was). The
+    /// first step's innovation against everything else known also gates the
+    /// constraint: a model that the data contradict is dropped, not forced
+    /// on them.
     fn gauss_newton(&mut self, second: bool) -> bool {
         let x_free = &self.x_free;
         let at = if second { &self.solve } else { x_free };
@@ -1839,8 +1823,9 @@ impl HardIronEstimator {
             return false;
         };
         let a = &self.cov_a;
-        // C g = A^T (A g), with `A` lower triangular.
-        let ag: [f32; DIM] = core::array::from_fn(|k| (0..=k).map(|i| a[k][i] * g[i]).sum());
+        // C g = A^T (A g), with `A` lower triangular (whole rows for `A g`,
+        // as in `quadratic`).
+        let ag: [f32; DIM] = core::array::from_fn(|k| dot(&a[k], &g));
         let cg: [f32; DIM] = core::array::from_fn(|i| (i..DIM).map(|k| a[k][i] * ag[k]).sum());
         let denom = var + dot(&g, &cg);
         if denom.is_nan() || denom <= 0.0 {

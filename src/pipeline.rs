@@ -867,16 +867,12 @@ impl<const N: usize> CompassPipeline<N> {
         let carried = match (fresh || gap, self.carried, checked.gyro, dt_s) {
             (false, Some(c), Some(w), Some(dt)) => {
                 carry_heading(c, w, checked.tilt.down(), dt, &self.config.heading)
+                    .inspect(|_| self.filter_turn += w * dt)
             }
             _ => None,
         };
         let heading = match carried {
-            Some(c) => {
-                if let (Some(w), Some(dt)) = (checked.gyro, dt_s) {
-                    self.filter_turn += w * dt;
-                }
-                Ok(c)
-            }
+            Some(c) => Ok(c),
             None => {
                 let smoothed =
                     self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
@@ -1331,17 +1327,13 @@ mod tests {
         for (roll, pitch) in [(0.0f32, 0.0f32), (0.3, -0.2), (-0.5, 0.4), (0.1, 1.2)] {
             // The down vector of ZYX roll and pitch (as `Tilt::from_euler`
             // gives it), from libm: exact whatever the `fast-math` feature.
-            let d = Vec3::new(
-                -libm::sinf(pitch),
-                libm::sinf(roll) * libm::cosf(pitch),
-                libm::cosf(roll) * libm::cosf(pitch),
-            );
+            let (sr, cr, k) = (libm::sinf(roll), libm::cosf(roll), libm::cosf(pitch));
+            let d = Vec3::new(-libm::sinf(pitch), sr * k, cr * k);
             for w in [
                 Vec3::new(0.0, 0.0, 1.0),
                 Vec3::new(0.4, -0.7, 0.2),
                 Vec3::new(-1.0, 0.3, -0.5),
             ] {
-                let (sr, cr, k) = (libm::sinf(roll), libm::cosf(roll), libm::cosf(pitch));
                 let want = (w.y * sr + w.z * cr) / k;
                 let dt = 1e-3;
                 let psi = 3.1f32;

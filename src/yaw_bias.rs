@@ -1244,29 +1244,23 @@ impl YawBiasEstimator {
             self.run_s += dt;
         }
 
-        let accel_present = input.accel_m_s2.is_some();
-        let (acceleration, course) = match input.gnss {
-            None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
-            Some(gnss) if defer => {
-                let taken = self.take_gnss(
-                    &gnss,
-                    input.forward_only,
-                    accel_present,
-                    heading,
-                    learn,
-                    level.is_some(),
-                );
-                self.deferred = Some(taken);
-                (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample)
-            }
-            Some(gnss) => self.gnss_sample(
+        let taken = input.gnss.map(|gnss| {
+            self.take_gnss(
                 &gnss,
                 input.forward_only,
-                accel_present,
+                input.accel_m_s2.is_some(),
                 heading,
                 learn,
                 level.is_some(),
-            ),
+            )
+        });
+        let (acceleration, course) = match taken {
+            None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
+            Some(taken) if defer => {
+                self.deferred = Some(taken);
+                (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample)
+            }
+            Some(taken) => self.vote_on(&taken),
         };
         // The applied bias moves only on ticks where learning is allowed, so a
         // mixed-stick turn or a frozen stretch changes it by exactly nothing.
@@ -1279,23 +1273,9 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Both methods' verdicts on a GNSS sample (`accel_ok`: this tick had a
-    /// usable accelerometer).
-    fn gnss_sample(
-        &mut self,
-        gnss: &GnssVelocity,
-        forward_only: Option<bool>,
-        accel_present: bool,
-        heading: f32,
-        learn: bool,
-        accel_ok: bool,
-    ) -> (YawBiasVerdict, YawBiasVerdict) {
-        let taken = self.take_gnss(gnss, forward_only, accel_present, heading, learn, accel_ok);
-        self.vote_on(&taken)
-    }
-
-    /// The first half of a GNSS sample's work, which reads the integral as
-    /// the sample's tick has it: the cumulative forces at the candidate
+    /// The first half of a GNSS sample's work (`accel_ok`: this tick had a
+    /// usable accelerometer), which reads the integral as the sample's tick
+    /// has it: the cumulative forces at the candidate
     /// delays, the velocity change since the reference, and why the stage
     /// is blocked, if it is.
     fn take_gnss(
@@ -1891,10 +1871,9 @@ impl YawBiasEstimator {
         }
     }
 
-    /// The estimate's change from the prior's centre, shrunk by its sigma.
-    /// A correction it is unsure of stays out: the output goes to the
-    /// prior plus the estimated change shrunk by its sigma, so a change
-    /// smaller than its own uncertainty is not applied (on a recorded
+    /// The prior's centre plus the estimate's change from it shrunk by its
+    /// sigma: a correction it is unsure of stays out, a change smaller than
+    /// its own uncertainty is not applied (on a recorded
     /// flight, five scattered votes at take-off gave -4 deg +- 4 deg,
     /// applied whole the heading was 3 deg worse for the whole flight).
     fn shrunk_target(&self) -> f32 {
