@@ -715,8 +715,9 @@ pub struct HardIronEstimator {
     solve: [f32; DIM],
     /// The norm row's weight and innovation, between its two calls.
     norm_weight: Option<(f32, f32)>,
-    /// `|b - s|` of the last accepted sample; 0 before the first.
-    last_norm: f32,
+    /// The last accepted sample's field and motor term, for the spike
+    /// check (zero before the first).
+    last_sample: (Vec3, f32),
     spike_s: f32,
     updates: u32,
     rejected_spikes: u32,
@@ -779,7 +780,7 @@ impl HardIronEstimator {
             },
             solve: [0.0; DIM],
             norm_weight: None,
-            last_norm: 0.0,
+            last_sample: (Vec3::ZERO, 0.0),
             spike_s: 0.0,
             updates: 0,
             rejected_spikes: 0,
@@ -1071,12 +1072,19 @@ impl HardIronEstimator {
         }
         if !self.started {
             self.start(field_g, h, down);
-            self.last_norm = norm;
+            self.last_sample = (field_g, h);
             return HardIronUpdate::Idle;
         }
         let cfg = self.config;
         let f = self.strength();
-        if (norm - self.last_norm).abs() > cfg.spike_threshold * f {
+        // Both samples under the correction applied now: the solve between
+        // them may have moved it by more than the threshold (a recorded
+        // flight's first turns moved the vertical offset 0.05 G in a
+        // solve, a fifth of its weak field, and two seconds of a smooth
+        // field were rejected as spikes).
+        let (last_b, last_h) = self.last_sample;
+        let last_norm = math::sqrt((last_b - self.correction_at(last_h)).norm_squared());
+        if (norm - last_norm).abs() > cfg.spike_threshold * f {
             self.spike_s += dt_s;
             if self.spike_s < cfg.spike_recovery_s {
                 self.rejected_spikes = self.rejected_spikes.saturating_add(1);
@@ -1085,7 +1093,7 @@ impl HardIronEstimator {
             self.break_blocks();
         }
         self.spike_s = 0.0;
-        self.last_norm = norm;
+        self.last_sample = (field_g, h);
         if !learn {
             self.break_blocks();
             return HardIronUpdate::Frozen;

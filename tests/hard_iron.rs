@@ -421,3 +421,37 @@ fn debug_hover() {
         i += 1;
     }
 }
+
+#[test]
+fn the_estimators_own_steps_are_not_spikes() {
+    // A smooth field never jumps, however far the applied offset moves
+    // between two samples: the first turn after a hover takes it from zero
+    // to most of a large offset within a few solves. Level flight, 100 Hz,
+    // yaw at 1 rad/s after 10 s of hover, a hard iron of 0.7 |B|.
+    let mut est = HardIronEstimator::new(HardIronConfig::default()).unwrap();
+    let earth = Vec3::new(0.1, 0.0, 0.2);
+    est.set_inclination(Some((earth.z.atan2(earth.x), 0.005)));
+    let hard_iron = Vec3::new(0.1, -0.08, 0.25);
+    let (dt, rate) = (0.01_f32, 1.0_f32);
+    let mut yaw = 0.0_f32;
+    let (mut rejected, mut first_move) = (0, None);
+    for i in 0..6000 {
+        let t = i as f32 * dt;
+        let w = if t < 10.0 { 0.0 } else { rate };
+        yaw += w * dt;
+        let (s, c) = yaw.sin_cos();
+        // The NED field in the body of a level vehicle at heading `yaw`.
+        let b = Vec3::new(c * earth.x + s * earth.y, -s * earth.x + c * earth.y, earth.z) + hard_iron;
+        let gyro = Some(Vec3::new(0.0, 0.0, w));
+        let u = est.update(b, 0.5, Vec3::new(0.0, 0.0, 1.0), gyro, dt, true);
+        rejected += usize::from(u == HardIronUpdate::RejectedSpike);
+        est.advance();
+        if first_move.is_none() && est.offset_g().norm() > 0.1 {
+            first_move = Some(t);
+        }
+    }
+    let err = (est.offset_g() - hard_iron).norm() / earth.norm();
+    println!("offset applied from t = {first_move:?} s, {rejected} samples taken for spikes, error {err:.3} |B|");
+    assert!(first_move.is_some(), "the offset was never applied");
+    assert_eq!(rejected, 0, "a smooth field was taken for spikes");
+}
