@@ -231,7 +231,8 @@ fn wrap_far(a: f32) -> f32 {
 pub enum AttitudeError {
     /// A component is NaN or infinite.
     NonFinite,
-    /// Roll outside [-pi, pi] or pitch outside [-pi/2, pi/2].
+    /// Roll beyond a whole turn (outside [-2 pi, 2 pi]: no AHRS is a turn
+    /// off, a unit is wrong) or pitch outside [-pi/2, pi/2].
     OutOfRange,
     /// A quaternion or down vector whose norm is too far from 1 (more than
     /// [`UNIT_TOLERANCE`]) to be a rotation or a direction: most likely a bug
@@ -262,7 +263,8 @@ pub const UNIT_TOLERANCE: f32 = 0.1;
 pub enum Attitude {
     /// Aerospace Z-Y-X Euler angles, radians. Costs two `sin`/`cos` pairs.
     Euler {
-        /// Roll `phi`, rad, in [-pi, pi].
+        /// Roll `phi`, rad, in [-pi, pi]; up to a turn beyond it is wrapped
+        /// (an AHRS or a log may overshoot the wrap by a sample).
         roll: f32,
         /// Pitch `theta`, rad, in [-pi/2, pi/2].
         pitch: f32,
@@ -298,10 +300,18 @@ impl Tilt {
         down: Vec3::new(0.0, 0.0, 1.0),
     };
 
-    /// From roll and pitch, radians.
+    /// From roll and pitch, radians: roll in [-2 pi, 2 pi] (wrapped to
+    /// [-pi, pi]), pitch in [-pi/2, pi/2].
     pub fn from_euler(roll: f32, pitch: f32) -> Result<Self, AttitudeError> {
-        // The range tests fail for NaN and infinities too; only then is it
-        // worth telling the two faults apart.
+        // A roll just past the wrap is the same attitude (a recorded flight
+        // logged -181 deg during a flip, 35 rows refused); one beyond a turn
+        // is a wrong unit. The range tests fail for NaN and infinities too;
+        // only then is it worth telling the two faults apart.
+        let roll = if (-PI..=PI).contains(&roll) || !(-TAU..=TAU).contains(&roll) {
+            roll
+        } else {
+            wrap_pi(roll)
+        };
         if !(-PI..=PI).contains(&roll) || !(-PI / 2.0..=PI / 2.0).contains(&pitch) {
             return Err(if roll.is_finite() && pitch.is_finite() {
                 AttitudeError::OutOfRange

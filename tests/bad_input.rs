@@ -225,7 +225,7 @@ fn bad_attitude_is_rejected() {
             }
         },
         TickError::Attitude(AttitudeError::OutOfRange),
-        "roll beyond 180 deg",
+        "roll beyond a turn",
     );
     assert_rejected(
         |t| t.attitude = Attitude::Quaternion([0.0; 4]),

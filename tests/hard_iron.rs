@@ -441,7 +441,11 @@ fn the_estimators_own_steps_are_not_spikes() {
         yaw += w * dt;
         let (s, c) = yaw.sin_cos();
         // The NED field in the body of a level vehicle at heading `yaw`.
-        let b = Vec3::new(c * earth.x + s * earth.y, -s * earth.x + c * earth.y, earth.z) + hard_iron;
+        let b = Vec3::new(
+            c * earth.x + s * earth.y,
+            -s * earth.x + c * earth.y,
+            earth.z,
+        ) + hard_iron;
         let gyro = Some(Vec3::new(0.0, 0.0, w));
         let u = est.update(b, 0.5, Vec3::new(0.0, 0.0, 1.0), gyro, dt, true);
         rejected += usize::from(u == HardIronUpdate::RejectedSpike);
@@ -451,7 +455,9 @@ fn the_estimators_own_steps_are_not_spikes() {
         }
     }
     let err = (est.offset_g() - hard_iron).norm() / earth.norm();
-    println!("offset applied from t = {first_move:?} s, {rejected} samples taken for spikes, error {err:.3} |B|");
+    println!(
+        "offset applied from t = {first_move:?} s, {rejected} samples taken for spikes, error {err:.3} |B|"
+    );
     assert!(first_move.is_some(), "the offset was never applied");
     assert_eq!(rejected, 0, "a smooth field was taken for spikes");
 }

@@ -434,14 +434,14 @@ fn bad_attitudes_are_refused() {
         ),
         (
             Attitude::Euler {
-                roll: 3.2,
+                roll: 7.0,
                 pitch: 0.0,
             },
             OutOfRange,
         ),
         (
             Attitude::Euler {
-                roll: -pi - 0.01,
+                roll: -2.0 * pi - 0.01,
                 pitch: 0.0,
             },
             OutOfRange,
@@ -479,6 +479,28 @@ fn bad_attitudes_are_refused() {
         Attitude::Down(Vec3::new(0.0, 0.0, -0.91)),
     ] {
         assert!(att.tilt().is_ok(), "{att:?}");
+    }
+    // A roll past the wrap, by up to a turn, is the same attitude wrapped.
+    for (over, wrapped) in [
+        (-pi - 0.02, pi - 0.02),
+        (pi + 0.5, -pi + 0.5),
+        (2.0 * pi - 0.1, -0.1),
+    ] {
+        let a = Attitude::Euler {
+            roll: over,
+            pitch: 0.3,
+        }
+        .tilt()
+        .unwrap()
+        .down();
+        let b = Attitude::Euler {
+            roll: wrapped,
+            pitch: 0.3,
+        }
+        .tilt()
+        .unwrap()
+        .down();
+        assert!((a - b).norm() < 1e-5, "{over}: {a:?} against {b:?}");
     }
 }
 
