@@ -337,8 +337,10 @@ fn one_hour_heading_bias_converges_and_never_drifts_away() {
 fn state_is_small_and_fixed_and_counters_saturate() {
     let size = core::mem::size_of::<CompassPipeline<N>>();
     println!("size_of::<CompassPipeline<6>>() = {size} bytes");
-    // Fixed by construction (no heap); the bound catches an accidental big buffer.
-    assert!(size > 0 && size <= 2304, "{size} bytes");
+    // Fixed by construction (no heap); the bound catches an accidental big
+    // buffer. 2312 since the spike check keeps the last sample's field and
+    // motor term (16 bytes) instead of its corrected norm.
+    assert!(size > 0 && size <= 2320, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.
