@@ -715,9 +715,11 @@ pub struct HardIronEstimator {
     solve: [f32; DIM],
     /// The norm row's weight and innovation, between its two calls.
     norm_weight: Option<(f32, f32)>,
-    /// The last accepted sample's field and motor term, for the spike
-    /// check (zero before the first).
+    /// The last accepted sample's field and motor term, and `|b - s|` of it
+    /// under the correction applied now, for the spike check (zero before
+    /// the first).
     last_sample: (Vec3, f32),
+    last_norm: f32,
     spike_s: f32,
     updates: u32,
     rejected_spikes: u32,
@@ -781,6 +783,7 @@ impl HardIronEstimator {
             solve: [0.0; DIM],
             norm_weight: None,
             last_sample: (Vec3::ZERO, 0.0),
+            last_norm: 0.0,
             spike_s: 0.0,
             updates: 0,
             rejected_spikes: 0,
@@ -1073,18 +1076,17 @@ impl HardIronEstimator {
         if !self.started {
             self.start(field_g, h, down);
             self.last_sample = (field_g, h);
+            self.last_norm = norm;
             return HardIronUpdate::Idle;
         }
         let cfg = self.config;
         let f = self.strength();
-        // Both samples under the correction applied now: the solve between
-        // them may have moved it by more than the threshold (a recorded
-        // flight's first turns moved the vertical offset 0.05 G in a
-        // solve, a fifth of its weak field, and two seconds of a smooth
-        // field were rejected as spikes).
-        let (last_b, last_h) = self.last_sample;
-        let last_norm = math::sqrt((last_b - self.correction_at(last_h)).norm_squared());
-        if (norm - last_norm).abs() > cfg.spike_threshold * f {
+        // Both samples under the correction applied now (`apply` re-takes
+        // the last one's norm): a solve between them may move it by more
+        // than the threshold (a recorded flight's first turns moved the
+        // vertical offset 0.05 G in a solve, a fifth of its weak field, and
+        // two seconds of a smooth field were rejected as spikes).
+        if (norm - self.last_norm).abs() > cfg.spike_threshold * f {
             self.spike_s += dt_s;
             if self.spike_s < cfg.spike_recovery_s {
                 self.rejected_spikes = self.rejected_spikes.saturating_add(1);
@@ -1094,6 +1096,7 @@ impl HardIronEstimator {
         }
         self.spike_s = 0.0;
         self.last_sample = (field_g, h);
+        self.last_norm = norm;
         if !learn {
             self.break_blocks();
             return HardIronUpdate::Frozen;
@@ -1721,9 +1724,8 @@ impl HardIronEstimator {
                     l[i][j] = sum / l[j][j];
                 }
             }
-            for j in i + 1..DIM {
-                l[i][j] = 0.0;
-            }
+            // Above the diagonal `cov_a` is zero already: every writer keeps
+            // it lower triangular.
             let mut s = y[i];
             for k in 0..i {
                 s -= l[i][k] * y[k];
@@ -1777,17 +1779,18 @@ impl HardIronEstimator {
             if i < from || i >= to {
                 continue;
             }
+            // In place, left to right: entry `j` of the row reads `L`'s
+            // entries `j..i` of it, none of them written yet, and the rows
+            // of `A` above.
             let inv_d = 1.0 / a[i][i];
-            let mut row = [0.0f32; DIM];
             for j in 0..i {
                 let mut s = 0.0;
                 for k in j..i {
                     s -= a[i][k] * a[k][j];
                 }
-                row[j] = s * inv_d;
+                a[i][j] = s * inv_d;
             }
-            row[i] = inv_d;
-            a[i] = row;
+            a[i][i] = inv_d;
         }
         if to < DIM {
             self.pending = Pending::Invert(to as u8);
@@ -1899,6 +1902,8 @@ impl HardIronEstimator {
                 shrink(dm.y, motor_sigma.y),
                 shrink(dm.z, motor_sigma.z),
             );
+        let (last_b, last_h) = self.last_sample;
+        self.last_norm = math::sqrt((last_b - self.correction_at(last_h)).norm_squared());
         // Converged is what the heading needs: the horizontal offset. The
         // vertical offset can stay unknown for a whole level flight without
         // a field model, and reaches the heading only through the tilt; the
@@ -2021,8 +2026,9 @@ mod tests {
     fn state_is_small() {
         // The 9x9 information matrix and the covariance's factor (kept for
         // the noise estimate), the prior and the configuration: about
-        // 1.1 KiB. Guard against it growing.
+        // 1.1 KiB. Guard against it growing (1284 since the spike check
+        // keeps the last sample and its norm under the applied correction).
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1280, "{size} bytes");
+        assert!(size <= 1284, "{size} bytes");
     }
 }
