@@ -267,8 +267,13 @@
 //!   not in (0, [`MAX_DT_S`]]) is rejected before any state changes.
 //! - A sample whose `|b - s|` jumps by more than
 //!   [`HardIronConfig::spike_threshold`] of `|B'|` from the previous accepted
-//!   one is rejected as a spike; a level that lasts
-//!   [`HardIronConfig::spike_recovery_s`] is accepted as real.
+//!   one, both under the correction applied now, is rejected as a spike; a
+//!   level that lasts [`HardIronConfig::spike_recovery_s`] is accepted as
+//!   real. (Compared with the previous sample's norm as it was corrected
+//!   then, the estimator's own steps counted: on recorded flight 112 the
+//!   first turns moved the vertical offset by 0.05 G in a solve, a fifth of
+//!   that compass's weak field, and 27 samples of a smooth field, 2.7 s, were
+//!   rejected, the heading with them.)
 //! - A solve whose result is not finite (it cannot be, with a positive
 //!   prior, but the check is cheap) leaves the previous solution in place,
 //!   with the prior's covariance (the factor is built over the old one):
@@ -581,6 +586,9 @@ struct Block {
     /// The field moved since the last block: the norm row has a turn to
     /// learn from.
     turning: bool,
+    /// Means rather than the sums the sample that ended it left
+    /// ([`HardIronEstimator::open_block`]).
+    open: bool,
 }
 
 /// Which learned noise a row has.
@@ -779,6 +787,8 @@ impl HardIronEstimator {
                 turn: None,
                 samples: 0,
                 turning: false,
+                // Nothing to open.
+                open: true,
             },
             solve: [0.0; DIM],
             norm_weight: None,
@@ -1116,32 +1126,31 @@ impl HardIronEstimator {
         if self.block_w + 0.5 * w < cfg.block_s {
             return HardIronUpdate::Idle;
         }
-        let k = 1.0 / self.block_w;
-        let (b, d, span) = (self.block_b * k, self.block_d * k, self.block_w);
-        let h = self.block_h * k;
-        let (turn, samples) = (self.block_turn, self.block_n);
+        // The sums as they are: the means, and whether the field turned,
+        // wait for the block's first part (the sample's tick is the
+        // dearer one).
+        let block = Block {
+            b: self.block_b,
+            h: self.block_h,
+            down: self.block_d,
+            span_s: self.block_w,
+            turn: self.block_turn,
+            samples: self.block_n,
+            turning: false,
+            open: false,
+        };
         self.clear_block();
         // The previous block's solve first: this block's rows start from it.
         self.finish_pending();
-        let dn = d.norm_squared();
+        // The mean down vector `d / w` shorter than 0.7 (a flip within the
+        // block), as sums.
+        let (dn, w2) = (block.down.norm_squared(), block.span_s * block.span_s);
         let f = self.strength();
-        if dn.is_nan() || dn <= 0.5 || f.is_nan() || f <= 0.0 {
+        if !(dn > 0.5 * w2 && f > 0.0) {
             return HardIronUpdate::Idle;
         }
-        let moved = (b - self.last_block).norm_squared();
-        let min_move = self.config.min_rotation_rate_rad_s * span * f;
-        let turning = self.last_block != Vec3::ZERO && moved >= min_move * min_move;
-        self.last_block = b;
         // Its rows and solve wait for the next calls of `advance`.
-        self.block = Block {
-            b,
-            h,
-            down: d * (1.0 / math::sqrt(dn)),
-            span_s: span,
-            turn,
-            samples,
-            turning,
-        };
+        self.block = block;
         self.pending = Pending::Rows(0);
         HardIronUpdate::Learned
     }
@@ -1149,6 +1158,9 @@ impl HardIronEstimator {
     /// A break in the stream (a freeze, a change of level): the next block
     /// is not compared with one from before it.
     fn break_blocks(&mut self) {
+        // A block queued but not opened yet would set `last_block` after
+        // the break.
+        self.open_block();
         self.clear_block();
         self.last_block = Vec3::ZERO;
         self.anchor = None;
@@ -1305,6 +1317,7 @@ impl HardIronEstimator {
     /// them changes, and add to the information and to `solve`, the
     /// right-hand side.
     fn learn_rows(&mut self, part: u8) {
+        self.open_block();
         let block = self.block;
         self.pending = Pending::Rows(part + 1);
         match part {
@@ -1337,6 +1350,30 @@ impl HardIronEstimator {
                 self.pending = Pending::Factor(0);
             }
         }
+    }
+
+    /// The queued block's sums made means, the down vector unit, and
+    /// whether the field moved since the last block enough for the norm
+    /// row to learn from.
+    fn open_block(&mut self) {
+        let sums = self.block;
+        if sums.open {
+            return;
+        }
+        let k = 1.0 / sums.span_s;
+        let (b, d) = (sums.b * k, sums.down * k);
+        let f = self.strength();
+        let moved = (b - self.last_block).norm_squared();
+        let min_move = self.config.min_rotation_rate_rad_s * sums.span_s * f;
+        self.block = Block {
+            b,
+            h: sums.h * k,
+            down: d * (1.0 / math::sqrt(d.norm_squared())),
+            turning: self.last_block != Vec3::ZERO && moved >= min_move * min_move,
+            open: true,
+            ..sums
+        };
+        self.last_block = b;
     }
 
     /// Old information fades back to the prior (precision and mean).
