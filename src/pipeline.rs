@@ -765,11 +765,12 @@ impl<const N: usize> CompassPipeline<N> {
 
         // The hard-iron stage's last block solve, spread over the ticks
         // after it: not onto the tick that votes on a GNSS sample (the one
-        // after the sample's), and not onto a compass sample's tick when
-        // the caller has ticks without one, which take it instead.
+        // after the sample's) nor the one after that, which settles the
+        // votes, and not onto a compass sample's tick when the caller has
+        // ticks without one, which take it instead.
         let sampled = tick.field_g.is_some();
         let between = !sampled || self.last_tick_sampled;
-        if between && !self.yaw_bias.has_deferred_sample() {
+        if between && !self.yaw_bias.has_deferred_work() {
             self.hard_iron.advance();
         }
         self.last_tick_sampled = sampled;
@@ -838,9 +839,12 @@ impl<const N: usize> CompassPipeline<N> {
                 && !self.degraded
             {
                 // A 20 s moving mean gains nothing from 200 samples a second:
-                // it takes one every INCLINATION_STEP_S with their summed weight.
+                // it takes one every INCLINATION_STEP_S with their summed
+                // weight, and not on a GNSS sample's tick (the dearest).
                 self.inclination_pending_s += dt;
-                if self.inclination.is_none() || self.inclination_pending_s >= INCLINATION_STEP_S {
+                let due =
+                    self.inclination_pending_s >= INCLINATION_STEP_S && checked.gnss.is_none();
+                if self.inclination.is_none() || due {
                     self.learn_inclination(&probe, self.inclination_pending_s);
                     self.inclination_pending_s = 0.0;
                 }

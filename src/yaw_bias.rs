@@ -857,6 +857,17 @@ struct TakenSample {
     accel_present: bool,
 }
 
+/// Work the pipeline's tick leaves to the next one: a GNSS sample taken
+/// on its tick, whose votes come at the start of the next, and then the
+/// estimate, flags and goal after those votes, on the tick after that
+/// ([`YawBiasEstimator::settle_votes`]), so that no tick pays for both.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Deferred {
+    Nothing,
+    Sample(TakenSample),
+    Votes,
+}
+
 /// The heading-bias estimator. Plain data; see the module docs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct YawBiasEstimator {
@@ -908,8 +919,8 @@ pub struct YawBiasEstimator {
     yaw_s: f32,
     stick_s: f32,
     blocked: Option<YawBiasSkip>,
-    /// A GNSS sample whose votes wait for the next tick.
-    deferred: Option<TakenSample>,
+    /// What the pipeline's next tick finishes.
+    deferred: Deferred,
 
     // Last good GNSS sample.
     have_ref: bool,
@@ -1022,7 +1033,7 @@ impl YawBiasEstimator {
             yaw_s: NEVER_S,
             stick_s: NEVER_S,
             blocked: None,
-            deferred: None,
+            deferred: Deferred::Nothing,
             have_ref: false,
             ref_v: [0.0; 2],
             ref_var: sq(config.gnss_velocity_noise_m_s),
@@ -1093,14 +1104,17 @@ impl YawBiasEstimator {
         self.blocked
     }
 
-    /// `status().converged`, without building the rest of the status.
+    /// `status().converged`, without building the rest of the status; on
+    /// the pipeline's tick that votes on a deferred sample, as of the votes
+    /// before it (they settle on the next tick).
     pub fn is_converged(&self) -> bool {
         self.converged
     }
 
-    /// A GNSS sample waits for the next call of `update_valid`.
-    pub(crate) fn has_deferred_sample(&self) -> bool {
-        self.deferred.is_some()
+    /// A GNSS sample, or the estimate after its votes, waits for the next
+    /// call of `update_valid`.
+    pub(crate) fn has_deferred_work(&self) -> bool {
+        self.deferred != Deferred::Nothing
     }
 
     fn sigma(&self) -> f32 {
@@ -1112,8 +1126,14 @@ impl YawBiasEstimator {
         }
     }
 
-    /// Counters, uncertainty and flags.
+    /// Counters, uncertainty and flags (those of every vote cast, also
+    /// while the pipeline has one to settle on its next tick).
     pub fn status(&self) -> YawBiasStatus {
+        if self.deferred == Deferred::Votes {
+            let mut settled = *self;
+            settled.settle_votes();
+            return settled.status();
+        }
         let sigma = self.sigma();
         YawBiasStatus {
             bias_rad: self.bias,
@@ -1176,9 +1196,15 @@ impl YawBiasEstimator {
         defer: bool,
     ) -> YawBiasUpdate {
         // A sample deferred from the last tick, voted on with the state as
-        // that tick left it: nothing below has moved it yet.
-        if let Some(taken) = self.deferred.take() {
-            self.vote_on(&taken);
+        // that tick left it: nothing below has moved it yet. Its estimate
+        // and flags then follow on the tick after, so that neither tick
+        // pays for both.
+        match core::mem::replace(&mut self.deferred, Deferred::Nothing) {
+            Deferred::Sample(taken) => {
+                self.vote_on(&taken, true);
+            }
+            Deferred::Votes => self.settle_votes(),
+            Deferred::Nothing => {}
         }
         let dt = input.dt_s;
         let heading = input.heading_rad;
@@ -1257,10 +1283,10 @@ impl YawBiasEstimator {
         let (acceleration, course) = match taken {
             None => (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample),
             Some(taken) if defer => {
-                self.deferred = Some(taken);
+                self.deferred = Deferred::Sample(taken);
                 (YawBiasVerdict::NoSample, YawBiasVerdict::NoSample)
             }
-            Some(taken) => self.vote_on(&taken),
+            Some(taken) => self.vote_on(&taken, false),
         };
         // The applied bias moves only on ticks where learning is allowed, so a
         // mixed-stick turn or a frozen stretch changes it by exactly nothing.
@@ -1310,7 +1336,13 @@ impl YawBiasEstimator {
     /// The second half: both methods' votes, and the integral rebased on
     /// the sample. Exact on the tick after the sample's as well, as long as
     /// it comes before that tick's integration.
-    fn vote_on(&mut self, taken: &TakenSample) -> (YawBiasVerdict, YawBiasVerdict) {
+    /// (`settle_later`: the estimate after the votes waits for
+    /// [`Self::settle_votes`], and the verdicts' steps read 0.)
+    fn vote_on(
+        &mut self,
+        taken: &TakenSample,
+        settle_later: bool,
+    ) -> (YawBiasVerdict, YawBiasVerdict) {
         let TakenSample {
             vel,
             now,
@@ -1342,9 +1374,16 @@ impl YawBiasEstimator {
                     var_dv,
                     dt_s,
                 };
-                let acc = self.acceleration_vote(now, &interval, learn, forward_only);
+                let acc = self.acceleration_vote(now, &interval, learn, forward_only, settle_later);
                 let use_course = self.config.course_with_accel || !accel_present;
-                let course = self.course_vote(vel, dt_s, heading, learn && use_course, use_course);
+                let course = self.course_vote(
+                    vel,
+                    dt_s,
+                    heading,
+                    learn && use_course,
+                    use_course,
+                    settle_later,
+                );
                 (acc, course)
             }
         };
@@ -1557,6 +1596,7 @@ impl YawBiasEstimator {
         interval: &Interval,
         learn: bool,
         forward_only: Option<bool>,
+        settle_later: bool,
     ) -> YawBiasVerdict {
         let cfg = self.config;
         let prev_valid = self.bank_valid;
@@ -1624,7 +1664,7 @@ impl YawBiasEstimator {
         let inv = 1.0 / (var * periods);
         let re = (f[0] * dv[0] + f[1] * dv[1]) * inv;
         let im = (f[1] * dv[0] - f[0] * dv[1]) * inv;
-        let (innovation, step) = self.vote([re, im], 0.0);
+        let (innovation, step) = self.vote([re, im], 0.0, settle_later);
         self.acceleration_votes = self.acceleration_votes.saturating_add(1);
         YawBiasVerdict::Used {
             innovation_rad: innovation,
@@ -1768,8 +1808,14 @@ impl YawBiasEstimator {
     /// Adds a vote, an information vector `w e^{i m}` for a measurement `m` of
     /// `rho` with weight `w`, to the sum: the gain is `w / (I + w)`, raised to
     /// `min_gain` by discounting the past, and the information is capped.
-    /// Returns the innovation `m - rho_hat` and the change of the estimate.
-    fn vote(&mut self, vote: [f32; 2], min_gain: f32) -> (f32, f32) {
+    /// Returns the innovation `m - rho_hat` and the change of the estimate
+    /// (0 when `settle_later`: the estimate then follows on the next
+    /// [`Self::update_valid`]).
+    fn vote(&mut self, vote: [f32; 2], min_gain: f32, settle_later: bool) -> (f32, f32) {
+        // The innovation is against the estimate of every earlier vote.
+        if self.deferred == Deferred::Votes {
+            self.settle_votes();
+        }
         let w = math::sqrt(sq(vote[0]) + sq(vote[1]));
         let e = wrap_pi(math::atan2(vote[1], vote[0]) - self.target);
         // `w <= MAX` is finiteness for a positive `w`, as a comparison.
@@ -1798,15 +1844,28 @@ impl YawBiasEstimator {
             self.weight *= k;
         }
         self.test_prior();
+        self.spread2 += 0.1 * (e * e - self.spread2);
+        if settle_later {
+            // The step is not known yet; nothing reads it on this path.
+            self.deferred = Deferred::Votes;
+            return (e, 0.0);
+        }
         let before = self.target;
+        self.settle_votes();
+        (e, wrap_pi(self.target - before))
+    }
+
+    /// The estimate `arg(sum)`, the flags and the goal after votes.
+    fn settle_votes(&mut self) {
         // Votes that cancel leave no direction to speak of (information at
         // most 1e-6): keep the estimate.
         if self.information2() > 1e-12 {
             self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
         }
-        self.spread2 += 0.1 * (e * e - self.spread2);
         self.refresh_flags();
-        (e, wrap_pi(self.target - before))
+        if self.deferred == Deferred::Votes {
+            self.deferred = Deferred::Nothing;
+        }
     }
 
     /// Drops the prior when this flight's votes, on their own, would count as
@@ -1922,6 +1981,7 @@ impl YawBiasEstimator {
         heading: f32,
         learn: bool,
         active: bool,
+        settle_later: bool,
     ) -> YawBiasVerdict {
         let cfg = self.config;
         let broken = self.course_broken;
@@ -1976,7 +2036,7 @@ impl YawBiasEstimator {
         let sigma = math::max(sigma_w / dv_norm, cfg.course_sigma_floor_rad);
         let (sm, cm) = math::sin_cos(wrap_pi(self.bias + e));
         let w = 1.0 / (sigma * sigma);
-        let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain);
+        let (innovation, step) = self.vote([w * cm, w * sm], cfg.course_gain, settle_later);
         self.course_votes = self.course_votes.saturating_add(1);
         self.run_voted = true;
         YawBiasVerdict::Used {
