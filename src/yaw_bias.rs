@@ -366,6 +366,17 @@
 //! starve the estimator. A gap longer than `max_gnss_gap_s` (a dropout) breaks
 //! continuity: the next sample only re-anchors.
 //!
+//! In the pipeline a sample's work is spread over three ticks, none of
+//! which also runs a part of the hard-iron solve: on its own tick the
+//! cumulative forces at the candidate delays and the velocity change are
+//! taken from the integral as that tick has it; at the start of the next,
+//! with the state as the sample's tick left it, the latency costs and both
+//! methods' votes; on the one after, the estimate `arg(sum)`, the flags
+//! and the output's goal. The applied bias therefore moves two ticks after
+//! the sample, and [`YawBiasEstimator::is_converged`] on the vote's tick is
+//! still the one before it ([`YawBiasEstimator::status`] settles the votes
+//! on a copy first). [`YawBiasEstimator::update`] does all of it at once.
+//!
 //! # Bad input
 //!
 //! A tick with any non-finite number, or `dt_s <= 0`, is refused with
