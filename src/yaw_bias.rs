@@ -1870,8 +1870,12 @@ impl YawBiasEstimator {
     fn settle_votes(&mut self) {
         // Votes that cancel leave no direction to speak of (information at
         // most 1e-6): keep the estimate.
+        // The accurate arctangent in both builds: the estimate is taken a
+        // few times a second, and `fast-math`'s 0.003 rad would be a bias
+        // on every heading (an hour-long flight's ended 0.24 deg off with
+        // it, 0.02 at ten minutes).
         if self.information2() > 1e-12 {
-            self.target = wrap_pi(math::atan2(self.sum[1], self.sum[0]));
+            self.target = wrap_pi(math::atan2_poly(self.sum[1], self.sum[0]));
         }
         self.refresh_flags();
         if self.deferred == Deferred::Votes {
