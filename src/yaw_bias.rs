@@ -2489,6 +2489,72 @@ mod tests {
     }
 
     #[test]
+    fn deferred_votes_learn_what_immediate_ones_do() {
+        // The pipeline's path (a sample voted on at the start of the next
+        // tick, its estimate settled on the one after) against votes cast
+        // on the sample's own tick: the same sums, the applied bias two
+        // ticks later.
+        let (psi, rho) = (-0.7f32, -18.0 * DEG);
+        let (sp, cp) = libm::sincosf(psi);
+        let mut now = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
+        let mut later = now;
+        let mut rng = Rng(9);
+        let mut v_hist = [0.0f32; 64];
+        let mut v = 0.0f32;
+        let ticks = (64.0 / DT) as usize;
+        let mut busy_ticks = 0;
+        for k in 0..ticks + 3 {
+            let a = if k < ticks {
+                run_profile(k as f32 * DT)
+            } else {
+                0.0
+            };
+            v += a * DT;
+            v_hist[k % 64] = v;
+            let gnss = (k < ticks && k % 40 == 39).then(|| {
+                let old = v_hist[(k + 64 - 20) % 64];
+                GnssVelocity {
+                    north_m_s: old * cp + 0.05 * rng.gauss(),
+                    east_m_s: old * sp + 0.05 * rng.gauss(),
+                    down_m_s: 0.0,
+                    speed_accuracy_m_s: None,
+                }
+            });
+            let input = YawBiasInput {
+                dt_s: DT,
+                heading_rad: wrap_pi(psi + rho + 0.01 * rng.gauss()),
+                tilt: Tilt::LEVEL,
+                gnss,
+                forward_only: None,
+                gyro_rad_s: Some(Vec3::ZERO),
+                accel_m_s2: Some(Vec3::new(a + 0.05 * rng.gauss(), 0.0, -9.81)),
+                heading_sin_cos: None,
+            };
+            now.update_valid(&input, true, false, false);
+            later.update_valid(&input, true, false, true);
+            busy_ticks += usize::from(later.has_deferred_work());
+            assert!(!now.has_deferred_work());
+        }
+        // Settled on its own tick, not only in `status`'s copy.
+        assert_eq!((now.target, now.goal), (later.target, later.goal));
+        assert_eq!(now.is_converged(), later.is_converged());
+        let (a, b) = (now.status(), later.status());
+        assert!(a.acceleration_votes >= 20, "{a:?}");
+        assert_eq!(a.acceleration_votes, b.acceleration_votes);
+        assert_eq!(a.estimate_rad, b.estimate_rad, "{a:?} {b:?}");
+        assert_eq!(a.sigma_rad, b.sigma_rad);
+        assert!(wrap_pi(a.bias_rad - rho).abs() < 1.0 * DEG, "{a:?}");
+        assert!(wrap_pi(a.bias_rad - b.bias_rad).abs() < 1e-4, "{a:?} {b:?}");
+        // Each sample leaves work for one tick, and each that voted for a
+        // second.
+        let samples = ticks / 40;
+        assert!(
+            (samples..=2 * samples).contains(&busy_ticks),
+            "{busy_ticks} ticks with deferred work for {samples} samples"
+        );
+    }
+
+    #[test]
     fn course_method_alone_recovers_the_bias() {
         for (i, &(psi, rho)) in [(0.0, 30.0 * DEG), (1.0, -25.0 * DEG)].iter().enumerate() {
             let mut est = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
