@@ -968,8 +968,9 @@ pub struct YawBiasEstimator {
     converged: bool,
 }
 
-/// A continuous GNSS interval: see [`Sample::Continuous`].
-#[derive(Clone, Copy)]
+/// A GNSS sample continuous with the last one: the velocity change, its
+/// length, its per-axis variance for the weights and the time since.
+#[derive(Clone, Copy, Debug, PartialEq)]
 struct Interval {
     dv: [f32; 2],
     dv_norm: f32,
@@ -980,14 +981,8 @@ struct Interval {
 /// What a GNSS sample did to the shared reference.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Sample {
-    /// Continuous with the last one: velocity change, its length, its per-axis
-    /// variance for the weights and the time since.
-    Continuous {
-        dv: [f32; 2],
-        dv_norm: f32,
-        var_dv: f32,
-        dt_s: f32,
-    },
+    /// Continuous with the last one.
+    Continuous(Interval),
     /// Skipped for the given reason; nothing re-anchored.
     Skipped(YawBiasSkip),
     /// The sample became the new reference without a vote.
@@ -1195,10 +1190,10 @@ impl YawBiasEstimator {
     /// With `defer`, a GNSS sample is only taken on its tick (the forces at
     /// the candidate delays and the velocity change, read as this tick has
     /// them) and voted on at the start of the next call (its verdicts are
-    /// then not returned), with the state exactly as this tick leaves it:
-    /// the dearest tick's work is split in two, the votes fall on a tick
-    /// without a GNSS or (between compass samples) a compass sample, and
-    /// the applied bias moves one tick later.
+    /// then not returned), with the state exactly as this tick leaves it;
+    /// the estimate, flags and goal after the votes follow at the start of
+    /// the call after that. The dearest tick's work is split in three, and
+    /// the applied bias moves two ticks later.
     pub(crate) fn update_valid(
         &mut self,
         input: &YawBiasInput,
@@ -1354,43 +1349,30 @@ impl YawBiasEstimator {
         taken: &TakenSample,
         settle_later: bool,
     ) -> (YawBiasVerdict, YawBiasVerdict) {
-        let TakenSample {
-            vel,
-            now,
-            sample,
-            heading_rad: heading,
-            learn,
-            forward_only,
-            accel_present,
-        } = *taken;
-        let verdicts = match sample {
+        let (vel, learn) = (taken.vel, taken.learn);
+        let verdicts = match taken.sample {
             Sample::Skipped(why) => (YawBiasVerdict::Skipped(why), YawBiasVerdict::Skipped(why)),
             Sample::Reanchored => {
-                self.set_bank(now);
+                self.set_bank(taken.now);
                 self.end_run();
                 self.phase = Phase::Idle;
                 self.course_step(vel, speed_of(vel), 0.0);
                 let v = YawBiasVerdict::Skipped(YawBiasSkip::Discontinuity);
                 (v, v)
             }
-            Sample::Continuous {
-                dv,
-                dv_norm,
-                var_dv,
-                dt_s,
-            } => {
-                let interval = Interval {
-                    dv,
-                    dv_norm,
-                    var_dv,
-                    dt_s,
-                };
-                let acc = self.acceleration_vote(now, &interval, learn, forward_only, settle_later);
-                let use_course = self.config.course_with_accel || !accel_present;
+            Sample::Continuous(interval) => {
+                let acc = self.acceleration_vote(
+                    taken.now,
+                    &interval,
+                    learn,
+                    taken.forward_only,
+                    settle_later,
+                );
+                let use_course = self.config.course_with_accel || !taken.accel_present;
                 let course = self.course_vote(
                     vel,
-                    dt_s,
-                    heading,
+                    interval.dt_s,
+                    taken.heading_rad,
                     learn && use_course,
                     use_course,
                     settle_later,
@@ -1585,12 +1567,12 @@ impl YawBiasEstimator {
         let dt_s = self.since_ref_s;
         let var_dv = var + self.ref_var;
         self.set_ref(v, var);
-        Sample::Continuous {
+        Sample::Continuous(Interval {
             dv,
             dv_norm: jump,
             var_dv,
             dt_s,
-        }
+        })
     }
 
     fn set_ref(&mut self, v: [f32; 2], var: f32) {
@@ -1869,11 +1851,11 @@ impl YawBiasEstimator {
     /// The estimate `arg(sum)`, the flags and the goal after votes.
     fn settle_votes(&mut self) {
         // Votes that cancel leave no direction to speak of (information at
-        // most 1e-6): keep the estimate.
-        // The accurate arctangent in both builds: the estimate is taken a
-        // few times a second, and `fast-math`'s 0.003 rad would be a bias
-        // on every heading (an hour-long flight's ended 0.24 deg off with
-        // it, 0.02 at ten minutes).
+        // most 1e-6): keep the estimate. The accurate arctangent in both
+        // builds: the estimate is taken a few times a second, and
+        // `fast-math`'s 0.003 rad would be a bias on every heading (an
+        // hour-long flight's ended 0.24 deg off with it, 0.02 at ten
+        // minutes).
         if self.information2() > 1e-12 {
             self.target = wrap_pi(math::atan2_poly(self.sum[1], self.sum[0]));
         }
