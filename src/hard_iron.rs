@@ -897,6 +897,11 @@ impl HardIronEstimator {
         field_g - self.correction_at(motor_term)
     }
 
+    /// `|corrected(field_g, motor_term)|`, what the spike check compares.
+    fn corrected_norm(&self, field_g: Vec3, motor_term: f32) -> f32 {
+        math::sqrt(self.corrected(field_g, motor_term).norm_squared())
+    }
+
     /// The learned field strength `|B'|` as this sensor sees it, gauss:
     /// `Some` once converged (or when restored with a value).
     pub fn field_strength_g(&self) -> Option<f32> {
@@ -1073,7 +1078,7 @@ impl HardIronEstimator {
         let d2 = down.norm_squared();
         let positive_finite = |x: f32| x > 0.0 && x <= f32::MAX;
         let h = motor_term;
-        let norm = math::sqrt((field_g - self.correction_at(h)).norm_squared());
+        let norm = self.corrected_norm(field_g, h);
         if !(positive_finite(b2)
             && (0.9..=1.1).contains(&d2)
             && dt_s > 0.0
@@ -1317,7 +1322,9 @@ impl HardIronEstimator {
     /// them changes, and add to the information and to `solve`, the
     /// right-hand side.
     fn learn_rows(&mut self, part: u8) {
-        self.open_block();
+        if part == 0 {
+            self.open_block();
+        }
         let block = self.block;
         self.pending = Pending::Rows(part + 1);
         match part {
@@ -1356,10 +1363,10 @@ impl HardIronEstimator {
     /// whether the field moved since the last block enough for the norm
     /// row to learn from.
     fn open_block(&mut self) {
-        let sums = self.block;
-        if sums.open {
+        if self.block.open {
             return;
         }
+        let sums = self.block;
         let k = 1.0 / sums.span_s;
         let (b, d) = (sums.b * k, sums.down * k);
         let f = self.strength();
@@ -1940,7 +1947,7 @@ impl HardIronEstimator {
                 shrink(dm.z, motor_sigma.z),
             );
         let (last_b, last_h) = self.last_sample;
-        self.last_norm = math::sqrt((last_b - self.correction_at(last_h)).norm_squared());
+        self.last_norm = self.corrected_norm(last_b, last_h);
         // Converged is what the heading needs: the horizontal offset. The
         // vertical offset can stay unknown for a whole level flight without
         // a field model, and reaches the heading only through the tilt; the
