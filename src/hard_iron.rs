@@ -155,6 +155,53 @@
 //! corrected field should have, with whatever part of the offset is still
 //! held back.
 //!
+//! # A restored calibration: kept, or dropped
+//!
+//! A saved offset ([`HardIronEstimator::restore`]) is the prior, 1-sigma
+//! [`HardIronConfig::restored_sigma`] (3 % of `|B'|`): the flight's data
+//! must make a case before it moves. The prior is stated about the centre
+//! of the unknowns and stays so when they are re-centred on the flight's
+//! collective (`recentre`), so it holds the offset at the collective the
+//! vehicle flies at. Carried along with the unknowns instead, it held the
+//! offset at the first sample's collective, a take-off's, and left the one
+//! in flight free to move with the motor field's broad prior.
+//!
+//! A calibration can be wrong, too: a new payload, a moved GNSS mast,
+//! another vehicle's file. Every [`RESTORED_TEST_BLOCKS`] solves the flight
+//! is tested against it: where the offset would sit with a cold start's
+//! prior instead (`u = (I - delta C3)^-1 d` by Woodbury, from the current
+//! solution and the offset's 3x3 block `C3` of its covariance: no second
+//! solve), against the calibration, with both uncertainties. Chi-square
+//! with three degrees of freedom where the calibration is right; beyond
+//! [`RESTORED_GATE_CHI2`] (20, one in 5000) the calibration is **dropped**
+//! and the offset learned as from a cold start: prior zero at zero command
+//! with [`HardIronConfig::prior_sigma`], the norm and vertical rows'
+//! learned scatter back at its floor, and
+//! [`HardIronStatus::calibration_dropped`] set.
+//!
+//! - All three axes go together. On recorded flight 118, started from the
+//!   autopilot's ground calibration, the data put the vertical offset about
+//!   0.09 G from it (a vertical motor field that a calibration with the
+//!   motors stopped cannot see); kept, that vertical pulled the lateral
+//!   offset 0.03-0.05 G through the covariance of a flight at one heading,
+//!   and the heading ended 7.2 deg against the calibration's 5.1. Dropping
+//!   only the axes that fail the test, each with the others held, dropped
+//!   the lateral one, the victim, and left the vertical.
+//! - The scatter starts again because it was learned against the wrong
+//!   offset: a calibration a fifth of `|B|` off on the simulator's standard
+//!   flight raised it to 4 % of `|B|` (against 0.5 % from cold), the
+//!   statistic stayed under 30 and the estimate ended 0.11 of `|B|` off
+//!   (cold start 0.03). As done, the four standard flights end 0.004-0.051
+//!   off (cold 0.004-0.031) and the four hostile ones 0.03-0.08 (cold
+//!   0.05-0.09): `a_stale_restored_calibration_is_dropped_and_relearned`.
+//! - On the recorded flights the statistic peaks at 5-14 where the
+//!   autopilot's calibration is kept (112, 16, 181, 218, log171) and at 42
+//!   and 52 where the flight contradicts it (log0036, 118); those two then
+//!   end at 1.3 and 4.1 deg against the calibration's 1.4 and 5.1.
+//!
+//! The test costs a 3x3 block of the covariance and two 3x3 inverses, once
+//! every eight solves and only while a restored calibration is in force.
+//!
 //! # The collective motor field, learned in flight
 //!
 //! A vehicle that never had a ground ramp ([`crate::motor`]) carries its
@@ -299,6 +346,14 @@ const CONSTRAINT_AFTER_SIGMA: f32 = 0.1;
 /// Innovation of the inclination constraint, in its sigmas, beyond which
 /// the model is taken to contradict the flight and is dropped.
 pub const CONSTRAINT_GATE_SIGMAS: f32 = 4.0;
+
+/// Chi-square (three degrees of freedom) of the flight against a restored
+/// calibration beyond which the calibration is dropped: one in 5000 where
+/// it is right.
+pub const RESTORED_GATE_CHI2: f32 = 20.0;
+
+/// Solves between two tests of a restored calibration against the flight.
+pub const RESTORED_TEST_BLOCKS: u32 = 8;
 
 /// Number of unknowns: `s` (3), `m` (3), `k0`, `k1`, `v`.
 const DIM: usize = 9;
@@ -543,6 +598,11 @@ pub struct HardIronStatus {
     /// by more than [`CONSTRAINT_GATE_SIGMAS`] (a model for the wrong place
     /// or date, or a local anomaly beyond its allowance).
     pub inclination_conflict: bool,
+    /// The restored calibration was dropped: this flight's data contradict
+    /// it beyond [`RESTORED_GATE_CHI2`] (a new payload, a moved mast, a
+    /// calibration from another vehicle), and the offset is learned as from
+    /// a cold start. Worth saving anew once converged.
+    pub calibration_dropped: bool,
 }
 
 /// A block's solve still to do (see [`HardIronEstimator::advance`]). Its
@@ -737,6 +797,8 @@ pub struct HardIronEstimator {
     /// [`HardIronEstimator::is_settled`], as of the last solve.
     settled: bool,
     field_restored: Option<f32>,
+    /// The restored offset was contradicted by the flight and dropped.
+    calibration_dropped: bool,
 }
 
 impl HardIronEstimator {
@@ -802,6 +864,7 @@ impl HardIronEstimator {
             converged: false,
             settled: false,
             field_restored: None,
+            calibration_dropped: false,
         })
     }
 
@@ -986,6 +1049,7 @@ impl HardIronEstimator {
             gated_rows: self.gated_rows,
             inclination_prior: self.inclination.is_some() && !self.inclination_conflict,
             inclination_conflict: self.inclination_conflict,
+            calibration_dropped: self.calibration_dropped,
         }
     }
 
@@ -1306,13 +1370,126 @@ impl HardIronEstimator {
                 }
             }
         }
-        // The prior stays diagonal in the new unknowns, with the same
-        // precisions: it is broad, and where it is all there is (the motor
-        // field in a flight without throttle changes) the two agree to
-        // `dh^2` of the offset's prior.
+        // The right-hand side is a covector: `T^-T` of it.
+        for &(to, from) in &pairs {
+            if let Some(&r) = self.solve.get(to) {
+                axpy_at(&mut self.solve, from, -dh * r);
+            }
+        }
+        self.reexpress_prior(dh, &pairs);
         self.applied += self.applied_motor * dh;
         self.h0 += dh;
         self.update_strength();
+    }
+
+    /// The prior about the new centre after [`Self::recentre`]'s transform,
+    /// which turned it into `T^-T P T^-1`: stated about the centre, the prior
+    /// stays diagonal there with the same precisions, so that a restored
+    /// offset is kept at the collective the vehicle flies at (carried along,
+    /// it would pin the offset at the first sample's collective, a
+    /// take-off's, and leave the one at the flight's own free to move with
+    /// the motor field's broad prior) and so that
+    /// [`Self::contradicts_calibration`] can take its part out. With a
+    /// cold start's broad prior the two differ by `dh^2` of it.
+    ///
+    /// For `P` diagonal, `Q = P - T^-T P T^-1` is `dh P_to` at (from, to)
+    /// and `-dh^2 P_to` at (from, from); the information gains `Q` and the
+    /// right-hand side `Q (x0 - x_free)`.
+    fn reexpress_prior(&mut self, dh: f32, pairs: &[(usize, usize)]) {
+        for &(to, from) in pairs {
+            let (Some(&p), Some(&x0_to), Some(&x0_from), Some(&x_to), Some(&x_from)) = (
+                self.prior_info.get(to),
+                self.prior_mean.get(to),
+                self.prior_mean.get(from),
+                self.x_free.get(to),
+                self.x_free.get(from),
+            ) else {
+                continue;
+            };
+            let (q_cross, q_diag) = (dh * p, -dh * dh * p);
+            if let Some(row) = self.info.get_mut(from) {
+                axpy_at(row, to, q_cross);
+                axpy_at(row, from, q_diag);
+            }
+            axpy_at(
+                &mut self.solve,
+                from,
+                q_cross * (x0_to - x_to) + q_diag * (x0_from - x_from),
+            );
+            axpy_at(&mut self.solve, to, q_cross * (x0_from - x_from));
+        }
+    }
+
+    /// Whether the flight contradicts a restored calibration (see the
+    /// module docs): tested once every [`RESTORED_TEST_BLOCKS`] solves with
+    /// the last solve's estimate and covariance.
+    fn contradicts_calibration(&self) -> bool {
+        if !self.is_restored()
+            || self.calibration_dropped
+            || self.prior_sigma_g <= 0.0
+            || !self.updates.is_multiple_of(RESTORED_TEST_BLOCKS)
+        {
+            return false;
+        }
+        let cfg = &self.config;
+        let restored = 1.0 / (self.prior_sigma_g * self.prior_sigma_g);
+        let ratio = cfg.restored_sigma / cfg.prior_sigma;
+        let delta = restored * (1.0 - ratio * ratio);
+        // With `delta` of precision taken off the three axes (Woodbury on
+        // the offset's block `C3` of the covariance): the offset would sit
+        // `u = M^-1 d` from the calibration, `M = I - delta C3`, with
+        // covariance `C3 M^-1`; against the calibration's own `1 / p`, the
+        // statistic `u^T (C3 M^-1 + I / p)^-1 u` is chi-square with three
+        // degrees of freedom where the calibration is right.
+        let c3: [[f32; 3]; 3] =
+            core::array::from_fn(|i| core::array::from_fn(|j| self.cov_at(i, j)));
+        let m: [[f32; 3]; 3] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| f32::from(u8::from(i == j)) - delta * c3[i][j])
+        });
+        let Some(m_inv) = inverse3(&m) else {
+            return false;
+        };
+        let d: [f32; 3] = core::array::from_fn(|i| self.x[i] - self.prior_mean[i]);
+        let u = mul3(&m_inv, &d);
+        let v: [[f32; 3]; 3] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                (0..3).map(|k| c3[i][k] * m_inv[k][j]).sum::<f32>()
+                    + f32::from(u8::from(i == j)) / restored
+            })
+        });
+        let Some(v_inv) = inverse3(&v) else {
+            return false;
+        };
+        let w = mul3(&v_inv, &u);
+        u[0] * w[0] + u[1] * w[1] + u[2] * w[2] > RESTORED_GATE_CHI2
+    }
+
+    /// Drops the restored calibration: the offset gets a cold start's
+    /// prior, zero at zero command with [`HardIronConfig::prior_sigma`], and
+    /// the norm and vertical rows' learned scatter starts again from its
+    /// floor (see the module docs). The information the flight has given
+    /// stays. Returns what the change adds to `e - L x_free` on each axis,
+    /// for the caller to add once `solve` is set.
+    fn drop_calibration(&mut self) -> [f32; 3] {
+        self.calibration_dropped = true;
+        self.prior_offset = Vec3::ZERO;
+        self.field_restored = None;
+        self.r_norm = 0.0;
+        self.r_vert = 0.0;
+        let cfg = &self.config;
+        let ratio = cfg.restored_sigma / cfg.prior_sigma;
+        // With prior `(p, x0)` becoming `(p', x0')`, `e - L x` at `x_free`
+        // gains `(p - p') (x_free - x0) + p' (x0' - x0)`. The prior is
+        // diagonal about the centre (`reexpress_prior`), so this is exact.
+        core::array::from_fn(|i| {
+            let (p, x0) = (self.prior_info[i], self.prior_mean[i]);
+            let p_cold = p * ratio * ratio;
+            let x0_cold = self.h0 * self.prior_mean[M + i];
+            self.prior_info[i] = p_cold;
+            self.prior_mean[i] = x0_cold;
+            self.info[i][i] -= p - p_cold;
+            (p - p_cold) * (self.x_free[i] - x0) + p_cold * (x0_cold - x0)
+        })
     }
 
     /// Part `part` of a block's rows: the fading (and the re-centring), the
@@ -1398,6 +1575,11 @@ impl HardIronEstimator {
     /// Then the block's motor term `h` moves the reference, and the
     /// unknowns are re-centred when it has left their centre.
     fn fade(&mut self, h: f32, span_s: f32) {
+        let dropped = if self.contradicts_calibration() {
+            self.drop_calibration()
+        } else {
+            [0.0; 3]
+        };
         let keep = 1.0 - math::min(span_s / self.config.memory_s, 1.0);
         for i in 0..DIM {
             for v in &mut self.info[i][..i] {
@@ -1406,6 +1588,10 @@ impl HardIronEstimator {
             let p = self.prior_info[i];
             self.info[i][i] = p + (self.info[i][i] - p) * keep;
             self.solve[i] = (1.0 - keep) * p * (self.prior_mean[i] - self.x_free[i]);
+        }
+        // A dropped calibration's share, faded with the rest of the data.
+        for (s, d) in self.solve.iter_mut().zip(dropped) {
+            *s += keep * d;
         }
         // The mean of every block so far, becoming a moving mean over
         // REFERENCE_TAU_S: the first blocks (a take-off) do not set it.
@@ -1965,6 +2151,37 @@ fn strength_of(x: &[f32; DIM], h: f32) -> f32 {
     let s2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
     let sm = x[0] * x[M] + x[1] * x[M + 1] + x[2] * x[M + 2];
     math::sqrt(math::max(x[K0] + h * x[K1] + s2 + 2.0 * h * sm, 0.0))
+}
+
+/// `v[i] += k`, without a panic path.
+fn axpy_at(v: &mut [f32; DIM], i: usize, k: f32) {
+    if let Some(x) = v.get_mut(i) {
+        *x += k;
+    }
+}
+
+/// `a^-1` of a 3x3 matrix by its adjugate; `None` when singular or not
+/// finite.
+fn inverse3(a: &[[f32; 3]; 3]) -> Option<[[f32; 3]; 3]> {
+    let cof = |i: usize, j: usize| {
+        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
+        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
+        a[r0][c0] * a[r1][c1] - a[r0][c1] * a[r1][c0]
+    };
+    let det = a[0][0] * cof(0, 0) + a[0][1] * cof(0, 1) + a[0][2] * cof(0, 2);
+    if !(det.abs() > 0.0 && math::is_finite(det)) {
+        return None;
+    }
+    let k = 1.0 / det;
+    let inv: [[f32; 3]; 3] = core::array::from_fn(|i| core::array::from_fn(|j| cof(j, i) * k));
+    inv.iter()
+        .flatten()
+        .all(|v| math::is_finite(*v))
+        .then_some(inv)
+}
+
+fn mul3(a: &[[f32; 3]; 3], v: &[f32; 3]) -> [f32; 3] {
+    core::array::from_fn(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
 }
 
 fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {

@@ -56,6 +56,11 @@ fn fly_with(
     let mut last_t: Option<f64> = None;
     let mut i = 0;
     while let Some(tick) = sim.step(None) {
+        // Ticks without a compass sample (a slow compass) have nothing to
+        // learn from.
+        if tick.row.mag_g.is_none() {
+            continue;
+        }
         let b = tamper(i, sample(&tick));
         if let Some(t0) = last_t {
             seen(
@@ -287,6 +292,7 @@ fn a_restored_calibration_is_kept() {
             worst <= 0.01,
             "seed {seed}: a correct calibration moved by {worst} of |B|"
         );
+        assert!(!est.status().calibration_dropped, "seed {seed}");
     }
 }
 
@@ -460,4 +466,43 @@ fn the_estimators_own_steps_are_not_spikes() {
     );
     assert!(first_move.is_some(), "the offset was never applied");
     assert_eq!(rejected, 0, "a smooth field was taken for spikes");
+}
+
+/// The field strength at the first tick and the true offset there.
+fn first_truth(scenario: &Scenario) -> (Vec3, f32) {
+    let tick = Simulator::new(scenario.clone()).step(None).unwrap();
+    (tick.truth.hard_iron_g, tick.truth.earth_body_g.norm())
+}
+
+#[test]
+fn a_stale_restored_calibration_is_dropped_and_relearned() {
+    // A calibration a fifth of |B| off (a new payload, a moved GNSS mast),
+    // over six restored sigmas on every axis: a flight with turns
+    // contradicts it, and it must end about where a cold start ends.
+    let mut ends = Vec::new();
+    for seed in 0..4 {
+        for scenario in [Scenario::standard(seed), Scenario::hostile(seed)] {
+            let name = scenario.name.clone();
+            let (truth, field) = first_truth(&scenario);
+            let stale = truth + Vec3::new(0.12, -0.12, 0.10) * field;
+            let mut est =
+                HardIronEstimator::restore(HardIronConfig::default(), stale, Vec3::ZERO, None)
+                    .unwrap();
+            let run = fly_with(scenario.clone(), &mut est, true, |_, b| b, |_, _| {});
+            let (_, cold) = fly(scenario, true);
+            let (end, cold_end) = (rel_at(&run, f64::INFINITY), rel_at(&cold, f64::INFINITY));
+            println!("{name} seed {seed}: stale 0.2 of |B| ends {end:.4} (cold {cold_end:.4})");
+            assert!(est.status().calibration_dropped, "{name} seed {seed}");
+            // The calibration goes once the data contradict it, so the
+            // flight after that is shorter than a cold start's: the worst
+            // end is standard seed 0's, 0.051 against 0.031 from cold.
+            assert!(
+                end <= cold_end + 0.025,
+                "{name} seed {seed}: {end} against {cold_end} from cold"
+            );
+            ends.push(end);
+        }
+    }
+    let (_, median, worst) = stats(ends);
+    println!("stale calibrations end: median {median:.4}, worst {worst:.4} of |B|");
 }
