@@ -1423,6 +1423,7 @@ impl HardIronEstimator {
     /// Whether the flight contradicts a restored calibration (see the
     /// module docs): tested once every [`RESTORED_TEST_BLOCKS`] solves with
     /// the last solve's estimate and covariance.
+    #[inline(never)]
     fn contradicts_calibration(&self) -> bool {
         if !self.is_restored()
             || self.calibration_dropped
@@ -2162,6 +2163,7 @@ fn axpy_at(v: &mut [f32; DIM], i: usize, k: f32) {
 
 /// `a^-1` of a 3x3 matrix by its adjugate; `None` when singular or not
 /// finite.
+#[inline(never)]
 fn inverse3(a: &[[f32; 3]; 3]) -> Option<[[f32; 3]; 3]> {
     let cof = |i: usize, j: usize| {
         let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);

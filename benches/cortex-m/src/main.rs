@@ -32,7 +32,9 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use multirotor_compass::motor::MotorModel;
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
-use multirotor_compass::pipeline::{CompassPipeline, Output, PipelineConfig, Status, Tick};
+use multirotor_compass::pipeline::{
+    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
+};
 use multirotor_compass::{HeadingConfig, Tilt, Vec3, magnetic_heading};
 
 use flight::{AttitudeAs, Flight};
@@ -251,14 +253,19 @@ struct Pass {
     converged: u64,
 }
 
-fn replay(attitude: AttitudeAs) -> Pass {
-    let cold = match CompassPipeline::new(config(), model()) {
-        Ok(p) => p,
+fn replay(attitude: AttitudeAs) -> (Pass, Calibration<N>) {
+    match CompassPipeline::new(config(), model()) {
+        Ok(p) => replay_from(p, attitude),
         Err(e) => {
             hprintln!("config refused: {}", e.parameter);
             stop(debug::EXIT_FAILURE)
         }
-    };
+    }
+}
+
+/// The flight from `cold` (a new pipeline, or one started from a saved
+/// calibration), and the calibration it ends with.
+fn replay_from(cold: CompassPipeline<N>, attitude: AttitudeAs) -> (Pass, Calibration<N>) {
     let mut pass = Pass {
         typical: Stats::new(),
         imu_only: Stats::new(),
@@ -295,7 +302,7 @@ fn replay(attitude: AttitudeAs) -> Pass {
             pass.converged += u64::from(out.status.contains(both));
         }
     }
-    pass
+    (pass, p.calibration())
 }
 
 fn print_row(name: &str, down: u64, euler: u64, target: &str, note: core::fmt::Arguments) {
@@ -312,8 +319,18 @@ fn print_row(name: &str, down: u64, euler: u64, target: &str, note: core::fmt::A
 #[cfg(not(feature = "breakdown"))]
 fn run() {
     let (ovh, ovh_stack) = overhead();
-    let down = replay(flight::down);
-    let euler = replay(flight::euler);
+    let (down, learned) = replay(flight::down);
+    let (euler, _) = replay(flight::euler);
+    // Started from the calibration the flight ends with: the same flight
+    // with a restored calibration's test against the data on every eighth
+    // solve.
+    let restored = match CompassPipeline::with_calibration(config(), &learned) {
+        Ok(p) => replay_from(p, flight::down).0,
+        Err(e) => {
+            hprintln!("calibration refused: {}", e.parameter);
+            stop(debug::EXIT_FAILURE)
+        }
+    };
 
     let cfg = HeadingConfig::default();
     let mut heading = Stats::new();
@@ -470,6 +487,16 @@ fn run() {
         format_args!(
             "instructions, every tick from t = 60 s ({} ticks: IMU 400 Hz, compass 100 Hz, GNSS 5 Hz)",
             d.all.n
+        ),
+    );
+    print_row(
+        "worst, restored",
+        restored.all.max_insns(ovh),
+        restored.all.max_insns(ovh),
+        "<= 1.5x compass",
+        format_args!(
+            "instructions, the most expensive tick from t = 60 s started from a saved calibration (the one the flight ends with; Down in both columns); mean per tick {}",
+            restored.all.mean(ovh)
         ),
     );
     print_row(
