@@ -602,6 +602,9 @@ impl<const N: usize> CompassPipeline<N> {
     /// Replaces everything learned with `cal` (the time base is kept).
     ///
     /// A calibration with invalid values is refused and the pipeline is left as it was.
+    /// The hard iron is then the prior of the in-flight estimator: kept unless the
+    /// flight's data contradict it, and dropped when they do
+    /// ([`HardIronStatus::calibration_dropped`] in [`CompassPipeline::diagnostics`]).
     pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), ConfigError> {
         cal.motor.validate().map_err(|_| ConfigError {
             parameter: "calibration.motor",
