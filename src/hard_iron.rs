@@ -177,7 +177,10 @@
 //! and the offset learned as from a cold start: prior zero at zero command
 //! with [`HardIronConfig::prior_sigma`], the norm and vertical rows'
 //! learned scatter back at its floor, and
-//! [`HardIronStatus::calibration_dropped`] set.
+//! [`HardIronStatus::calibration_dropped`] set. Within the gate, and once
+//! the flight knows the horizontal offset at least as well as the
+//! calibration does, it is **confirmed**
+//! ([`HardIronStatus::calibration_confirmed`]); testing goes on.
 //!
 //! - All three axes go together. On recorded flight 118, started from the
 //!   autopilot's ground calibration, the data put the vertical offset about
@@ -194,10 +197,21 @@
 //!   (cold start 0.03). As done, the four standard flights end 0.004-0.051
 //!   off (cold 0.004-0.031) and the four hostile ones 0.03-0.08 (cold
 //!   0.05-0.09): `a_stale_restored_calibration_is_dropped_and_relearned`.
-//! - On the recorded flights the statistic peaks at 5-14 where the
-//!   autopilot's calibration is kept (112, 16, 181, 218, log171) and at 42
-//!   and 52 where the flight contradicts it (log0036, 118); those two then
-//!   end at 1.3 and 4.1 deg against the calibration's 1.4 and 5.1.
+//! - Until it is confirmed, a restored calibration does not make the
+//!   estimator [settled](HardIronEstimator::is_settled), so the pipeline's
+//!   disturbance checks, which take the corrected field for the truth, do
+//!   not freeze the learning on its word. Another vehicle's calibration,
+//!   38-64 % of `|B|` off, used to stay (33-64 % off at the end, the heading
+//!   13-82 deg RMS: every turn of the worst looked like a disturbance); it
+//!   is now dropped and the flights end within 0.4 % of `|B|` and 0.1 deg of
+//!   a cold start (`another_vehicles_calibration_is_dropped`). Restored at
+//!   the truth on eight hostile flights (soft iron, misalignment, a late
+//!   compass, tilt errors), it is never dropped.
+//! - On the recorded flights started from the autopilot's calibration, the
+//!   statistic peaks at 5-12 on 16, 181, 218 and log171, which keep it, and
+//!   passes the gate on 118, 112 and log0036 (kept, it went on to 52 on
+//!   118 and 42 on log0036), which drop it and end at 3.56, 8.55 and 1.43
+//!   deg against the calibration's 5.08, 9.36 and 1.42.
 //!
 //! The test costs a 3x3 block of the covariance and two 3x3 inverses, once
 //! every eight solves and only while a restored calibration is in force.
@@ -603,6 +617,11 @@ pub struct HardIronStatus {
     /// calibration from another vehicle), and the offset is learned as from
     /// a cold start. Worth saving anew once converged.
     pub calibration_dropped: bool,
+    /// The restored calibration was confirmed: this flight's data agree with
+    /// it and know the horizontal offset at least as well as it does. Until
+    /// then (or until it is dropped) [`HardIronEstimator::is_settled`] is
+    /// `false`.
+    pub calibration_confirmed: bool,
 }
 
 /// A block's solve still to do (see [`HardIronEstimator::advance`]). Its
@@ -799,6 +818,8 @@ pub struct HardIronEstimator {
     field_restored: Option<f32>,
     /// The restored offset was contradicted by the flight and dropped.
     calibration_dropped: bool,
+    /// The restored offset was confirmed by the flight.
+    calibration_confirmed: bool,
 }
 
 impl HardIronEstimator {
@@ -865,6 +886,7 @@ impl HardIronEstimator {
             settled: false,
             field_restored: None,
             calibration_dropped: false,
+            calibration_confirmed: false,
         })
     }
 
@@ -1011,10 +1033,14 @@ impl HardIronEstimator {
 
     /// Converged, and the vertical offset known as well as the horizontal
     /// one: the whole offset is applied, nothing of it is still arriving.
+    /// A restored calibration counts only once this flight's data have
+    /// confirmed it (see the module docs): checks that take the corrected
+    /// field for the truth must not freeze learning on the word of a
+    /// calibration that may be another vehicle's.
     pub fn is_settled(&self) -> bool {
         // Kept with the solve, which alone moves the sigmas: every compass
         // sample asks.
-        self.settled
+        self.settled && (self.calibration_confirmed || !self.is_restored())
     }
 
     /// `status().inclination_conflict`, without building the rest of the
@@ -1050,6 +1076,7 @@ impl HardIronEstimator {
             inclination_prior: self.inclination.is_some() && !self.inclination_conflict,
             inclination_conflict: self.inclination_conflict,
             calibration_dropped: self.calibration_dropped,
+            calibration_confirmed: self.calibration_confirmed,
         }
     }
 
@@ -1389,7 +1416,7 @@ impl HardIronEstimator {
     /// it would pin the offset at the first sample's collective, a
     /// take-off's, and leave the one at the flight's own free to move with
     /// the motor field's broad prior) and so that
-    /// [`Self::contradicts_calibration`] can take its part out. With a
+    /// [`Self::test_calibration`] can take its part out. With a
     /// cold start's broad prior the two differ by `dh^2` of it.
     ///
     /// For `P` diagonal, `Q = P - T^-T P T^-1` is `dh P_to` at (from, to)
@@ -1420,17 +1447,22 @@ impl HardIronEstimator {
         }
     }
 
-    /// Whether the flight contradicts a restored calibration (see the
-    /// module docs): tested once every [`RESTORED_TEST_BLOCKS`] solves with
-    /// the last solve's estimate and covariance.
+    /// What the flight says of a restored calibration (see the module
+    /// docs), tested once every [`RESTORED_TEST_BLOCKS`] solves with the
+    /// last solve's estimate and covariance: `Some(false)` when it
+    /// contradicts it, `Some(true)` when it agrees and knows the horizontal
+    /// offset at least as well as the calibration does, `None` otherwise
+    /// (not restored, dropped already, not a testing solve, too little
+    /// evidence). A confirmed calibration is tested on: more of the flight
+    /// may contradict it.
     #[inline(never)]
-    fn contradicts_calibration(&self) -> bool {
+    fn test_calibration(&self) -> Option<bool> {
         if !self.is_restored()
             || self.calibration_dropped
             || self.prior_sigma_g <= 0.0
             || !self.updates.is_multiple_of(RESTORED_TEST_BLOCKS)
         {
-            return false;
+            return None;
         }
         let cfg = &self.config;
         let restored = 1.0 / (self.prior_sigma_g * self.prior_sigma_g);
@@ -1447,9 +1479,7 @@ impl HardIronEstimator {
         let m: [[f32; 3]; 3] = core::array::from_fn(|i| {
             core::array::from_fn(|j| f32::from(u8::from(i == j)) - delta * c3[i][j])
         });
-        let Some(m_inv) = inverse3(&m) else {
-            return false;
-        };
+        let m_inv = inverse3(&m)?;
         let d: [f32; 3] = core::array::from_fn(|i| self.x[i] - self.prior_mean[i]);
         let u = mul3(&m_inv, &d);
         let v: [[f32; 3]; 3] = core::array::from_fn(|i| {
@@ -1458,11 +1488,18 @@ impl HardIronEstimator {
                     + f32::from(u8::from(i == j)) / restored
             })
         });
-        let Some(v_inv) = inverse3(&v) else {
-            return false;
-        };
+        let v_inv = inverse3(&v)?;
         let w = mul3(&v_inv, &u);
-        u[0] * w[0] + u[1] * w[1] + u[2] * w[2] > RESTORED_GATE_CHI2
+        let chi2 = u[0] * w[0] + u[1] * w[1] + u[2] * w[2];
+        if chi2.is_nan() {
+            return None;
+        }
+        if chi2 > RESTORED_GATE_CHI2 {
+            return Some(false);
+        }
+        // `v - I / p` is the offset's covariance without the calibration.
+        let known = (0..2).all(|i| v[i][i] <= 2.0 / restored);
+        known.then_some(true)
     }
 
     /// Drops the restored calibration: the offset gets a cold start's
@@ -1576,10 +1613,13 @@ impl HardIronEstimator {
     /// Then the block's motor term `h` moves the reference, and the
     /// unknowns are re-centred when it has left their centre.
     fn fade(&mut self, h: f32, span_s: f32) {
-        let dropped = if self.contradicts_calibration() {
-            self.drop_calibration()
-        } else {
-            [0.0; 3]
+        let dropped = match self.test_calibration() {
+            Some(false) => self.drop_calibration(),
+            Some(true) => {
+                self.calibration_confirmed = true;
+                [0.0; 3]
+            }
+            None => [0.0; 3],
         };
         let keep = 1.0 - math::min(span_s / self.config.memory_s, 1.0);
         for i in 0..DIM {

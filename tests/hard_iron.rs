@@ -506,3 +506,30 @@ fn a_stale_restored_calibration_is_dropped_and_relearned() {
     let (_, median, worst) = stats(ends);
     println!("stale calibrations end: median {median:.4}, worst {worst:.4} of |B|");
 }
+
+#[test]
+fn a_restored_calibration_is_kept_on_hostile_flights() {
+    // Soft iron, a misaligned and late compass and tilt errors: the data
+    // fit the truth less well, and must still not contradict it.
+    for seed in 0..8 {
+        let scenario = Scenario::hostile(seed);
+        let (truth, _) = first_truth(&scenario);
+        let mut est =
+            HardIronEstimator::restore(HardIronConfig::default(), truth, Vec3::ZERO, None).unwrap();
+        let run = fly_with(scenario.clone(), &mut est, true, |_, b| b, |_, _| {});
+        let (_, cold) = fly(scenario, true);
+        let worst = run.iter().map(Point::rel).fold(0.0, f32::max);
+        let (end, cold_end) = (rel_at(&run, f64::INFINITY), rel_at(&cold, f64::INFINITY));
+        println!(
+            "hostile seed {seed}: restored at the truth, worst {worst:.4}, ends {end:.4} (cold {cold_end:.4})"
+        );
+        assert!(!est.status().calibration_dropped, "seed {seed}");
+        // It moves (0.2-4.9 % of |B|: soft iron puts the best sphere's
+        // centre off the true offset), and never ends farther than a cold
+        // start does (the closest, seed 5: 0.044 against 0.047).
+        assert!(
+            end <= cold_end + 0.01,
+            "seed {seed}: {end} against {cold_end} from cold"
+        );
+    }
+}

@@ -322,3 +322,44 @@ fn a_blocked_heading_bias_stage_says_so() {
         }
     }
 }
+
+/// Another vehicle's saved calibration (its hard iron is not this one's):
+/// the flight contradicts it, the hard-iron estimator drops it and says so,
+/// and the flight ends as a cold start's does.
+#[test]
+fn another_vehicles_calibration_is_dropped() {
+    let (a, a_cal) = scenario(5);
+    let learned = fly(&a, &a_cal.motor)
+        .final_calibration
+        .expect("calibration");
+    for seed in [6, 7, 8] {
+        let (b, b_cal) = scenario(seed);
+        let wrong = Calibration {
+            motor: b_cal.motor,
+            ..learned
+        };
+        let warm = fly_with(&b, &wrong, PipelineConfig::default(), |_, _| {});
+        let cold = fly(&b, &b_cal.motor);
+        let dropped = warm
+            .final_diagnostics
+            .is_some_and(|d| d.hard_iron.calibration_dropped);
+        let last = |r: &multirotor_compass::evaluate::FlightRecord<N>| {
+            *r.hard_iron_error_pct.last().expect("ticks")
+        };
+        let (w, c) = (warm.final_stats(0.25), cold.final_stats(0.25));
+        println!(
+            "seed {seed}: restored {:.1} % of |B| off, ends {:.2} % (cold {:.2} %), last quarter's heading RMS {:.2} deg (cold {:.2}), dropped {dropped}",
+            warm.hard_iron_error_pct[0],
+            last(&warm),
+            last(&cold),
+            w.rms,
+            c.rms
+        );
+        // Before the calibration could be dropped they ended 33-64 % of |B|
+        // off, the heading 13-82 deg RMS: with 64 % off, the disturbance
+        // check took every turn for a disturbance and froze the learning.
+        assert!(dropped, "seed {seed}");
+        assert!(last(&warm) <= last(&cold) + 1.0, "seed {seed}");
+        assert!(w.rms <= c.rms + 0.5, "seed {seed}");
+    }
+}
