@@ -1038,9 +1038,9 @@ impl HardIronEstimator {
     /// field for the truth must not freeze learning on the word of a
     /// calibration that may be another vehicle's.
     pub fn is_settled(&self) -> bool {
-        // Kept with the solve, which alone moves the sigmas: every compass
-        // sample asks.
-        self.settled && (self.calibration_confirmed || !self.is_restored())
+        // Kept with the solve, which alone moves the sigmas and the
+        // calibration's verdict: every compass sample asks.
+        self.settled
     }
 
     /// `status().inclination_conflict`, without building the rest of the
@@ -2182,7 +2182,9 @@ impl HardIronEstimator {
         // errors trade one for the other at a fixed vertical reading).
         let limit = self.known_limit();
         self.converged = sigma.x <= limit && sigma.y <= limit;
-        self.settled = self.converged && sigma.z <= limit;
+        self.settled = self.converged
+            && sigma.z <= limit
+            && (self.calibration_confirmed || !self.is_restored());
     }
 }
 
