@@ -1498,7 +1498,7 @@ impl HardIronEstimator {
             return Some(false);
         }
         // `v - I / p` is the offset's covariance without the calibration.
-        let known = (0..2).all(|i| v[i][i] <= 2.0 / restored);
+        let known = math::max(v[0][0], v[1][1]) <= 2.0 / restored;
         known.then_some(true)
     }
 
