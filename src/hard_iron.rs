@@ -2306,6 +2306,109 @@ mod tests {
         }
     }
 
+    /// Runs a spread solve from `solve` to the solution's step (no
+    /// inclination prior: the constraint steps add nothing).
+    fn run_solve(est: &mut HardIronEstimator) {
+        est.pending = Pending::Factor(0);
+        while !matches!(est.pending, Pending::Idle | Pending::Constrain(_)) {
+            est.advance();
+        }
+    }
+
+    fn spd_matrix(scale: f32) -> [[f32; DIM]; DIM] {
+        let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
+        });
+        core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                scale
+                    * ((0..DIM).map(|k| a[i][k] * a[j][k]).sum::<f32>()
+                        + f32::from(u8::from(i == j)))
+            })
+        })
+    }
+
+    #[test]
+    fn recentring_keeps_the_prior_about_the_centre() {
+        // A restored offset and motor field, no data: after the centre
+        // moves by `dh` the posterior is the prior about the new centre, its
+        // offset as sure as it was restored.
+        let s0 = Vec3::new(0.05, -0.02, 0.08);
+        let m0 = Vec3::new(0.01, 0.03, -0.02);
+        let mut est = HardIronEstimator::restore(HardIronConfig::default(), s0, m0, None).unwrap();
+        let d = Vec3::new(0.0, 0.0, 1.0);
+        est.update(Vec3::new(0.2, 0.0, 0.4), 0.1, d, None, 0.01, true);
+        let sigma_s = est.prior_sigma_g;
+        let dh = 0.4;
+        est.recentre(dh);
+        run_solve(&mut est);
+        for i in 0..3 {
+            let var = est.cov_at(i, i);
+            assert!(
+                (var.sqrt() - sigma_s).abs() < 1e-3 * sigma_s,
+                "axis {i}: sigma {} against {sigma_s}",
+                var.sqrt()
+            );
+            assert!((est.x_free[i] - est.prior_mean[i]).abs() < 1e-6);
+        }
+        let o = Vec3::new(est.x_free[0], est.x_free[1], est.x_free[2]);
+        assert!((o - (s0 + m0 * (0.1 + dh))).norm() < 1e-6, "{o:?}");
+    }
+
+    #[test]
+    fn a_dropped_calibration_solves_as_a_cold_prior_would() {
+        // The same information from data, `D` and `d`, under the restored
+        // prior then dropped, and under the cold prior from the start.
+        let mut est = HardIronEstimator::restore(
+            HardIronConfig::default(),
+            Vec3::new(0.05, -0.02, 0.08),
+            Vec3::new(0.01, 0.03, -0.02),
+            None,
+        )
+        .unwrap();
+        est.update(
+            Vec3::new(0.2, 0.0, 0.4),
+            0.3,
+            Vec3::new(0.0, 0.0, 1.0),
+            None,
+            0.01,
+            true,
+        );
+        let data = spd_matrix(200.0);
+        let d: [f32; DIM] = core::array::from_fn(|i| (i as f32 - 4.0) * 3.0);
+        let with_prior = |est: &HardIronEstimator| -> HardIronEstimator {
+            let mut e = *est;
+            e.info = core::array::from_fn(|i| {
+                core::array::from_fn(|j| data[i][j] + if i == j { e.prior_info[i] } else { 0.0 })
+            });
+            e.solve = core::array::from_fn(|i| d[i] + e.prior_info[i] * e.prior_mean[i]);
+            e.x_free = [0.0; DIM];
+            run_solve(&mut e);
+            e
+        };
+        let mut restored = with_prior(&est);
+        let added = restored.drop_calibration();
+        restored.solve = core::array::from_fn(|i| added.get(i).copied().unwrap_or(0.0));
+        run_solve(&mut restored);
+
+        let cfg = HardIronConfig::default();
+        let ratio = cfg.restored_sigma / cfg.prior_sigma;
+        let mut cold = est;
+        for i in 0..3 {
+            cold.prior_info[i] *= ratio * ratio;
+            cold.prior_mean[i] = cold.h0 * cold.prior_mean[M + i];
+        }
+        let cold = with_prior(&cold);
+        for i in 0..DIM {
+            let (a, b) = (restored.x_free[i], cold.x_free[i]);
+            assert!(
+                (a - b).abs() < 1e-4 * (1.0 + b.abs()),
+                "{i}: {a} against {b}"
+            );
+        }
+        assert!(restored.calibration_dropped && !restored.is_restored());
+    }
+
     #[test]
     fn config_is_validated() {
         assert!(HardIronConfig::default().validate().is_ok());
