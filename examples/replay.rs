@@ -17,7 +17,8 @@
 //!
 //! `--start-from-autopilot` restores the trace's `autopilot_hard_iron_g` (the
 //! recording autopilot's ground calibration) as the starting hard iron, as
-//! firmware restores a saved calibration.
+//! firmware restores a saved calibration, and says at the end whether the
+//! flight confirmed it, contradicted it (it is then dropped) or neither.
 
 #[path = "support/log_args.rs"]
 mod log_args;
@@ -114,6 +115,25 @@ fn run() -> Result<(), String> {
             h.y,
             h.z,
             last.yaw_bias_rad.to_degrees()
+        );
+    }
+    if from_autopilot {
+        let hi = &diagnostics.hard_iron;
+        let zero = trace
+            .meta
+            .autopilot_hard_iron_g()
+            .is_some_and(|h| h.norm_squared() == 0.0);
+        println!(
+            "the autopilot's hard iron, restored: {}",
+            if zero {
+                "zero (the trace's field is calibrated already), which is a cold start"
+            } else if hi.calibration_dropped {
+                "dropped, the flight contradicts it (learned as from cold)"
+            } else if hi.calibration_confirmed {
+                "kept, the flight confirms it"
+            } else {
+                "kept, the flight neither confirms nor contradicts it"
+            }
         );
     }
     let deg = |r: Option<f32>| {
