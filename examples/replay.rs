@@ -6,9 +6,7 @@
 //! ```
 //!
 //! `CALIBRATION` is a file written by the `fit` example, or `none` for no
-//! motor model. `--start-from-autopilot` restores the trace's
-//! `autopilot_hard_iron_g` (the recording autopilot's ground calibration) as
-//! the starting hard iron, as firmware restores a saved calibration. A `.ulg` or `.bin` log is imported in memory first, with the
+//! motor model. A `.ulg` or `.bin` log is imported in memory first, with the
 //! same options as the `import` example. Writes one output row per input row
 //! (see the README) and, on the terminal, the heading against the trace's
 //! reference heading (`ref_yaw`, or `true_yaw` for a simulated trace) when it
