@@ -2198,6 +2198,27 @@ mod tests {
         }
     }
 
+    /// The GNSS velocity of a run along the course `(sin, cos)` on every
+    /// 40th tick `k` (5 Hz), 0.1 s late and with 5 cm/s of noise per axis;
+    /// `hist` holds the forward speed of the last 64 ticks by `k % 64`.
+    fn late_gnss(
+        k: usize,
+        hist: &[f32; 64],
+        (s, c): (f32, f32),
+        rng: &mut Rng,
+    ) -> Option<GnssVelocity> {
+        const LATE_TICKS: usize = 20;
+        (k % 40 == 39).then(|| {
+            let old = hist[(k + hist.len() - LATE_TICKS) % hist.len()];
+            GnssVelocity {
+                north_m_s: old * c + 0.05 * rng.gauss(),
+                east_m_s: old * s + 0.05 * rng.gauss(),
+                down_m_s: 0.0,
+                speed_accuracy_m_s: None,
+            }
+        })
+    }
+
     /// Straight runs along the true heading `psi` (no velocity loop: the
     /// course is the nose), fed through the estimator; returns it.
     fn fly(
@@ -2210,29 +2231,16 @@ mod tests {
         seed: u64,
     ) {
         let mut rng = Rng(seed);
-        let latency = 0.1;
         let steps = (seconds / DT) as usize;
         let mut v_fwd_hist = [0.0f32; 64];
         let mut v_fwd = 0.0f32;
-        let (s, c) = libm::sincosf(psi);
+        let course = libm::sincosf(psi);
         for k in 0..steps {
             let t = k as f32 * DT;
             let a = run_profile(t);
             v_fwd += a * DT;
-            let slot = k % v_fwd_hist.len();
-            v_fwd_hist[slot] = v_fwd;
-            let gnss = if k % 40 == 39 {
-                let back = (latency / DT) as usize;
-                let old = v_fwd_hist[(k + v_fwd_hist.len() - back) % v_fwd_hist.len()];
-                Some(GnssVelocity {
-                    north_m_s: old * c + 0.05 * rng.gauss(),
-                    east_m_s: old * s + 0.05 * rng.gauss(),
-                    down_m_s: 0.0,
-                    speed_accuracy_m_s: None,
-                })
-            } else {
-                None
-            };
+            v_fwd_hist[k % 64] = v_fwd;
+            let gnss = late_gnss(k, &v_fwd_hist, course, &mut rng);
             let accel = Vec3::new(a + 0.05 * rng.gauss(), 0.05 * rng.gauss(), -9.81);
             let input = YawBiasInput {
                 dt_s: DT,
@@ -2418,7 +2426,7 @@ mod tests {
         let c = tilt.nose_horizontal();
         assert!(c < 0.55);
         let (psi, rho) = (1.2f32, 12.0 * DEG);
-        let (sp, cp) = libm::sincosf(psi);
+        let course = libm::sincosf(psi);
         let (st, ct) = libm::sincosf(pitch);
         let (sr, cr) = libm::sincosf(roll);
         let mut public = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
@@ -2430,15 +2438,7 @@ mod tests {
             let a = run_profile(k as f32 * DT);
             v += a * DT;
             v_hist[k % 64] = v;
-            let gnss = (k % 40 == 39).then(|| {
-                let old = v_hist[(k + 64 - 20) % 64];
-                GnssVelocity {
-                    north_m_s: old * cp + 0.05 * rng.gauss(),
-                    east_m_s: old * sp + 0.05 * rng.gauss(),
-                    down_m_s: 0.0,
-                    speed_accuracy_m_s: None,
-                }
-            });
+            let gnss = late_gnss(k, &v_hist, course, &mut rng);
             // The levelled specific force (forward push, gravity) into the body.
             let (fx, fy, fz) = (a + 0.05 * rng.gauss(), 0.05 * rng.gauss(), -9.81f32);
             let (gx, gz) = (ct * fx - st * fz, st * fx + ct * fz);
@@ -2477,7 +2477,7 @@ mod tests {
         // on the sample's own tick: the same sums, the applied bias two
         // ticks later.
         let (psi, rho) = (-0.7f32, -18.0 * DEG);
-        let (sp, cp) = libm::sincosf(psi);
+        let course = libm::sincosf(psi);
         let mut now = YawBiasEstimator::new(YawBiasConfig::default()).unwrap();
         let mut later = now;
         let mut rng = Rng(9);
@@ -2493,15 +2493,11 @@ mod tests {
             };
             v += a * DT;
             v_hist[k % 64] = v;
-            let gnss = (k < ticks && k % 40 == 39).then(|| {
-                let old = v_hist[(k + 64 - 20) % 64];
-                GnssVelocity {
-                    north_m_s: old * cp + 0.05 * rng.gauss(),
-                    east_m_s: old * sp + 0.05 * rng.gauss(),
-                    down_m_s: 0.0,
-                    speed_accuracy_m_s: None,
-                }
-            });
+            let gnss = if k < ticks {
+                late_gnss(k, &v_hist, course, &mut rng)
+            } else {
+                None
+            };
             let input = YawBiasInput {
                 dt_s: DT,
                 heading_rad: wrap_pi(psi + rho + 0.01 * rng.gauss()),
