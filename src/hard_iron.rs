@@ -1387,6 +1387,9 @@ impl HardIronEstimator {
                 axpy(a, to, from, dh);
             }
             axpy(&mut self.cov_c, to, from, dh);
+            // The right-hand side is a covector: `T^-T` of it, as the rows
+            // of `L` below.
+            axpy(&mut self.solve, from, to, -dh);
         }
         for &(to, from) in &pairs {
             if let Some(src) = self.info.get(to).copied()
@@ -1395,12 +1398,6 @@ impl HardIronEstimator {
                 for (d, s) in dst.iter_mut().zip(src) {
                     *d -= dh * s;
                 }
-            }
-        }
-        // The right-hand side is a covector: `T^-T` of it.
-        for &(to, from) in &pairs {
-            if let Some(&r) = self.solve.get(to) {
-                axpy_at(&mut self.solve, from, -dh * r);
             }
         }
         self.reexpress_prior(dh, &pairs);
