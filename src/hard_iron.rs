@@ -2239,15 +2239,7 @@ mod tests {
         reason = "matrix entries by index read as the algebra"
     )]
     fn spread_solve_solves_and_inverts() {
-        // A symmetric positive definite matrix: A A^T + I.
-        let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
-            core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
-        });
-        let m: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
-            core::array::from_fn(|j| {
-                (0..DIM).map(|k| a[i][k] * a[j][k]).sum::<f32>() + if i == j { 1.0 } else { 0.0 }
-            })
-        });
+        let m = spd_matrix(1.0);
         let e: [f32; DIM] = core::array::from_fn(|i| i as f32 - 3.0);
         let solve = |info: [[f32; DIM]; DIM]| {
             let mut est = HardIronEstimator::new(HardIronConfig::default()).unwrap();
@@ -2312,6 +2304,7 @@ mod tests {
         }
     }
 
+    /// A symmetric positive definite matrix: `scale (A A^T + I)`.
     fn spd_matrix(scale: f32) -> [[f32; DIM]; DIM] {
         let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
             core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
