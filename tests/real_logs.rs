@@ -114,14 +114,16 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
     } else {
         f64::INFINITY
     };
+    let scored =
+        |r: &TraceRow| flown(r) && t_fly0.is_some_and(|t0| r.t_s >= t0 + SKIP_S) && r.t_s <= t_max;
     // (t, raw, pipeline, autopilot) errors on the scored rows, deg.
     let mut rows = Vec::new();
     let mut last = None;
     for (i, (row, out)) in trace.rows.iter().zip(outputs).enumerate() {
-        let (Some(t0), Some(reference)) = (t_fly0, row.ref_yaw_rad) else {
+        let Some(reference) = row.ref_yaw_rad else {
             continue;
         };
-        if !flown(row) || row.t_s < t0 + SKIP_S || row.t_s > t_max {
+        if !scored(row) {
             continue;
         }
         last = Some(i);
@@ -180,15 +182,10 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
         Vec3::ZERO
     };
     let strength = |s: Vec3, m: Vec3| -> Vec<f32> {
-        let t_max = if name == "ardupilot_quad_ac344_log0036" {
-            143.5
-        } else {
-            f64::INFINITY
-        };
         trace
             .rows
             .iter()
-            .filter(|r| flown(r) && t_fly0.is_some_and(|t0| r.t_s >= t0 + SKIP_S) && r.t_s <= t_max)
+            .filter(|r| scored(r))
             .filter_map(|r| r.mag_g.map(|b| (b - s - m * motor_term(r)).norm()))
             .collect()
     };
