@@ -486,20 +486,8 @@ fn bad_attitudes_are_refused() {
         (pi + 0.5, -pi + 0.5),
         (2.0 * pi - 0.1, -0.1),
     ] {
-        let a = Attitude::Euler {
-            roll: over,
-            pitch: 0.3,
-        }
-        .tilt()
-        .unwrap()
-        .down();
-        let b = Attitude::Euler {
-            roll: wrapped,
-            pitch: 0.3,
-        }
-        .tilt()
-        .unwrap()
-        .down();
+        let down = |roll| Attitude::Euler { roll, pitch: 0.3 }.tilt().unwrap().down();
+        let (a, b) = (down(over), down(wrapped));
         assert!((a - b).norm() < 1e-5, "{over}: {a:?} against {b:?}");
     }
 }
