@@ -28,12 +28,12 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BatchSize, Bencher, Criterion, criterion_group, criterion_main};
-use multirotor_compass::evaluate::fit_motor_model;
+use multirotor_compass::host::evaluate::fit_motor_model;
+use multirotor_compass::host::replay::{TimeBase, tick_from_row};
+use multirotor_compass::host::sim::{Scenario, Simulator};
 use multirotor_compass::motor::MotorModel;
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
 use multirotor_compass::pipeline::{CompassPipeline, PipelineConfig, Tick};
-use multirotor_compass::replay::{TimeBase, tick_from_row};
-use multirotor_compass::sim::{Scenario, Simulator};
 use multirotor_compass::yaw_bias::{YawBiasEstimator, YawBiasInput};
 use multirotor_compass::{
     HardIronConfig, HardIronEstimator, HeadingConfig, Tilt, Vec3, magnetic_heading,

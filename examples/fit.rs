@@ -9,15 +9,15 @@
 //! vehicle still and level, all motors stopped, then each motor ramped up
 //! and down alone, then all stopped again. The per-motor table is printed and
 //! the calibration file (format `multirotor-compass-calibration-1`, see
-//! `multirotor_compass::calibration_file`) is written to `CALIBRATION`. Any
+//! `multirotor_compass::host::calibration_file`) is written to `CALIBRATION`. Any
 //! error ends the program with a message and a non-zero exit status.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
 
-use multirotor_compass::calibration_file;
+use multirotor_compass::host::calibration_file;
+use multirotor_compass::host::trace::{Trace, TraceKind, read_trace_file};
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig, MotorFitReport, SampleUse};
-use multirotor_compass::trace::{Trace, TraceKind, read_trace_file};
 
 const USAGE: &str = "usage: fit RAMP.csv CALIBRATION";
 

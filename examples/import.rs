@@ -14,7 +14,7 @@ mod log_args;
 use std::process::ExitCode;
 
 use multirotor_compass::host::import::import_file;
-use multirotor_compass::trace::write_trace_file;
+use multirotor_compass::host::trace::write_trace_file;
 
 fn main() -> ExitCode {
     match run() {

@@ -25,14 +25,14 @@ mod plot;
 
 use std::process::ExitCode;
 
-use multirotor_compass::calibration_file;
+use multirotor_compass::host::calibration_file;
 use multirotor_compass::host::import::{LogFormat, import_file};
+use multirotor_compass::host::replay::{ReplayRun, replay_run, write_outputs};
 use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
 };
+use multirotor_compass::host::trace::{Trace, read_trace_file};
 use multirotor_compass::pipeline::{Calibration, Output};
-use multirotor_compass::replay::{ReplayRun, replay_run, write_outputs};
-use multirotor_compass::trace::{Trace, read_trace_file};
 use multirotor_compass::with_motor_count;
 
 fn main() -> ExitCode {

@@ -27,9 +27,9 @@ mod plot;
 
 use std::process::ExitCode;
 
-use multirotor_compass::evaluate::{STAGES, fit_motor_model, fit_table, fly};
-use multirotor_compass::sim::{Scenario, Simulator, Steering};
-use multirotor_compass::trace::write_trace_file;
+use multirotor_compass::host::evaluate::{STAGES, fit_motor_model, fit_table, fly};
+use multirotor_compass::host::sim::{Scenario, Simulator, Steering};
+use multirotor_compass::host::trace::write_trace_file;
 use multirotor_compass::with_motor_count;
 
 struct Options {

@@ -19,17 +19,7 @@ pub mod pipeline;
 pub mod yaw_bias;
 
 #[cfg(feature = "std")]
-pub mod calibration_file;
-#[cfg(feature = "std")]
-pub mod evaluate;
-#[cfg(feature = "import")]
 pub mod host;
-#[cfg(feature = "std")]
-pub mod replay;
-#[cfg(feature = "std")]
-pub mod sim;
-#[cfg(feature = "std")]
-pub mod trace;
 
 // The rule: every type a caller of `CompassPipeline` (and of the ground
 // fit) names is here at the root; each stage's own types for using it

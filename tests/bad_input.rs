@@ -7,12 +7,12 @@
 //! their calibrations must be equal. Where a bad *optional* input is dropped,
 //! the tick must behave exactly as if that input had been absent.
 
-use multirotor_compass::evaluate::fit_motor_model;
+use multirotor_compass::host::evaluate::fit_motor_model;
+use multirotor_compass::host::replay::{TimeBase, tick_from_row};
+use multirotor_compass::host::sim::{Scenario, Simulator, Steering};
 use multirotor_compass::pipeline::{
     CompassPipeline, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
 };
-use multirotor_compass::replay::{TimeBase, tick_from_row};
-use multirotor_compass::sim::{Scenario, Simulator, Steering};
 use multirotor_compass::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, AttitudeError, Vec3};
 

@@ -5,7 +5,7 @@
 //! are `|s_applied - s| / |B'|`. Run with `--nocapture` to see the figures.
 
 use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator, HardIronUpdate};
-use multirotor_compass::sim::{Scenario, Script, SimTick, Simulator};
+use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator};
 use multirotor_compass::{Tilt, Vec3};
 
 const MOTOR_COMPENSATION: f32 = 0.95;

@@ -498,7 +498,7 @@ fn bad_attitudes_are_refused() {
 /// reference hard iron and motor interference taken off.
 #[test]
 fn simulated_field_gives_true_yaw_plus_bias() {
-    use multirotor_compass::sim::{Scenario, Simulator};
+    use multirotor_compass::host::sim::{Scenario, Simulator};
     let cfg = HeadingConfig::default();
     let mut sc = Scenario::standard(11);
     // Noise-free readings, so any disagreement is a convention, not noise.

@@ -17,9 +17,9 @@
 //! Beside them, the recorded flights (README): 1.8–10.9 deg with no ground
 //! calibration.
 
-use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
+use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
+use multirotor_compass::host::sim::Scenario;
 use multirotor_compass::pipeline::{Calibration, PipelineConfig};
-use multirotor_compass::sim::Scenario;
 
 const N: usize = 6;
 const SEEDS: u64 = 10;

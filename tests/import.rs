@@ -17,9 +17,9 @@
 mod common;
 
 use multirotor_compass::host::import::{ImportOptions, Px4Mag, import_file};
+use multirotor_compass::host::replay::replay;
+use multirotor_compass::host::trace::{Trace, read_trace_file};
 use multirotor_compass::pipeline::Calibration;
-use multirotor_compass::replay::replay;
-use multirotor_compass::trace::{Trace, read_trace_file};
 use multirotor_compass::with_motor_count;
 
 /// Shared trace, its raw log, and whether it is a PX4 one.
@@ -90,7 +90,7 @@ fn options_like(csv: &Trace, px4: bool) -> ImportOptions {
 fn max_diff(
     a: &Trace,
     b: &Trace,
-    f: impl Fn(&multirotor_compass::trace::TraceRow) -> Vec<f64>,
+    f: impl Fn(&multirotor_compass::host::trace::TraceRow) -> Vec<f64>,
 ) -> f64 {
     a.rows
         .iter()

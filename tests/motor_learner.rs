@@ -15,11 +15,11 @@
 //! flown with its ramp fitted.
 
 use multirotor_compass::Vec3;
-use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::hard_iron::HardIronConfig;
+use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
+use multirotor_compass::host::replay::{TimeBase, tick_from_row};
+use multirotor_compass::host::sim::{Scenario, Script, Simulator};
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig};
-use multirotor_compass::replay::{TimeBase, tick_from_row};
-use multirotor_compass::sim::{Scenario, Script, Simulator};
 
 const N: usize = 6;
 const SEEDS: u64 = 10;

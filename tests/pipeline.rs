@@ -3,8 +3,8 @@
 //! and open loop (a recorded log replayed), scored over the last 40 % of the
 //! flight against the simulator's truth.
 
-use multirotor_compass::evaluate::{FlightRecord, fit_motor_model, fly};
-use multirotor_compass::sim::{Scenario, Steering};
+use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly};
+use multirotor_compass::host::sim::{Scenario, Steering};
 
 const SEEDS: u64 = 20;
 

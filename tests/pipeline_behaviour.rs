@@ -2,10 +2,10 @@
 //! detector, the warm restart from a saved calibration, irregular ticks and
 //! the trig-free attitude forms.
 
-use multirotor_compass::evaluate::{fit_motor_model, fly, fly_with};
+use multirotor_compass::host::evaluate::{fit_motor_model, fly, fly_with};
+use multirotor_compass::host::sim::{Scenario, Steering};
 use multirotor_compass::persist;
 use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
-use multirotor_compass::sim::{Scenario, Steering};
 use multirotor_compass::{Attitude, Tilt, Vec3};
 
 const N: usize = 6;
@@ -42,7 +42,7 @@ fn a_model_for_the_wrong_site_is_found_out_and_does_no_harm() {
         longitude_deg: lon,
         altitude_m: 400.0,
     };
-    let mut rng = multirotor_compass::sim::Rng::new(9);
+    let mut rng = multirotor_compass::host::sim::Rng::new(9);
     assert!(s.env.at_site(at(47.4, 8.5), date, &mut rng));
     let run = |s: &Scenario| {
         let rec = fly_with(s, &cal, PipelineConfig::default(), |_, _| {});
@@ -145,11 +145,11 @@ fn a_warm_restart_from_saved_bytes_gives_a_good_heading_at_once() {
     next.seed = 500;
     let warm = fly_with(&next, &restored, PipelineConfig::default(), |_, _| {});
     let cold = fly(&next, &cal.motor);
-    let early = |r: &multirotor_compass::evaluate::FlightRecord<N>| r.stage_stats(3, 0.0);
+    let early = |r: &multirotor_compass::host::evaluate::FlightRecord<N>| r.stage_stats(3, 0.0);
     let (w, c) = (early(&warm), early(&cold));
     // The first 30 s only.
-    let first_30 = |r: &multirotor_compass::evaluate::FlightRecord<N>| {
-        multirotor_compass::replay::ErrorStats::of(
+    let first_30 = |r: &multirotor_compass::host::evaluate::FlightRecord<N>| {
+        multirotor_compass::host::replay::ErrorStats::of(
             r.t_s
                 .iter()
                 .zip(&r.stage_error_deg[3])
@@ -343,7 +343,7 @@ fn another_vehicles_calibration_is_dropped() {
         let dropped = warm
             .final_diagnostics
             .is_some_and(|d| d.hard_iron.calibration_dropped);
-        let last = |r: &multirotor_compass::evaluate::FlightRecord<N>| {
+        let last = |r: &multirotor_compass::host::evaluate::FlightRecord<N>| {
             *r.hard_iron_error_pct.last().expect("ticks")
         };
         let (w, c) = (warm.final_stats(0.25), cold.final_stats(0.25));

@@ -4,9 +4,9 @@
 mod common;
 
 use multirotor_compass::Vec3;
-use multirotor_compass::sim::{Airframe, Scenario, Script, Simulator, Vehicle};
-use multirotor_compass::trace::write_trace_file;
-use multirotor_compass::trace::{
+use multirotor_compass::host::sim::{Airframe, Scenario, Script, Simulator, Vehicle};
+use multirotor_compass::host::trace::write_trace_file;
+use multirotor_compass::host::trace::{
     Trace, TraceError, TraceKind, TraceMeta, TraceRow, read_trace, read_trace_file, write_trace,
 };
 use proptest::prelude::*;

@@ -10,7 +10,7 @@
 mod common;
 
 use multirotor_compass::heading::{HeadingConfig, true_heading};
-use multirotor_compass::sim::{Scenario, Script, Segment, Simulator, Steering};
+use multirotor_compass::host::sim::{Scenario, Script, Segment, Simulator, Steering};
 use multirotor_compass::yaw_bias::{
     GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasSkip, YawBiasStatus,
     course_error, course_rad,

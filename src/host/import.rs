@@ -2,8 +2,8 @@
 //! feature): PX4 ULog (`.ulg`) and ArduPilot DataFlash (`.bin`, `.BIN`).
 //!
 //! The result is a [`Trace`] as `../shared/trace-format.md` describes it, one
-//! row per new magnetometer sample, ready for [`crate::replay::replay`] or for
-//! [`crate::trace::write_trace`]. The metadata lines say where every column
+//! row per new magnetometer sample, ready for [`crate::host::replay::replay`] or for
+//! [`crate::host::trace::write_trace`]. The metadata lines say where every column
 //! came from (`mag_source`, `motor_source`, `ref_yaw_source`, `gnss_source`,
 //! `declination_source`), which compasses and flights the log holds
 //! (`compasses`, `flights`) and which were chosen.
@@ -63,7 +63,7 @@ use std::string::{String, ToString};
 use std::vec::Vec;
 
 use crate::frame::Vec3;
-use crate::trace::{Trace, TraceMeta, TraceRow};
+use crate::host::trace::{Trace, TraceMeta, TraceRow};
 
 /// Which PX4 topic gives the `mag_*` columns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

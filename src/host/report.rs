@@ -1,5 +1,5 @@
-//! Heading against a recorded flight's reference, three ways (host only,
-//! `import` feature): the raw compass, the pipeline, and the recording
+//! Heading against a recorded flight's reference, three ways (host only):
+//! the raw compass, the pipeline, and the recording
 //! autopilot's own calibrated field (`ap_mag_*`), each tilt-compensated the
 //! same way and compared with `ref_yaw`; and the learned hard iron beside the
 //! autopilot's (`autopilot_hard_iron_g`).
@@ -11,9 +11,9 @@ use std::vec::Vec;
 
 use crate::frame::{Tilt, Vec3};
 use crate::heading::{HeadingConfig, angle_diff, true_heading};
+use crate::host::replay::ErrorStats;
+use crate::host::trace::{Trace, TraceRow};
 use crate::pipeline::Output;
-use crate::replay::ErrorStats;
-use crate::trace::{Trace, TraceRow};
 
 /// The mean motor command above which a row counts as flying: well above the
 /// armed idle (about 0.07 on ArduPilot's throttle range, up to about 0.15 on

@@ -12,7 +12,7 @@ use super::{
     civil_from_days, finish, wrap_rad,
 };
 use crate::frame::Vec3;
-use crate::trace::{Trace, TraceMeta};
+use crate::host::trace::{Trace, TraceMeta};
 
 /// The FMT message's type.
 const FMT_TYPE: u8 = 0x80;
@@ -458,10 +458,10 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
             ));
         }
     };
-    if !(1..=crate::trace::MAX_MOTORS).contains(&n_motors) {
+    if !(1..=crate::host::trace::MAX_MOTORS).contains(&n_motors) {
         return Err(ImportError::new(format!(
             "{n_motors} motors: a trace has 1 to {}",
-            crate::trace::MAX_MOTORS
+            crate::host::trace::MAX_MOTORS
         )));
     }
     let (lo, hi, range_from) = match (params.get("MOT_PWM_MIN"), params.get("MOT_PWM_MAX")) {

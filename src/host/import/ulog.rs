@@ -14,7 +14,7 @@ use super::{
     assemble, civil_from_days, finish, wrap_rad,
 };
 use crate::frame::Vec3;
-use crate::trace::{MAX_MOTORS, Trace, TraceMeta};
+use crate::host::trace::{MAX_MOTORS, Trace, TraceMeta};
 
 /// The topics a trace is made from; every other one is skipped unread.
 const TOPICS: [&str; 10] = [

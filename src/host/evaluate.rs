@@ -11,11 +11,11 @@ use std::vec::Vec;
 use crate::error::ConfigError;
 use crate::frame::{Tilt, Vec3};
 use crate::heading::{HeadingConfig, angle_diff, true_heading};
+use crate::host::replay::{ErrorStats, TimeBase, tick_from_row};
+use crate::host::sim::{Scenario, Simulator, Vehicle};
 use crate::motor::MotorModel;
 use crate::motor_fit::{FitError, MotorFit, MotorFitConfig, MotorFitReport};
 use crate::pipeline::{Calibration, CompassPipeline, Output, PipelineConfig};
-use crate::replay::{ErrorStats, TimeBase, tick_from_row};
-use crate::sim::{Scenario, Simulator, Vehicle};
 
 /// Why a simulated ground test gave no model.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -11,8 +11,8 @@ use std::vec::Vec;
 
 use crate::earth_field::{CalendarDate, EarthField, GeoPosition};
 use crate::frame::Attitude;
+use crate::host::trace::{Trace, TraceRow};
 use crate::pipeline::{Calibration, CompassPipeline, Diagnostics, Output, PipelineConfig, Tick};
-use crate::trace::{Trace, TraceRow};
 
 /// Maps a trace's `t` (seconds from any origin, `f64`) to the pipeline's `u64`
 /// microseconds, counted from the first finite time stamp plus one.

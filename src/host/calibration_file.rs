@@ -363,8 +363,8 @@ mod tests {
 
     #[test]
     fn simulated_ramp_fit_round_trips() {
+        use crate::host::sim::{Airframe, Scenario, Simulator, Vehicle};
         use crate::motor_fit::{MotorFit, MotorFitConfig};
-        use crate::sim::{Airframe, Scenario, Simulator, Vehicle};
         let trace = Simulator::run(Scenario::motor_ramp(Vehicle::random(Airframe::Hex, 3), 4));
         let mut fit = MotorFit::<6>::new(MotorFitConfig::default()).unwrap();
         for row in &trace.rows {

@@ -48,7 +48,7 @@ use core::f64::consts::{FRAC_PI_2, PI};
 
 use crate::frame::{Tilt, Vec3, wrap_pi};
 use crate::heading::{HeadingConfig, true_heading};
-use crate::trace::{Trace, TraceKind, TraceMeta, TraceRow};
+use crate::host::trace::{Trace, TraceKind, TraceMeta, TraceRow};
 
 const G: f64 = 9.80665;
 
