@@ -1,4 +1,143 @@
-#![doc = include_str!("../README.md")]
+//! In-flight compass calibration for multirotors. While the vehicle flies,
+//! [`CompassPipeline`] learns the three errors of a multirotor's compass (the
+//! motors' interference, the hard iron, the GNSS heading bias) and gives a
+//! tilt-compensated true heading on every IMU tick. `no_std`, no heap, no
+//! reachable panic, `f32` throughout; the method follows Cheng, Song and
+//! Wang, *Calibration Method of Magnetic Compass for Multi-Rotor UAV*, with
+//! the printed equations' slips corrected in each module's documentation.
+//!
+//! # Firmware loop
+//!
+//! Boot from the saved calibration (or cold), call
+//! [`step`](CompassPipeline::step) on every IMU tick with whatever arrived on
+//! it, and save what was learned once both in-flight estimators have
+//! converged. In firmware the loop body is the IMU interrupt and the flash
+//! write belongs to the background loop (`examples/firmware` is a complete
+//! `thumbv7em-none-eabihf` skeleton, with the ground ramp that fits the
+//! motor model):
+//!
+//! ```
+//! use multirotor_compass::persist;
+//! use multirotor_compass::{
+//!     Attitude, CompassPipeline, GnssVelocity, MotorModel, PipelineConfig, Status, Tick, Vec3,
+//! };
+//!
+//! const N: usize = 4;
+//! const BLOB_LEN: usize = persist::blob_len(N);
+//! # fn main() -> Result<(), multirotor_compass::ConfigError> {
+//!
+//! // Boot: a good blob starts warm; none, or a corrupt one (length, magic,
+//! // version, motor count, CRC-32 and every value are checked), starts cold.
+//! let sector = [0xff_u8; BLOB_LEN]; // an erased flash sector
+//! let config = PipelineConfig::default();
+//! let mut compass = match persist::from_bytes::<N>(&sector) {
+//!     Ok(cal) => CompassPipeline::with_calibration(config, &cal)?,
+//!     Err(_) => CompassPipeline::new(config, MotorModel::zero())?,
+//! };
+//!
+//! let mut saved = false;
+//! for i in 1..=2_000_u64 {
+//!     // Every IMU tick (400 Hz here): time in µs, attitude, motor commands...
+//!     let level = Attitude::Down(Vec3::new(0.0, 0.0, 1.0));
+//!     let mut tick = Tick::new(i * 2_500, level, [0.5; N]).with_gyro(Vec3::new(0.0, 0.0, 0.0));
+//!     // ...and each slower sample on the one tick it arrives on.
+//!     if i % 4 == 0 {
+//!         tick = tick.with_field(Vec3::new(0.21, 0.02, 0.43)); // 100 Hz compass, gauss
+//!     }
+//!     if i % 80 == 0 {
+//!         let gnss = GnssVelocity {
+//!             north_m_s: 3.0,
+//!             east_m_s: 0.0,
+//!             down_m_s: 0.0,
+//!             speed_accuracy_m_s: Some(0.3),
+//!         };
+//!         tick = tick.with_gnss(gnss); // 5 Hz GNSS velocity
+//!     }
+//!     let out = compass.step(&tick);
+//!     // `Err` when there is no trustworthy heading on this tick (before the
+//!     // first compass sample, a rejected tick): navigation then coasts.
+//!     if let Ok(heading_rad) = out.heading_rad {
+//!         assert!((-core::f32::consts::PI..=core::f32::consts::PI).contains(&heading_rad));
+//!     }
+//!     let converged = Status::HARD_IRON_CONVERGED | Status::YAW_BIAS_CONVERGED;
+//!     if out.status.contains(converged) && !saved {
+//!         let mut blob = [0u8; BLOB_LEN];
+//!         if let Ok(len) = persist::to_bytes(&compass.calibration(), &mut blob) {
+//!             let _to_flash = &blob[..len];
+//!             saved = true;
+//!         }
+//!     }
+//! }
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! `step` never allocates and never returns NaN. A tick with a bad required
+//! input (time not increasing, a NaN or absurd field, a bad attitude, a NaN
+//! motor command) is rejected with a typed [`TickError`] and leaves the state
+//! as it was; a bad optional input is dropped and flagged in [`Status`].
+//! [`CompassPipeline::diagnostics`] gives every stage's internal state.
+//!
+//! # Frames and units
+//!
+//! Body FRD (x forward, y right, z down), navigation NED, aerospace Z-Y-X
+//! Euler angles, heading clockwise from true north in (-pi, pi], field in
+//! gauss (any unit works: every gain is relative to the field strength),
+//! time in `u64` microseconds. See [`frame`].
+//!
+//! # Modules
+//!
+//! The pipeline's stages, each usable alone:
+//!
+//! - [`motor`]: the per-motor cubic interference model (paper eq. 8–9),
+//!   optionally scaled by the battery voltage; [`motor_fit`] fits it from a
+//!   ground ramp.
+//! - [`hard_iron`]: the in-flight hard-iron estimator (eq. 14–19), with a
+//!   collective motor field learned in flight.
+//! - [`heading`]: the tilt-compensated heading (eq. 3–5, corrected).
+//! - [`yaw_bias`]: the GNSS heading-bias estimator (eq. 22–30, corrected, and
+//!   an accelerometer-versus-GNSS method).
+//! - [`pipeline`]: [`CompassPipeline`], all of them behind one `step`.
+//!
+//! Around them:
+//!
+//! - [`persist`]: versioned, CRC-32-checked calibration blobs for flash.
+//! - [`earth_field`]: the World Magnetic Model (WMM2020/2025), evaluated
+//!   from the GNSS task, not the IMU interrupt.
+//! - [`frame`]: vectors, attitude, angle wrapping; [`math`]: the scalar
+//!   functions of the per-tick path; [`error`]: the configuration error.
+#![cfg_attr(
+    feature = "std",
+    doc = "- [`host`] (feature `std`): trace format, simulator, replay, evaluation, calibration files, log import."
+)]
+#![cfg_attr(
+    not(feature = "std"),
+    doc = "- `host` (feature `std`, absent from this build): trace format, simulator, replay, evaluation, calibration files, log import."
+)]
+//!
+//! The crate root re-exports every type a caller of [`CompassPipeline`] and
+//! of the ground fit names.
+//!
+//! # Features
+//!
+//! | feature | what |
+//! |---|---|
+//! | (none) | the firmware library: `no_std`, no `alloc`, `f32` |
+//! | `std` | the `host` tools: trace format, simulator, calibration files, replay, evaluation |
+//! | `import` | `std` and log import (PX4 ULog, ArduPilot DataFlash) into traces |
+//! | `fast-math` | micromath's approximate `atan2`/`sin`/`cos` on the per-tick path (moves the heading by up to 0.45 deg; not recommended) |
+//! | `defmt` | `defmt::Format` on public types |
+//!
+//! # Measurements
+//!
+//! The heading error on simulated and recorded flights, and the cost per
+//! tick on a Cortex-M4F (instructions, stack, state, flash), are in the
+//! README, with the detail and the command that regenerates each table in
+//! the repository's `docs/` (`accuracy.md`, `real-flights.md`, `cost.md`,
+//! `design.md`). MSRV: Rust 1.89.
+// Under rustdoc's doctest collection the README is part of the crate docs
+// too, so that its firmware snippet is compiled and run.
+#![cfg_attr(doctest, doc = include_str!("../README.md"))]
 #![no_std]
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
