@@ -242,34 +242,93 @@
 //! rows stay linear; the last term of the norm row (a few per cent of
 //! `|B'|^2` at most) comes from the current estimate.
 //!
-//! Those rows see the motor field only along `b` and `d`. A change of
-//! collective at a steady attitude changes the field by `dh m` on all three
-//! axes, and the gyro tells how the body turned meanwhile. So each block is
-//! also compared with the one [`MOTOR_ROW_S`] (1 s) before it, the older
-//! one turned by the gyro's rotation `t` since (to second order, and only
-//! while `|t|` stays below [`MOTOR_ROW_MAX_TURN_RAD`]):
+//! Those rows see the motor field only along `b` and `d`; the kinematic
+//! rows below see it on all three axes.
+//!
+//! # The gyro as evidence: kinematic rows
+//!
+//! The Earth's field is fixed in the navigation frame, so in the body it
+//! turns exactly against the body (Troni and Whitcomb 2015; PX4's
+//! `FieldSensorBiasEstimator`): a navigation-fixed vector `v` in body axes
+//! obeys `dv/dt = -w x v`. With `T` the rotation the gyro measured from an
+//! older block `a` to this one (`T b_a` in this block's axes), the field
+//! less the offset and the motor field turns with it:
 //!
 //! ```text
-//! b - (b_a - t x b_a + t x (t x b_a) / 2) - t x s - h_a t x m = (h - h_a) m
+//! b - s - h m = T (b_a - s - h_a m)
+//! b - T b_a   = (I - T) o + (dh I - dh_a T) m            (kinematic row)
 //! ```
 //!
-//! (the **motor row**, one per axis). The offset and the older block's
-//! share of the motor field come from the current estimate, their
-//! uncertainty added to the row's noise. The noise floor is both blocks'
-//! sensor noise, [`TURN_ERROR`] of the turned field (soft iron, a
-//! misaligned compass) and a gyro bias of [`GYRO_BIAS_RAD_S`]; above it the
-//! scatter is learned as for the other rows. The rows at a steady
-//! collective teach nothing about `m` but set that scatter, and one outlier
-//! (a yaw kick's differential motor field, tens of mG for a few blocks)
-//! counts at most as the gate. On the simulated vehicles the motor rows
-//! brought the 1-sigma of `m` from the prior's 0.1 G down to 6-12 mG; the
-//! norm and vertical rows alone left it at 50-80 mG (a standard flight's
-//! throttle moves `h` by 0.1 for a second at a time). Baselines of 0.5 and
-//! 2 s did worse than 1 s. The other way round, the motor rows alone (the
-//! norm and vertical rows seeing the field with the applied motor field
-//! removed and learning nothing of `m`), left 54 % of the simulated motor
-//! fields (median) where the joint rows leave 23 %, and moved recorded
-//! flight log171 to 8.6 deg: the norm rows' share of the evidence matters.
+//! with `o = s + h0 m` the offset at the centre of the unknowns and `dh =
+//! h - h0`, three rows per pair, linear in the unknowns. They need neither
+//! the field's strength, nor the sensor's gain, nor the World Magnetic
+//! Model, and they are silent where the body does not turn (`I - T = 0`).
+//! A yaw turn shows the horizontal offset, a change of collective at a
+//! steady attitude the motor field (`(h - h_a) m`): the norm row's blind
+//! spots. Each block is compared with the one [`KINEMATIC_ROW_S`] (1 s)
+//! before it, or with the one a turn of [`KINEMATIC_ROW_MAX_TURN_RAD`]
+//! before it if that comes first; then this block becomes the older one,
+//! so that the rows do not overlap. `T` is the product of each block's
+//! rotation (the rates by the trapezoid rule, to second order per block),
+//! taken between the two blocks' middles.
+//!
+//! What they do not learn, and why:
+//!
+//! - **Not the offset below a turn of [`KINEMATIC_MIN_TURN_RAD`].** Where
+//!   the body hardly turns, the gyro's noise is the rotation, and the offset
+//!   that best explains a field that does not turn with it is the field
+//!   itself (errors in the variables): ten minutes of simulated hover pulled
+//!   the offset 0.4 of `|B|` towards the field. Below the turn the row
+//!   takes the offset from the estimate (its uncertainty added to the noise)
+//!   and learns the motor field alone, as a change of collective in hover
+//!   shows it.
+//! - **Not the vertical offset.** It shows only in roll and pitch, and a
+//!   multirotor rolls and pitches by thrusting its motors unevenly, so the
+//!   motors' differential field changes exactly with the rotations that
+//!   would tell `s_z`. The vertical row and the inclination constraint
+//!   anchor it. Learned from the kinematic rows too, it moved the recorded
+//!   flights' heading by +0.6 to +1.6 deg where the vertical was wrong
+//!   (log0036 3.1 deg against 2.2, 181 10.7 against 9.1).
+//!
+//! Their noise, per axis, is a floor and what the data show above it:
+//!
+//! - both blocks' sensor noise;
+//! - [`TURN_ERROR`] of the turned field per radian turned (soft iron, a
+//!   compass misaligned against the gyro, the gyro's scale error);
+//! - a gyro bias of [`GYRO_BIAS_RAD_S`] over the pair's interval;
+//! - a compass delay of [`COMPASS_DELAY_S`] against the gyro, which turns
+//!   the field by the delay times the change of rate between the blocks.
+//!   On recorded flight 16 the take-off's roll wobble (0.9 rad/s one way,
+//!   then the other, 0.1 s samples) moved the offset 0.2 G in one row and
+//!   the heading 45 deg for 10 s until this term was in;
+//! - the turned field's size is the learned strength `|B'|`, not `|b_a -
+//!   o|` from the estimate: that one shrinks as the estimate errs towards
+//!   the field, and the rows then claimed less noise the further off they
+//!   were.
+//!
+//! The scatter above the floor is learned as its multiple (Mehra's
+//! estimate, the innovation less what the estimate's own uncertainty
+//! predicts), so that a large turn keeps its larger share; an outlier
+//! counts at most as the gate.
+//!
+//! Measured on the recorded flights (`python3
+//! ../shared/tools/real_flights.py --peers`), against the estimator with
+//! the old motor rows (which learned `m` alone from the same pairs, the
+//! offset taken from the estimate): heading RMS 10.9 -> 11.3 (112), 4.7 ->
+//! 3.9 (118), 8.0 -> 5.8 (16), 6.6 -> 9.2 (181), 7.9 -> 7.6 (218), 8.6 ->
+//! 7.6 (log171), 1.5 -> 2.2 (log0036), 3.0 -> 2.9 deg (the PX4 octocopter);
+//! on `tests/hostile.rs` the median from 2.89 to 2.76 deg with a ground ramp
+//! and from 2.84 to 2.74 without, the worst from 5.64 to 5.33 and 5.26 to
+//! 5.00. A batch least
+//! squares of these rows alone over each whole flight puts the horizontal
+//! offset of the four Erle flights (one vehicle, one calibration) 0.02-0.05
+//! G apart, a tenth of that compass's weak field, while the formal 1-sigma
+//! is 1-3 mG: their errors (soft iron, the motors' differential field, the
+//! compass's lag) follow the manoeuvre, which is why each row counts for at
+//! most one [`HardIronConfig::correlation_s`] of independent evidence. On
+//! the simulated vehicles without a ramp the joint rows leave 9-37 % of the
+//! motor field (the old motor rows 5-43 %), and the hard iron ends 0.4-3.1 %
+//! of |B| from the truth.
 //!
 //! **Applied about the flight's typical collective.** The data determine
 //! the offset best at the motor term they were taken at, `h_ref` (the mean
@@ -297,13 +356,13 @@
 //! the term off (`motor_prior_sigma = 0`); the heading is within 0.93-1.14x
 //! of the same vehicle with its ramp fitted. On the recorded flights it
 //! applies a motor field on four of the eight and moves the heading RMS by
-//! -0.2 to +0.4 deg against the term off (README).
+//! -0.2 to +0.4 deg against the term off (`docs/real-flights.md`).
 //!
 //! # Measured
 //!
 //! On the ten shared recorded flights, replayed with no ground calibration
 //! (`cargo test --release --test real_logs -- --nocapture`), the figures are
-//! in the README; on the simulator, `cargo test --release --test hard_iron
+//! in `docs/real-flights.md`; on the simulator, `cargo test --release --test hard_iron
 //! -- --nocapture`.
 //!
 //! # Cost and size
@@ -315,12 +374,13 @@
 //! calls it on the ticks between compass samples, or on every tick when
 //! each brings one): the fading, the norm row (its weight, then its
 //! entries) and the vertical row (rank-one updates of the lower triangle
-//! of a 9x9 matrix), the motor rows'
-//! three diagonal entries, a Cholesky factorisation in four parts, the
+//! of a 9x9 matrix), the kinematic row (its rotation, innovations and
+//! weights, then its entries into the offset's and motor field's 6x6
+//! block), a Cholesky factorisation in four parts, the
 //! solution's step, the factor's inverse in two parts, the constraint's two
 //! steps and the shrinkage. On a Cortex-M4F no part costs more than about
 //! 1300 instructions, so that none of them and a tick's other work cost
-//! more than 1.5 compass samples (the README). Plain `Copy` data, 1.2 KiB.
+//! more than 1.5 compass samples (`docs/cost.md`). Plain `Copy` data, 1.4 KiB.
 //!
 //! # Robustness
 //!
@@ -380,19 +440,40 @@ const K1: usize = 7;
 /// Index of `v`.
 const V: usize = 8;
 
-/// Baseline of a motor row, s: a block is compared with the one this long
-/// before it (see the module docs).
-pub const MOTOR_ROW_S: f32 = 1.0;
+/// Baseline of a kinematic row, s: a block is compared with the one this
+/// long before it (see the module docs).
+pub const KINEMATIC_ROW_S: f32 = 1.0;
 
-/// Largest rotation over a motor row's baseline, rad: beyond it the
-/// second-order turn of the older block is not accurate enough.
-pub const MOTOR_ROW_MAX_TURN_RAD: f32 = 0.1;
+/// Rotation after which a kinematic row is taken before its baseline is
+/// up, rad: a fast turn has told what it can, and the error of the turned
+/// field grows with the angle.
+pub const KINEMATIC_ROW_MAX_TURN_RAD: f32 = 0.5;
+
+/// How much faster a learned scatter rises than it falls.
+pub const SCATTER_ATTACK: f32 = 10.0;
+
+/// Rotation below which a kinematic row does not learn the offset, rad:
+/// the offset is then taken from the estimate, and the row learns the
+/// motor field alone. Where the body hardly turns, the gyro's noise is
+/// the rotation, and the offset that best explains a field that does not
+/// turn with it is the field itself: ten minutes of simulated hover pulled
+/// the offset 0.4 of |B| towards the field. At 0.02 rad the gyro's noise
+/// over a row (3.5e-4 rad) biases it by a 3000th.
+pub const KINEMATIC_MIN_TURN_RAD: f32 = 0.02;
 
 /// What a turn does to the field that the model does not explain (soft
-/// iron, a misaligned compass), relative to the turned field: 6 %.
+/// iron, a misaligned compass, the gyro's scale error), relative to the
+/// turned field, per radian: 6 %.
 pub const TURN_ERROR: f32 = 0.06;
 
-/// Gyro bias allowed for in the motor rows, rad/s (0.17 deg/s).
+/// The compass's delay against the gyro allowed for in the kinematic rows,
+/// 1-sigma, s: a driver's filter and a log's read-out order put the
+/// compass tens of milliseconds behind the gyro, and between a roll
+/// wobble's swings (0.9 rad/s to -0.9 rad/s and back) that is a turn of
+/// the field the gyro did not see.
+pub const COMPASS_DELAY_S: f32 = 0.05;
+
+/// Gyro bias allowed for in the kinematic rows, rad/s (0.17 deg/s).
 pub const GYRO_BIAS_RAD_S: f32 = 0.003;
 
 /// How far the moving mean of the motor term may leave the centre of the
@@ -591,10 +672,11 @@ pub struct HardIronStatus {
     /// The reference motor term `h_ref` (see the module docs); `None`
     /// before the first block with motors running.
     pub motor_reference: Option<f32>,
-    /// Motor rows learned from (saturating).
-    pub motor_rows: u32,
-    /// Learned 1-sigma of a motor row's axis, relative to `|B'|`.
-    pub motor_spread: Option<f32>,
+    /// Kinematic rows learned from (saturating).
+    pub kinematic_rows: u32,
+    /// Learned scatter of a kinematic row's axis against its noise floor
+    /// (1 where the floor explains it).
+    pub kinematic_spread: Option<f32>,
     /// Learned scatter of `|b - s|` that the model does not explain,
     /// relative to `|B'|`; `None` before the first block.
     pub spread: Option<f32>,
@@ -689,22 +771,39 @@ const INVERT_PARTS: [usize; 2] = [7, DIM];
 /// for the fading and the rows (the norm row in two), the factor's parts,
 /// the step, the inverse's parts, two constraint steps and the applied
 /// offset.
-pub const SOLVE_CALLS: usize = 5 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
+pub const SOLVE_CALLS: usize = 6 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
 
 /// The first part end after `from`.
 fn next_part(parts: &[usize], from: usize) -> usize {
     parts.iter().copied().find(|&p| p > from).unwrap_or(DIM)
 }
 
-/// An earlier block for a motor row: its mean field, motor term and
-/// 1-sigma of noise, and the body's rotation and time since.
+/// An earlier block for a kinematic row: its mean field, motor term and
+/// 1-sigma of noise, the rotation `T` that takes a navigation-fixed vector
+/// from its body axes to the latest block's (both at the blocks' middles),
+/// and the time since.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Anchor {
     b: Vec3,
     h: f32,
     sigma_g: f32,
-    turn: Vec3,
+    turn: Mat3,
+    /// The block's mean body rates, rad/s.
+    rate: Vec3,
     age_s: f32,
+}
+
+/// A 3x3 matrix, rows.
+type Mat3 = [[f32; 3]; 3];
+
+/// A kinematic row's three axes between their two calls: the entries on
+/// `o` and `m`, the weight (0 for an axis left out) and the innovation
+/// against `x_free`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct KinematicRows {
+    a: [[f32; 6]; 3],
+    w: [f32; 3],
+    nu_free: [f32; 3],
 }
 
 /// The inclination prior: `sin I`, `cos I` and the 1-sigma, rad.
@@ -786,13 +885,17 @@ pub struct HardIronEstimator {
     block_turn: Option<Vec3>,
     /// Samples in the block.
     block_n: u32,
-    /// The block a motor row compares with (see the module docs).
+    /// The block a kinematic row compares with (see the module docs).
     anchor: Option<Anchor>,
-    /// Learned noise variance of a motor row's axis; negative before the
-    /// first.
-    r_motor: f32,
-    /// Motor rows used (saturating).
-    motor_rows: u32,
+    /// The kinematic row waiting to be added.
+    kinematic: Option<KinematicRows>,
+    /// Learned ratio of a kinematic row's scatter to its noise floor;
+    /// negative before the first.
+    r_kin: f32,
+    /// Kinematic rows used (saturating).
+    kinematic_rows: u32,
+    /// The previous sample's body rates, for the trapezoid rule.
+    last_gyro: Option<Vec3>,
     pending: Pending,
     /// The block waiting for its rows ([`Pending::Rows`]).
     block: Block,
@@ -859,8 +962,10 @@ impl HardIronEstimator {
             block_turn: Some(Vec3::ZERO),
             block_n: 0,
             anchor: None,
-            r_motor: -1.0,
-            motor_rows: 0,
+            kinematic: None,
+            r_kin: -1.0,
+            kinematic_rows: 0,
+            last_gyro: None,
             pending: Pending::Idle,
             block: Block {
                 b: Vec3::ZERO,
@@ -1066,8 +1171,8 @@ impl HardIronEstimator {
             motor_estimate_g: self.m(),
             motor_sigma_g: self.motor_sigma,
             motor_reference: (self.h_ref_s > 0.0).then_some(self.h_ref),
-            motor_rows: self.motor_rows,
-            motor_spread: rel(self.r_motor, f),
+            kinematic_rows: self.kinematic_rows,
+            kinematic_spread: (self.r_kin >= 0.0).then(|| math::sqrt(self.r_kin)),
             spread: rel(self.r_norm, 2.0 * f * f),
             vertical_spread: rel(self.r_vert, f),
             updates: self.updates,
@@ -1152,7 +1257,7 @@ impl HardIronEstimator {
     /// motor term `motor_term` (`h`, see the module docs; 0 when the motor
     /// field is not learned), the body-frame down vector `down` (unit, from
     /// the attitude), the body rates `gyro_rad_s` (rad/s, FRD; `None` when
-    /// there is no reading: the motor rows then wait for the next block with
+    /// there is no reading: the kinematic rows then wait for the next block with
     /// one), `dt_s` (s) after the previous one. `learn = false`
     /// holds learning (the caller's disturbance detector, a vehicle on the
     /// ground) while spike tracking goes on.
@@ -1214,9 +1319,17 @@ impl HardIronEstimator {
         self.block_h += h * w;
         self.block_w += w;
         self.block_n = self.block_n.saturating_add(1);
-        // The rotation over the whole interval, not the capped weight.
-        self.block_turn = match (self.block_turn, gyro_rad_s) {
-            (Some(t), Some(g)) if g.is_finite() => Some(t + g * dt_s),
+        // The rotation over the whole interval, not the capped weight, by
+        // the trapezoid rule: a 10 Hz log's rates are samples, and the
+        // kinematic rows compare the field's turn with it to a per cent.
+        let gyro = gyro_rad_s.filter(|g| g.is_finite());
+        let rate = match (gyro, self.last_gyro) {
+            (Some(g), Some(l)) => Some((g + l) * 0.5),
+            (g, _) => g,
+        };
+        self.last_gyro = gyro;
+        self.block_turn = match (self.block_turn, rate) {
+            (Some(t), Some(g)) => Some(t + g * dt_s),
             _ => None,
         };
         if self.block_w + 0.5 * w < cfg.block_s {
@@ -1260,6 +1373,7 @@ impl HardIronEstimator {
         self.clear_block();
         self.last_block = Vec3::ZERO;
         self.anchor = None;
+        self.last_gyro = None;
     }
 
     fn clear_block(&mut self) {
@@ -1562,10 +1676,15 @@ impl HardIronEstimator {
                     self.add_weighted(&a, w, nu_free);
                 }
             }
-            _ => {
+            4 => {
                 let f = self.strength();
                 let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
-                self.motor_row(block.b, block.h, sigma_b, block.span_s, block.turn);
+                self.kinematic = self.kinematic_row(&block, sigma_b);
+            }
+            _ => {
+                if let Some(rows) = self.kinematic.take() {
+                    self.add_kinematic(&rows);
+                }
                 self.pending = Pending::Factor(0);
             }
         }
@@ -1722,13 +1841,13 @@ impl HardIronEstimator {
         // recorded flight log171 ended at 13.6 deg instead of 7.9.
         let var = math::max(r, floor * floor);
         let sample = math::max(nu * nu - own, 0.0);
-        let alpha = math::min(span_s / cfg.residual_tau_s, 1.0);
+        let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
         let r = if r < 0.0 {
             math::max(sample, floor * floor)
         } else {
-            r + alpha * (sample - r)
+            learn_scatter(r, math::min(sample, gate), span_s, cfg.residual_tau_s)
         };
-        let gated = sample > cfg.gate_sigmas * cfg.gate_sigmas * var;
+        let gated = sample > gate;
         let share = if correlation_s > 0.0 {
             math::min(span_s / correlation_s, 1.0)
         } else {
@@ -1822,103 +1941,153 @@ impl HardIronEstimator {
         }
     }
 
-    /// The motor row: this block against the one [`MOTOR_ROW_S`] before
-    /// it, the older one turned by the gyro's rotation since (see the module
-    /// docs). It adds to the motor field's three diagonal entries only.
-    #[allow(
-        clippy::needless_range_loop,
-        reason = "vector entries by index read as the algebra"
-    )]
-    fn motor_row(&mut self, b: Vec3, h: f32, sigma_b: f32, span_s: f32, turn: Option<Vec3>) {
-        if self.config.motor_prior_sigma <= 0.0 {
-            return;
-        }
-        let here = Anchor {
-            b,
-            h,
+    /// The kinematic row: this block against the one [`KINEMATIC_ROW_S`]
+    /// before it (or a turn of [`KINEMATIC_ROW_MAX_TURN_RAD`] before), the
+    /// older one turned by the gyro's rotation since (see the module docs):
+    /// per axis its entries on `o` and `m`, weight and innovation, for
+    /// [`HardIronEstimator::add_kinematic`]. `None` while there is no
+    /// older block or the baseline is not up.
+    fn kinematic_row(&mut self, block: &Block, sigma_b: f32) -> Option<KinematicRows> {
+        // The turn to the middle of this block, and to its end for the
+        // next row.
+        let half = block.turn.map(|t| rotation_step(t * 0.5));
+        let rate = block.turn.unwrap_or(Vec3::ZERO) * (1.0 / block.span_s);
+        let here = |turn: Mat3| Anchor {
+            b: block.b,
+            h: block.h,
             sigma_g: sigma_b,
-            turn: Vec3::ZERO,
+            turn,
+            rate,
             age_s: 0.0,
         };
-        let (Some(turn), Some(mut a)) = (turn, self.anchor) else {
-            self.anchor = turn.map(|_| here);
-            return;
+        let (Some(half), Some(turn), Some(mut a)) = (half, block.turn, self.anchor) else {
+            self.anchor = half.map(here);
+            return None;
         };
-        a.turn += turn;
-        a.age_s += span_s;
-        let angle2 = a.turn.norm_squared();
-        if angle2 > MOTOR_ROW_MAX_TURN_RAD * MOTOR_ROW_MAX_TURN_RAD {
-            self.anchor = Some(here);
-            return;
-        }
-        if a.age_s + 0.5 * span_s < MOTOR_ROW_S {
+        let t = mat_mul(&half, &a.turn);
+        a.turn = mat_mul(&rotation_step(turn), &a.turn);
+        a.age_s += block.span_s;
+        // 3 - trace(T) = 2 (1 - cos angle), the angle squared to 8 %
+        // at the largest turn.
+        let angle2 = math::max(3.0 - t[0][0] - t[1][1] - t[2][2], 0.0);
+        let turned_enough = angle2 >= KINEMATIC_ROW_MAX_TURN_RAD * KINEMATIC_ROW_MAX_TURN_RAD;
+        if a.age_s + 0.5 * block.span_s < KINEMATIC_ROW_S && !turned_enough {
             self.anchor = Some(a);
-            return;
+            return None;
         }
-        self.anchor = Some(here);
-        let dh = h - a.h;
-        // b - s - h m = R^T (b_a - s - h_a m), R^T to second order in the
-        // rotation t: v - t x v + (t x (t x v)) / 2. With the offset and the
-        // older term's turn from the current estimate, what is left is
-        // `(h - h_a) m` on each axis.
-        let t = a.turn;
-        let rot = |v: Vec3| v - t.cross(v) + t.cross(t.cross(v)) * 0.5;
-        let (o, m) = (self.o(), self.m());
-        let ha = a.h - self.h0;
-        let y = b - rot(a.b) - t.cross(o) - t.cross(m) * ha;
-        let e = a.b - o - m * ha;
-        let ms = self.motor_sigma.norm_squared();
-        let ss = self.sigma.norm_squared();
-        let e2 = e.norm_squared();
+        self.anchor = Some(here(half));
+        // b - o - dh m = T (b_a - o - dh_a m): with `y = b - T b_a`, row i
+        // is `(e_i - T_i) . o + (dh e_i - dh_a T_i) . m = y_i`.
+        let dh = block.h - self.h0;
+        let dha = a.h - self.h0;
+        let tb = mat_vec(&t, a.b);
+        let y = [block.b.x - tb.x, block.b.y - tb.y, block.b.z - tb.z];
+        // The turned field is the Earth's, `|B'|`: not `b_a - o` from the
+        // estimate, which the estimate's own error shortens (a runaway: the
+        // nearer the offset comes to the field, the less noise the rows
+        // claim).
+        let f = self.strength();
         let gyro = GYRO_BIAS_RAD_S * a.age_s;
-        // The noise: both blocks' sensor noise, what a turn does that the
-        // model does not explain, a gyro bias; and apart from it, what the
-        // estimates taken as known add (learning the noise from the
-        // innovation less that part, Mehra's estimate as for the other rows).
+        // Below the smallest turn the offset comes from the estimate, and
+        // its uncertainty is noise.
+        let learn_offset = angle2 >= KINEMATIC_MIN_TURN_RAD * KINEMATIC_MIN_TURN_RAD;
+        let o = self.o();
+        let known = if learn_offset {
+            angle2 * self.sigma.z * self.sigma.z
+        } else {
+            angle2 * self.sigma.norm_squared()
+        };
+        // The noise floor: both blocks' sensor noise, what a turn does that
+        // the model does not explain, a gyro bias. What the data show
+        // beyond it is learned as its multiple, so that a large turn's row
+        // keeps its larger share of the scatter.
+        // A delay `tau` turns both blocks by `tau` times their rates: the
+        // rotation between them is off by `tau` times the change of rate.
+        let delay = COMPASS_DELAY_S * COMPASS_DELAY_S * (rate - a.rate).norm_squared();
         let floor = sigma_b * sigma_b
             + a.sigma_g * a.sigma_g
-            + TURN_ERROR * TURN_ERROR * angle2 * e2
-            + gyro * gyro * e2;
-        let known = angle2 * (ss + ha * ha * ms);
-        let var = math::max(self.r_motor, floor) + known;
+            + known
+            + (TURN_ERROR * TURN_ERROR * angle2 + gyro * gyro + delay) * f * f;
         let cfg = self.config;
-        let alpha = math::min(a.age_s / cfg.residual_tau_s, 1.0);
-        let yv = [y.x, y.y, y.z];
-        let mut sample = 0.0;
-        let mut used = false;
-        // Rows at a steady collective (`dh` near 0) teach nothing about `m`
-        // but still tell the noise: the start of a flight sets it in hover
-        // rather than on the first manoeuvre.
+        let var = floor * math::max(self.r_kin, 1.0);
         let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
-        for i in 0..3 {
-            let j = M + i;
-            let nu = yv[i] - dh * self.x[j];
-            let own = math::max(nu * nu - dh * dh * self.cov_at(j, j) - known, 0.0);
-            // One yaw kick's differential motor field (tens of mG for a
-            // few blocks) would otherwise set the noise for minutes: an
+        let share = if cfg.correlation_s > 0.0 {
+            math::min(a.age_s / cfg.correlation_s, 1.0)
+        } else {
+            1.0
+        };
+        let mut rows = KinematicRows {
+            a: [[0.0; 6]; 3],
+            w: [0.0; 3],
+            nu_free: [0.0; 3],
+        };
+        let mut sample = 0.0;
+        for (i, ((row, w), nu_free)) in rows
+            .a
+            .iter_mut()
+            .zip(&mut rows.w)
+            .zip(&mut rows.nu_free)
+            .enumerate()
+        {
+            let ti = t.get(i).copied().unwrap_or([0.0; 3]);
+            let mut full = [0.0; DIM];
+            let mut turned_o = 0.0;
+            let ov = [o.x, o.y, o.z];
+            for (k, v) in ti.iter().enumerate() {
+                let unit = if k == i { 1.0 } else { 0.0 };
+                full[k] = unit - v;
+                full[M + k] = dh * unit - dha * v;
+                turned_o += (unit - v) * ov.get(k).copied().unwrap_or(0.0);
+            }
+            let mut yi = y.get(i).copied().unwrap_or(0.0);
+            if !learn_offset {
+                yi -= turned_o;
+                full[..3].fill(0.0);
+            } else {
+                yi -= full[2] * o.z;
+                full[2] = 0.0;
+            }
+            let nu = yi - dot(&full, &self.x);
+            let own = math::max(nu * nu - self.quadratic(&full), 0.0);
+            // One yaw kick's differential motor field, a compass lag in a
+            // turn's start, would otherwise set the scatter for minutes: an
             // outlier counts as the gate, so a lasting misfit still widens it.
-            sample += math::min(own, gate) * (1.0 / 3.0);
+            sample += math::min(own, gate) / (3.0 * floor);
             if own > gate {
                 self.gated_rows = self.gated_rows.saturating_add(1);
                 continue;
             }
-            if dh == 0.0 {
+            row.copy_from_slice(&full[..6]);
+            *w = share / var;
+            *nu_free = yi - dot(&full, &self.x_free);
+        }
+        self.r_kin = if self.r_kin < 0.0 {
+            1.0
+        } else {
+            learn_scatter(self.r_kin, sample, a.age_s, cfg.residual_tau_s)
+        };
+        Some(rows)
+    }
+
+    /// Adds a kinematic row's three axes to the information (the lower
+    /// triangle of its `o` and `m` block) and to `solve`.
+    fn add_kinematic(&mut self, rows: &KinematicRows) {
+        let mut used = false;
+        for ((a, &w), &nu) in rows.a.iter().zip(&rows.w).zip(&rows.nu_free) {
+            if w <= 0.0 {
                 continue;
             }
-            let w = 1.0 / var;
-            self.info[j][j] += w * dh * dh;
-            self.solve[j] += w * dh * (yv[i] - dh * self.x_free[j]);
             used = true;
+            for (p, (info, &ap)) in self.info.iter_mut().zip(a).enumerate() {
+                let wa = w * ap;
+                for (v, &aq) in info.iter_mut().zip(&a[..=p]) {
+                    *v += wa * aq;
+                }
+                axpy_at(&mut self.solve, p, wa * nu);
+            }
         }
-        // Learned as the other rows' noise: differential motor fields, a
-        // lagging current, whatever the floor leaves out.
-        self.r_motor = if self.r_motor < 0.0 {
-            floor
-        } else {
-            self.r_motor + alpha * (sample - self.r_motor)
-        };
         if used {
-            self.motor_rows = self.motor_rows.saturating_add(1);
+            self.kinematic_rows = self.kinematic_rows.saturating_add(1);
         }
     }
 
@@ -2193,6 +2362,42 @@ fn strength_of(x: &[f32; DIM], h: f32) -> f32 {
     math::sqrt(math::max(x[K0] + h * x[K1] + s2 + 2.0 * h * sm, 0.0))
 }
 
+/// A learned scatter `r` moved towards `sample` over `span_s`: with time
+/// constant `tau_s` downwards, and [`SCATTER_ATTACK`] times faster upwards.
+/// A misfit that appears (a take-off's field off the ground, a manoeuvre
+/// the model does not explain) weighs the rows down within seconds, before
+/// it has moved the estimate; trust comes back only slowly.
+fn learn_scatter(r: f32, sample: f32, span_s: f32, tau_s: f32) -> f32 {
+    let rate = if sample > r { SCATTER_ATTACK } else { 1.0 };
+    r + math::min(rate * span_s / tau_s, 1.0) * (sample - r)
+}
+
+/// The rotation that takes a navigation-fixed vector from the body axes
+/// before a small body rotation `phi` (rad, body axes) to those after it:
+/// `exp(-[phi]x)` to second order (`v - phi x v + phi x (phi x v) / 2`).
+fn rotation_step(phi: Vec3) -> Mat3 {
+    let col = |e: Vec3| e - phi.cross(e) + phi.cross(phi.cross(e)) * 0.5;
+    let (cx, cy, cz) = (
+        col(Vec3::new(1.0, 0.0, 0.0)),
+        col(Vec3::new(0.0, 1.0, 0.0)),
+        col(Vec3::new(0.0, 0.0, 1.0)),
+    );
+    [[cx.x, cy.x, cz.x], [cx.y, cy.y, cz.y], [cx.z, cy.z, cz.z]]
+}
+
+/// `a b`.
+fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    core::array::from_fn(|i| {
+        core::array::from_fn(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j])
+    })
+}
+
+/// `a v`.
+fn mat_vec(a: &Mat3, v: Vec3) -> Vec3 {
+    let row = |r: &[f32; 3]| r[0] * v.x + r[1] * v.y + r[2] * v.z;
+    Vec3::new(row(&a[0]), row(&a[1]), row(&a[2]))
+}
+
 /// `v[i] += k`, without a panic path.
 fn axpy_at(v: &mut [f32; DIM], i: usize, k: f32) {
     if let Some(x) = v.get_mut(i) {
@@ -2424,9 +2629,11 @@ mod tests {
     fn state_is_small() {
         // The 9x9 information matrix and the covariance's factor (kept for
         // the noise estimate), the prior and the configuration: about
-        // 1.1 KiB. Guard against it growing (1284 since the spike check
-        // keeps the last sample and its norm under the applied correction).
+        // 1.4 KiB. Guard against it growing (1284 since the spike check
+        // keeps the last sample and its norm under the applied correction,
+        // 1436 since the kinematic rows keep the older block's rotation and
+        // a row between its two calls).
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1284, "{size} bytes");
+        assert!(size <= 1436, "{size} bytes");
     }
 }

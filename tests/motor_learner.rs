@@ -88,7 +88,7 @@ fn vehicles_without_a_ramp_learn_their_motor_field() {
         println!(
             "seed {seed}: {:.0} % of the motor field left, hard iron {hi:.2} % of |B| off ({hi_off:.2} % with the learner off), heading RMS {rms:.2} deg ({rms_off:.2} off, {rms_ramp:.2} with the ramp), {} motor rows",
             100.0 * ratio,
-            d.motor_rows
+            d.kinematic_rows
         );
         assert!(
             rms <= 1.5 * rms_ramp,
@@ -162,7 +162,7 @@ fn without_a_gyro_there_are_no_motor_rows_and_no_harm() {
         t.gyro_rad_s = None;
     });
     let d = on.final_diagnostics.expect("diagnostics").hard_iron;
-    assert_eq!(d.motor_rows, 0);
+    assert_eq!(d.kinematic_rows, 0);
     let (rms, rms_off) = (on.final_stats(0.4).rms, off.final_stats(0.4).rms);
     println!("no gyro: heading {rms:.2} deg ({rms_off:.2} with the learner off)");
     assert!(rms <= rms_off + 0.1, "{rms:.2} against {rms_off:.2}");
@@ -174,13 +174,11 @@ fn the_learner_off_leaves_no_motor_field() {
     let off = fly_no_ramp(&s, learner_off());
     let cal = off.final_calibration.expect("calibration");
     assert_eq!(cal.motor_collective_g, Vec3::ZERO);
-    assert_eq!(
-        off.final_diagnostics
-            .expect("diagnostics")
-            .hard_iron
-            .motor_rows,
-        0
-    );
+    // The kinematic rows still learn the offset from the gyro, and what they
+    // would say of the motor field is held at zero by its prior.
+    let d = off.final_diagnostics.expect("diagnostics").hard_iron;
+    assert!(d.kinematic_rows > 0);
+    assert!(d.motor_estimate_g.norm() < 1e-4, "{:?}", d.motor_estimate_g);
 }
 
 /// A learned motor field is saved with the calibration and applied from
