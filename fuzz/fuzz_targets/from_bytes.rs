@@ -34,6 +34,7 @@ fn check(bytes: &[u8]) {
         .all(|x| x.is_finite())
         && cal.motor.reference_voltage_v.is_none_or(f32::is_finite)
         && cal.hard_iron_g.is_finite()
+        && cal.motor_collective_g.is_finite()
         && cal.yaw_bias_rad.is_finite()
         && cal.field_strength_g.is_none_or(f32::is_finite)
         && cal.inclination_rad.is_none_or(f32::is_finite);
@@ -43,22 +44,20 @@ fn check(bytes: &[u8]) {
     );
     let mut p = CompassPipeline::<N>::with_calibration(PipelineConfig::default(), &cal)
         .unwrap_or_else(|e| panic!("with_calibration refused {cal:?}: {e:?}"));
-    let out = p.step(&Tick {
-        time_us: 1,
-        field_g: Vec3::new(0.2, 0.05, 0.4),
-        attitude: Attitude::Euler {
-            roll: 0.05,
-            pitch: -0.02,
-        },
-        motors: [0.5; N],
-        supply_v: Some(22.0),
-        gnss: None,
-        fwd_only: None,
-        gyro_rad_s: None,
-        accel_m_s2: None,
-    });
+    let attitude = Attitude::Euler {
+        roll: 0.05,
+        pitch: -0.02,
+    };
+    let out = p.step(
+        &Tick::new(1, attitude, [0.5; N])
+            .with_field(Vec3::new(0.2, 0.05, 0.4))
+            .with_supply_v(22.0),
+    );
     assert!(
-        out.field_g.is_finite() && out.hard_iron_g.is_finite() && out.yaw_bias_rad.is_finite(),
+        out.field_g.is_finite()
+            && out.hard_iron_g.is_finite()
+            && out.learned_motor_g.is_finite()
+            && out.yaw_bias_rad.is_finite(),
         "non-finite output {out:?} from {cal:?}"
     );
     if let Ok(h) = out.heading_rad {

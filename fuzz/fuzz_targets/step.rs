@@ -1,7 +1,12 @@
 //! Arbitrary bytes decoded into a start calibration and a sequence of
 //! `Tick<6>`, driven through one `CompassPipeline`: every output must be
-//! finite, the heading in (-pi, pi], the calibration finite, and a rejected
-//! tick must leave the calibration unchanged.
+//! finite, the heading in (-pi, pi], the field age finite and not negative,
+//! the calibration finite, and a rejected tick must leave the calibration
+//! unchanged.
+//!
+//! Ticks come with or without a compass sample, and a sample with or without
+//! an age, so the gyro-carried heading between samples is driven as well as
+//! the samples themselves.
 //!
 //! The decoder draws each number either from a plausible range (so the
 //! fuzzer reaches the estimators) or as raw `f32` bits (NaN, infinities,
@@ -82,6 +87,11 @@ impl Bytes<'_> {
         Some(Calibration {
             motor,
             hard_iron_g: self.vec3(-0.4, 0.4)?,
+            motor_collective_g: if flags & 16 != 0 {
+                self.vec3(-0.2, 0.2)?
+            } else {
+                Vec3::ZERO
+            },
             yaw_bias_rad: self.f32(-3.0, 3.0)?,
             field_strength_g: if flags & 4 != 0 {
                 Some(self.f32(0.3, 0.7)?)
@@ -97,13 +107,24 @@ impl Bytes<'_> {
     }
 
     fn tick(&mut self, now: &mut u64) -> Option<Tick<N>> {
+        // Bits 0-2: how time moves; bit 3: no compass sample on this tick;
+        // bit 4: the sample's age follows (bit 5: as raw `u32` microseconds).
         let time = self.u8()?;
         *now = match time % 8 {
             0..=5 => now.saturating_add(u64::from(self.u16()?) * 4),
             6 => now.saturating_sub(u64::from(self.u32()?)),
             _ => self.u64()?,
         };
-        let field_g = self.vec3(-0.9, 0.9)?;
+        let field_g = if time & 8 == 0 {
+            Some(self.vec3(-0.9, 0.9)?)
+        } else {
+            None
+        };
+        let field_age_us = match (time & 16 != 0, time & 32 != 0) {
+            (false, _) => 0,
+            (true, false) => u32::from(self.u16()?) * 4,
+            (true, true) => self.u32()?,
+        };
         let attitude = match self.u8()? % 4 {
             0 | 1 => Attitude::Euler {
                 roll: self.f32(-0.6, 0.6)?,
@@ -141,7 +162,7 @@ impl Bytes<'_> {
         } else {
             None
         };
-        let fwd_only = (opt & 8 != 0).then_some(opt & 16 != 0);
+        let forward_only = (opt & 8 != 0).then_some(opt & 16 != 0);
         let gyro_rad_s = if opt & 32 != 0 {
             Some(self.vec3(-1.0, 1.0)?)
         } else {
@@ -155,11 +176,12 @@ impl Bytes<'_> {
         Some(Tick {
             time_us: *now,
             field_g,
+            field_age_us,
             attitude,
             motors,
             supply_v,
             gnss,
-            fwd_only,
+            forward_only,
             gyro_rad_s,
             accel_m_s2,
         })
@@ -175,6 +197,7 @@ fn cal_is_finite(c: &Calibration<N>) -> bool {
         .all(|x| x.is_finite())
         && c.motor.reference_voltage_v.is_none_or(f32::is_finite)
         && c.hard_iron_g.is_finite()
+        && c.motor_collective_g.is_finite()
         && c.yaw_bias_rad.is_finite()
         && c.field_strength_g.is_none_or(f32::is_finite)
         && c.inclination_rad.is_none_or(f32::is_finite)
@@ -192,10 +215,18 @@ fn check_output(out: &Output) {
         out.hard_iron_g
     );
     assert!(
+        out.learned_motor_g.is_finite(),
+        "non-finite learned motor field {:?}",
+        out.learned_motor_g
+    );
+    assert!(
         out.yaw_bias_rad.is_finite(),
         "non-finite bias {}",
         out.yaw_bias_rad
     );
+    if let Some(age) = out.field_age_s {
+        assert!(age.is_finite() && age >= 0.0, "field age {age}");
+    }
     if let Ok(h) = out.heading_rad {
         assert!(h.is_finite() && h > -PI && h <= PI, "heading {h}");
     }
