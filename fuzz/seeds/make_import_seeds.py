@@ -150,11 +150,46 @@ def ulog():
     return log
 
 
+# --- Reproducers of bugs the target found -------------------------------------
+
+
+def dataflash_fmt_length_blanked_by_a_later_short_fmt():
+    """An FMT record whose length byte is the first byte of a second FMT
+    record declaring a length below 3: blanking that second record's header
+    to zero gives the first one length 0, and a message of its type then
+    underflows `ardupilot-binlog`'s `msg_len - 3`."""
+    log = bytes([0xA3, 0x95, 0x80, 0xFF, 0xA3, 0x95, 0x80, 0x2F, 0x00])
+    log += bytes(89 - len(log))
+    return log + bytes([0xA3, 0x95, 0xFF])
+
+
+ULOG_HEADER = b"ULog\x01\x12\x35" + b"\x01" + bytes(8)
+
+
+def ulog_parameter_key_past_its_end():
+    """A parameter message whose key length runs past the message:
+    `px4-ulog` slices the value from beyond the end (a parameter message
+    with no bytes at all indexes its first byte the same way)."""
+    return ULOG_HEADER + ulog_message("P", bytes([200]) + b"int32_t X")
+
+
+def ulog_add_logged_shorter_than_its_ids():
+    """An add-logged message of one byte: `px4-ulog` reads its message id
+    from bytes 1..3 unchecked."""
+    return ULOG_HEADER + ulog_message("B", bytes(40)) + ulog_message("A", b"\x00")
+
+
 def main():
     os.makedirs(HERE, exist_ok=True)
     for name, data in [
         ("dataflash-minimal.bin", dataflash()),
         ("ulog-minimal.ulg", ulog()),
+        (
+            "dataflash-fmt-length-blanked-by-a-later-short-fmt.bin",
+            dataflash_fmt_length_blanked_by_a_later_short_fmt(),
+        ),
+        ("ulog-parameter-key-past-its-end.ulg", ulog_parameter_key_past_its_end()),
+        ("ulog-add-logged-shorter-than-its-ids.ulg", ulog_add_logged_shorter_than_its_ids()),
     ]:
         with open(os.path.join(HERE, name), "wb") as f:
             f.write(data)
