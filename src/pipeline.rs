@@ -1006,11 +1006,15 @@ impl<const N: usize> CompassPipeline<N> {
             && tick.field_age_us > 0
         {
             // The Earth's part turns with the body (`db/dt = -w x b`); the
-            // body-fixed hard iron and motor field do not. An absurd rate
-            // leaves the sample as it was measured.
+            // body-fixed hard iron and motor field do not. A turn beyond
+            // AGE_TURN_MAX_RAD (an absurd rate: first order no longer holds,
+            // and 3e22 rad/s turned a sample to 1e21 G, whose squared norm
+            // made the learned inclination NaN) leaves the sample as it was
+            // measured.
             let earth = self.hard_iron.corrected(motor_free, motor_term);
-            let turned = motor_free - w.cross(earth) * age_s;
-            if turned.is_finite() {
+            let turn = w * age_s;
+            let turned = motor_free - turn.cross(earth);
+            if turn.norm_squared() <= AGE_TURN_MAX_RAD * AGE_TURN_MAX_RAD && turned.is_finite() {
                 motor_free = turned;
             }
         }
@@ -1161,6 +1165,11 @@ fn keep_finite<T>(v: Option<T>, finite: impl Fn(&T) -> bool, dropped: &mut bool)
         ok
     })
 }
+
+/// Largest turn of the body over a compass sample's age that the sample is
+/// turned by, rad: first order in the turn, and a bound on what a gyro can
+/// report in the few milliseconds a sample waits.
+const AGE_TURN_MAX_RAD: f32 = 0.2;
 
 /// Interval of the inclination learner's samples, s.
 const INCLINATION_STEP_S: f32 = 0.1;

@@ -400,3 +400,30 @@ fn a_gnss_outlier_moves_the_bias_less_than_a_fifth_of_a_degree() {
         before.to_degrees()
     );
 }
+
+#[test]
+fn an_aged_sample_with_an_absurd_gyro_rate_is_not_turned_by_it() {
+    // A finite but absurd rate (3e22 rad/s) on the tick of a sample 2 ms
+    // old: turned by it, the sample became 1e21 G, and the learned
+    // inclination NaN. It is used as measured instead.
+    let (mut p, ticks) = warm();
+    for (i, t) in ticks.iter().enumerate() {
+        let mut t = *t;
+        if i % 7 == 3 && t.field_g.is_some() {
+            t = t
+                .with_field_age_us(2000)
+                .with_gyro(Vec3::new(3e22, -3e22, 3e22));
+        }
+        let out = p.step(&t);
+        assert_finite(&out, "absurd gyro on an aged sample");
+        // The field as measured, not turned to 1e21 G.
+        assert!(out.field_g.norm() < 8.0, "tick {i}: {:?}", out.field_g);
+    }
+    let cal = p.calibration();
+    assert!(cal.hard_iron_g.is_finite(), "{:?}", cal.hard_iron_g);
+    assert!(
+        cal.inclination_rad.is_none_or(f32::is_finite),
+        "{:?}",
+        cal.inclination_rad
+    );
+}
