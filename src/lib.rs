@@ -145,6 +145,7 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod clock;
 pub mod earth_field;
 pub mod error;
 pub mod frame;

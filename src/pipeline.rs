@@ -35,10 +35,14 @@
 //!
 //! # Time
 //!
-//! Time is an argument: [`Tick::time_us`], a `u64` of microseconds, which keeps
-//! its resolution for half a million years. A tick whose time does not
-//! increase is rejected ([`TickError::TimeNotIncreasing`]) without touching any
-//! state. Irregular spacing is fine; a gap longer than
+//! Time is an argument: [`Tick::time_us`], a `u64` of microseconds from any
+//! origin, which keeps its resolution for half a million years. A tick whose
+//! time does not increase ([`TickError::TimeNotIncreasing`]) or jumps ahead by
+//! more than [`PipelineConfig::max_time_jump_s`] ([`TickError::TimeJump`]) is
+//! rejected without touching any estimator; a few consistent ticks on a new
+//! time base (a counter that wrapped, a driver restart, a long stall) move the
+//! clock to it, with everything learned kept ([`crate::clock`]). Irregular
+//! spacing is fine; a gap longer than
 //! [`PipelineConfig::max_dt_s`] is flagged ([`Status::TIME_GAP`]) and the
 //! learners see at most `max_dt_s`, so a stalled sensor cannot make one step
 //! count for seconds of flight.
@@ -82,6 +86,7 @@
 //! as a [`Calibration`] that firmware saves (see [`crate::persist`]) and hands
 //! back to [`CompassPipeline::restore`] after a restart.
 
+use crate::clock::{Clock, Verdict};
 use crate::earth_field::EarthField;
 use crate::error::{ConfigError, check_range};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
@@ -157,6 +162,13 @@ pub struct PipelineConfig {
     /// Largest tick interval the learners see, s. Default 0.25 s: covers a
     /// 10 Hz magnetometer log with margin; a longer gap is flagged.
     pub max_dt_s: f32,
+    /// Largest step of [`Tick::time_us`] accepted as the next tick, s. Default
+    /// 1 s: hundreds of ticks at IMU rates, a few at the slowest compass, so
+    /// that no driver's jitter or stall reaches it, while a glitched time
+    /// stamp does; it is rejected ([`TickError::TimeJump`]), and a run of
+    /// [`crate::clock::RESYNC_TICKS`] ticks on a new time base is taken as
+    /// the clock after a gap.
+    pub max_time_jump_s: f32,
     /// Largest plausible field magnitude, gauss. Default 8 G, the full scale of
     /// common compass chips: anything beyond is a fault, not a field.
     pub max_field_g: f32,
@@ -180,6 +192,7 @@ impl Default for PipelineConfig {
             disturbance: DisturbanceConfig::default(),
             field_filter_tau_s: 0.1,
             max_dt_s: 0.25,
+            max_time_jump_s: 1.0,
             max_field_g: 8.0,
             motor_shape: [0.0, 1.0, 0.0],
         }
@@ -230,6 +243,14 @@ impl PipelineConfig {
         check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
         check_range("field_filter_tau_s", self.field_filter_tau_s, 0.0, 10.0)?;
         check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
+        // At least the learners' largest step, so a gap they are told of is
+        // not a jump.
+        check_range(
+            "max_time_jump_s",
+            self.max_time_jump_s,
+            self.max_dt_s,
+            3600.0,
+        )?;
         check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
         Ok(())
     }
@@ -341,6 +362,9 @@ impl<const N: usize> Tick<N> {
 pub enum TickError {
     /// `time_us` is not later than the previous accepted tick's.
     TimeNotIncreasing,
+    /// `time_us` is later than the previous accepted tick's by more than
+    /// [`PipelineConfig::max_time_jump_s`].
+    TimeJump,
     /// The field has a NaN or infinite component.
     NonFiniteField,
     /// The field is zero or above [`PipelineConfig::max_field_g`].
@@ -506,7 +530,7 @@ pub struct CompassPipeline<const N: usize> {
     /// The last accepted tick brought a compass sample.
     last_tick_sampled: bool,
     yaw_bias: YawBiasEstimator,
-    last_time_us: Option<u64>,
+    clock: Clock,
     inclination: Option<Inclination>,
     /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
     /// when the tolerance is pi or more), so the per-tick test needs no angle.
@@ -567,6 +591,10 @@ impl<const N: usize> CompassPipeline<N> {
                 disturbance: config.disturbance,
                 field_filter_tau_s: config.field_filter_tau_s,
                 max_dt_s: config.max_dt_s,
+                max_time_jump_s: config.max_time_jump_s,
+                // Once, here: a float to 64-bit conversion is a software call
+                // on a Cortex-M4F.
+                max_time_jump_us: (config.max_time_jump_s * 1e6) as u64,
                 max_field_g: config.max_field_g,
                 learn_min_command: config.learn_min_command,
                 motor_shape: config.motor_shape,
@@ -579,7 +607,7 @@ impl<const N: usize> CompassPipeline<N> {
             motor_term: 0.0,
             last_tick_sampled: false,
             yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
-            last_time_us: None,
+            clock: Clock::new(),
             inclination: None,
             inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
             model_inclination: None,
@@ -713,6 +741,7 @@ impl<const N: usize> CompassPipeline<N> {
             disturbance: c.disturbance,
             field_filter_tau_s: c.field_filter_tau_s,
             max_dt_s: c.max_dt_s,
+            max_time_jump_s: c.max_time_jump_s,
             max_field_g: c.max_field_g,
         }
     }
@@ -738,10 +767,16 @@ impl<const N: usize> CompassPipeline<N> {
         let tilt = tick.attitude.tilt();
         // Matched by reference: moving the checked inputs out of the
         // `Result` would copy them.
-        let checked = self.check(tick, tilt, &mut status);
+        let jump_us = self.config.max_time_jump_us;
+        let verdict = self.clock.judge(tick.time_us, jump_us);
+        let checked = self.check(tick, tilt, verdict, &mut status);
         let checked = match &checked {
             Ok(c) => c,
             Err(e) => {
+                // A rejected time may be the first of a new time base.
+                if matches!(verdict, Verdict::Behind | Verdict::Ahead) {
+                    self.clock.record(tick.time_us, jump_us, verdict);
+                }
                 self.rejected = self.rejected.saturating_add(1);
                 status.set(Status::REJECTED, true);
                 return self.output(Err(NoHeading::Rejected(*e)), status);
@@ -750,11 +785,18 @@ impl<const N: usize> CompassPipeline<N> {
         self.accepted = self.accepted.saturating_add(1);
         // The interval since the last accepted tick, s, as elapsed. The u64
         // difference keeps full resolution however long the uptime.
-        let elapsed_s = self
-            .last_time_us
-            .replace(tick.time_us)
-            .map(|prev| micros_to_s(tick.time_us - prev));
-        let gap = elapsed_s.is_some_and(|dt| dt > self.config.max_dt_s);
+        self.clock.record(tick.time_us, jump_us, verdict);
+        let (elapsed_s, resync) = match verdict {
+            Verdict::Accept { elapsed_us } => (elapsed_us.map(micros_to_s), false),
+            // A new time base: the first tick after a gap of unknown length,
+            // and the last compass sample's time is on the old base.
+            _ => {
+                self.last_field_time_us = None;
+                self.field_age_s = None;
+                (None, true)
+            }
+        };
+        let gap = resync || elapsed_s.is_some_and(|dt| dt > self.config.max_dt_s);
         status.set(Status::TIME_GAP, gap);
         // What the time-constant learners see: never more than `max_dt_s`.
         let dt_s = elapsed_s.map(|dt| math::min(dt, self.config.max_dt_s));
@@ -1042,10 +1084,13 @@ impl<const N: usize> CompassPipeline<N> {
         &self,
         tick: &Tick<N>,
         tilt: Result<Tilt, AttitudeError>,
+        time: Verdict,
         status: &mut Status,
     ) -> Result<Checked, TickError> {
-        if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
-            return Err(TickError::TimeNotIncreasing);
+        match time {
+            Verdict::Behind => return Err(TickError::TimeNotIncreasing),
+            Verdict::Ahead => return Err(TickError::TimeJump),
+            Verdict::Accept { .. } | Verdict::Resync => {}
         }
         if let Some(field) = tick.field_g {
             let n2 = field.norm_squared();
@@ -1306,6 +1351,8 @@ struct Settings {
     disturbance: DisturbanceConfig,
     field_filter_tau_s: f32,
     max_dt_s: f32,
+    max_time_jump_s: f32,
+    max_time_jump_us: u64,
     max_field_g: f32,
 }
 

@@ -350,14 +350,27 @@ fn a_spike_is_rejected_and_learns_nothing() {
 
 #[test]
 fn a_long_gap_is_flagged_and_harmless() {
+    // Beyond `max_time_jump_s` (1 s) a gap is taken as one only once a few
+    // ticks agree on it: the first are rejected as a jump, then the clock
+    // moves on, flagged as a gap.
     let (mut p, ticks) = warm();
     let before = p.calibration();
-    let mut t = ticks[0];
-    t.time_us += 10_000_000;
-    let out = p.step(&t);
-    assert_finite(&out, "10 s gap");
+    let resync = usize::from(multirotor_compass::clock::RESYNC_TICKS);
+    let mut out = p.step(&ticks[0]);
+    for (i, t) in ticks[1..=resync].iter().enumerate() {
+        let mut t = *t;
+        t.time_us += 10_000_000;
+        out = p.step(&t);
+        assert_finite(&out, "10 s gap");
+        if i + 1 < resync {
+            assert_eq!(
+                out.heading_rad,
+                Err(NoHeading::Rejected(TickError::TimeJump))
+            );
+        }
+    }
     assert!(out.status.contains(Status::TIME_GAP));
-    assert!(out.heading_rad.is_ok());
+    assert!(out.heading_rad.is_ok(), "{:?}", out.heading_rad);
     let after = p.calibration();
     let field = before.field_strength_g.expect("learned field strength");
     assert!((after.hard_iron_g - before.hard_iron_g).norm() < 0.005 * field);
@@ -426,4 +439,98 @@ fn an_aged_sample_with_an_absurd_gyro_rate_is_not_turned_by_it() {
         "{:?}",
         cal.inclination_rad
     );
+}
+
+#[test]
+fn one_far_future_time_costs_one_tick() {
+    // A glitched time stamp a million years ahead (a trace's 1e30 s maps to
+    // u64::MAX): rejected, and the next tick on the old base is accepted as
+    // if it had never come.
+    for glitch in [u64::MAX, ticksish_ahead(2_000_000)] {
+        let (mut p, ticks) = warm();
+        p.step(&ticks[0]);
+        let mut control = p.clone();
+        let before = p.calibration();
+        let mut t = ticks[1];
+        t.time_us = glitch;
+        let out = p.step(&t);
+        assert_finite(&out, "far future");
+        assert_eq!(
+            out.heading_rad,
+            Err(NoHeading::Rejected(TickError::TimeJump))
+        );
+        assert_eq!(p.calibration(), before);
+        for t in &ticks[2..40] {
+            assert_eq!(p.step(t), control.step(t), "state disturbed");
+        }
+    }
+}
+
+/// A time stamp 2 s after warm-up's last tick, in µs.
+fn ticksish_ahead(us: u64) -> u64 {
+    let (_, ticks) = warm();
+    ticks[0].time_us + us
+}
+
+/// The pipeline on `ticks` with every time stamp from `from` on moved by
+/// `shift` µs (wrapping), against a control that sees the times unmoved:
+/// the ticks without a heading after the move, and the largest heading
+/// difference from the control 1 s after it.
+fn shifted(shift: u64, from: usize) -> (usize, f32) {
+    let (mut p, ticks) = warm();
+    let mut control = p.clone();
+    let mut before = p.calibration();
+    let mut lost = 0;
+    let mut worst: f32 = 0.0;
+    let t0 = ticks[from].time_us;
+    for (i, t) in ticks.iter().enumerate() {
+        let good = control.step(t);
+        let mut moved = *t;
+        if i >= from {
+            moved.time_us = t.time_us.wrapping_add(shift);
+        }
+        if i == from {
+            before = p.calibration();
+        }
+        let out = p.step(&moved);
+        assert_finite(&out, "new time base");
+        if i == from + usize::from(multirotor_compass::clock::RESYNC_TICKS) {
+            // Nothing learned is lost (the resync tick may finish a solve).
+            let cal = p.calibration();
+            let field = before.field_strength_g.expect("learned field strength");
+            assert!((cal.hard_iron_g - before.hard_iron_g).norm() < 1e-3 * field);
+            assert!((cal.yaw_bias_rad - before.yaw_bias_rad).abs() < 0.2f32.to_radians());
+        }
+        if i >= from && out.heading_rad.is_err() {
+            lost += 1;
+        }
+        if t.time_us >= t0 + 1_000_000
+            && let (Ok(a), Ok(b)) = (out.heading_rad, good.heading_rad)
+        {
+            worst = worst.max(multirotor_compass::wrap_pi(a - b).abs());
+        }
+    }
+    (lost, worst.to_degrees())
+}
+
+#[test]
+fn a_counter_wrap_and_a_driver_restart_cost_a_few_ticks() {
+    // A u32 microsecond counter wrapping (time back to near zero), a driver
+    // restarting its clock, a stall of 30 s: each new time base is taken
+    // after RESYNC_TICKS ticks, and the heading goes on as the control's.
+    let (_, ticks) = warm();
+    let t = ticks[100].time_us;
+    for (shift, what) in [
+        ((1u64 << 32).wrapping_sub(t) + 7, "u32 wrap"),
+        (0u64.wrapping_sub(t - 1_000), "driver restart"),
+        (30_000_000, "30 s stall"),
+    ] {
+        let (lost, worst) = shifted(shift, 100);
+        println!("{what}: {lost} ticks without a heading, then within {worst:.3} deg");
+        assert!(
+            lost <= usize::from(multirotor_compass::clock::RESYNC_TICKS) + 1,
+            "{what}: {lost} ticks lost"
+        );
+        assert!(worst < 1.0, "{what}: {worst} deg from the control");
+    }
 }
