@@ -16,7 +16,7 @@
 
 mod common;
 
-use multirotor_compass::host::import::{ImportOptions, Px4Mag, import_file};
+use multirotor_compass::host::import::{FlightChoice, ImportOptions, Px4Mag, import_file};
 use multirotor_compass::host::replay::replay;
 use multirotor_compass::host::trace::{Trace, read_trace_file};
 use multirotor_compass::pipeline::Calibration;
@@ -327,7 +327,7 @@ fn impossible_choices_are_refused() {
     let e = import_file(
         &ulg,
         &ImportOptions {
-            flight: Some(5),
+            flight: FlightChoice::Number(5),
             ..ImportOptions::default()
         },
     )
@@ -347,7 +347,7 @@ fn impossible_choices_are_refused() {
         &bin,
         &ImportOptions {
             mag: Some(1),
-            flight: Some(1),
+            flight: FlightChoice::Number(1),
             ..ImportOptions::default()
         },
     )

@@ -1,11 +1,14 @@
 //! The import options the `import` and `replay` examples share.
 
-use multirotor_compass::host::import::{ImportOptions, Px4Mag};
+use multirotor_compass::host::import::{FlightChoice, ImportOptions, Px4Mag};
 
 /// What the options do, for the usage lines.
 pub const HELP: &str =
     "  --mag N          compass instance, 0-based (default: the one the estimator used)
-  --flight K       the K-th armed stretch of the log, 1-based (default: the whole log)
+  --flight K|all   the K-th flight of the log, 1-based, or the whole log (default: the
+                   whole log when it holds one flight, the longest when it holds several;
+                   a flight is an armed stretch, or, with no arming logged, a stretch of
+                   the motors at flying power; the flights found are listed on stderr)
   --from S --to S  a window in log time, seconds since boot
   --declination D  declination to write, degrees (default: the log's)
   --motors N       motor count, when the log does not say
@@ -41,7 +44,15 @@ pub fn take_import_options(args: &mut Vec<String>) -> Result<ImportOptions, Stri
         };
         match a.as_str() {
             "--mag" => opts.mag = Some(count(&v)?),
-            "--flight" => opts.flight = Some(count(&v)?),
+            "--flight" => {
+                opts.flight = match v.as_str() {
+                    "all" => FlightChoice::WholeLog,
+                    _ => match count(&v)? {
+                        0 => return Err("--flight: flights count from 1".into()),
+                        k => FlightChoice::Number(k),
+                    },
+                }
+            }
             "--from" => opts.from_s = Some(num(&v)?),
             "--to" => opts.to_s = Some(num(&v)?),
             "--declination" => opts.declination_rad = Some(num(&v)?.to_radians()),

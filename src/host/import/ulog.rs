@@ -1,23 +1,440 @@
-//! PX4 ULog files, read with the `px4-ulog` crate.
+//! PX4 ULog files.
+//!
+//! The parser is this module's own, so that damage costs only what it
+//! touches (see the parent module's docs) and is reported with its byte
+//! offset. A ULog file is a 16-byte header, then messages of a 3-byte header
+//! (`u16` payload size, `u8` type) and the payload: format definitions
+//! (`F`), information and parameters (`I`, `M`, `P`, `Q`), subscriptions
+//! (`A`), data (`D`), and a few more this reader only steps over.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::format;
 use std::string::{String, ToString};
 use std::vec::Vec;
 
-use px4_ulog::full_parser::FlattenedFieldType as Ty;
-use px4_ulog::stream_parser::model::{DataMessage, InfoMessage};
-use px4_ulog::stream_parser::{LogParser, ParameterMessage};
-
+use super::le;
 use super::{
-    AttSample, GnssSample, Header, ImportError, ImportOptions, MagSample, Px4Mag, Streams,
-    assemble, civil_from_days, finish, wrap_rad,
+    AttSample, GnssSample, Header, ImportError, ImportOptions, Imported, MagSample, Px4Mag,
+    Streams, Timed, assemble, civil_from_days, wrap_rad,
 };
 use crate::frame::Vec3;
-use crate::host::trace::{MAX_MOTORS, Trace, TraceMeta};
+use crate::host::trace::{MAX_MOTORS, TraceMeta};
+
+/// The file's first seven bytes.
+const MAGIC: &[u8; 7] = b"ULog\x01\x12\x35";
+/// A sync message's payload.
+const SYNC: [u8; 8] = [0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12];
+
+/// A primitive field type of the format definitions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Ty {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    I64,
+    U64,
+    F32,
+    F64,
+    Bool,
+    Char,
+}
+
+impl Ty {
+    fn of(name: &str) -> Option<Self> {
+        Some(match name {
+            "int8_t" => Self::I8,
+            "uint8_t" => Self::U8,
+            "int16_t" => Self::I16,
+            "uint16_t" => Self::U16,
+            "int32_t" => Self::I32,
+            "uint32_t" => Self::U32,
+            "int64_t" => Self::I64,
+            "uint64_t" => Self::U64,
+            "float" => Self::F32,
+            "double" => Self::F64,
+            "bool" => Self::Bool,
+            "char" => Self::Char,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Self::I8 | Self::U8 | Self::Bool | Self::Char => 1,
+            Self::I16 | Self::U16 => 2,
+            Self::I32 | Self::U32 | Self::F32 => 4,
+            Self::I64 | Self::U64 | Self::F64 => 8,
+        }
+    }
+
+    fn read(self, b: &[u8], at: usize) -> Option<f64> {
+        let a = |n: usize| le::bytes(b, at, n);
+        Some(match self {
+            Self::I8 => *b.get(at)? as i8 as f64,
+            Self::U8 | Self::Bool | Self::Char => *b.get(at)? as f64,
+            Self::I16 => i16::from_le_bytes(a(2)?.try_into().ok()?) as f64,
+            Self::U16 => le::u16(b, at)? as f64,
+            Self::I32 => i32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
+            Self::U32 => u32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
+            Self::I64 => i64::from_le_bytes(a(8)?.try_into().ok()?) as f64,
+            Self::U64 => le::u64(b, at)? as f64,
+            Self::F32 => f32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
+            Self::F64 => f64::from_le_bytes(a(8)?.try_into().ok()?),
+        })
+    }
+}
+
+/// One field of a format as defined: type name, array length, field name.
+type RawField = (String, Option<usize>, String);
+
+/// A format as defined.
+struct RawFormat {
+    fields: Vec<RawField>,
+}
+
+/// A format resolved to primitive fields: flattened names (`x`, `q[0]`,
+/// `esc[1].rpm`), types and offsets; its size, and the size of its
+/// trailing padding (which the logger leaves out of data messages).
+#[derive(Clone, Default)]
+struct Flat {
+    fields: Vec<(String, Ty, usize)>,
+    size: usize,
+    trailing_padding: usize,
+}
+
+/// Parses a format message's text, `name:type field;type[n] field;...`.
+fn parse_format(text: &str) -> Result<(String, Vec<RawField>), String> {
+    let (name, body) = text
+        .split_once(':')
+        .ok_or_else(|| "no ':' after the message name".to_string())?;
+    let ok_ident =
+        |s: &str| !s.is_empty() && s.bytes().all(|c| c.is_ascii_alphanumeric() || c == b'_');
+    if !ok_ident(name) {
+        return Err(format!("{name:?} is not a message name"));
+    }
+    let mut fields = Vec::new();
+    for f in body.split(';').filter(|f| !f.is_empty()) {
+        let (ty, field) = f
+            .split_once(' ')
+            .ok_or_else(|| format!("{name}: field {f:?} has no type"))?;
+        let (ty, n) = match ty.split_once('[') {
+            Some((t, rest)) => {
+                let n = rest
+                    .strip_suffix(']')
+                    .and_then(|n| n.parse::<usize>().ok())
+                    .filter(|&n| n > 0 && n <= 65_535)
+                    .ok_or_else(|| format!("{name}: array length in {ty:?}"))?;
+                (t, Some(n))
+            }
+            None => (ty, None),
+        };
+        if !ok_ident(ty) || !ok_ident(field) {
+            return Err(format!("{name}: field {f:?}"));
+        }
+        fields.push((ty.to_string(), n, field.to_string()));
+    }
+    if fields.is_empty() {
+        return Err(format!("{name}: no fields"));
+    }
+    Ok((name.to_string(), fields))
+}
+
+/// Resolves a format to primitive fields, nested formats included.
+fn flatten(name: &str, formats: &HashMap<String, RawFormat>, depth: usize) -> Result<Flat, String> {
+    let f = formats
+        .get(name)
+        .ok_or_else(|| format!("format {name} is not defined"))?;
+    if depth > 8 {
+        return Err(format!("format {name} nests too deep (or in itself)"));
+    }
+    let mut out = Flat::default();
+    for (ty, n, field) in &f.fields {
+        let count = n.unwrap_or(1);
+        let padding = field.starts_with("_padding");
+        let start = out.size;
+        match Ty::of(ty) {
+            Some(t) => {
+                for i in 0..count {
+                    if !padding {
+                        let flat = match n {
+                            Some(_) => format!("{field}[{i}]"),
+                            None => field.clone(),
+                        };
+                        out.fields.push((flat, t, out.size));
+                    }
+                    out.size += t.size();
+                }
+            }
+            None => {
+                let inner = flatten(ty, formats, depth + 1)?;
+                for i in 0..count {
+                    let prefix = match n {
+                        Some(_) => format!("{field}[{i}]"),
+                        None => field.clone(),
+                    };
+                    for (sub, t, off) in &inner.fields {
+                        out.fields
+                            .push((format!("{prefix}.{sub}"), *t, out.size + off));
+                    }
+                    out.size += inner.size;
+                }
+            }
+        }
+        out.trailing_padding = if padding { out.size - start } else { 0 };
+    }
+    Ok(out)
+}
+
+/// A subscription: the topic, its instance, and its resolved format.
+struct Sub {
+    topic: String,
+    multi: u8,
+    flat: Flat,
+}
+
+/// One data message, for the topic readers.
+struct Data<'a> {
+    flat: &'a Flat,
+    bytes: &'a [u8],
+}
+
+impl Data<'_> {
+    /// A field by its flattened name, as `f64`, whatever its type.
+    fn num(&self, name: &str) -> Option<f64> {
+        let (_, t, at) = self.flat.fields.iter().find(|f| f.0 == name)?;
+        t.read(self.bytes, *at)
+    }
+
+    fn num3(&self, names: [&str; 3]) -> Option<[f64; 3]> {
+        Some([
+            self.num(names[0])?,
+            self.num(names[1])?,
+            self.num(names[2])?,
+        ])
+    }
+
+    fn arr3(&self, base: &str) -> Option<[f64; 3]> {
+        self.num3([
+            &format!("{base}[0]"),
+            &format!("{base}[1]"),
+            &format!("{base}[2]"),
+        ])
+    }
+}
+
+/// What the walk over the file found wrong.
+#[derive(Default)]
+struct Damage {
+    stretches: usize,
+    bytes: usize,
+    first_at: Option<usize>,
+    notes: Vec<String>,
+    truncated_at: Option<usize>,
+}
+
+/// The message types of the format, and the smallest payload each has.
+fn min_size(ty: u8) -> Option<usize> {
+    Some(match ty {
+        b'B' => 40,
+        b'F' => 3,
+        b'I' | b'P' => 2,
+        b'M' | b'Q' => 3,
+        b'A' => 4,
+        b'R' | b'O' => 2,
+        b'D' => 2,
+        b'L' => 9,
+        b'C' => 11,
+        b'S' => 8,
+        _ => return None,
+    })
+}
+
+/// Everything the walk hands on: data messages, parameters, information.
+trait Sink {
+    fn data(&mut self, topic: &str, multi: u8, d: &Data<'_>);
+    fn param(&mut self, name: &str, v: f64);
+    fn info(&mut self, key: &str, v: String);
+}
+
+/// Walks the messages of a ULog file (after its 16-byte header).
+fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
+    let n = bytes.len();
+    let mut damage = Damage::default();
+    let mut formats: HashMap<String, RawFormat> = HashMap::new();
+    let mut bad_formats: HashSet<String> = HashSet::new();
+    let mut subs: HashMap<u16, Sub> = HashMap::new();
+    let mut ends: Vec<usize> = Vec::new();
+    let mut p = 16usize;
+    // Whether a message that looks whole and sensible starts at `q`: a known
+    // type, at least that type's smallest payload, and, for data, the size
+    // of its subscription's format.
+    let plausible = |subs: &HashMap<u16, Sub>, q: usize| -> Option<usize> {
+        let size = le::u16(bytes, q)? as usize;
+        let ty = *bytes.get(q + 2)?;
+        if size < min_size(ty)? || q + 3 + size > n {
+            return None;
+        }
+        match ty {
+            b'D' => {
+                let id = le::u16(bytes, q + 3)?;
+                let s = subs.get(&id)?;
+                let data = size - 2;
+                (data == s.flat.size || data == s.flat.size - s.flat.trailing_padding)
+                    .then_some(size)
+            }
+            b'S' => (bytes.get(q + 3..q + 11)? == SYNC).then_some(size),
+            b'R' | b'O' => (size == 2).then_some(size),
+            b'I' | b'P' => ((*bytes.get(q + 3)? as usize) < size).then_some(size),
+            _ => Some(size),
+        }
+    };
+    while p < n {
+        if let Some(&end) = ends.first()
+            && p >= end
+        {
+            // An appended section starts here: the primary data ended
+            // before it, whatever was being written at the time.
+            p = end;
+            ends.remove(0);
+        }
+        let size = match plausible(&subs, p) {
+            Some(size) => size,
+            None => {
+                let header = le::u16(bytes, p)
+                    .zip(bytes.get(p + 2))
+                    .map(|(s, t)| (s as usize, *t));
+                let cut_short = match header {
+                    // A message of a known type that the end of the file cuts.
+                    Some((s, t)) => min_size(t).is_some_and(|m| s >= m) && p + 3 + s > n,
+                    None => true,
+                };
+                if cut_short {
+                    damage.truncated_at = Some(p);
+                    break;
+                }
+                // Resynchronise: the next place where a plausible message is
+                // followed by another (or by the end of the file).
+                let start = p;
+                p += 1;
+                while p < n {
+                    if let Some(s) = plausible(&subs, p) {
+                        let next = p + 3 + s;
+                        if next == n || plausible(&subs, next).is_some() {
+                            break;
+                        }
+                    }
+                    p += 1;
+                }
+                damage.stretches += 1;
+                damage.bytes += p - start;
+                damage.first_at.get_or_insert(start);
+                continue;
+            }
+        };
+        let ty = bytes[p + 2];
+        let payload = &bytes[p + 3..p + 3 + size];
+        let at = p;
+        p += 3 + size;
+        match ty {
+            b'B' => {
+                // Appended data: the offsets (after 8 + 8 flag bytes) where
+                // later sections start.
+                let incompat = payload.get(8).copied().unwrap_or(0);
+                if incompat & 1 != 0 {
+                    ends = (0..3)
+                        .filter_map(|i| le::u64(payload, 16 + 8 * i))
+                        .filter_map(|o| usize::try_from(o).ok())
+                        .filter(|&o| o > at && o < n)
+                        .collect();
+                    ends.sort_unstable();
+                }
+            }
+            b'F' => {
+                let text = String::from_utf8_lossy(payload);
+                match parse_format(&text) {
+                    Ok((name, fields)) => {
+                        formats.entry(name).or_insert(RawFormat { fields });
+                    }
+                    Err(why) => {
+                        // The name, when that much is readable, to say which
+                        // topics this costs.
+                        let name = text.split(':').next().unwrap_or("").to_string();
+                        damage.notes.push(format!(
+                            "format definition at byte {at} cannot be parsed ({why}); \
+                             the topics built on it are skipped"
+                        ));
+                        bad_formats.insert(name);
+                    }
+                }
+            }
+            b'I' | b'P' => {
+                let k = payload[0] as usize;
+                let (Some(key), Some(value)) = (payload.get(1..1 + k), payload.get(1 + k..)) else {
+                    continue;
+                };
+                let key = String::from_utf8_lossy(key);
+                let Some((t, name)) = key.split_once(' ') else {
+                    continue;
+                };
+                if ty == b'P' {
+                    let v = match t {
+                        "float" => Ty::F32.read(value, 0),
+                        "int32_t" => Ty::I32.read(value, 0),
+                        _ => None,
+                    };
+                    if let Some(v) = v {
+                        sink.param(name, v);
+                    }
+                } else if t.starts_with("char") {
+                    sink.info(name, le::text(value));
+                }
+            }
+            b'A' => {
+                let multi = payload[0];
+                let id = le::u16(payload, 1).unwrap_or(0);
+                let topic = String::from_utf8_lossy(&payload[3..]).to_string();
+                match flatten(&topic, &formats, 0) {
+                    Ok(flat) => {
+                        subs.insert(id, Sub { topic, multi, flat });
+                    }
+                    Err(why) => {
+                        if !bad_formats.contains(&topic) {
+                            damage.notes.push(format!(
+                                "topic {topic} (subscribed at byte {at}) skipped: {why}"
+                            ));
+                        }
+                    }
+                }
+            }
+            b'R' => {
+                if let Some(id) = le::u16(payload, 0) {
+                    subs.remove(&id);
+                }
+            }
+            b'D' => {
+                let id = le::u16(payload, 0).unwrap_or(0);
+                if let Some(s) = subs.get(&id) {
+                    sink.data(
+                        &s.topic,
+                        s.multi,
+                        &Data {
+                            flat: &s.flat,
+                            bytes: &payload[2..],
+                        },
+                    );
+                }
+            }
+            _ => {}
+        }
+    }
+    damage
+}
 
 /// The topics a trace is made from; every other one is skipped unread.
-const TOPICS: [&str; 10] = [
+const TOPICS: [&str; 11] = [
     "vehicle_magnetometer",
     "sensor_mag",
     "vehicle_attitude",
@@ -27,46 +444,9 @@ const TOPICS: [&str; 10] = [
     "vehicle_gps_position",
     "sensor_gps",
     "actuator_armed",
+    "vehicle_status",
     "estimator_selector_status",
 ];
-
-/// A field of a data message as `f64`, by its flattened name (`x`,
-/// `control[3]`), whatever its numeric type.
-fn num(d: &DataMessage, name: &str) -> Option<f64> {
-    let field = d
-        .flattened_format
-        .field_iter()
-        .find(|f| f.flattened_field_name == name)?;
-    let b = d.data.get(field.offset as usize..)?;
-    let a = |n: usize| b.get(..n);
-    Some(match field.field_type {
-        Ty::Int8 => *b.first()? as i8 as f64,
-        Ty::UInt8 | Ty::Bool | Ty::Char => *b.first()? as f64,
-        Ty::Int16 => i16::from_le_bytes(a(2)?.try_into().ok()?) as f64,
-        Ty::UInt16 => u16::from_le_bytes(a(2)?.try_into().ok()?) as f64,
-        Ty::Int32 => i32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
-        Ty::UInt32 => u32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
-        Ty::Int64 => i64::from_le_bytes(a(8)?.try_into().ok()?) as f64,
-        Ty::UInt64 => u64::from_le_bytes(a(8)?.try_into().ok()?) as f64,
-        Ty::Float => f32::from_le_bytes(a(4)?.try_into().ok()?) as f64,
-        Ty::Double => f64::from_le_bytes(a(8)?.try_into().ok()?),
-    })
-}
-
-fn num3(d: &DataMessage, names: [&str; 3]) -> Option<[f64; 3]> {
-    Some([num(d, names[0])?, num(d, names[1])?, num(d, names[2])?])
-}
-
-fn arr3(d: &DataMessage, base: &str) -> Option<[f64; 3]> {
-    num3(
-        d,
-        [
-            &format!("{base}[0]"),
-            &format!("{base}[1]"),
-            &format!("{base}[2]"),
-        ],
-    )
-}
 
 fn vec3(v: [f64; 3]) -> Vec3 {
     Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32)
@@ -75,6 +455,7 @@ fn vec3(v: [f64; 3]) -> Vec3 {
 #[derive(Clone, Copy)]
 struct Gps {
     t: f64,
+    seq: usize,
     fix: f64,
     vel: [f64; 3],
     lat: f64,
@@ -83,91 +464,129 @@ struct Gps {
     utc_us: f64,
 }
 
-/// What the data messages give, before the choices are made.
+/// What the data messages give, before the choices are made. Times are log
+/// seconds; `seq` the message's place in [`Streams::clock`].
 #[derive(Default)]
 struct Raw {
-    /// `vehicle_magnetometer`: (instance, t, device_id, field).
-    vm: Vec<(u8, f64, u32, [f64; 3])>,
-    /// `sensor_mag`: (t, device_id, field).
-    sm: Vec<(f64, u32, [f64; 3])>,
-    att: Vec<(f64, [f64; 4])>,
-    imu: Vec<(f64, Vec3, Vec3)>,
-    motors: Vec<(f64, Vec<f64>)>,
-    outputs: Vec<(f64, Vec<f64>)>,
+    /// `vehicle_magnetometer`: (instance, t, seq, device_id, field).
+    vm: Vec<(u8, f64, usize, u32, [f64; 3])>,
+    /// `sensor_mag`: (t, seq, device_id, field).
+    sm: Vec<(f64, usize, u32, [f64; 3])>,
+    /// `sensor_combined.magnetometer_ga` (PX4 1.5-1.7): (t, seq, field).
+    sc_mag: Vec<(f64, usize, [f64; 3])>,
+    att: Vec<(f64, usize, [f64; 3])>,
+    imu: Vec<Timed<(Vec3, Vec3)>>,
+    motors: Vec<(f64, usize, Vec<f64>)>,
+    outputs: Vec<(f64, usize, Vec<f64>)>,
     gps: Vec<Gps>,
     sensor_gps: Vec<Gps>,
-    armed: Vec<(f64, bool)>,
+    armed: Vec<Timed<bool>>,
+    status_armed: Vec<Timed<bool>>,
     selected_mag: Option<u32>,
     counts: HashMap<String, usize>,
+    clock: Vec<f64>,
+    params: Params,
+    info: HashMap<String, String>,
 }
 
-impl Raw {
-    fn take(&mut self, d: &DataMessage) {
-        let name = d.flattened_format.message_name();
+impl Sink for Raw {
+    fn param(&mut self, name: &str, v: f64) {
+        // The first value is the one in force when logging began.
+        self.params.0.entry(name.to_string()).or_insert(v);
+    }
+
+    fn info(&mut self, key: &str, v: String) {
+        self.info.insert(key.to_string(), v);
+    }
+
+    fn data(&mut self, name: &str, multi: u8, d: &Data<'_>) {
         if !TOPICS.contains(&name) {
             return;
         }
         *self.counts.entry(name.to_string()).or_default() += 1;
-        let Some(t) = num(d, "timestamp").map(|us| us * 1e-6) else {
+        let Some(t) = d.num("timestamp").map(|us| us * 1e-6) else {
             return;
         };
-        let multi = d.multi_id.value();
+        self.clock.push(t);
+        let seq = self.clock.len() - 1;
         match name {
             "vehicle_magnetometer" => {
-                if let (Some(id), Some(m)) = (num(d, "device_id"), arr3(d, "magnetometer_ga")) {
-                    self.vm.push((multi, t, id as u32, m));
+                if let (Some(id), Some(m)) = (d.num("device_id"), d.arr3("magnetometer_ga")) {
+                    self.vm.push((multi, t, seq, id as u32, m));
                 }
             }
             "sensor_mag" => {
-                if let (Some(id), Some(m)) = (num(d, "device_id"), num3(d, ["x", "y", "z"])) {
-                    self.sm.push((t, id as u32, m));
+                if let (Some(id), Some(m)) = (d.num("device_id"), d.num3(["x", "y", "z"])) {
+                    self.sm.push((t, seq, id as u32, m));
                 }
             }
             "vehicle_attitude" if multi == 0 => {
-                if let (Some(w), Some(v)) = (num(d, "q[0]"), num3(d, ["q[1]", "q[2]", "q[3]"])) {
-                    self.att.push((t, [w, v[0], v[1], v[2]]));
+                if let (Some(w), Some(v)) = (d.num("q[0]"), d.num3(["q[1]", "q[2]", "q[3]"])) {
+                    self.att.push((t, seq, euler([w, v[0], v[1], v[2]])));
+                } else if let Some(e) = d.num3(["roll", "pitch", "yaw"]) {
+                    // Releases before the quaternion logged the angles.
+                    self.att.push((t, seq, e));
                 }
             }
             "sensor_combined" if multi == 0 => {
-                if let (Some(g), Some(a)) = (arr3(d, "gyro_rad"), arr3(d, "accelerometer_m_s2")) {
-                    self.imu.push((t, vec3(g), vec3(a)));
+                let gyro = d.arr3("gyro_rad").or_else(|| d.arr3("gyro_rad_s"));
+                if let (Some(g), Some(a)) = (gyro, d.arr3("accelerometer_m_s2")) {
+                    self.imu.push(Timed {
+                        t,
+                        seq,
+                        v: (vec3(g), vec3(a)),
+                    });
+                }
+                // PX4 1.5-1.7 carried the calibrated field here, with its own
+                // time relative to the message's (i32::MAX = no sample).
+                if let (Some(m), Some(rel)) = (
+                    d.arr3("magnetometer_ga"),
+                    d.num("magnetometer_timestamp_relative"),
+                ) && rel != f64::from(i32::MAX)
+                {
+                    let tm = t + rel * 1e-6;
+                    if self.sc_mag.last().is_none_or(|l| l.0 != tm) {
+                        self.sc_mag.push((tm, seq, m));
+                    }
                 }
             }
             "actuator_motors" if multi == 0 => {
                 let c: Vec<f64> = (0..MAX_MOTORS)
-                    .map_while(|k| num(d, &format!("control[{k}]")))
+                    .map_while(|k| d.num(&format!("control[{k}]")))
                     .collect();
-                self.motors.push((t, c));
+                self.motors.push((t, seq, c));
             }
             "actuator_outputs" if multi == 0 => {
                 let c: Vec<f64> = (0..16)
-                    .map_while(|k| num(d, &format!("output[{k}]")))
+                    .map_while(|k| d.num(&format!("output[{k}]")))
                     .collect();
-                self.outputs.push((t, c));
+                self.outputs.push((t, seq, c));
             }
             "vehicle_gps_position" | "sensor_gps" if multi == 0 => {
-                let lat_lon_alt = match (num(d, "latitude_deg"), num(d, "longitude_deg")) {
+                let lat_lon_alt = match (d.num("latitude_deg"), d.num("longitude_deg")) {
                     // 1.15 and later: degrees and metres as doubles.
-                    (Some(la), Some(lo)) => num(d, "altitude_msl_m").map(|al| (la, lo, al)),
+                    (Some(la), Some(lo)) => d.num("altitude_msl_m").map(|al| (la, lo, al)),
                     // Before: 1e-7 degrees and millimetres as integers.
-                    _ => num3(d, ["lat", "lon", "alt"])
+                    _ => d
+                        .num3(["lat", "lon", "alt"])
                         .map(|[la, lo, al]| (la * 1e-7, lo * 1e-7, al * 1e-3)),
                 };
                 let (Some(fix), Some(vel), Some((lat, lon, alt))) = (
-                    num(d, "fix_type"),
-                    num3(d, ["vel_n_m_s", "vel_e_m_s", "vel_d_m_s"]),
+                    d.num("fix_type"),
+                    d.num3(["vel_n_m_s", "vel_e_m_s", "vel_d_m_s"]),
                     lat_lon_alt,
                 ) else {
                     return;
                 };
                 let g = Gps {
                     t,
+                    seq,
                     fix,
                     vel,
                     lat,
                     lon,
                     alt,
-                    utc_us: num(d, "time_utc_usec").unwrap_or(0.0),
+                    utc_us: d.num("time_utc_usec").unwrap_or(0.0),
                 };
                 if name == "sensor_gps" {
                     self.sensor_gps.push(g);
@@ -176,14 +595,25 @@ impl Raw {
                 }
             }
             "actuator_armed" => {
-                if let Some(a) = num(d, "armed") {
-                    self.armed.push((t, a != 0.0));
+                if let Some(a) = d.num("armed") {
+                    self.armed.push(Timed {
+                        t,
+                        seq,
+                        v: a != 0.0,
+                    });
+                }
+            }
+            // ARMING_STATE_ARMED is 2 in every release.
+            "vehicle_status" => {
+                if let Some(s) = d.num("arming_state") {
+                    let armed = s == 2.0;
+                    if self.status_armed.last().is_none_or(|l| l.v != armed) {
+                        self.status_armed.push(Timed { t, seq, v: armed });
+                    }
                 }
             }
             "estimator_selector_status" if self.selected_mag.is_none() => {
-                self.selected_mag = num(d, "mag_device_id")
-                    .map(|v| v as u32)
-                    .filter(|&v| v != 0);
+                self.selected_mag = d.num("mag_device_id").map(|v| v as u32).filter(|&v| v != 0);
             }
             _ => {}
         }
@@ -325,103 +755,62 @@ impl Params {
     }
 }
 
-/// Feeds the parser as `px4-ulog`'s own file reader does: the header byte by
-/// byte until the flag bits say where appended sections start, then the
-/// primary section and each appended one.
-fn feed(parser: &mut LogParser, bytes: &[u8]) -> Result<Option<String>, ImportError> {
-    let mut pos = 0;
-    let parse_err =
-        |e: &dyn core::fmt::Display, in_data: bool| -> Result<Option<String>, ImportError> {
-            if in_data {
-                Ok(Some(format!(
-                    "the log is damaged part way ({e}); the rows before are kept"
-                )))
-            } else {
-                Err(ImportError::new(format!("not a readable ULog file: {e}")))
-            }
-        };
-    while pos < bytes.len() && pos < 4096 && !parser.header_complete() {
-        if let Err(e) = parser.consume_bytes(&bytes[pos..pos + 1]) {
-            return parse_err(&e, parser.in_data());
-        }
-        pos += 1;
-    }
-    let mut sections: Vec<usize> = parser
-        .appended_offsets()
-        .iter()
-        .filter(|&&o| o != 0)
-        .filter_map(|&o| usize::try_from(o).ok())
-        .filter(|&o| o >= pos && o <= bytes.len())
-        .collect();
-    sections.sort_unstable();
-    let mut bounds = Vec::new();
-    let first_end = sections.first().copied().unwrap_or(bytes.len());
-    bounds.push((pos, first_end));
-    for (i, &s) in sections.iter().enumerate() {
-        bounds.push((s, sections.get(i + 1).copied().unwrap_or(bytes.len())));
-    }
-    for (i, (a, b)) in bounds.into_iter().enumerate() {
-        if i > 0 {
-            parser.clear_leftover();
-        }
-        if let Err(e) = parser.consume_bytes(&bytes[a..b]) {
-            return parse_err(&e, parser.in_data());
-        }
-    }
-    if parser.has_leftover() {
-        return Ok(Some(
-            "the log ends part way through a record (truncated); the rows before are kept".into(),
-        ));
-    }
-    Ok(None)
-}
-
-pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportError> {
-    if bytes.len() < 16 || &bytes[..7] != b"ULog\x01\x12\x35" {
+pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, ImportError> {
+    if bytes.len() < 16 || !bytes.starts_with(MAGIC) {
         return Err(ImportError::new(
             "not a PX4 ULog file (it does not start with the ULog magic bytes)",
         ));
     }
     let mut raw = Raw::default();
-    let mut params = Params::default();
-    let mut info: HashMap<String, String> = HashMap::new();
-    let damage = {
-        let mut on_data = |d: &DataMessage| raw.take(d);
-        let mut on_param = |p: &ParameterMessage| {
-            let (k, v) = match p {
-                ParameterMessage::Float(k, v, _) => (*k, *v as f64),
-                ParameterMessage::Int32(k, v, _) => (*k, *v as f64),
-            };
-            params.0.entry(k.to_string()).or_insert(v);
-        };
-        let mut on_info = |m: &InfoMessage| {
-            if m.type_str.starts_with("char") {
-                let s = String::from_utf8_lossy(m.value);
-                info.insert(m.key.to_string(), s.trim_end_matches('\0').to_string());
-            }
-        };
-        let mut parser = LogParser::default();
-        parser.set_data_message_callback(&mut on_data);
-        parser.set_parameter_message_callback(&mut on_param);
-        parser.set_info_message_callback(&mut on_info);
-        feed(&mut parser, bytes)?
+    let damage = walk(bytes, &mut raw);
+    let mut streams = Streams {
+        // The logger writes every topic's last sample when it starts,
+        // however old: a time before its neighbours' is no sign of damage.
+        check_backwards: false,
+        clock: core::mem::take(&mut raw.clock),
+        ..Streams::default()
     };
+    if damage.stretches > 0 {
+        streams.note(
+            "note_damage",
+            format!(
+                "the log is damaged: {} stretch(es), {} bytes in all, skipped up to the next readable message, the first at byte {}",
+                damage.stretches,
+                damage.bytes,
+                damage.first_at.unwrap_or(0)
+            ),
+        );
+    }
+    for n in &damage.notes {
+        streams.note("note_format", n.clone());
+    }
+    if let Some(at) = damage.truncated_at {
+        streams.note(
+            "note_truncated",
+            format!(
+                "the log is truncated: it ends part way through a message at byte {at}; the messages before are kept"
+            ),
+        );
+    }
+    let params = &raw.params;
 
     let count = |n: &str| raw.counts.get(n).copied().unwrap_or(0);
     if count("vehicle_attitude") == 0 {
-        return Err(ImportError::new(
-            "no vehicle_attitude topic in the log: a trace needs the attitude",
-        ));
+        return Err(ImportError::new(format!(
+            "no vehicle_attitude topic in the log: a trace needs the attitude{}",
+            damage_hint(&damage)
+        )));
     }
-    if count("vehicle_magnetometer") == 0 && count("sensor_mag") == 0 {
-        return Err(ImportError::new(
-            "no vehicle_magnetometer or sensor_mag topic in the log",
-        ));
+    if count("vehicle_magnetometer") == 0 && count("sensor_mag") == 0 && raw.sc_mag.is_empty() {
+        return Err(ImportError::new(format!(
+            "no vehicle_magnetometer or sensor_mag topic in the log{}",
+            damage_hint(&damage)
+        )));
     }
 
     // The compass: the vehicle_magnetometer instance, and its device.
     let mut instances: Vec<(u8, u32)> = Vec::new();
-    for &(i, _, id, _) in &raw.vm {
+    for &(i, _, _, id, _) in &raw.vm {
         if !instances.iter().any(|e| e.0 == i) {
             instances.push((i, id));
         }
@@ -432,15 +821,46 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
         .map(|(i, id)| format!("{i}=device {id}"))
         .collect::<Vec<_>>()
         .join(" ");
-    let (instance, device, chosen_by) =
-        match opts.mag {
+    let mut meta = TraceMeta::default();
+    let mut hard_iron = Vec3::ZERO;
+    let mut use_raw = false;
+    let mag_source;
+    if instances.is_empty() && raw.sm.is_empty() {
+        // PX4 1.5-1.7: the calibrated field in sensor_combined is all there is.
+        if opts.mag.is_some_and(|k| k != 0) {
+            return Err(ImportError::new(
+                "compass asked for, the log has only sensor_combined's (instance 0)",
+            ));
+        }
+        for &(t, seq, m) in &raw.sc_mag {
+            streams.mag.push(Timed {
+                t,
+                seq,
+                v: MagSample {
+                    raw: vec3(m),
+                    ap: None,
+                },
+            });
+        }
+        if opts.px4_mag == Px4Mag::Raw {
+            streams.note(
+                "note_mag",
+                "the raw field could not be used (no sensor_mag in this log): mag_* is PX4's calibrated field",
+            );
+        }
+        mag_source = "sensor_combined.magnetometer_ga (calibrated by PX4, body FRD, gauss; not raw; PX4 1.5-1.7)".to_string();
+    } else {
+        let (instance, device, chosen_by) = match opts.mag {
             Some(k) => {
-                let &(i, id) = instances.iter().find(|e| e.0 as usize == k).ok_or_else(|| {
-                ImportError::new(format!(
-                    "compass {k} asked for, the log's vehicle_magnetometer instances are: {}",
-                    if listed.is_empty() { "none" } else { &listed }
-                ))
-            })?;
+                let &(i, id) = instances
+                    .iter()
+                    .find(|e| e.0 as usize == k)
+                    .ok_or_else(|| {
+                        ImportError::new(format!(
+                            "compass {k} asked for, the log's vehicle_magnetometer instances are: {}",
+                            if listed.is_empty() { "none" } else { &listed }
+                        ))
+                    })?;
                 (i, id, "chosen")
             }
             None => match raw
@@ -451,7 +871,7 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
                 None => match instances.first() {
                     Some(&(i, id)) => (i, id, "instance 0 (the estimator's choice is not logged)"),
                     None => match raw.sm.first() {
-                        Some(&(_, id, _)) => (
+                        Some(&(_, _, id, _)) => (
                             0,
                             id,
                             "the first sensor_mag device (no vehicle_magnetometer)",
@@ -461,103 +881,104 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
                 },
             },
         };
-    let cal = mag_cal(&params, device)?;
-    let have_raw = raw.sm.iter().any(|s| s.1 == device);
-    let use_raw = match opts.px4_mag {
-        Px4Mag::Raw => have_raw && cal.is_some(),
-        Px4Mag::Calibrated => false,
-    };
-    let mut meta = TraceMeta::default();
-    let mut notes: Vec<String> = Vec::new();
-    let mut streams = Streams::default();
-    let mut hard_iron = Vec3::ZERO;
-    let mag_source;
-    match (&cal, use_raw) {
-        (Some(c), true) => {
-            for &(t, id, m) in &raw.sm {
-                if id != device {
-                    continue;
-                }
-                let body = apply(&c.rot, m);
-                let d = [m[0] - c.off[0], m[1] - c.off[1], m[2] - c.off[2]];
-                let ap = apply(&c.rot, apply(&c.scale, d));
-                streams.mag.push((
-                    t,
-                    MagSample {
-                        raw: vec3(body),
-                        ap: Some(vec3(ap)),
-                    },
-                ));
-            }
-            hard_iron = vec3(apply(&c.rot, c.off));
-            mag_source = format!(
-                "sensor_mag device {device} (vehicle_magnetometer instance {instance}, {chosen_by}), raw, \
-                 rotated to body by {}; ap_mag = R * S * (m - CAL_MAG{}_OFF), the ground calibration \
-                 as PX4 applies it, without the in-flight bias",
-                c.rot_from, c.index
-            );
-            meta.extra.push((
-                "mag_cal_in_log".into(),
-                format!(
-                    "CAL_MAG{n}_XOFF/YOFF/ZOFF=({},{},{}) G, XSCALE/YSCALE/ZSCALE=({},{},{}), ODIAG=({},{},{})",
-                    c.off[0],
-                    c.off[1],
-                    c.off[2],
-                    c.scale[0][0],
-                    c.scale[1][1],
-                    c.scale[2][2],
-                    c.scale[0][1],
-                    c.scale[0][2],
-                    c.scale[1][2],
-                    n = c.index
-                ),
-            ));
-        }
-        _ => {
-            for &(i, t, _, m) in &raw.vm {
-                if i == instance {
-                    streams.mag.push((
-                        t,
-                        MagSample {
-                            raw: vec3(m),
-                            ap: None,
-                        },
-                    ));
-                }
-            }
-            if opts.px4_mag == Px4Mag::Raw {
-                notes.push(format!(
-                    "the raw field could not be used ({}): mag_* is PX4's calibrated field",
-                    if !have_raw {
-                        format!("no sensor_mag samples of device {device}")
-                    } else {
-                        format!("no CAL_MAGn_ID parameter for device {device}")
+        let cal = mag_cal(params, device)?;
+        let have_raw = raw.sm.iter().any(|s| s.2 == device);
+        use_raw = match opts.px4_mag {
+            Px4Mag::Raw => have_raw && cal.is_some(),
+            Px4Mag::Calibrated => false,
+        };
+        match (&cal, use_raw) {
+            (Some(c), true) => {
+                for &(t, seq, id, m) in &raw.sm {
+                    if id != device {
+                        continue;
                     }
+                    let body = apply(&c.rot, m);
+                    let d = [m[0] - c.off[0], m[1] - c.off[1], m[2] - c.off[2]];
+                    let ap = apply(&c.rot, apply(&c.scale, d));
+                    streams.mag.push(Timed {
+                        t,
+                        seq,
+                        v: MagSample {
+                            raw: vec3(body),
+                            ap: Some(vec3(ap)),
+                        },
+                    });
+                }
+                hard_iron = vec3(apply(&c.rot, c.off));
+                mag_source = format!(
+                    "sensor_mag device {device} (vehicle_magnetometer instance {instance}, {chosen_by}), raw, \
+                     rotated to body by {}; ap_mag = R * S * (m - CAL_MAG{}_OFF), the ground calibration \
+                     as PX4 applies it, without the in-flight bias",
+                    c.rot_from, c.index
+                );
+                meta.extra.push((
+                    "mag_cal_in_log".into(),
+                    format!(
+                        "CAL_MAG{n}_XOFF/YOFF/ZOFF=({},{},{}) G, XSCALE/YSCALE/ZSCALE=({},{},{}), ODIAG=({},{},{})",
+                        c.off[0],
+                        c.off[1],
+                        c.off[2],
+                        c.scale[0][0],
+                        c.scale[1][1],
+                        c.scale[2][2],
+                        c.scale[0][1],
+                        c.scale[0][2],
+                        c.scale[1][2],
+                        n = c.index
+                    ),
                 ));
             }
-            mag_source = format!(
-                "vehicle_magnetometer (calibrated by PX4, body FRD, gauss; not raw); instance {instance} \
-                 (device_id {device}, {chosen_by})"
-            );
+            _ => {
+                for &(i, t, seq, _, m) in &raw.vm {
+                    if i == instance {
+                        streams.mag.push(Timed {
+                            t,
+                            seq,
+                            v: MagSample {
+                                raw: vec3(m),
+                                ap: None,
+                            },
+                        });
+                    }
+                }
+                if opts.px4_mag == Px4Mag::Raw {
+                    streams.note(
+                        "note_mag",
+                        format!(
+                            "the raw field could not be used ({}): mag_* is PX4's calibrated field",
+                            if !have_raw {
+                                format!("no sensor_mag samples of device {device}")
+                            } else {
+                                format!("no CAL_MAGn_ID parameter for device {device}")
+                            }
+                        ),
+                    );
+                }
+                mag_source = format!(
+                    "vehicle_magnetometer (calibrated by PX4, body FRD, gauss; not raw); instance {instance} \
+                     (device_id {device}, {chosen_by})"
+                );
+            }
+        }
+        if streams.mag.is_empty() {
+            return Err(ImportError::new(format!(
+                "no magnetometer samples of device {device}"
+            )));
         }
     }
     let cal_applied = !use_raw;
-    if streams.mag.is_empty() {
-        return Err(ImportError::new(format!(
-            "no magnetometer samples of device {device}"
-        )));
-    }
 
-    for &(t, q) in &raw.att {
-        let [r, p, y] = euler(q);
-        streams.att.push((
+    for &(t, seq, [r, p, y]) in &raw.att {
+        streams.att.push(Timed {
             t,
-            AttSample {
+            seq,
+            v: AttSample {
                 roll: r as f32,
                 pitch: p as f32,
                 yaw: wrap_rad(y),
             },
-        ));
+        });
     }
     streams.imu = core::mem::take(&mut raw.imu);
 
@@ -570,7 +991,7 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
         let n = opts.motors.or(rotor_count).unwrap_or_else(|| {
             raw.motors
                 .iter()
-                .map(|m| m.1.iter().take_while(|c| !c.is_nan()).count())
+                .map(|m| m.2.iter().take_while(|c| !c.is_nan()).count())
                 .max()
                 .unwrap_or(0)
         });
@@ -579,7 +1000,16 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
                 "{n} motors in actuator_motors: a trace has 1 to {MAX_MOTORS}"
             )));
         }
-        for (t, c) in &raw.motors {
+        for (t, seq, c) in &raw.motors {
+            // A command is -1..1 (NaN = stopped): anything else is damage.
+            if c.iter()
+                .take(n)
+                .any(|v| v.is_finite() && v.abs() > 1.0 + 1e-6)
+                || c.iter().take(n).any(|v| v.is_infinite())
+            {
+                streams.drops.add("motor command outside -1..1");
+                continue;
+            }
             // NaN is PX4's "stopped"; reversible motors' negative half is
             // below this format's idle floor.
             let m = (0..n)
@@ -588,7 +1018,11 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
                     _ => 0.0,
                 })
                 .collect();
-            streams.motors.push((*t, m));
+            streams.motors.push(Timed {
+                t: *t,
+                seq: *seq,
+                v: m,
+            });
         }
         (
             n,
@@ -615,7 +1049,11 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
         if ranges.iter().any(|(a, b)| b <= a) {
             return Err(ImportError::new("PWM_MAIN_MIN/MAX: an empty PWM range"));
         }
-        for (t, c) in &raw.outputs {
+        for (t, seq, c) in &raw.outputs {
+            if c.iter().take(n).any(|v| !(0.0..=3000.0).contains(v)) {
+                streams.drops.add("motor PWM outside 0..3000 us");
+                continue;
+            }
             let m = (0..n)
                 .map(|k| {
                     let (a, b) = ranges[k];
@@ -623,7 +1061,11 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
                         .map_or(0.0, |v| ((v - a) / (b - a)).clamp(0.0, 1.0) as f32)
                 })
                 .collect();
-            streams.motors.push((*t, m));
+            streams.motors.push(Timed {
+                t: *t,
+                seq: *seq,
+                v: m,
+            });
         }
         (
             n,
@@ -633,9 +1075,10 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
             ),
         )
     } else {
-        return Err(ImportError::new(
-            "no actuator_motors or actuator_outputs topic in the log: a trace needs the motor commands",
-        ));
+        return Err(ImportError::new(format!(
+            "no actuator_motors or actuator_outputs topic in the log: a trace needs the motor commands{}",
+            damage_hint(&damage)
+        )));
     };
 
     let (gps, gnss_source) = if !raw.gps.is_empty() {
@@ -648,18 +1091,24 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
         if first_utc.is_none() && g.utc_us > 0.0 {
             first_utc = Some(g.utc_us);
         }
-        streams.gnss.push((
-            g.t,
-            GnssSample {
+        streams.gnss.push(Timed {
+            t: g.t,
+            seq: g.seq,
+            v: GnssSample {
                 vel_ned: [g.vel[0] as f32, g.vel[1] as f32, g.vel[2] as f32],
                 lat_deg: g.lat,
                 lon_deg: g.lon,
                 alt_m: g.alt as f32,
             },
-        ));
+        });
     }
-    streams.armed = core::mem::take(&mut raw.armed);
+    streams.armed = if raw.armed.is_empty() {
+        core::mem::take(&mut raw.status_armed)
+    } else {
+        core::mem::take(&mut raw.armed)
+    };
 
+    let info = &raw.info;
     let x = &mut meta.extra;
     let sys = info.get("sys_name").map_or("PX4", String::as_str);
     x.push((
@@ -696,21 +1145,33 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Trace, ImportEr
     x.push(("motor_source".into(), motor_source));
     x.push(("ref_yaw_source".into(), "vehicle_attitude".into()));
     x.push(("gnss_source".into(), gnss_source.into()));
-    for (i, n) in notes.iter().chain(damage.iter()).enumerate() {
-        x.push((format!("note_import_{}", i + 1), n.clone()));
-    }
-    let rows = assemble(streams, opts, n_motors, &mut meta)?;
-    Ok(finish(
+    assemble(
+        streams,
+        opts,
+        n_motors,
         meta,
-        rows,
         Header {
             declination_rad: decl_deg.map_or(0.0, f64::to_radians),
             date: first_utc.map(|us| civil_from_days((us * 1e-6 / 86_400.0).floor() as i64)),
             hard_iron_g: hard_iron,
             cal_applied,
         },
-        opts,
-    ))
+    )
+}
+
+/// A word on the damage, for an error about what is missing.
+fn damage_hint(d: &Damage) -> String {
+    if d.notes.is_empty() && d.stretches == 0 {
+        String::new()
+    } else {
+        format!(
+            " (the log is damaged: {})",
+            d.notes
+                .first()
+                .cloned()
+                .unwrap_or_else(|| format!("first at byte {}", d.first_at.unwrap_or(0)))
+        )
+    }
 }
 
 #[cfg(test)]
