@@ -12,8 +12,15 @@
 //! `multirotor_compass::host::calibration_file`) is written to `CALIBRATION`. Any
 //! error ends the program with a message and a non-zero exit status.
 
+#[macro_use]
+#[path = "support/console.rs"]
+mod console;
+
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::process::ExitCode;
+
+use console::Say;
 
 use multirotor_compass::host::calibration_file;
 use multirotor_compass::host::trace::{Trace, TraceKind, read_trace_file};
@@ -22,21 +29,31 @@ use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig, MotorFitReport, Sa
 const USAGE: &str = "usage: fit RAMP.csv CALIBRATION";
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let [ramp, out] = args.as_slice() else {
-        eprintln!("{USAGE}");
-        return ExitCode::from(2);
+    console::run_tool("fit", tool)
+}
+
+/// The tool on its arguments (without the program name): the exit status.
+pub fn tool(args: Vec<String>, out: &mut dyn Write, err: &mut dyn Write) -> u8 {
+    let (mut say, mut err) = (Say::new(out), Say::new(err));
+    if args.iter().any(|a| a == "--help" || a == "-h") {
+        say!(say, "{USAGE}");
+        return 0;
+    }
+    let [ramp, cal] = args.as_slice() else {
+        say!(err, "{USAGE}");
+        return 2;
     };
-    match run(ramp, out) {
-        Ok(()) => ExitCode::SUCCESS,
+    match run(ramp, cal, &mut say) {
+        Ok(()) => 0,
         Err(e) => {
-            eprintln!("fit: {e}");
-            ExitCode::FAILURE
+            say!(err, "fit: {e}");
+            1
         }
     }
 }
 
-fn run(ramp: &str, out: &str) -> Result<(), String> {
+fn run(ramp: &str, out: &str, say: &mut Say) -> Result<(), String> {
+    console::check_writable(out)?;
     let trace = read_trace_file(ramp).map_err(|e| format!("{ramp}: {e}"))?;
     if trace.meta.kind != TraceKind::MotorRamp {
         return Err(format!(
@@ -49,28 +66,28 @@ fn run(ramp: &str, out: &str) -> Result<(), String> {
         .map(|r| r.motors.len())
         .ok_or_else(|| format!("{ramp}: no data rows"))?;
     let json = match motors {
-        1 => fit::<1>(&trace),
-        2 => fit::<2>(&trace),
-        3 => fit::<3>(&trace),
-        4 => fit::<4>(&trace),
-        5 => fit::<5>(&trace),
-        6 => fit::<6>(&trace),
-        7 => fit::<7>(&trace),
-        8 => fit::<8>(&trace),
-        9 => fit::<9>(&trace),
-        10 => fit::<10>(&trace),
-        11 => fit::<11>(&trace),
-        12 => fit::<12>(&trace),
+        1 => fit::<1>(&trace, say),
+        2 => fit::<2>(&trace, say),
+        3 => fit::<3>(&trace, say),
+        4 => fit::<4>(&trace, say),
+        5 => fit::<5>(&trace, say),
+        6 => fit::<6>(&trace, say),
+        7 => fit::<7>(&trace, say),
+        8 => fit::<8>(&trace, say),
+        9 => fit::<9>(&trace, say),
+        10 => fit::<10>(&trace, say),
+        11 => fit::<11>(&trace, say),
+        12 => fit::<12>(&trace, say),
         n => Err(format!("{n} motors: this tool handles 1 to 12")),
     }
     .map_err(|e| format!("{ramp}: {e}"))?;
-    std::fs::write(out, json).map_err(|e| format!("cannot write {out}: {e}"))?;
-    println!("calibration written to {out}");
+    console::write_file(out, |w| w.write_all(json.as_bytes()))?;
+    say!(say, "calibration written to {out}");
     Ok(())
 }
 
 /// Fits an `N`-motor ramp; returns the calibration file's text.
-fn fit<const N: usize>(trace: &Trace) -> Result<String, String> {
+fn fit<const N: usize>(trace: &Trace, say: &mut Say) -> Result<String, String> {
     let mut fit = MotorFit::<N>::new(MotorFitConfig::default()).map_err(|e| e.to_string())?;
     let t0 = trace
         .rows
@@ -111,21 +128,23 @@ fn fit<const N: usize>(trace: &Trace) -> Result<String, String> {
         *uses.entry(key).or_default() += 1;
     }
     let report = fit.solve().map_err(|e| e.to_string())?;
-    print_report(&report, &uses, trace.rows.len());
+    print_report(say, &report, &uses, trace.rows.len());
     Ok(calibration_file::to_json(&report))
 }
 
 fn print_report<const N: usize>(
+    say: &mut Say,
     r: &MotorFitReport<N>,
     uses: &BTreeMap<String, usize>,
     rows: usize,
 ) {
-    println!("{rows} rows, {N} motors");
+    say!(say, "{rows} rows, {N} motors");
     for (what, n) in uses {
-        println!("  {n:>7}  {what}");
+        say!(say, "  {n:>7}  {what}");
     }
     let b = r.baseline_g;
-    println!(
+    say!(
+        say,
         "baseline field: ({:.4}, {:.4}, {:.4}) G, |B| = {:.4} G",
         b.x,
         b.y,
@@ -133,26 +152,38 @@ fn print_report<const N: usize>(
         b.norm()
     );
     match r.drift_g_per_s {
-        Some(d) => println!(
+        Some(d) => say!(
+            say,
             "sensor drift: ({:.3}, {:.3}, {:.3}) mG/min",
             d.x * 6e4,
             d.y * 6e4,
             d.z * 6e4
         ),
-        None => println!("sensor drift: not measured (no end baseline)"),
+        None => say!(say, "sensor drift: not measured (no end baseline)"),
     }
     match r.model.reference_voltage_v {
-        Some(v) => println!("reference voltage: {v:.2} V (voltage-aware model)"),
-        None => println!("reference voltage: none (the paper's command-only model)"),
+        Some(v) => say!(say, "reference voltage: {v:.2} V (voltage-aware model)"),
+        None => say!(
+            say,
+            "reference voltage: none (the paper's command-only model)"
+        ),
     }
-    println!();
-    println!(
+    say!(say, "");
+    say!(
+        say,
         "motor axis  {:>11} {:>11} {:>11}  {:>8} {:>6}  {:>9} {:>7}",
-        "a (G)", "b (G)", "c (G)", "rms (mG)", "R^2", "full (mG)", "full %"
+        "a (G)",
+        "b (G)",
+        "c (G)",
+        "rms (mG)",
+        "R^2",
+        "full (mG)",
+        "full %"
     );
     for (k, m) in r.motors.iter().enumerate() {
         for (axis, a) in ["x", "y", "z"].iter().zip(m.axes.iter()) {
-            println!(
+            say!(
+                say,
                 "{:>5} {:>4}  {:>11.6} {:>11.6} {:>11.6}  {:>8.3} {:>6.3}  {:>9.2} {:>7.2}",
                 k + 1,
                 axis,
@@ -165,7 +196,8 @@ fn print_report<const N: usize>(
                 a.full_command_percent
             );
         }
-        println!(
+        say!(
+            say,
             "{:>5}  all  {} samples, command span {:.3}, condition {:.0}, |full| {:.2} mG",
             k + 1,
             m.samples,

@@ -13,20 +13,34 @@
 //! has one: the raw compass, the pipeline and the autopilot's own calibrated
 //! field side by side, and the learned hard iron beside the autopilot's.
 //!
+//! For a log, the flights it holds and the one taken (`--flight K` for
+//! another, `--flight all` for the whole log), the samples the importer
+//! dropped as implausible and its notes on the file go to stderr.
+//!
+//! Output paths are checked before any work, and each file is written whole
+//! or not at all; a closed stdout (`replay ... | head`) ends the printing,
+//! not the run.
+//!
 //! `--start-from-autopilot` restores the trace's `autopilot_hard_iron_g` (the
 //! recording autopilot's ground calibration) as the starting hard iron, as
 //! firmware restores a saved calibration, and says at the end whether the
 //! flight confirmed it, contradicted it (it is then dropped) or neither.
 
+#[macro_use]
+#[path = "support/console.rs"]
+mod console;
 #[path = "support/log_args.rs"]
 mod log_args;
 #[path = "support/plot.rs"]
 mod plot;
 
+use std::io::Write;
 use std::process::ExitCode;
 
+use console::Say;
+
 use multirotor_compass::host::calibration_file;
-use multirotor_compass::host::import::{LogFormat, import_file};
+use multirotor_compass::host::import::{LogFormat, read_log};
 use multirotor_compass::host::replay::{ReplayRun, replay_run, write_outputs};
 use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
@@ -36,23 +50,32 @@ use multirotor_compass::pipeline::{Calibration, Output};
 use multirotor_compass::with_motor_count;
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
+    console::run_tool("replay", tool)
+}
+
+/// The tool on its arguments (without the program name): the exit status.
+pub fn tool(args: Vec<String>, out: &mut dyn Write, err: &mut dyn Write) -> u8 {
+    let (mut out, mut err) = (Say::new(out), Say::new(err));
+    match run(args, &mut out, &mut err) {
+        Ok(()) => 0,
         Err(e) => {
-            eprintln!("replay: {e}");
-            ExitCode::FAILURE
+            say!(err, "replay: {e}");
+            if e.starts_with("usage") { 2 } else { 1 }
         }
     }
 }
 
-fn run() -> Result<(), String> {
-    let mut args: Vec<String> = std::env::args().skip(1).collect();
+fn run(mut args: Vec<String>, out: &mut Say, err: &mut Say) -> Result<(), String> {
     let usage = format!(
         "usage: replay CALIBRATION|none FLIGHT.csv|LOG.ulg|LOG.bin OUT.csv [--plot OUT.svg] \
          [--start-from-autopilot] [options]\n\
          options for a log:\n{}",
         log_args::HELP
     );
+    if args.iter().any(|a| a == "--help" || a == "-h") {
+        say!(out, "{usage}");
+        return Ok(());
+    }
     let import_opts = log_args::take_import_options(&mut args)?;
     let from_autopilot = take_flag(&mut args, "--start-from-autopilot");
     let (cal_path, flight, out_path) = match args.as_slice() {
@@ -64,8 +87,15 @@ fn run() -> Result<(), String> {
         [flag, p] if flag == "--plot" => Some(p.clone()),
         _ => return Err(usage),
     };
+    // Nothing is computed before the outputs are known to be writable.
+    console::check_writable(out_path)?;
+    if let Some(p) = &plot_path {
+        console::check_writable(p)?;
+    }
     let trace = if LogFormat::from_path(flight).is_some() {
-        import_file(flight, &import_opts).map_err(|e| e.to_string())?
+        let imported = read_log(flight, &import_opts).map_err(|e| e.to_string())?;
+        log_args::report(err, "replay", &imported.report);
+        imported.trace
     } else {
         read_trace_file(flight).map_err(|e| format!("{flight}: {e}"))?
     };
@@ -97,17 +127,17 @@ fn run() -> Result<(), String> {
         diagnostics,
         field_strength_g,
     } = outputs;
-    let file = std::fs::File::create(out_path).map_err(|e| format!("{out_path}: {e}"))?;
-    write_outputs(std::io::BufWriter::new(file), &trace, &outputs)
-        .map_err(|e| format!("{out_path}: {e}"))?;
+    console::write_file(out_path, |w| write_outputs(w, &trace, &outputs))?;
     let given = outputs.iter().filter(|o| o.heading_rad.is_ok()).count();
-    println!(
+    say!(
+        out,
         "{} rows replayed, {given} with a heading, written to {out_path}",
         outputs.len()
     );
     if let Some(last) = outputs.last() {
         let h = last.hard_iron_g;
-        println!(
+        say!(
+            out,
             "final hard iron ({:.4}, {:.4}, {:.4}) G, heading bias {:.2} deg",
             h.x,
             h.y,
@@ -121,7 +151,8 @@ fn run() -> Result<(), String> {
             .meta
             .autopilot_hard_iron_g()
             .is_some_and(|h| h.norm_squared() == 0.0);
-        println!(
+        say!(
+            out,
             "the autopilot's hard iron, restored: {}",
             if zero {
                 "zero (the trace's field is calibrated already), which is a cold start"
@@ -141,7 +172,8 @@ fn run() -> Result<(), String> {
     };
     let gauss = |g: Option<f32>| g.map_or("unknown".to_string(), |g| format!("{g:.3} G"));
     match earth_field {
-        Some(f) => println!(
+        Some(f) => say!(
+            out,
             "Earth field (World Magnetic Model at {:.4}, {:.4}): {:.3} G, inclination {:.1} deg, declination {:.2} deg",
             f.position.latitude_deg,
             f.position.longitude_deg,
@@ -149,16 +181,21 @@ fn run() -> Result<(), String> {
             f.inclination_rad.to_degrees(),
             f.declination_rad.to_degrees()
         ),
-        None => println!("Earth field: no model (the trace has no GNSS position or no date)"),
+        None => say!(
+            out,
+            "Earth field: no model (the trace has no GNSS position or no date)"
+        ),
     }
-    println!(
+    say!(
+        out,
         "learned: field strength {} (as this compass sees it), inclination {}",
         gauss(field_strength_g),
         deg(diagnostics.inclination_rad)
     );
     let hi = &diagnostics.hard_iron;
     let (m, e, sd) = (hi.motor_field_g, hi.motor_estimate_g, hi.motor_sigma_g);
-    println!(
+    say!(
+        out,
         "collective motor field at motor term 1: applied ({:.4}, {:.4}, {:.4}) G, estimate ({:.4}, {:.4}, {:.4}) +- ({:.4}, {:.4}, {:.4}) G, reference term {}",
         m.x,
         m.y,
@@ -172,7 +209,7 @@ fn run() -> Result<(), String> {
         hi.motor_reference
             .map_or("unknown".to_string(), |h| format!("{h:.3}"))
     );
-    report_against_reference(&trace, &outputs, plot_path.as_deref())
+    report_against_reference(out, &trace, &outputs, plot_path.as_deref())
 }
 
 /// Removes `flag` from `args`; `true` when it was there.
@@ -185,6 +222,7 @@ fn take_flag(args: &mut Vec<String>, flag: &str) -> bool {
 /// Heading error against `ref_yaw` (or `true_yaw`): the raw compass, the
 /// pipeline and the autopilot's calibrated field, on the flown rows and on all.
 fn report_against_reference(
+    out: &mut Say,
     trace: &Trace,
     outputs: &[Output],
     plot: Option<&str>,
@@ -198,11 +236,12 @@ fn report_against_reference(
         .iter()
         .filter(|r| multirotor_compass::host::report::flying(r))
         .count();
-    println!(
+    say!(
+        out,
         "heading against the reference heading, {flown} of {} rows flown (mean motor command >= {FLYING_COMMAND})",
         trace.rows.len()
     );
-    println!("  {:<36}    RMS     p95     max  (deg)", "");
+    say!(out, "  {:<36}    RMS     p95     max  (deg)", "");
     let mut series = vec![("raw compass", &e.raw), ("pipeline", &e.pipeline)];
     if !e.autopilot.is_empty() {
         series.push(("autopilot's calibrated compass", &e.autopilot));
@@ -212,18 +251,22 @@ fn report_against_reference(
             if s.count == 0 {
                 continue;
             }
-            println!(
+            say!(
+                out,
                 "  {name:<36} {:6.2}  {:6.2}  {:6.2}   {label}",
-                s.rms, s.p95, s.max
+                s.rms,
+                s.p95,
+                s.max
             );
         }
     }
     if let Some(h) = HardIronComparison::of(trace, outputs) {
         let l = h.learned_g;
-        print!("hard iron learned ({:.4}, {:.4}, {:.4}) G", l.x, l.y, l.z);
+        let learned = format!("hard iron learned ({:.4}, {:.4}, {:.4}) G", l.x, l.y, l.z);
         match (h.autopilot_g, h.difference_g()) {
-            (Some(a), Some(d)) => println!(
-                ", the autopilot's ({:.4}, {:.4}, {:.4}) G{}: {:.4} G apart",
+            (Some(a), Some(d)) => say!(
+                out,
+                "{learned}, the autopilot's ({:.4}, {:.4}, {:.4}) G{}: {:.4} G apart",
                 a.x,
                 a.y,
                 a.z,
@@ -234,7 +277,7 @@ fn report_against_reference(
                 },
                 d
             ),
-            _ => println!(),
+            _ => say!(out, "{learned}"),
         }
     }
     if let Some(path) = plot {
@@ -254,7 +297,7 @@ fn report_against_reference(
                 .collect(),
         }];
         plot::write_svg(path, "t (s)", &panels)?;
-        println!("plot written to {path}");
+        say!(out, "plot written to {path}");
     }
     Ok(())
 }

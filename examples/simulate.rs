@@ -22,14 +22,20 @@
 //! open loop: it steers with its own raw compass, as in a recorded log that is
 //! replayed.
 
+#[macro_use]
+#[path = "support/console.rs"]
+mod console;
 #[path = "support/plot.rs"]
 mod plot;
 
+use std::io::Write;
 use std::process::ExitCode;
+
+use console::Say;
 
 use multirotor_compass::host::evaluate::{STAGES, fit_motor_model, fit_table, fly};
 use multirotor_compass::host::sim::{Scenario, Simulator, Steering};
-use multirotor_compass::host::trace::write_trace_file;
+use multirotor_compass::host::trace::write_trace;
 use multirotor_compass::with_motor_count;
 
 struct Options {
@@ -44,16 +50,26 @@ struct Options {
 }
 
 fn main() -> ExitCode {
-    let opts = match parse_args() {
-        Ok(o) => o,
+    console::run_tool("simulate", tool)
+}
+
+/// The tool on its arguments (without the program name): the exit status.
+pub fn tool(args: Vec<String>, out: &mut dyn Write, err: &mut dyn Write) -> u8 {
+    let (mut out, mut err) = (Say::new(out), Say::new(err));
+    let opts = match parse_args(args) {
+        Ok(Some(o)) => o,
+        Ok(None) => {
+            say!(out, "{USAGE}");
+            return 0;
+        }
         Err(e) => {
-            eprintln!("simulate: {e}");
-            return ExitCode::from(2);
+            say!(err, "simulate: {e}\n{USAGE}");
+            return 2;
         }
     };
     let Some(scenario) = scenario_by_name(&opts.scenario, opts.seed) else {
-        eprintln!("simulate: unknown scenario `{}`", opts.scenario);
-        return ExitCode::from(2);
+        say!(err, "simulate: unknown scenario `{}`", opts.scenario);
+        return 2;
     };
     let mut scenario = scenario.with_steering(opts.steering);
     if let Some(hz) = opts.imu_hz {
@@ -62,17 +78,28 @@ fn main() -> ExitCode {
     scenario.sensors.mag_rate_hz = opts.mag_hz;
     scenario.sensors.mag_delay_s = 1e-3 * opts.mag_delay_ms;
     let n = scenario.vehicle.airframe.motors();
-    match with_motor_count!(n, N => run::<N>(scenario, &opts)) {
-        Some(Ok(())) => ExitCode::SUCCESS,
+    // The plot's path is checked before minutes of simulation, not after.
+    if let Err(e) = console::check_writable(&opts.svg) {
+        say!(err, "simulate: {e}");
+        return 1;
+    }
+    match with_motor_count!(n, N => run::<N>(scenario, &opts, &mut out)) {
+        Some(Ok(())) => 0,
         Some(Err(e)) => {
-            eprintln!("simulate: {e}");
-            ExitCode::FAILURE
+            say!(err, "simulate: {e}");
+            1
         }
-        None => ExitCode::FAILURE,
+        None => {
+            say!(err, "simulate: {n} motors: 1 to 12 are supported");
+            1
+        }
     }
 }
 
-fn parse_args() -> Result<Options, String> {
+const USAGE: &str = "usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR] [--imu-hz HZ] [--mag-hz HZ] [--mag-delay-ms MS]";
+
+/// The options; `None` for `--help`.
+fn parse_args(args: Vec<String>) -> Result<Option<Options>, String> {
     let mut o = Options {
         seed: 1,
         scenario: "standard".into(),
@@ -83,7 +110,7 @@ fn parse_args() -> Result<Options, String> {
         mag_hz: None,
         mag_delay_ms: 0.0,
     };
-    let mut args = std::env::args().skip(1);
+    let mut args = args.into_iter();
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or_else(|| format!("{a} needs a value"));
         match a.as_str() {
@@ -109,13 +136,11 @@ fn parse_args() -> Result<Options, String> {
                     .filter(|v| (0.0..=500.0).contains(v))
                     .ok_or("--mag-delay-ms: a number of milliseconds in [0, 500]")?;
             }
-            "-h" | "--help" => {
-                return Err("usage: simulate [--seed N] [--scenario NAME] [--steering closed|open] [--svg PATH] [--traces DIR] [--imu-hz HZ] [--mag-hz HZ] [--mag-delay-ms MS]".into());
-            }
+            "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument `{other}`")),
         }
     }
-    Ok(o)
+    Ok(Some(o))
 }
 
 fn positive(name: &str, v: &str) -> Result<f32, String> {
@@ -141,8 +166,9 @@ pub fn scenario_by_name(name: &str, seed: u64) -> Option<Scenario> {
     })
 }
 
-fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String> {
-    println!(
+fn run<const N: usize>(scenario: Scenario, opts: &Options, out: &mut Say) -> Result<(), String> {
+    say!(
+        out,
         "scenario `{}`, seed {}, {} motors, {:?}; heading bias {:.1} deg, hard iron {:.3} G ({:.0} % of |B|)",
         opts.scenario,
         opts.seed,
@@ -153,16 +179,22 @@ fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String>
         100.0 * scenario.vehicle.hard_iron_g.norm() / scenario.env.field_g,
     );
 
-    println!("[1/3] ground test: each motor ramped alone, then the fit ...");
+    say!(
+        out,
+        "[1/3] ground test: each motor ramped alone, then the fit ..."
+    );
     let report = fit_motor_model::<N>(&scenario.vehicle, scenario.seed ^ 0xF17)
         .map_err(|e| format!("motor fit: {e}"))?;
-    print!("{}", fit_table(&report));
+    for line in fit_table(&report).lines() {
+        say!(out, "{line}");
+    }
 
-    println!("[2/3] flight ...");
+    say!(out, "[2/3] flight ...");
     let rec = fly(&scenario, &report.model);
     let duration = rec.duration_s;
     let from = 0.6 * duration;
-    println!(
+    say!(
+        out,
         "      {duration:.0} s, {} ticks, {} without a heading",
         rec.t_s.len(),
         rec.missing_headings()
@@ -180,52 +212,76 @@ fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String>
     };
     let raw = rec.stage_stats(0, from);
     let end = rec.stage_stats(3, from);
-    println!();
-    println!("what each stage removes, against the truth (last 40 %: t >= {from:.0} s)");
-    println!("  term           before the stage          left after it");
-    println!(
+    say!(out, "");
+    say!(
+        out,
+        "what each stage removes, against the truth (last 40 %: t >= {from:.0} s)"
+    );
+    say!(
+        out,
+        "  term           before the stage          left after it"
+    );
+    say!(
+        out,
         "  motor field    {:6.2} % of |B| (RMS)     {:6.2} % of |B| (RMS)",
         rms_from(&rec.motor_field_pct),
         rms_from(&rec.motor_residual_pct)
     );
-    println!(
+    say!(
+        out,
         "  hard iron      {:6.2} % of |B|           {:6.2} % of |B| (at the end)",
         100.0 * scenario.vehicle.hard_iron_g.norm() / scenario.env.field_g,
         last(&rec.hard_iron_error_pct)
     );
-    println!(
+    say!(
+        out,
         "  heading bias   {:6.2} deg                {:6.2} deg (at the end)",
         scenario.env.heading_bias_rad().to_degrees(),
         last(&rec.yaw_bias_error_deg)
     );
-    println!(
+    say!(
+        out,
         "  heading        {:6.2} deg RMS (raw)      {:6.2} deg RMS",
-        raw.rms, end.rms
+        raw.rms,
+        end.rms
     );
-    println!();
-    println!(
+    say!(out, "");
+    say!(
+        out,
         "heading error with the corrections applied so far (cumulative: until the hard iron is"
     );
-    println!("removed it dominates, so the motor model's row alone can look worse than raw)");
-    println!("  stage              RMS (deg)  p95 (deg)  max (deg)");
+    say!(
+        out,
+        "removed it dominates, so the motor model's row alone can look worse than raw)"
+    );
+    say!(out, "  stage              RMS (deg)  p95 (deg)  max (deg)");
     for (i, name) in STAGES.iter().enumerate() {
         let s = rec.stage_stats(i, from);
-        println!("  {name:<18} {:9.2}  {:9.2}  {:9.2}", s.rms, s.p95, s.max);
+        say!(
+            out,
+            "  {name:<18} {:9.2}  {:9.2}  {:9.2}",
+            s.rms,
+            s.p95,
+            s.max
+        );
     }
-    println!();
+    say!(out, "");
     let hi = rec.settle_time(&rec.hard_iron_error_pct, 2.0);
     let rho = rec.settle_time(&rec.yaw_bias_error_deg, 1.5);
-    println!(
+    say!(
+        out,
         "hard iron within 2 % of |B| from t = {}; final error {:.2} % of |B|",
         fmt_time(hi),
         rec.hard_iron_error_pct.last().copied().unwrap_or(f64::NAN)
     );
-    println!(
+    say!(
+        out,
         "heading bias within 1.5 deg from t = {}; final error {:.2} deg",
         fmt_time(rho),
         rec.yaw_bias_error_deg.last().copied().unwrap_or(f64::NAN)
     );
-    println!(
+    say!(
+        out,
         "non-finite output on any tick: {}",
         if rec.non_finite { "YES" } else { "no" }
     );
@@ -274,15 +330,15 @@ fn run<const N: usize>(scenario: Scenario, opts: &Options) -> Result<(), String>
         },
     ];
     plot::write_svg(&opts.svg, "t (s)", &panels)?;
-    println!("[3/3] plot written to {}", opts.svg);
+    say!(out, "[3/3] plot written to {}", opts.svg);
     if let Some(dir) = &opts.traces {
-        write_traces(&scenario, dir)?;
+        write_traces(&scenario, dir, out)?;
     }
     Ok(())
 }
 
 /// The ground test and the open-loop flight, as trace files.
-fn write_traces(scenario: &Scenario, dir: &str) -> Result<(), String> {
+fn write_traces(scenario: &Scenario, dir: &str, out: &mut Say) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{dir}: {e}"))?;
     let ramp = Simulator::run(Scenario::motor_ramp(
         scenario.vehicle.clone(),
@@ -291,8 +347,12 @@ fn write_traces(scenario: &Scenario, dir: &str) -> Result<(), String> {
     let flight = Simulator::run(scenario.clone());
     for (name, trace) in [("ramp.csv", &ramp), ("flight.csv", &flight)] {
         let path = format!("{dir}/{name}");
-        write_trace_file(&path, trace).map_err(|e| format!("{path}: {e}"))?;
-        println!("      trace written to {path} ({} rows)", trace.rows.len());
+        console::write_file(&path, |w| write_trace(w, trace))?;
+        say!(
+            out,
+            "      trace written to {path} ({} rows)",
+            trace.rows.len()
+        );
     }
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! The import options the `import` and `replay` examples share.
 
-use multirotor_compass::host::import::{FlightChoice, ImportOptions, Px4Mag};
+use multirotor_compass::host::import::{FlightChoice, ImportOptions, ImportReport, Px4Mag};
 
 /// What the options do, for the usage lines.
 pub const HELP: &str =
@@ -68,4 +68,50 @@ pub fn take_import_options(args: &mut Vec<String>) -> Result<ImportOptions, Stri
     }
     *args = rest;
     Ok(opts)
+}
+
+/// Prints to stderr what an import found: the flights and which was taken,
+/// the samples dropped as implausible, and the notes on the file.
+pub fn report(err: &mut super::console::Say, tool: &str, r: &ImportReport) {
+    if r.flights.is_empty() {
+        say!(
+            err,
+            "{tool}: no flight found (no arming state logged, and the motors never reach flying power)"
+        );
+    } else {
+        say!(
+            err,
+            "{tool}: {} flight(s) in the log (from {}; log time):",
+            r.flights.len(),
+            r.flights_from
+        );
+        for (i, f) in r.flights.iter().enumerate() {
+            say!(
+                err,
+                "  {}: {:.1} s to {:.1} s ({:.1} s){}",
+                i + 1,
+                f.start_s,
+                f.end_s,
+                f.duration_s(),
+                if r.flight_taken == Some(i + 1) {
+                    "  <- taken"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    say!(err, "{tool}: taken: {}", r.taken_because);
+    if r.dropped_total() > 0 {
+        let each: Vec<String> = r.dropped.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+        say!(
+            err,
+            "{tool}: {} implausible samples dropped ({})",
+            r.dropped_total(),
+            each.join("; ")
+        );
+    }
+    for n in &r.notes {
+        say!(err, "{tool}: note: {n}");
+    }
 }

@@ -24,10 +24,17 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(90, 90, 90),
 ];
 
-/// Writes the panels stacked vertically into one SVG file.
+/// Writes the panels stacked vertically into one SVG file, whole or not at
+/// all (drawn in memory first); errors name the file.
 pub fn write_svg(path: &str, x_label: &str, panels: &[Panel]) -> Result<(), String> {
+    let mut svg = String::new();
+    draw(&mut svg, x_label, panels).map_err(|e| format!("{path}: drawing the plot: {e}"))?;
+    super::console::write_file(path, |w| w.write_all(svg.as_bytes()))
+}
+
+fn draw(svg: &mut String, x_label: &str, panels: &[Panel]) -> Result<(), String> {
     let height = 320 * panels.len().max(1) as u32;
-    let root = SVGBackend::new(path, (1100, height)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (1100, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let areas = root.split_evenly((panels.len().max(1), 1));
     for (panel, area) in panels.iter().zip(areas.iter()) {
