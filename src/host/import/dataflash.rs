@@ -261,13 +261,24 @@ fn walk(
             && bytes.get(next..next + 2) == Some(&HEAD[..])
             && bytes.get(next + 2) == bytes.get(p + 3);
         if next + 3 <= n && !defines_next && !header_at(&formats, next) && !padding_from(next) {
-            let start = p;
-            p += 1;
-            while p < n && !header_at(&formats, p) {
+            // Either this record's type byte is damaged (its length is
+            // wrong, and a record of another length would end at a header),
+            // or the next record's header is: then this one is good and the
+            // damage starts after it.
+            let misframed = formats
+                .values()
+                .map(|f| f.len)
+                .chain([FMT_LEN])
+                .any(|l| l != len && header_at(&formats, p + l));
+            if misframed {
+                let start = p;
                 p += 1;
+                while p < n && !header_at(&formats, p) {
+                    p += 1;
+                }
+                damage.skipped(start, p - start);
+                continue;
             }
-            damage.skipped(start, p - start);
-            continue;
         }
         let payload = &bytes[p + 3..next];
         if ty == FMT_TYPE {

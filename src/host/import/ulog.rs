@@ -266,12 +266,15 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
     let mut formats: HashMap<String, RawFormat> = HashMap::new();
     let mut bad_formats: HashSet<String> = HashSet::new();
     let mut subs: HashMap<u16, Sub> = HashMap::new();
+    // Subscriptions whose format could not be resolved: their data is
+    // stepped over, not taken for damage.
+    let mut lost: HashSet<u16> = HashSet::new();
     let mut ends: Vec<usize> = Vec::new();
     let mut p = 16usize;
     // Whether a message that looks whole and sensible starts at `q`: a known
     // type, at least that type's smallest payload, and, for data, the size
     // of its subscription's format.
-    let plausible = |subs: &HashMap<u16, Sub>, q: usize| -> Option<usize> {
+    let plausible = |subs: &HashMap<u16, Sub>, lost: &HashSet<u16>, q: usize| -> Option<usize> {
         let size = le::u16(bytes, q)? as usize;
         let ty = *bytes.get(q + 2)?;
         if size < min_size(ty)? || q + 3 + size > n {
@@ -280,6 +283,9 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
         match ty {
             b'D' => {
                 let id = le::u16(bytes, q + 3)?;
+                if lost.contains(&id) {
+                    return Some(size);
+                }
                 let s = subs.get(&id)?;
                 let data = size - 2;
                 (data == s.flat.size || data == s.flat.size - s.flat.trailing_padding)
@@ -300,7 +306,7 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
             p = end;
             ends.remove(0);
         }
-        let size = match plausible(&subs, p) {
+        let size = match plausible(&subs, &lost, p) {
             Some(size) => size,
             None => {
                 let header = le::u16(bytes, p)
@@ -320,9 +326,9 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
                 let start = p;
                 p += 1;
                 while p < n {
-                    if let Some(s) = plausible(&subs, p) {
+                    if let Some(s) = plausible(&subs, &lost, p) {
                         let next = p + 3 + s;
-                        if next == n || plausible(&subs, next).is_some() {
+                        if next == n || plausible(&subs, &lost, next).is_some() {
                             break;
                         }
                     }
@@ -401,6 +407,7 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
                         subs.insert(id, Sub { topic, multi, flat });
                     }
                     Err(why) => {
+                        lost.insert(id);
                         if !bad_formats.contains(&topic) {
                             damage.notes.push(format!(
                                 "topic {topic} (subscribed at byte {at}) skipped: {why}"
@@ -539,12 +546,15 @@ impl Sink for Raw {
                 }
                 // PX4 1.5-1.7 carried the calibrated field here, with its own
                 // time relative to the message's (i32::MAX = no sample).
-                if let (Some(m), Some(rel)) = (
+                // (Whole microseconds, so that one sample repeated on many
+                // messages is seen as one.)
+                if let (Some(m), Some(rel), Some(us)) = (
                     d.arr3("magnetometer_ga"),
                     d.num("magnetometer_timestamp_relative"),
+                    d.num("timestamp"),
                 ) && rel != f64::from(i32::MAX)
                 {
-                    let tm = t + rel * 1e-6;
+                    let tm = (us + rel) * 1e-6;
                     if self.sc_mag.last().is_none_or(|l| l.0 != tm) {
                         self.sc_mag.push((tm, seq, m));
                     }
