@@ -8,6 +8,10 @@
 //! `ArduCopter/Log.pde` before 3.3) and PX4's `msg/*.msg`; where a shared log
 //! has the same spelling, `tests/import.rs` checks it on the real thing.
 
+// Each tool brings its own copy of the support modules, as each example
+// binary is built with its own.
+#![allow(clippy::duplicate_mod)]
+
 use multirotor_compass::host::import::{
     FlightChoice, ImportOptions, Imported, LogFormat, MAX_ACC_M_S2, MAX_FIELD_G, MAX_RATE_RAD_S,
     MAX_SPEED_M_S, Px4Mag, read_log_bytes,
@@ -1584,4 +1588,399 @@ fn random_damage_gives_plausible_traces() {
             }
         }
     }
+}
+
+// ---------------------------------------------------------------------------
+// The host tools, run in process: their `tool` functions take the arguments
+// and two writers, so a closed pipe is a writer that fails.
+
+#[allow(dead_code)]
+#[path = "../examples/fit.rs"]
+mod fit_tool;
+#[allow(dead_code)]
+#[path = "../examples/import.rs"]
+mod import_tool;
+#[allow(dead_code)]
+#[path = "../examples/replay.rs"]
+mod replay_tool;
+#[allow(dead_code)]
+#[path = "../examples/simulate.rs"]
+mod simulate_tool;
+
+use std::io::{self, Write};
+use std::path::PathBuf;
+
+use multirotor_compass::host::trace::read_trace_file;
+
+/// A stdout whose reader has gone: every write fails as on a closed pipe.
+struct ClosedPipe;
+
+impl Write for ClosedPipe {
+    fn write(&mut self, _: &[u8]) -> io::Result<usize> {
+        Err(io::ErrorKind::BrokenPipe.into())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Err(io::ErrorKind::BrokenPipe.into())
+    }
+}
+
+/// A fresh directory for one test's files.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mc-log-import-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+type Tool = fn(Vec<String>, &mut dyn Write, &mut dyn Write) -> u8;
+
+/// Runs a tool with stdout closed; returns its status and stderr.
+fn run_closed(tool: Tool, args: &[&str]) -> (u8, String) {
+    let mut err = Vec::new();
+    let code = tool(
+        args.iter().map(|s| s.to_string()).collect(),
+        &mut ClosedPipe,
+        &mut err,
+    );
+    (code, String::from_utf8_lossy(&err).into_owned())
+}
+
+/// Runs a tool; returns its status, stdout and stderr.
+fn run(tool: Tool, args: &[&str]) -> (u8, String, String) {
+    let (mut out, mut err) = (Vec::new(), Vec::new());
+    let code = tool(
+        args.iter().map(|s| s.to_string()).collect(),
+        &mut out,
+        &mut err,
+    );
+    (
+        code,
+        String::from_utf8_lossy(&out).into_owned(),
+        String::from_utf8_lossy(&err).into_owned(),
+    )
+}
+
+fn no_partial_files(dir: &std::path::Path) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(!name.ends_with(".part"), "{name} left behind");
+    }
+}
+
+/// `import` and `replay` on a log of three flights: the flights on stderr,
+/// with start, end and duration, and which one was taken; `--flight K`
+/// takes another. With stdout closed both finish their files and exit 0.
+#[test]
+fn import_and_replay_list_flights_and_survive_a_closed_pipe() {
+    let dir = scratch("flights");
+    let log = dir.join("three.bin");
+    let flights = [(5.0, 15.0), (20.0, 45.0), (50.0, 58.0)];
+    std::fs::write(&log, dataflash(Era::V34, 60.0, &flights, [1, 2, 3, 4])).unwrap();
+    let (log, trace, out) = (
+        log.to_str().unwrap().to_string(),
+        dir.join("t.csv").to_str().unwrap().to_string(),
+        dir.join("out.csv").to_str().unwrap().to_string(),
+    );
+    let (code, err) = run_closed(import_tool::tool, &[&log, &trace]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("3 flight(s) in the log"), "{err}");
+    assert!(
+        err.contains("  2: 20.0 s to 45.0 s (25.0 s)  <- taken"),
+        "{err}"
+    );
+    assert!(err.contains("taken: flight 2, the longest of 3"), "{err}");
+    let t = read_trace_file(&trace).unwrap();
+    let lib = import(
+        &std::fs::read(&log).unwrap(),
+        LogFormat::DataFlash,
+        &ImportOptions::default(),
+    );
+    assert_eq!(t.rows.len(), lib.trace.rows.len());
+
+    let (code, err) = run_closed(import_tool::tool, &[&log, &trace, "--flight", "1"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("  1: 5.0 s to 15.0 s (10.0 s)  <- taken"),
+        "{err}"
+    );
+    assert!(err.contains("taken: flight 1, as asked"), "{err}");
+    let (code, err) = run_closed(import_tool::tool, &[&log, &trace, "--flight", "all"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(read_trace_file(&trace).unwrap().rows.len() > t.rows.len());
+
+    let (code, err) = run_closed(replay_tool::tool, &["none", &log, &out, "--flight", "3"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("  3: 50.0 s to 58.0 s (8.0 s)  <- taken"),
+        "{err}"
+    );
+    let rows = std::fs::read_to_string(&out).unwrap().lines().count();
+    assert!(rows > 50, "{rows} lines");
+    no_partial_files(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--flight` is in the usage text of both tools.
+#[test]
+fn flight_option_documented() {
+    for tool in [import_tool::tool as Tool, replay_tool::tool] {
+        let (code, out, _) = run(tool, &["--help"]);
+        assert_eq!(code, 0);
+        assert!(
+            out.contains("--flight K|all") && out.contains("longest"),
+            "{out}"
+        );
+    }
+}
+
+/// `replay` prints the importer's notes: here, that the log was cut short.
+#[test]
+fn replay_prints_the_importers_notes() {
+    let dir = scratch("notes");
+    let d = dataflash_records(Era::V34, 30.0, &[(5.0, 25.0)], [1, 2, 3, 4]);
+    let cut = offsets(&d, "IMU")[1000] + 5;
+    let log = dir.join("cut.bin");
+    std::fs::write(&log, &d.bytes[..cut]).unwrap();
+    let out = dir.join("out.csv");
+    let (code, err) = run_closed(
+        replay_tool::tool,
+        &["none", log.to_str().unwrap(), out.to_str().unwrap()],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("replay: note: the log is truncated"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A plot into a directory that is not there: the error names the plot's
+/// path, and nothing else was written (OUT.csv was, before).
+#[test]
+fn plot_path_checked_before_any_output() {
+    let dir = scratch("plot");
+    let log = dir.join("f.bin");
+    std::fs::write(
+        &log,
+        dataflash(Era::V34, 30.0, &[(5.0, 25.0)], [1, 2, 3, 4]),
+    )
+    .unwrap();
+    let out = dir.join("out.csv");
+    let svg = dir.join("missing").join("p.svg");
+    let (code, _, err) = run(
+        replay_tool::tool,
+        &[
+            "none",
+            log.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--plot",
+            svg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, 1);
+    assert!(
+        err.contains(svg.to_str().unwrap()) && err.contains("no directory"),
+        "{err}"
+    );
+    assert!(!out.exists(), "OUT.csv written before the plot failed");
+    // With the directory there, both are written, whole.
+    std::fs::create_dir_all(svg.parent().unwrap()).unwrap();
+    let (code, err) = run_closed(
+        replay_tool::tool,
+        &[
+            "none",
+            log.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--plot",
+            svg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        std::fs::read_to_string(&svg)
+            .unwrap()
+            .trim_end()
+            .ends_with("</svg>")
+    );
+    no_partial_files(&dir);
+
+    let missing = dir.join("nowhere").join("s.svg");
+    let traces = dir.join("traces");
+    let (code, _, err) = run(
+        simulate_tool::tool,
+        &[
+            "--svg",
+            missing.to_str().unwrap(),
+            "--traces",
+            traces.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, 1);
+    assert!(err.contains(missing.to_str().unwrap()), "{err}");
+    assert!(
+        !traces.exists(),
+        "traces written before the plot path was checked"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `simulate --seed 3 | true`, then `fit` and `replay` on its traces with
+/// stdout closed: all exit 0, and every file is there and whole.
+#[test]
+fn simulate_fit_replay_with_stdout_closed() {
+    let dir = scratch("sim");
+    let p = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let (code, err) = run_closed(
+        simulate_tool::tool,
+        &[
+            "--seed",
+            "3",
+            "--svg",
+            &p("sim.svg"),
+            "--traces",
+            &p("traces"),
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        std::fs::read_to_string(p("sim.svg"))
+            .unwrap()
+            .trim_end()
+            .ends_with("</svg>")
+    );
+    let ramp = read_trace_file(p("traces/ramp.csv")).unwrap();
+    let flight = read_trace_file(p("traces/flight.csv")).unwrap();
+    assert!(!ramp.rows.is_empty() && !flight.rows.is_empty());
+    let (code, err) = run_closed(fit_tool::tool, &[&p("traces/ramp.csv"), &p("cal.json")]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        std::fs::read_to_string(p("cal.json"))
+            .unwrap()
+            .contains("multirotor-compass-calibration")
+    );
+    let (code, err) = run_closed(
+        replay_tool::tool,
+        &[&p("cal.json"), &p("traces/flight.csv"), &p("out.csv")],
+    );
+    assert_eq!(code, 0, "{err}");
+    let lines = std::fs::read_to_string(p("out.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(lines, flight.rows.len() + 1);
+    no_partial_files(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every error names its path; no input makes a tool panic (a panic here
+/// fails the test, as exit 101 would).
+#[test]
+fn errors_name_their_paths_and_nothing_panics() {
+    let dir = scratch("errors");
+    let p = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let good = p("good.bin");
+    std::fs::write(
+        &good,
+        dataflash(Era::V34, 20.0, &[(5.0, 15.0)], [1, 2, 3, 4]),
+    )
+    .unwrap();
+    std::fs::write(p("empty.bin"), b"").unwrap();
+    std::fs::write(p("text.bin"), b"not a log at all").unwrap();
+    std::fs::write(p("text.ulg"), b"ULog\x01\x12\x35\x01junk").unwrap();
+    std::fs::write(p("garbage.csv"), b"t,mag_x\n1,2,3\n").unwrap();
+    let mut noise = vec![0xA3u8, 0x95, 0x80];
+    noise.extend((0..20_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8));
+    std::fs::write(p("noise.bin"), &noise).unwrap();
+    let out = p("out.csv");
+    let nowhere = p("nowhere/out.csv");
+    let cases: Vec<(Tool, Vec<String>, Option<String>)> = vec![
+        (
+            import_tool::tool,
+            vec![p("missing.bin"), out.clone()],
+            Some(p("missing.bin")),
+        ),
+        (
+            import_tool::tool,
+            vec![good.clone(), nowhere.clone()],
+            Some(nowhere.clone()),
+        ),
+        (
+            import_tool::tool,
+            vec![p("empty.bin"), out.clone()],
+            Some(p("empty.bin")),
+        ),
+        (
+            import_tool::tool,
+            vec![p("text.bin"), out.clone()],
+            Some(p("text.bin")),
+        ),
+        (
+            import_tool::tool,
+            vec![p("text.ulg"), out.clone()],
+            Some(p("text.ulg")),
+        ),
+        (
+            import_tool::tool,
+            vec![p("noise.bin"), out.clone()],
+            Some(p("noise.bin")),
+        ),
+        (
+            import_tool::tool,
+            vec![good.clone(), out.clone(), "--flight".into(), "0".into()],
+            None,
+        ),
+        (
+            import_tool::tool,
+            vec![good.clone(), out.clone(), "--flight".into(), "7".into()],
+            None,
+        ),
+        (import_tool::tool, vec![good.clone()], None),
+        (
+            replay_tool::tool,
+            vec!["none".into(), p("garbage.csv"), out.clone()],
+            Some(p("garbage.csv")),
+        ),
+        (
+            replay_tool::tool,
+            vec![p("nocal.json"), good.clone(), out.clone()],
+            Some(p("nocal.json")),
+        ),
+        (
+            replay_tool::tool,
+            vec!["none".into(), good.clone(), nowhere.clone()],
+            Some(nowhere.clone()),
+        ),
+        (
+            replay_tool::tool,
+            vec!["none".into(), p("noise.bin"), out.clone()],
+            Some(p("noise.bin")),
+        ),
+        (replay_tool::tool, vec![], None),
+        (
+            fit_tool::tool,
+            vec![p("garbage.csv"), p("cal.json")],
+            Some(p("garbage.csv")),
+        ),
+        (
+            fit_tool::tool,
+            vec![p("garbage.csv"), nowhere.clone()],
+            Some(nowhere.clone()),
+        ),
+        (fit_tool::tool, vec![], None),
+        (simulate_tool::tool, vec!["--seed".into(), "x".into()], None),
+        (
+            simulate_tool::tool,
+            vec!["--scenario".into(), "nope".into()],
+            None,
+        ),
+    ];
+    for (tool, args, path) in cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, _, err) = run(tool, &a);
+        assert!(code == 1 || code == 2, "{args:?}: exit {code}: {err}");
+        assert!(!err.is_empty(), "{args:?}: no message");
+        if let Some(path) = path {
+            assert!(err.contains(&path), "{args:?}: {err}");
+        }
+    }
+    assert!(!std::path::Path::new(&out).exists());
+    no_partial_files(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
 }
