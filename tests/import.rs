@@ -359,3 +359,176 @@ fn impossible_choices_are_refused() {
     );
     assert!(!t.rows.is_empty());
 }
+
+/// The shared logs with one byte in 10 kB, then one in 1 kB, changed (the
+/// reliability issue's damage): each DataFlash log still gives a trace, and
+/// every row of every trace is within the physical bounds (before, one byte
+/// in 10 kB gave a trace spanning 1.78 Ms with mag_z -27 G and acc_z 4e34).
+/// The counts dropped per reason are printed.
+#[test]
+fn shared_logs_with_bytes_changed_give_plausible_traces() {
+    use multirotor_compass::host::import::{
+        LogFormat, MAX_ACC_M_S2, MAX_FIELD_G, MAX_RATE_RAD_S, MAX_SPEED_M_S, read_log_bytes,
+    };
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let big = |v: multirotor_compass::frame::Vec3| v.x.abs().max(v.y.abs()).max(v.z.abs());
+    for (_, log) in PAIRS {
+        let path = dir.join("raw").join(log);
+        let Ok(bytes) = std::fs::read(&path) else {
+            continue;
+        };
+        let format = LogFormat::from_path(&path).expect("a log");
+        let clean = read_log_bytes(&bytes, format, &ImportOptions::default()).expect("clean");
+        let span = clean.trace.rows.last().map_or(0.0, |r| r.t_s);
+        for every in [10_000usize, 1_000] {
+            let mut b = bytes.clone();
+            let mut k = every / 2;
+            while k < b.len() {
+                b[k] = b[k].wrapping_add(0x5B);
+                k += every;
+            }
+            let what = format!("{log}, one byte in {every}");
+            let imp = match read_log_bytes(&b, format, &ImportOptions::default()) {
+                Ok(imp) => imp,
+                Err(e) => {
+                    // A ULog's definitions are dense at its start: at one
+                    // byte in 1 kB a needed one may be lost, and the error
+                    // says so.
+                    assert!(
+                        format == LogFormat::Ulog
+                            && every == 1_000
+                            && e.message.contains("damaged"),
+                        "{what}: {e}"
+                    );
+                    println!("{what}: {e}");
+                    continue;
+                }
+            };
+            let rows = &imp.trace.rows;
+            println!(
+                "{what}: {} of {} rows, dropped {}, notes {:?}",
+                rows.len(),
+                clean.trace.rows.len(),
+                imp.trace.meta.value("dropped_implausible").unwrap_or("-"),
+                imp.report.notes
+            );
+            let mut last = f64::NEG_INFINITY;
+            for r in rows {
+                assert!(r.t_s > last, "{what}: time");
+                last = r.t_s;
+                assert!(big(r.mag_g.unwrap()) <= MAX_FIELD_G, "{what}: field");
+                assert!(
+                    r.gyro_rad_s.is_none_or(|g| big(g) <= MAX_RATE_RAD_S),
+                    "{what}: gyro"
+                );
+                assert!(
+                    r.acc_m_s2.is_none_or(|a| big(a) <= MAX_ACC_M_S2),
+                    "{what}: acc"
+                );
+                assert!(
+                    r.vel_ned_m_s.is_none_or(
+                        |v| v.iter().map(|x| x * x).sum::<f32>().sqrt() <= MAX_SPEED_M_S
+                    ),
+                    "{what}: speed"
+                );
+            }
+            assert!(
+                last <= span + 5.0,
+                "{what}: spans {last} s, the log {span} s"
+            );
+            assert!(
+                rows.len() * 2 > clean.trace.rows.len(),
+                "{what}: most rows kept"
+            );
+        }
+    }
+}
+
+/// Each shared log cut part way through a record keeps the rows before the
+/// cut and says so, with the byte, in a note.
+#[test]
+fn shared_logs_cut_short_say_so() {
+    use multirotor_compass::host::import::{LogFormat, read_log_bytes};
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    for (_, log) in PAIRS {
+        let path = dir.join("raw").join(log);
+        let Ok(bytes) = std::fs::read(&path) else {
+            continue;
+        };
+        let format = LogFormat::from_path(&path).expect("a log");
+        // Five bytes into the first DataFlash record header after two
+        // thirds of the file (any point, for a ULog: its messages are
+        // seldom shorter than the 5 bytes this leaves of one).
+        let from = bytes.len() * 2 / 3;
+        let cut = match format {
+            LogFormat::DataFlash => {
+                from + bytes[from..]
+                    .windows(2)
+                    .position(|w| w == [0xA3, 0x95])
+                    .unwrap()
+                    + 5
+            }
+            LogFormat::Ulog => from,
+        };
+        let imp = read_log_bytes(&bytes[..cut], format, &ImportOptions::default())
+            .unwrap_or_else(|e| panic!("{log}: {e}"));
+        let note = imp
+            .trace
+            .meta
+            .value("note_truncated")
+            .unwrap_or_else(|| panic!("{log} cut at {cut}: no note ({:?})", imp.report.notes));
+        println!("{log} cut at {cut}: {note}");
+        assert!(
+            note.contains("truncated") && note.contains("at byte"),
+            "{note}"
+        );
+        assert!(!imp.trace.rows.is_empty());
+    }
+}
+
+/// A shared ULog with one format definition corrupted (the GNSS topic's):
+/// read all the same, the GNSS from `sensor_gps` instead, and the note gives
+/// the byte of the definition. The parser this crate used before refused the whole file.
+#[test]
+fn shared_ulog_with_a_corrupt_format_definition() {
+    use multirotor_compass::host::import::{LogFormat, read_log_bytes};
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let path = dir.join("raw").join(PAIRS[8].1);
+    let Ok(mut bytes) = std::fs::read(&path) else {
+        return;
+    };
+    let clean = read_log_bytes(&bytes, LogFormat::Ulog, &ImportOptions::default()).expect("clean");
+    // The definitions: 3-byte headers (u16 size, u8 type) after the 16-byte
+    // file header.
+    let mut p = 16;
+    let at = loop {
+        let size = u16::from_le_bytes([bytes[p], bytes[p + 1]]) as usize;
+        if bytes[p + 2] == b'F' && bytes[p + 3..].starts_with(b"vehicle_gps_position:") {
+            break p;
+        }
+        assert!(bytes[p + 2] != b'A', "no vehicle_gps_position format");
+        p += 3 + size;
+    };
+    let semi = at + bytes[at..].iter().position(|&c| c == b';').unwrap();
+    bytes[semi] = b'#';
+    let imp = read_log_bytes(&bytes, LogFormat::Ulog, &ImportOptions::default())
+        .expect("the rest is read");
+    let note = imp
+        .report
+        .notes
+        .iter()
+        .find(|n| n.contains("format definition"))
+        .expect("a note");
+    println!("{note}");
+    assert!(note.contains(&format!("at byte {at}")), "{note}");
+    assert_eq!(imp.trace.rows.len(), clean.trace.rows.len());
+    // The log also has sensor_gps, which stands in.
+    let source = imp.trace.meta.value("gnss_source").unwrap();
+    assert!(source.starts_with("sensor_gps"), "{source}");
+}

@@ -60,7 +60,11 @@ impl Format {
         let chars = &chars[..chars.iter().position(|&c| c == 0).unwrap_or(chars.len())];
         let labels = le::text(le::bytes(p, 22, 64).unwrap_or_default());
         if name.is_empty() || !name.bytes().all(|c| c.is_ascii_alphanumeric() || c == b'_') {
-            return Err(format!("type {ty}: name {name:?} is not a message name"));
+            let name: String = name
+                .chars()
+                .map(|c| if c.is_ascii_graphic() { c } else { '?' })
+                .collect();
+            return Err(format!("type {ty}: name \"{name}\" is not a message name"));
         }
         let mut fields = Vec::with_capacity(chars.len());
         let mut off = 0usize;
@@ -543,6 +547,7 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
     let mut rcou: Vec<(f64, usize, Vec<f64>)> = Vec::new();
     let mut first_fix: Option<(f64, f64)> = None;
     let mut last_t = 0.0f64;
+    let mut last_seq = super::NO_TIME;
     let mut seen: HashMap<String, usize> = HashMap::new();
     let mut bad_pwm = 0usize;
 
@@ -553,15 +558,19 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
         // they take the time of the message before them.
         // A GPS record's time is its own, and lends none: it was written
         // when the fix arrived, not in the flow of the loop.
+        // A message with no time takes the time of the one before it, and
+        // its place in the file for the time check: a borrowed time that
+        // damage made absurd is then dropped like the original.
         let (t, seq) = match e.time_us() {
             Some(us) => {
                 let t = us * 1e-6;
+                let seq = streams.tick(t);
                 if name != "GPS" {
-                    last_t = t;
+                    (last_t, last_seq) = (t, seq);
                 }
-                (t, streams.tick(t))
+                (t, seq)
             }
-            None => (last_t, super::NO_TIME),
+            None => (last_t, last_seq),
         };
         match name {
             "PARM" => {
@@ -737,137 +746,152 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
         );
     }
 
-    let count = |n: &str| seen.get(n).copied().unwrap_or(0);
-    if seen.is_empty() {
-        return Err(ImportError::new(format!(
-            "no readable DataFlash record ({} damaged stretches)",
-            damage.stretches
-        )));
-    }
-    for need in ["ATT", "RCOU"] {
-        if count(need) == 0 {
+    // Whatever is missing may be what the damage cost: every error says so.
+    let hint = if damage.stretches > 0 || !damage.refused_formats.is_empty() {
+        format!(
+            " (the log is damaged: {} stretch(es) skipped, {} format definition(s) refused)",
+            damage.stretches,
+            damage.refused_formats.len()
+        )
+    } else {
+        String::new()
+    };
+    let build = || -> Result<Imported, ImportError> {
+        let count = |n: &str| seen.get(n).copied().unwrap_or(0);
+        if seen.is_empty() {
             return Err(ImportError::new(format!(
-                "no {need} messages in the log: a trace needs {}",
-                if need == "ATT" {
-                    "the attitude"
-                } else {
-                    "the motor outputs"
-                }
+                "no readable DataFlash record ({} damaged stretches)",
+                damage.stretches
             )));
         }
-    }
-    let names = ["MAG", "MAG2", "MAG3"];
-    let available: Vec<usize> = (0..3).filter(|&i| !mags[i].is_empty()).collect();
-    if available.is_empty() {
-        return Err(ImportError::new("no MAG messages in the log"));
-    }
-    let primary = params.get("COMPASS_PRIMARY").map(|p| p as usize);
-    let instance = match opts.mag {
-        Some(i) => {
-            if !available.contains(&i) {
+        for need in ["ATT", "RCOU"] {
+            if count(need) == 0 {
                 return Err(ImportError::new(format!(
-                    "compass {i} asked for ({}), the log has {}",
-                    names.get(i).copied().unwrap_or("no such instance"),
-                    available
-                        .iter()
-                        .map(|&i| format!("{i} ({})", names[i]))
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    "no {need} messages in the log: a trace needs {}",
+                    if need == "ATT" {
+                        "the attitude"
+                    } else {
+                        "the motor outputs"
+                    }
                 )));
             }
-            i
         }
-        None => primary
-            .filter(|p| available.contains(p))
-            .unwrap_or(available[0]),
-    };
-    let cal = CompassCal::of(&params, instance)?;
-    for r in &mags[instance] {
-        let raw = cal.raw(r.logged, r.ofs, r.motor);
-        let g = |v: [f64; 3]| Vec3::new(v[0] as f32 * 1e-3, v[1] as f32 * 1e-3, v[2] as f32 * 1e-3);
-        streams.mag.push(Timed {
-            t: r.t,
-            seq: r.seq,
-            v: MagSample {
-                raw: g(raw),
-                ap: Some(g(r.logged)),
-            },
-        });
-    }
+        let names = ["MAG", "MAG2", "MAG3"];
+        let available: Vec<usize> = (0..3).filter(|&i| !mags[i].is_empty()).collect();
+        if available.is_empty() {
+            return Err(ImportError::new("no MAG messages in the log"));
+        }
+        let primary = params.get("COMPASS_PRIMARY").map(|p| p as usize);
+        let instance = match opts.mag {
+            Some(i) => {
+                if !available.contains(&i) {
+                    return Err(ImportError::new(format!(
+                        "compass {i} asked for ({}), the log has {}",
+                        names.get(i).copied().unwrap_or("no such instance"),
+                        available
+                            .iter()
+                            .map(|&i| format!("{i} ({})", names[i]))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )));
+                }
+                i
+            }
+            None => primary
+                .filter(|p| available.contains(p))
+                .unwrap_or(available[0]),
+        };
+        let cal = CompassCal::of(&params, instance)?;
+        for r in &mags[instance] {
+            let raw = cal.raw(r.logged, r.ofs, r.motor);
+            let g =
+                |v: [f64; 3]| Vec3::new(v[0] as f32 * 1e-3, v[1] as f32 * 1e-3, v[2] as f32 * 1e-3);
+            streams.mag.push(Timed {
+                t: r.t,
+                seq: r.seq,
+                v: MagSample {
+                    raw: g(raw),
+                    ap: Some(g(r.logged)),
+                },
+            });
+        }
 
-    // Motors: the frame's count, PWM range from MOT_PWM_* or the throttle channel.
-    let (n_motors, motors_from) = match (opts.motors, frame_motors(&params, frame_msg.as_deref())) {
-        (Some(n), _) => (n, "given".to_string()),
-        (None, Some((n, from))) => (n, from),
-        (None, None) => {
-            return Err(ImportError::new(
-                "the motor count is not in the log (no FRAME_CLASS parameter, no Frame message): give it",
-            ));
-        }
-    };
-    if !(1..=crate::host::trace::MAX_MOTORS).contains(&n_motors) {
-        return Err(ImportError::new(format!(
-            "{n_motors} motors: a trace has 1 to {}",
-            crate::host::trace::MAX_MOTORS
-        )));
-    }
-    let (lo, hi, range_from) = match (params.get("MOT_PWM_MIN"), params.get("MOT_PWM_MAX")) {
-        (Some(a), Some(b)) if a > 0.0 && b > a => (a, b, "MOT_PWM_MIN/MAX"),
-        _ => match (params.get("RC3_MIN"), params.get("RC3_MAX")) {
-            (Some(a), Some(b)) if b > a => (a, b, "RC3_MIN/MAX"),
-            _ => {
+        // Motors: the frame's count, PWM range from MOT_PWM_* or the throttle channel.
+        let (n_motors, motors_from) = match (
+            opts.motors,
+            frame_motors(&params, frame_msg.as_deref()),
+        ) {
+            (Some(n), _) => (n, "given".to_string()),
+            (None, Some((n, from))) => (n, from),
+            (None, None) => {
                 return Err(ImportError::new(
-                    "no PWM range for the motors: neither MOT_PWM_MIN/MAX nor RC3_MIN/MAX is logged",
+                    "the motor count is not in the log (no FRAME_CLASS parameter, no Frame message): give it",
                 ));
             }
-        },
-    };
-    let (chans, by_function) = motor_channels(&params, n_motors);
-    let widest = rcou.iter().map(|r| r.2.len()).max().unwrap_or(0);
-    for (t, seq, pwm) in &rcou {
-        let Some(m) = chans
-            .iter()
-            .map(|&c| pwm.get(c - 1).copied())
-            .collect::<Option<Vec<f64>>>()
-        else {
-            continue;
         };
-        // No servo output is outside 0..3000 us: such a value is damage.
-        if m.iter().any(|p| !(0.0..=3000.0).contains(p)) {
-            bad_pwm += 1;
-            continue;
+        if !(1..=crate::host::trace::MAX_MOTORS).contains(&n_motors) {
+            return Err(ImportError::new(format!(
+                "{n_motors} motors: a trace has 1 to {}",
+                crate::host::trace::MAX_MOTORS
+            )));
         }
-        let m = m
-            .iter()
-            .map(|&p| ((p - lo) / (hi - lo)).clamp(0.0, 1.0) as f32)
-            .collect();
-        streams.motors.push(Timed {
-            t: *t,
-            seq: *seq,
-            v: m,
-        });
-    }
-    for _ in 0..bad_pwm {
-        streams.drops.add("motor PWM outside 0..3000 us");
-    }
-    if streams.motors.is_empty() && bad_pwm == 0 {
-        return Err(ImportError::new(format!(
-            "RCOU messages carry {widest} output channels, fewer than the {n_motors} motors need (channels {chans:?})"
-        )));
-    }
+        let (lo, hi, range_from) = match (params.get("MOT_PWM_MIN"), params.get("MOT_PWM_MAX")) {
+            (Some(a), Some(b)) if a > 0.0 && b > a => (a, b, "MOT_PWM_MIN/MAX"),
+            _ => match (params.get("RC3_MIN"), params.get("RC3_MAX")) {
+                (Some(a), Some(b)) if b > a => (a, b, "RC3_MIN/MAX"),
+                _ => {
+                    return Err(ImportError::new(
+                        "no PWM range for the motors: neither MOT_PWM_MIN/MAX nor RC3_MIN/MAX is logged",
+                    ));
+                }
+            },
+        };
+        let (chans, by_function) = motor_channels(&params, n_motors);
+        let widest = rcou.iter().map(|r| r.2.len()).max().unwrap_or(0);
+        for (t, seq, pwm) in &rcou {
+            let Some(m) = chans
+                .iter()
+                .map(|&c| pwm.get(c - 1).copied())
+                .collect::<Option<Vec<f64>>>()
+            else {
+                continue;
+            };
+            // No servo output is outside 0..3000 us: such a value is damage.
+            if m.iter().any(|p| !(0.0..=3000.0).contains(p)) {
+                bad_pwm += 1;
+                continue;
+            }
+            let m = m
+                .iter()
+                .map(|&p| ((p - lo) / (hi - lo)).clamp(0.0, 1.0) as f32)
+                .collect();
+            streams.motors.push(Timed {
+                t: *t,
+                seq: *seq,
+                v: m,
+            });
+        }
+        for _ in 0..bad_pwm {
+            streams.drops.add("motor PWM outside 0..3000 us");
+        }
+        if streams.motors.is_empty() && bad_pwm == 0 {
+            return Err(ImportError::new(format!(
+                "RCOU messages carry {widest} output channels, fewer than the {n_motors} motors need (channels {chans:?})"
+            )));
+        }
 
-    let mut meta = TraceMeta::default();
-    let x = &mut meta.extra;
-    x.push((
-        "vehicle".into(),
-        format!("ArduPilot, {n_motors} motors ({motors_from})"),
-    ));
-    if let Some(fw) = &firmware {
-        x.push(("firmware".into(), fw.clone()));
-    }
-    let dec = params.or("COMPASS_DEC", 0.0);
-    let autodec = params.or("COMPASS_AUTODEC", 0.0) != 0.0;
-    x.push((
+        let mut meta = TraceMeta::default();
+        let x = &mut meta.extra;
+        x.push((
+            "vehicle".into(),
+            format!("ArduPilot, {n_motors} motors ({motors_from})"),
+        ));
+        if let Some(fw) = &firmware {
+            x.push(("firmware".into(), fw.clone()));
+        }
+        let dec = params.or("COMPASS_DEC", 0.0);
+        let autodec = params.or("COMPASS_AUTODEC", 0.0) != 0.0;
+        x.push((
         "declination_source".into(),
         if opts.declination_rad.is_some() {
             "given to the importer".into()
@@ -880,20 +904,20 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             "COMPASS_DEC parameter (what the autopilot applied)".into()
         },
     ));
-    let compasses: Vec<String> = available
-        .iter()
-        .map(|&i| format!("{i}={}", names[i]))
-        .collect();
-    x.push((
-        "compasses".into(),
-        format!(
-            "{} (COMPASS_PRIMARY={})",
-            compasses.join(" "),
-            primary.map_or("not logged".into(), |p| p.to_string())
-        ),
-    ));
-    let [[d0, o0, o1], [_, d1, o2], [_, _, d2]] = cal.m;
-    x.push((
+        let compasses: Vec<String> = available
+            .iter()
+            .map(|&i| format!("{i}={}", names[i]))
+            .collect();
+        x.push((
+            "compasses".into(),
+            format!(
+                "{} (COMPASS_PRIMARY={})",
+                compasses.join(" "),
+                primary.map_or("not logged".into(), |p| p.to_string())
+            ),
+        ));
+        let [[d0, o0, o1], [_, d1, o2], [_, _, d2]] = cal.m;
+        x.push((
         "mag_source".into(),
         format!(
             "{} (instance {instance}{}); raw = (inv(DIA/ODI) * (MagXYZ - MOfs) - Ofs) / scale, mGauss/1000",
@@ -905,7 +929,7 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             }
         ),
     ));
-    x.push((
+        x.push((
         "mag_cal_in_log".into(),
         format!(
             "COMPASS_OFS=({},{},{}) mG, DIA=({d0},{d1},{d2}), ODI=({o0},{o1},{o2}), SCALE={}, COMPASS_MOTCT={}",
@@ -916,12 +940,12 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             params.or("COMPASS_MOTCT", 0.0)
         ),
     ));
-    let chan_list = chans
-        .iter()
-        .map(|c| format!("C{c}"))
-        .collect::<Vec<_>>()
-        .join(",");
-    x.push((
+        let chan_list = chans
+            .iter()
+            .map(|c| format!("C{c}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        x.push((
         "motor_source".into(),
         format!(
             "RCOU {chan_list} ({}) PWM us, m=(pwm-{lo})/({hi}-{lo}) from {range_from}, clipped to 0..1; ArduPilot motor numbering",
@@ -932,28 +956,30 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             }
         ),
     ));
-    x.push(("ref_yaw_source".into(), "ATT.Yaw".into()));
-    x.push((
-        "gnss_source".into(),
-        "GPS Status>=3: vel_n,vel_e from Spd,GCrs; vel_d = VZ".into(),
-    ));
-    let hard_iron = Vec3::new(
-        (-cal.ofs[0] * 1e-3) as f32,
-        (-cal.ofs[1] * 1e-3) as f32,
-        (-cal.ofs[2] * 1e-3) as f32,
-    );
-    assemble(
-        streams,
-        opts,
-        n_motors,
-        meta,
-        Header {
-            declination_rad: dec,
-            date: first_fix.and_then(|(w, ms)| gps_date(w, ms)),
-            hard_iron_g: hard_iron,
-            cal_applied: false,
-        },
-    )
+        x.push(("ref_yaw_source".into(), "ATT.Yaw".into()));
+        x.push((
+            "gnss_source".into(),
+            "GPS Status>=3: vel_n,vel_e from Spd,GCrs; vel_d = VZ".into(),
+        ));
+        let hard_iron = Vec3::new(
+            (-cal.ofs[0] * 1e-3) as f32,
+            (-cal.ofs[1] * 1e-3) as f32,
+            (-cal.ofs[2] * 1e-3) as f32,
+        );
+        assemble(
+            streams,
+            opts,
+            n_motors,
+            meta,
+            Header {
+                declination_rad: dec,
+                date: first_fix.and_then(|(w, ms)| gps_date(w, ms)),
+                hard_iron_g: hard_iron,
+                cal_applied: false,
+            },
+        )
+    };
+    build().map_err(|e| ImportError::new(format!("{}{hint}", e.message)))
 }
 
 #[cfg(test)]

@@ -235,6 +235,26 @@ struct Damage {
     truncated_at: Option<usize>,
 }
 
+/// Text from the file, for a note: what is not printable shown as `?`, and
+/// no longer than 80 characters.
+fn shown(s: &str) -> String {
+    let mut out: String = s
+        .chars()
+        .take(80)
+        .map(|c| {
+            if c.is_control() || c == '\u{FFFD}' {
+                '?'
+            } else {
+                c
+            }
+        })
+        .collect();
+    if s.chars().count() > 80 {
+        out.push_str("...");
+    }
+    out
+}
+
 /// The message types of the format, and the smallest payload each has.
 fn min_size(ty: u8) -> Option<usize> {
     Some(match ty {
@@ -292,6 +312,18 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
                     .then_some(size)
             }
             b'S' => (bytes.get(q + 3..q + 11)? == SYNC).then_some(size),
+            // A subscription names a topic; a format starts with one.
+            b'A' => bytes
+                .get(q + 6..q + 3 + size)?
+                .iter()
+                .all(|&c| c.is_ascii_alphanumeric() || c == b'_')
+                .then_some(size),
+            // (A damaged character in a format is the format's loss, said as
+            // such, not damage to step over.)
+            b'F' => bytes
+                .get(q + 3..q + 3 + size)?
+                .contains(&b':')
+                .then_some(size),
             b'R' | b'O' => (size == 2).then_some(size),
             b'I' | b'P' => ((*bytes.get(q + 3)? as usize) < size).then_some(size),
             _ => Some(size),
@@ -369,8 +401,9 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
                         // topics this costs.
                         let name = text.split(':').next().unwrap_or("").to_string();
                         damage.notes.push(format!(
-                            "format definition at byte {at} cannot be parsed ({why}); \
-                             the topics built on it are skipped"
+                            "format definition at byte {at} cannot be parsed ({}); \
+                             the topics built on it are skipped",
+                            shown(&why)
                         ));
                         bad_formats.insert(name);
                     }
@@ -410,7 +443,9 @@ fn walk(bytes: &[u8], sink: &mut dyn Sink) -> Damage {
                         lost.insert(id);
                         if !bad_formats.contains(&topic) {
                             damage.notes.push(format!(
-                                "topic {topic} (subscribed at byte {at}) skipped: {why}"
+                                "topic {} (subscribed at byte {at}) skipped: {}",
+                                shown(&topic),
+                                shown(&why)
                             ));
                         }
                     }
@@ -802,20 +837,28 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             ),
         );
     }
+    let hint = damage_hint(&damage);
+    build(raw, streams, opts).map_err(|e| ImportError::new(format!("{}{hint}", e.message)))
+}
+
+/// The trace from what the walk found (any error gets the damage's note).
+fn build(
+    mut raw: Raw,
+    mut streams: Streams,
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
     let params = &raw.params;
 
     let count = |n: &str| raw.counts.get(n).copied().unwrap_or(0);
     if count("vehicle_attitude") == 0 {
-        return Err(ImportError::new(format!(
-            "no vehicle_attitude topic in the log: a trace needs the attitude{}",
-            damage_hint(&damage)
-        )));
+        return Err(ImportError::new(
+            "no vehicle_attitude topic in the log: a trace needs the attitude",
+        ));
     }
     if count("vehicle_magnetometer") == 0 && count("sensor_mag") == 0 && raw.sc_mag.is_empty() {
-        return Err(ImportError::new(format!(
-            "no vehicle_magnetometer or sensor_mag topic in the log{}",
-            damage_hint(&damage)
-        )));
+        return Err(ImportError::new(
+            "no vehicle_magnetometer or sensor_mag topic in the log",
+        ));
     }
 
     // The compass: the vehicle_magnetometer instance, and its device.
@@ -1085,10 +1128,9 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
             ),
         )
     } else {
-        return Err(ImportError::new(format!(
-            "no actuator_motors or actuator_outputs topic in the log: a trace needs the motor commands{}",
-            damage_hint(&damage)
-        )));
+        return Err(ImportError::new(
+            "no actuator_motors or actuator_outputs topic in the log: a trace needs the motor commands",
+        ));
     };
 
     let (gps, gnss_source) = if !raw.gps.is_empty() {
@@ -1169,17 +1211,18 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
     )
 }
 
-/// A word on the damage, for an error about what is missing.
+/// A word on the damage, for an error: what is missing may be what it cost.
 fn damage_hint(d: &Damage) -> String {
     if d.notes.is_empty() && d.stretches == 0 {
         String::new()
     } else {
         format!(
             " (the log is damaged: {})",
-            d.notes
-                .first()
-                .cloned()
-                .unwrap_or_else(|| format!("first at byte {}", d.first_at.unwrap_or(0)))
+            d.notes.first().cloned().unwrap_or_else(|| format!(
+                "{} stretch(es) skipped, the first at byte {}",
+                d.stretches,
+                d.first_at.unwrap_or(0)
+            ))
         )
     }
 }
