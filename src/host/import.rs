@@ -381,8 +381,8 @@ pub(crate) struct Timed<T> {
     pub v: T,
 }
 
-/// The [`Timed::seq`] of a sample whose message has no time of its own (it
-/// took the time of the message before it): there is no time stamp to check.
+/// The [`Timed::seq`] of a sample with no time stamp to check (a message
+/// with no time of its own before any message with one).
 pub(crate) const NO_TIME: usize = usize::MAX;
 
 /// Counts of samples dropped, per reason.
