@@ -1,11 +1,14 @@
 //! The import options the `import` and `replay` examples share.
 
-use multirotor_compass::host::import::{ImportOptions, Px4Mag};
+use multirotor_compass::host::import::{FlightChoice, ImportOptions, ImportReport, Px4Mag};
 
 /// What the options do, for the usage lines.
 pub const HELP: &str =
     "  --mag N          compass instance, 0-based (default: the one the estimator used)
-  --flight K       the K-th armed stretch of the log, 1-based (default: the whole log)
+  --flight K|all   the K-th flight of the log, 1-based, or the whole log (default: the
+                   whole log when it holds one flight, the longest when it holds several;
+                   a flight is an armed stretch, or, with no arming logged, a stretch of
+                   the motors at flying power; the flights found are listed on stderr)
   --from S --to S  a window in log time, seconds since boot
   --declination D  declination to write, degrees (default: the log's)
   --motors N       motor count, when the log does not say
@@ -41,7 +44,15 @@ pub fn take_import_options(args: &mut Vec<String>) -> Result<ImportOptions, Stri
         };
         match a.as_str() {
             "--mag" => opts.mag = Some(count(&v)?),
-            "--flight" => opts.flight = Some(count(&v)?),
+            "--flight" => {
+                opts.flight = match v.as_str() {
+                    "all" => FlightChoice::WholeLog,
+                    _ => match count(&v)? {
+                        0 => return Err("--flight: flights count from 1".into()),
+                        k => FlightChoice::Number(k),
+                    },
+                }
+            }
             "--from" => opts.from_s = Some(num(&v)?),
             "--to" => opts.to_s = Some(num(&v)?),
             "--declination" => opts.declination_rad = Some(num(&v)?.to_radians()),
@@ -57,4 +68,50 @@ pub fn take_import_options(args: &mut Vec<String>) -> Result<ImportOptions, Stri
     }
     *args = rest;
     Ok(opts)
+}
+
+/// Prints to stderr what an import found: the flights and which was taken,
+/// the samples dropped as implausible, and the notes on the file.
+pub fn report(err: &mut super::console::Say, tool: &str, r: &ImportReport) {
+    if r.flights.is_empty() {
+        say!(
+            err,
+            "{tool}: no flight found (no arming state logged, and the motors never reach flying power)"
+        );
+    } else {
+        say!(
+            err,
+            "{tool}: {} flight(s) in the log (from {}; log time):",
+            r.flights.len(),
+            r.flights_from
+        );
+        for (i, f) in r.flights.iter().enumerate() {
+            say!(
+                err,
+                "  {}: {:.1} s to {:.1} s ({:.1} s){}",
+                i + 1,
+                f.start_s,
+                f.end_s,
+                f.duration_s(),
+                if r.flight_taken == Some(i + 1) {
+                    "  <- taken"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    say!(err, "{tool}: taken: {}", r.taken_because);
+    if r.dropped_total() > 0 {
+        let each: Vec<String> = r.dropped.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+        say!(
+            err,
+            "{tool}: {} implausible samples dropped ({})",
+            r.dropped_total(),
+            each.join("; ")
+        );
+    }
+    for n in &r.notes {
+        say!(err, "{tool}: note: {n}");
+    }
 }
