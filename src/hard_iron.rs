@@ -263,9 +263,9 @@
 //! h - h0`, three rows per pair, linear in the unknowns. They need neither
 //! the field's strength, nor the sensor's gain, nor the World Magnetic
 //! Model, and they are silent where the body does not turn (`I - T = 0`).
-//! A yaw turn shows the horizontal offset, a change of collective at a
-//! steady attitude the motor field (`(h - h_a) m`): the norm row's blind
-//! spots. Each block is compared with the one [`KINEMATIC_ROW_S`] (1 s)
+//! A yaw turn shows the horizontal offset, a roll or a pitch the
+//! vertical one, a change of collective at a steady attitude the motor
+//! field (`(h - h_a) m`): the norm row's blind spots. Each block is compared with the one [`KINEMATIC_ROW_S`] (1 s)
 //! before it, or with the one a turn of [`KINEMATIC_ROW_MAX_TURN_RAD`]
 //! before it if that comes first; then this block becomes the older one,
 //! so that the rows do not overlap. `T` is the product of each block's
@@ -282,19 +282,27 @@
 //!   takes the offset from the estimate (its uncertainty added to the noise)
 //!   and learns the motor field alone, as a change of collective in hover
 //!   shows it.
-//! - **Not the vertical offset.** It shows only in roll and pitch, and a
-//!   multirotor rolls and pitches by thrusting its motors unevenly, so the
-//!   motors' differential field changes exactly with the rotations that
-//!   would tell `s_z`. The vertical row and the inclination constraint
-//!   anchor it. Learned from the kinematic rows too, it moved the recorded
-//!   flights' heading by +0.6 to +1.6 deg where the vertical was wrong
-//!   (log0036 3.1 deg against 2.2, 181 10.7 against 9.1).
 //!
 //! Their noise, per axis, is a floor and what the data show above it:
 //!
 //! - both blocks' sensor noise;
 //! - [`TURN_ERROR`] of the turned field per radian turned (soft iron, a
 //!   compass misaligned against the gyro, the gyro's scale error);
+//! - [`TILT_TURN_ERROR`] of it per radian of roll and pitch (the turn less
+//!   its part about the down vector): a multirotor rolls and pitches by
+//!   thrusting its motors unevenly, so the motors' differential field
+//!   changes with exactly those rotations, and it is they that show the
+//!   vertical offset. Without this term the rows moved the vertical offset
+//!   of recorded flights where their ground calibration puts it nowhere
+//!   near (181 ended 10.9 deg against raw 9.3); with the vertical offset
+//!   left out of the rows instead, a simulated vehicle handed the World
+//!   Magnetic Model of the wrong site kept that model's vertical offset,
+//!   11 % of |B| off, for two minutes. Yaw turns keep their full weight;
+//! - [`MOTOR_SHAPE_ERROR`] of the collective motor field's change between
+//!   the blocks (its estimate and its uncertainty): the motors' own
+//!   fields, a current that lags the command and the shape of `g` are not
+//!   the collective term; without it the rows moved a ground ramp's fitted
+//!   motor model by 0.7 % of |B| on one simulated vehicle;
 //! - a gyro bias of [`GYRO_BIAS_RAD_S`] over the pair's interval;
 //! - a compass delay of [`COMPASS_DELAY_S`] against the gyro, which turns
 //!   the field by the delay times the change of rate between the blocks.
@@ -314,21 +322,22 @@
 //! Measured on the recorded flights (`python3
 //! ../shared/tools/real_flights.py --peers`), against the estimator with
 //! the old motor rows (which learned `m` alone from the same pairs, the
-//! offset taken from the estimate): heading RMS 10.9 -> 11.3 (112), 4.7 ->
-//! 3.9 (118), 8.0 -> 5.8 (16), 6.6 -> 9.2 (181), 7.9 -> 7.6 (218), 8.6 ->
-//! 7.6 (log171), 1.5 -> 2.2 (log0036), 3.0 -> 2.9 deg (the PX4 octocopter);
-//! on `tests/hostile.rs` the median from 2.89 to 2.76 deg with a ground ramp
-//! and from 2.84 to 2.74 without, the worst from 5.64 to 5.33 and 5.26 to
-//! 5.00. A batch least
-//! squares of these rows alone over each whole flight puts the horizontal
-//! offset of the four Erle flights (one vehicle, one calibration) 0.02-0.05
-//! G apart, a tenth of that compass's weak field, while the formal 1-sigma
-//! is 1-3 mG: their errors (soft iron, the motors' differential field, the
-//! compass's lag) follow the manoeuvre, which is why each row counts for at
+//! offset taken from the estimate): heading RMS 10.9 -> 9.9 (112), 4.7 ->
+//! 3.9 (118), 8.0 -> 4.7 (16), 6.6 -> 7.7 (181), 7.9 -> 7.5 (218), 8.6 ->
+//! 8.0 (log171), 1.5 -> 2.2 (log0036), 3.0 -> 2.9 deg (the PX4 octocopter);
+//! on `tests/hostile.rs` the median from 2.89 to 2.65 deg with a ground ramp
+//! and from 2.84 to 2.63 without, the worst from 5.64 to 4.70 and 5.26 to
+//! 4.49. A batch least squares of these rows alone over each whole flight
+//! puts the horizontal offset of the four Erle flights (one vehicle, one
+//! calibration) 0.02-0.05 G apart, a tenth of that compass's weak field,
+//! while the formal 1-sigma is 1-3 mG: their errors (soft iron, the
+//! motors' differential field, the compass's lag) follow the manoeuvre,
+//! which is why each row counts for at
 //! most one [`HardIronConfig::correlation_s`] of independent evidence. On
-//! the simulated vehicles without a ramp the joint rows leave 9-37 % of the
-//! motor field (the old motor rows 5-43 %), and the hard iron ends 0.4-3.1 %
-//! of |B| from the truth.
+//! the simulated vehicles without a ramp the joint rows leave 15-51 % of
+//! the motor field (median 32 %; the old motor rows 5-43 %, median 23 %),
+//! and the hard iron ends 0.5-3.2 % of |B| from the truth (median 1.5 %, as
+//! before).
 //!
 //! **Applied about the flight's typical collective.** The data determine
 //! the offset best at the motor term they were taken at, `h_ref` (the mean
@@ -350,13 +359,14 @@
 //! Measured on ten simulated hexacopters without a ramp
 //! (`sim::Scenario::standard_no_ramp`, 5-15 % of |B| at full command, the
 //! standard flight with a climb and a descent after each turn; `cargo test
-//! --release --test motor_learner -- --nocapture`): 5-43 % of the motor
-//! field is left at the end (median 23 %); the hard iron ends 0.4-3.1 % of
-//! |B| from the truth (median 1.5 %), against 1.4-6.3 % (median 4.3 %) with
-//! the term off (`motor_prior_sigma = 0`); the heading is within 0.93-1.14x
-//! of the same vehicle with its ramp fitted. On the recorded flights it
-//! applies a motor field on four of the eight and moves the heading RMS by
-//! -0.2 to +0.4 deg against the term off (`docs/real-flights.md`).
+//! --release --test motor_learner -- --nocapture`): 15-51 % of the motor
+//! field is left at the end (median 32 %); the hard iron ends 0.5-3.2 % of
+//! |B| from the truth (median 1.5 %), against 1.4-6.3 % (median 3.8 %) with
+//! the term off (`motor_prior_sigma = 0`); the heading is within 0.93-1.15x
+//! of the same vehicle with its ramp fitted. On the recorded flights, before
+//! the kinematic rows, it applied a motor field on four of the eight and
+//! moved the heading RMS by -0.2 to +0.4 deg against the term off
+//! (`docs/real-flights.md`).
 //!
 //! # Measured
 //!
@@ -472,6 +482,17 @@ pub const TURN_ERROR: f32 = 0.06;
 /// wobble's swings (0.9 rad/s to -0.9 rad/s and back) that is a turn of
 /// the field the gyro did not see.
 pub const COMPASS_DELAY_S: f32 = 0.05;
+
+/// What a change of collective does to the field that the collective
+/// motor field does not explain (the motors' differential field, a current
+/// that lags the command, the shape of `g`), relative to the collective
+/// field's change and its uncertainty.
+pub const MOTOR_SHAPE_ERROR: f32 = 0.2;
+/// What a roll or pitch does to the field that the model does not
+/// explain, relative to the turned field, per radian: the motors thrust
+/// unevenly to roll and pitch, and their differential field changes with
+/// exactly those rotations.
+pub const TILT_TURN_ERROR: f32 = 0.3;
 
 /// Gyro bias allowed for in the kinematic rows, rad/s (0.17 deg/s).
 pub const GYRO_BIAS_RAD_S: f32 = 0.003;
@@ -1993,7 +2014,7 @@ impl HardIronEstimator {
         let learn_offset = angle2 >= KINEMATIC_MIN_TURN_RAD * KINEMATIC_MIN_TURN_RAD;
         let o = self.o();
         let known = if learn_offset {
-            angle2 * self.sigma.z * self.sigma.z
+            0.0
         } else {
             angle2 * self.sigma.norm_squared()
         };
@@ -2003,11 +2024,25 @@ impl HardIronEstimator {
         // keeps its larger share of the scatter.
         // A delay `tau` turns both blocks by `tau` times their rates: the
         // rotation between them is off by `tau` times the change of rate.
+        let motor = MOTOR_SHAPE_ERROR
+            * (block.h - a.h)
+            * (math::sqrt(self.m().norm_squared()) + math::sqrt(self.motor_sigma.norm_squared()));
+        // The rotation's axis from T's antisymmetric part (T = exp(-[phi]x)),
+        // and its part about the down vector, the yaw.
+        let phi = Vec3::new(t[1][2] - t[2][1], t[2][0] - t[0][2], t[0][1] - t[1][0]) * 0.5;
+        let yaw = phi.dot(block.down);
+        let tilt2 = math::max(phi.norm_squared() - yaw * yaw, 0.0);
         let delay = COMPASS_DELAY_S * COMPASS_DELAY_S * (rate - a.rate).norm_squared();
         let floor = sigma_b * sigma_b
             + a.sigma_g * a.sigma_g
+            + motor * motor
             + known
-            + (TURN_ERROR * TURN_ERROR * angle2 + gyro * gyro + delay) * f * f;
+            + (TURN_ERROR * TURN_ERROR * angle2
+                + TILT_TURN_ERROR * TILT_TURN_ERROR * tilt2
+                + gyro * gyro
+                + delay)
+                * f
+                * f;
         let cfg = self.config;
         let var = floor * math::max(self.r_kin, 1.0);
         let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
@@ -2043,9 +2078,6 @@ impl HardIronEstimator {
             if !learn_offset {
                 yi -= turned_o;
                 full[..3].fill(0.0);
-            } else {
-                yi -= full[2] * o.z;
-                full[2] = 0.0;
             }
             let nu = yi - dot(&full, &self.x);
             let own = math::max(nu * nu - self.quadratic(&full), 0.0);
