@@ -8,14 +8,14 @@
 //! vehicles each, at six real sites (the World Magnetic Model's field there
 //! with a local anomaly of +-3 % and +-1 deg: from a 0.23 G field with a
 //! shallow dip to a steep one at 64 deg north). Measured (`cargo test
-//! --release --test hostile -- --nocapture`): heading RMS median 2.9 deg,
-//! worst 5.5 (with the ramp) and 5.2 (without); the hard iron ends 3–12 %
+//! --release --test hostile -- --nocapture`): heading RMS median 2.65 deg
+//! (with the ramp) and 2.63 (without), worst 4.70 and 4.49; the hard iron ends 3–12 %
 //! of |B| from the truth (soft iron moves the centre of the best sphere).
 //! The bounds are those with some margin, 3.5 deg median and 6.5 worst, and
 //! two that must hold whatever the vehicle: better than the raw compass,
 //! and the hard iron nearer the truth at the end than leaving it out.
-//! Beside them, the recorded flights (README): 1.8–10.9 deg with no ground
-//! calibration.
+//! Beside them, the recorded flights (`docs/real-flights.md`): 2.2–9.9 deg
+//! with no ground calibration on the seven that have one.
 
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::Scenario;

@@ -258,7 +258,7 @@ fn recorded_flights_from_cold_do_no_harm() {
         // |B|, on flights it leaves uncorrected).
         assert!(s.scatter[2] <= s.scatter[0] + 0.001, "{name}: {s:?}");
         // The goal is 2 deg; the code does not reach it on three flights
-        // (218 8.6, 112 8.3, log171 6.0 deg: see the README), so the
+        // (218 8.2, log171 5.1, 112 4.0 deg: see `docs/real-flights.md`), so the
         // bound here is what it does, with a little margin, to catch it
         // getting worse.
         assert!(s.worst_10s <= 10.0, "{name}: {s:?}");
