@@ -134,6 +134,22 @@ fn run(mut args: Vec<String>, out: &mut Say, err: &mut Say) -> Result<(), String
         "{} rows replayed, {given} with a heading, written to {out_path}",
         outputs.len()
     );
+    // Why the others have none, by reason: a summary scored on fewer rows
+    // must say so.
+    let mut why: Vec<(String, usize)> = Vec::new();
+    for o in &outputs {
+        if let Err(e) = o.heading_rad {
+            let reason = format!("{e:?}");
+            match why.iter_mut().find(|(r, _)| *r == reason) {
+                Some((_, n)) => *n += 1,
+                None => why.push((reason, 1)),
+            }
+        }
+    }
+    why.sort_by(|a, b| b.1.cmp(&a.1));
+    for (reason, n) in &why {
+        say!(out, "  {n} rows without a heading: {reason}");
+    }
     if let Some(last) = outputs.last() {
         let h = last.hard_iron_g;
         say!(
