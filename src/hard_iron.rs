@@ -384,9 +384,9 @@
 //! calls it on the ticks between compass samples, or on every tick when
 //! each brings one): the fading, the norm row (its weight, then its
 //! entries) and the vertical row (rank-one updates of the lower triangle
-//! of a 9x9 matrix), the kinematic row (its rotation, innovations and
-//! weights, then its entries into the offset's and motor field's 6x6
-//! block), a Cholesky factorisation in four parts, the
+//! of a 9x9 matrix), the kinematic row (its rotation and entries, its
+//! innovations and weights, then its entries into the offset's and motor
+//! field's 6x6 block: three parts), a Cholesky factorisation in four parts, the
 //! solution's step, the factor's inverse in two parts, the constraint's two
 //! steps and the shrinkage. On a Cortex-M4F no part costs more than about
 //! 1300 instructions, so that none of them and a tick's other work cost
@@ -788,11 +788,12 @@ enum RowKind {
 const FACTOR_PARTS: [usize; 4] = [5, 7, 8, DIM];
 const INVERT_PARTS: [usize; 2] = [7, DIM];
 
-/// Calls of [`HardIronEstimator::advance`] that a block's solve takes: five
-/// for the fading and the rows (the norm row in two), the factor's parts,
+/// Calls of [`HardIronEstimator::advance`] that a block's solve takes: seven
+/// for the fading and the rows (the norm row in two, the kinematic row in
+/// three), the factor's parts,
 /// the step, the inverse's parts, two constraint steps and the applied
 /// offset.
-pub const SOLVE_CALLS: usize = 6 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
+pub const SOLVE_CALLS: usize = 7 + FACTOR_PARTS.len() + 1 + INVERT_PARTS.len() + 2 + 1;
 
 /// The first part end after `from`.
 fn next_part(parts: &[usize], from: usize) -> usize {
@@ -817,12 +818,17 @@ struct Anchor {
 /// A 3x3 matrix, rows.
 type Mat3 = [[f32; 3]; 3];
 
-/// A kinematic row's three axes between their two calls: the entries on
-/// `o` and `m`, the weight (0 for an axis left out) and the innovation
-/// against `x_free`.
+/// A kinematic row's three axes between their three calls: the entries on
+/// `o` and `m`, the measurements, the noise floor (variance), the share of
+/// independent evidence and the pair's interval; then each axis's weight
+/// (0 for an axis left out) and innovation against `x_free`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct KinematicRows {
     a: [[f32; 6]; 3],
+    y: [f32; 3],
+    floor: f32,
+    share: f32,
+    age_s: f32,
     w: [f32; 3],
     nu_free: [f32; 3],
 }
@@ -1663,8 +1669,9 @@ impl HardIronEstimator {
     }
 
     /// Part `part` of a block's rows: the fading (and the re-centring), the
-    /// norm row (its weight, then its entries), the vertical row, the motor
-    /// row, one a call. They read
+    /// norm row (its weight, then its entries), the vertical row, the
+    /// kinematic row (its rotation and entries, its weights, then its
+    /// entries into the information), one a call. They read
     /// the estimate and its covariance from the last solve, which none of
     /// them changes, and add to the information and to `solve`, the
     /// right-hand side.
@@ -1701,6 +1708,12 @@ impl HardIronEstimator {
                 let f = self.strength();
                 let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
                 self.kinematic = self.kinematic_row(&block, sigma_b);
+            }
+            5 => {
+                if let Some(mut rows) = self.kinematic {
+                    self.weigh_kinematic(&mut rows);
+                    self.kinematic = Some(rows);
+                }
             }
             _ => {
                 if let Some(rows) = self.kinematic.take() {
@@ -1909,7 +1922,8 @@ impl HardIronEstimator {
     /// Does the next part of a block's solve, if one is waiting. Call it on
     /// every tick, or on those between compass samples as the pipeline
     /// does: the fading
-    /// and the block's three rows (the norm row in two parts), its
+    /// and the block's three kinds of row (the norm row in two parts, the
+    /// kinematic row in three), its
     /// factorisation (in four), the step, the inverse factor (in two), the
     /// two constraint steps and the applied offset then take one call each,
     /// [`SOLVE_CALLS`] in all, instead of all
@@ -2044,8 +2058,6 @@ impl HardIronEstimator {
                 * f
                 * f;
         let cfg = self.config;
-        let var = floor * math::max(self.r_kin, 1.0);
-        let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
         let share = if cfg.correlation_s > 0.0 {
             math::min(a.age_s / cfg.correlation_s, 1.0)
         } else {
@@ -2053,52 +2065,72 @@ impl HardIronEstimator {
         };
         let mut rows = KinematicRows {
             a: [[0.0; 6]; 3],
+            y: [0.0; 3],
+            floor,
+            share,
+            age_s: a.age_s,
             w: [0.0; 3],
             nu_free: [0.0; 3],
         };
+        let ov = [o.x, o.y, o.z];
+        for (i, (row, yi)) in rows.a.iter_mut().zip(&mut rows.y).enumerate() {
+            let ti = t.get(i).copied().unwrap_or([0.0; 3]);
+            let mut turned_o = 0.0;
+            for (k, (v, o)) in ti.iter().zip(ov).enumerate() {
+                let unit = if k == i { 1.0 } else { 0.0 };
+                if let Some(e) = row.get_mut(k) {
+                    *e = unit - v;
+                }
+                if let Some(e) = row.get_mut(M + k) {
+                    *e = dh * unit - dha * v;
+                }
+                turned_o += (unit - v) * o;
+            }
+            *yi = y.get(i).copied().unwrap_or(0.0);
+            if !learn_offset {
+                *yi -= turned_o;
+                row[..3].fill(0.0);
+            }
+        }
+        Some(rows)
+    }
+
+    /// A kinematic row's weights: per axis its innovation against the
+    /// current solution less what that solution's own uncertainty predicts
+    /// (Mehra's estimate), the gate, and the learned scatter.
+    fn weigh_kinematic(&mut self, rows: &mut KinematicRows) {
+        let cfg = self.config;
+        let var = rows.floor * math::max(self.r_kin, 1.0);
+        let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
         let mut sample = 0.0;
-        for (i, ((row, w), nu_free)) in rows
+        for (((row, &yi), w), nu_free) in rows
             .a
-            .iter_mut()
+            .iter()
+            .zip(&rows.y)
             .zip(&mut rows.w)
             .zip(&mut rows.nu_free)
-            .enumerate()
         {
-            let ti = t.get(i).copied().unwrap_or([0.0; 3]);
             let mut full = [0.0; DIM];
-            let mut turned_o = 0.0;
-            let ov = [o.x, o.y, o.z];
-            for (k, v) in ti.iter().enumerate() {
-                let unit = if k == i { 1.0 } else { 0.0 };
-                full[k] = unit - v;
-                full[M + k] = dh * unit - dha * v;
-                turned_o += (unit - v) * ov.get(k).copied().unwrap_or(0.0);
-            }
-            let mut yi = y.get(i).copied().unwrap_or(0.0);
-            if !learn_offset {
-                yi -= turned_o;
-                full[..3].fill(0.0);
-            }
+            full[..6].copy_from_slice(row);
             let nu = yi - dot(&full, &self.x);
             let own = math::max(nu * nu - self.quadratic(&full), 0.0);
             // One yaw kick's differential motor field, a compass lag in a
             // turn's start, would otherwise set the scatter for minutes: an
             // outlier counts as the gate, so a lasting misfit still widens it.
-            sample += math::min(own, gate) / (3.0 * floor);
+            sample += math::min(own, gate) / (3.0 * rows.floor);
             if own > gate {
                 self.gated_rows = self.gated_rows.saturating_add(1);
+                *w = 0.0;
                 continue;
             }
-            row.copy_from_slice(&full[..6]);
-            *w = share / var;
+            *w = rows.share / var;
             *nu_free = yi - dot(&full, &self.x_free);
         }
         self.r_kin = if self.r_kin < 0.0 {
             1.0
         } else {
-            learn_scatter(self.r_kin, sample, a.age_s, cfg.residual_tau_s)
+            learn_scatter(self.r_kin, sample, rows.age_s, cfg.residual_tau_s)
         };
-        Some(rows)
     }
 
     /// Adds a kinematic row's three axes to the information (the lower
