@@ -146,7 +146,7 @@ fn run(mut args: Vec<String>, out: &mut Say, err: &mut Say) -> Result<(), String
             }
         }
     }
-    why.sort_by(|a, b| b.1.cmp(&a.1));
+    why.sort_by_key(|w| core::cmp::Reverse(w.1));
     for (reason, n) in &why {
         say!(out, "  {n} rows without a heading: {reason}");
     }

@@ -2695,9 +2695,9 @@ mod tests {
         // the noise estimate), the prior and the configuration: about
         // 1.4 KiB. Guard against it growing (1284 since the spike check
         // keeps the last sample and its norm under the applied correction,
-        // 1436 since the kinematic rows keep the older block's rotation and
-        // a row between its two calls).
+        // 1460 since the kinematic rows keep the older block's rotation and
+        // a row between its three calls).
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1436, "{size} bytes");
+        assert!(size <= 1460, "{size} bytes");
     }
 }

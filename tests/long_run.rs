@@ -344,10 +344,10 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // buffer. 2312 since the spike check keeps the last sample's field and
     // motor term (16 bytes) instead of its corrected norm; 2464 since the
     // hard-iron stage's kinematic rows keep the older block's rotation and a
-    // row between its two calls (152 bytes); 2504 since the clock keeps a
+    // row between its three calls (176 bytes); 2528 since the clock keeps a
     // candidate time base and the settings the jump in seconds and
     // microseconds (40 bytes).
-    assert!(size > 0 && size <= 2504, "{size} bytes");
+    assert!(size > 0 && size <= 2528, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.
