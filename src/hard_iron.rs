@@ -566,27 +566,32 @@ pub struct HardIronConfig {
     pub motor_prior_sigma: f32,
 }
 
+impl HardIronConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        prior_sigma: 0.5,
+        restored_sigma: 0.03,
+        norm_sigma: 0.01,
+        tilt_sigma_rad: 0.017,
+        inclination_sigma_rad: 0.052,
+        correlation_s: 1.0,
+        vertical_correlation_s: 10.0,
+        residual_tau_s: 30.0,
+        memory_s: 36000.0,
+        gate_sigmas: 5.0,
+        apply_sigmas: 2.0,
+        block_s: 0.1,
+        min_rotation_rate_rad_s: 0.087,
+        spike_threshold: 0.2,
+        spike_recovery_s: 1.0,
+        converged_sigma: 0.03,
+        motor_prior_sigma: 0.2,
+    };
+}
+
 impl Default for HardIronConfig {
     fn default() -> Self {
-        Self {
-            prior_sigma: 0.5,
-            restored_sigma: 0.03,
-            norm_sigma: 0.01,
-            tilt_sigma_rad: 0.017,
-            inclination_sigma_rad: 0.052,
-            correlation_s: 1.0,
-            vertical_correlation_s: 10.0,
-            residual_tau_s: 30.0,
-            memory_s: 36000.0,
-            gate_sigmas: 5.0,
-            apply_sigmas: 2.0,
-            block_s: 0.1,
-            min_rotation_rate_rad_s: 0.087,
-            spike_threshold: 0.2,
-            spike_recovery_s: 1.0,
-            converged_sigma: 0.03,
-            motor_prior_sigma: 0.2,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -2432,6 +2437,96 @@ fn mul3(a: &[[f32; 3]; 3], v: &[f32; 3]) -> [f32; 3] {
 
 fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// The state before [`HardIronEstimator::new`], every byte zero (so that a
+/// `static` holding it lands in `.bss`): the idle pipeline's, not an
+/// estimator to update (its configuration is zero).
+impl HardIronEstimator {
+    pub(crate) const fn idle() -> Self {
+        const Z: [f32; DIM] = [0.0; DIM];
+        Self {
+            config: HardIronConfig {
+                prior_sigma: 0.0,
+                restored_sigma: 0.0,
+                norm_sigma: 0.0,
+                tilt_sigma_rad: 0.0,
+                inclination_sigma_rad: 0.0,
+                correlation_s: 0.0,
+                vertical_correlation_s: 0.0,
+                residual_tau_s: 0.0,
+                memory_s: 0.0,
+                gate_sigmas: 0.0,
+                apply_sigmas: 0.0,
+                block_s: 0.0,
+                min_rotation_rate_rad_s: 0.0,
+                spike_threshold: 0.0,
+                spike_recovery_s: 0.0,
+                converged_sigma: 0.0,
+                motor_prior_sigma: 0.0,
+            },
+            prior_offset: Vec3::ZERO,
+            prior_motor: Vec3::ZERO,
+            prior_sigma_g: 0.0,
+            prior_info: Z,
+            prior_mean: Z,
+            info: [Z; DIM],
+            x_free: Z,
+            x: Z,
+            sigma: Vec3::ZERO,
+            motor_sigma: Vec3::ZERO,
+            cov_a: [Z; DIM],
+            cov_c: Z,
+            cov_inv_d: 0.0,
+            applied: Vec3::ZERO,
+            applied_motor: Vec3::ZERO,
+            h_ref: 0.0,
+            h_ref_s: 0.0,
+            h0: 0.0,
+            strength_g: 0.0,
+            r_norm: 0.0,
+            r_vert: 0.0,
+            inclination: None,
+            inclination_conflict: false,
+            block_b: Vec3::ZERO,
+            block_d: Vec3::ZERO,
+            block_h: 0.0,
+            block_w: 0.0,
+            last_block: Vec3::ZERO,
+            block_turn: None,
+            block_n: 0,
+            anchor: None,
+            kinematic: None,
+            r_kin: 0.0,
+            kinematic_rows: 0,
+            last_gyro: None,
+            pending: Pending::Idle,
+            block: Block {
+                b: Vec3::ZERO,
+                h: 0.0,
+                down: Vec3::ZERO,
+                span_s: 0.0,
+                turn: None,
+                samples: 0,
+                turning: false,
+                open: false,
+            },
+            solve: Z,
+            norm_weight: None,
+            last_sample: (Vec3::ZERO, 0.0),
+            last_norm: 0.0,
+            spike_s: 0.0,
+            updates: 0,
+            rejected_spikes: 0,
+            gated_rows: 0,
+            started: false,
+            converged: false,
+            settled: false,
+            field_restored: None,
+            calibration_dropped: false,
+            calibration_confirmed: false,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -66,12 +66,17 @@ pub struct HeadingConfig {
     pub min_nose_horizontal: f32,
 }
 
+impl HeadingConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        min_horizontal_ratio: 0.05,
+        min_nose_horizontal: 0.05,
+    };
+}
+
 impl Default for HeadingConfig {
     fn default() -> Self {
-        Self {
-            min_horizontal_ratio: 0.05,
-            min_nose_horizontal: 0.05,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -158,6 +163,14 @@ pub struct Declination {
 }
 
 impl Declination {
+    /// All zeros, the sine and cosine too: not a declination, the idle
+    /// pipeline's placeholder until it is started.
+    pub(crate) const UNSET: Self = Self {
+        rad: 0.0,
+        sin: 0.0,
+        cos: 0.0,
+    };
+
     /// `None` when `rad` is not finite.
     pub fn new(rad: f32) -> Option<Self> {
         rad.is_finite().then(|| {

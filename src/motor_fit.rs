@@ -136,18 +136,23 @@ pub struct MotorFitConfig {
     pub require_end_baseline: bool,
 }
 
+impl MotorFitConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        idle_command: 0.02,
+        step_command: 0.02,
+        settle_s: 0.3,
+        min_span: 0.5,
+        min_samples: 200,
+        min_baseline_samples: 50,
+        max_condition: 2.0e4,
+        require_end_baseline: true,
+    };
+}
+
 impl Default for MotorFitConfig {
     fn default() -> Self {
-        Self {
-            idle_command: 0.02,
-            step_command: 0.02,
-            settle_s: 0.3,
-            min_span: 0.5,
-            min_samples: 200,
-            min_baseline_samples: 50,
-            max_condition: 2.0e4,
-            require_end_baseline: true,
-        }
+        Self::DEFAULT
     }
 }
 

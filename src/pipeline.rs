@@ -112,14 +112,19 @@ pub struct DisturbanceConfig {
     pub recovery_s: f32,
 }
 
+impl DisturbanceConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        field_tolerance: 0.08,
+        inclination_tolerance_rad: 0.1,
+        inclination_tau_s: 20.0,
+        recovery_s: 60.0,
+    };
+}
+
 impl Default for DisturbanceConfig {
     fn default() -> Self {
-        Self {
-            field_tolerance: 0.08,
-            inclination_tolerance_rad: 0.1,
-            inclination_tau_s: 20.0,
-            recovery_s: 60.0,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -169,20 +174,25 @@ pub struct PipelineConfig {
     pub motor_shape: [f32; 3],
 }
 
+impl PipelineConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        declination_rad: None,
+        learn_min_command: 0.1,
+        heading: HeadingConfig::DEFAULT,
+        hard_iron: HardIronConfig::DEFAULT,
+        yaw_bias: YawBiasConfig::DEFAULT,
+        disturbance: DisturbanceConfig::DEFAULT,
+        field_filter_tau_s: 0.1,
+        max_dt_s: 0.25,
+        max_field_g: 8.0,
+        motor_shape: [0.0, 1.0, 0.0],
+    };
+}
+
 impl Default for PipelineConfig {
     fn default() -> Self {
-        Self {
-            declination_rad: None,
-            learn_min_command: 0.1,
-            heading: HeadingConfig::default(),
-            hard_iron: HardIronConfig::default(),
-            yaw_bias: YawBiasConfig::default(),
-            disturbance: DisturbanceConfig::default(),
-            field_filter_tau_s: 0.1,
-            max_dt_s: 0.25,
-            max_field_g: 8.0,
-            motor_shape: [0.0, 1.0, 0.0],
-        }
+        Self::DEFAULT
     }
 }
 
@@ -339,6 +349,9 @@ impl<const N: usize> Tick<N> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum TickError {
+    /// The pipeline is idle ([`CompassPipeline::idle`]): not started with
+    /// [`CompassPipeline::init`] or [`CompassPipeline::init_with_calibration`].
+    NotStarted,
     /// `time_us` is not later than the previous accepted tick's.
     TimeNotIncreasing,
     /// The field has a NaN or infinite component.
@@ -532,56 +545,62 @@ pub struct CompassPipeline<const N: usize> {
     degraded: bool,
     accepted: u32,
     rejected: u32,
+    /// Started by `init` or `init_with_calibration`; `false` when idle.
+    started: bool,
 }
 
 impl<const N: usize> CompassPipeline<N> {
-    /// A pipeline with nothing learned and the given motor model. The heading
-    /// bias starts at 0 with the prior of a new estimator
-    /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
-    /// nothing was saved.
-    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
-        let mut p = Self::with_calibration(
-            config,
-            &Calibration {
-                motor,
-                ..Calibration::empty()
-            },
-        )?;
-        p.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
-        Ok(p)
-    }
-
-    /// A pipeline starting warm from a saved calibration.
-    pub fn with_calibration(
-        config: PipelineConfig,
-        cal: &Calibration<N>,
-    ) -> Result<Self, ConfigError> {
-        config.validate()?;
-        let declination =
-            Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
-                parameter: "declination_rad",
-            })?;
-        let mut p = Self {
+    /// A pipeline that is not started, every byte zero: a `static` holding
+    /// it lands in `.bss`, with no `Option` around it and nothing copied
+    /// from flash at boot. [`step`](Self::step) rejects every tick
+    /// ([`TickError::NotStarted`]) until [`init`](Self::init) or
+    /// [`init_with_calibration`](Self::init_with_calibration) starts it in
+    /// place:
+    ///
+    /// ```
+    /// use multirotor_compass::{CompassPipeline, MotorModel, PipelineConfig};
+    ///
+    /// // In firmware a `static`, e.g. `Mutex<RefCell<CompassPipeline<6>>>`
+    /// // (`cortex_m::interrupt::Mutex`) initialised with
+    /// // `Mutex::new(RefCell::new(CompassPipeline::idle()))`.
+    /// const IDLE: CompassPipeline<6> = CompassPipeline::idle();
+    /// let mut compass = IDLE;
+    /// assert!(!compass.is_started());
+    /// // At boot: started in place.
+    /// compass.init(PipelineConfig::DEFAULT, MotorModel::zero())?;
+    /// assert!(compass.is_started());
+    /// # Ok::<(), multirotor_compass::ConfigError>(())
+    /// ```
+    pub const fn idle() -> Self {
+        Self {
             config: Settings {
-                heading: config.heading,
-                disturbance: config.disturbance,
-                field_filter_tau_s: config.field_filter_tau_s,
-                max_dt_s: config.max_dt_s,
-                max_field_g: config.max_field_g,
-                learn_min_command: config.learn_min_command,
-                motor_shape: config.motor_shape,
+                learn_min_command: 0.0,
+                motor_shape: [0.0; 3],
+                heading: HeadingConfig {
+                    min_horizontal_ratio: 0.0,
+                    min_nose_horizontal: 0.0,
+                },
+                disturbance: DisturbanceConfig {
+                    field_tolerance: 0.0,
+                    inclination_tolerance_rad: 0.0,
+                    inclination_tau_s: 0.0,
+                    recovery_s: 0.0,
+                },
+                field_filter_tau_s: 0.0,
+                max_dt_s: 0.0,
+                max_field_g: 0.0,
             },
-            declination,
-            declination_fixed: config.declination_rad.is_some(),
+            declination: Declination::UNSET,
+            declination_fixed: false,
             earth_field: None,
-            motor: cal.motor,
-            hard_iron: HardIronEstimator::new(config.hard_iron)?,
+            motor: MotorModel::zero(),
+            hard_iron: HardIronEstimator::idle(),
             motor_term: 0.0,
             last_tick_sampled: false,
-            yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
+            yaw_bias: YawBiasEstimator::idle(),
             last_time_us: None,
             inclination: None,
-            inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
+            inclination_tolerance_cos: 0.0,
             model_inclination: None,
             inclination_pending_s: 0.0,
             disturbed_s: 0.0,
@@ -594,9 +613,124 @@ impl<const N: usize> CompassPipeline<N> {
             degraded: false,
             accepted: 0,
             rejected: 0,
-        };
-        p.restore(cal)?;
+            started: false,
+        }
+    }
+
+    /// A pipeline with nothing learned and the given motor model. The heading
+    /// bias starts at 0 with the prior of a new estimator
+    /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
+    /// nothing was saved. [`idle`](Self::idle) then [`init`](Self::init)
+    /// does the same in place.
+    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
+        let mut p = Self::idle();
+        p.init(config, motor)?;
         Ok(p)
+    }
+
+    /// A pipeline starting warm from a saved calibration.
+    /// [`idle`](Self::idle) then
+    /// [`init_with_calibration`](Self::init_with_calibration) does the same
+    /// in place.
+    pub fn with_calibration(
+        config: PipelineConfig,
+        cal: &Calibration<N>,
+    ) -> Result<Self, ConfigError> {
+        let mut p = Self::idle();
+        p.init_with_calibration(config, cal)?;
+        Ok(p)
+    }
+
+    /// Starts (or restarts) the pipeline in place, cold: as
+    /// [`new`](Self::new), without building a second pipeline on the stack.
+    /// Everything before is forgotten: the time base, what was learned, the
+    /// Earth's field handed in. On an error the pipeline is left idle.
+    pub fn init(
+        &mut self,
+        config: PipelineConfig,
+        motor: MotorModel<N>,
+    ) -> Result<(), ConfigError> {
+        self.init_with_calibration(
+            config,
+            &Calibration {
+                motor,
+                ..Calibration::empty()
+            },
+        )?;
+        match YawBiasEstimator::new(config.yaw_bias) {
+            Ok(y) => self.yaw_bias = y,
+            Err(e) => {
+                *self = Self::idle();
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+
+    /// Starts (or restarts) the pipeline in place, warm from a saved
+    /// calibration: as [`with_calibration`](Self::with_calibration).
+    /// Everything before is forgotten: the time base, what was learned, the
+    /// Earth's field handed in. On an error the pipeline is left idle.
+    pub fn init_with_calibration(
+        &mut self,
+        config: PipelineConfig,
+        cal: &Calibration<N>,
+    ) -> Result<(), ConfigError> {
+        let started = self.start(config, cal);
+        if started.is_err() {
+            *self = Self::idle();
+        }
+        started
+    }
+
+    /// Back to a cold start in place, keeping the configuration, the motor
+    /// model and the Earth's field: as [`init`](Self::init) with
+    /// [`config`](Self::config) and the motor model in use. An idle
+    /// pipeline stays idle.
+    pub fn reset(&mut self) {
+        if !self.started {
+            return;
+        }
+        let (config, motor, earth_field) = (self.config(), self.motor, self.earth_field);
+        // Cannot fail: the configuration and the model were accepted before.
+        if self.init(config, motor).is_ok() {
+            self.set_earth_field(earth_field.as_ref());
+        }
+    }
+
+    fn start(&mut self, config: PipelineConfig, cal: &Calibration<N>) -> Result<(), ConfigError> {
+        config.validate()?;
+        let declination =
+            Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
+                parameter: "declination_rad",
+            })?;
+        *self = Self::idle();
+        self.config = Settings {
+            heading: config.heading,
+            disturbance: config.disturbance,
+            field_filter_tau_s: config.field_filter_tau_s,
+            max_dt_s: config.max_dt_s,
+            max_field_g: config.max_field_g,
+            learn_min_command: config.learn_min_command,
+            motor_shape: config.motor_shape,
+        };
+        self.declination = declination;
+        self.declination_fixed = config.declination_rad.is_some();
+        self.motor = cal.motor;
+        self.hard_iron = HardIronEstimator::new(config.hard_iron)?;
+        self.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
+        self.inclination_tolerance_cos =
+            tolerance_cos(config.disturbance.inclination_tolerance_rad);
+        self.started = true;
+        self.restore(cal)
+    }
+
+    /// `true` once started ([`init`](Self::init),
+    /// [`init_with_calibration`](Self::init_with_calibration), or built by
+    /// [`new`](Self::new) or [`with_calibration`](Self::with_calibration));
+    /// `false` while [`idle`](Self::idle).
+    pub fn is_started(&self) -> bool {
+        self.started
     }
 
     /// Replaces everything learned with `cal` (the time base is kept).
@@ -1044,6 +1178,9 @@ impl<const N: usize> CompassPipeline<N> {
         tilt: Result<Tilt, AttitudeError>,
         status: &mut Status,
     ) -> Result<Checked, TickError> {
+        if !self.started {
+            return Err(TickError::NotStarted);
+        }
         if self.last_time_us.is_some_and(|prev| tick.time_us <= prev) {
             return Err(TickError::TimeNotIncreasing);
         }

@@ -136,34 +136,39 @@ pub struct YawBiasConfig {
     pub prior_conflict_sigmas: f32,
 }
 
+impl YawBiasConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    pub const DEFAULT: Self = Self {
+        gnss_latency_s: 0.1,
+        gnss_latency_sigma_s: 0.1,
+        gnss_velocity_noise_m_s: 0.05,
+        max_speed_accuracy_m_s: 5.0,
+        max_gnss_gap_s: 1.0,
+        max_accel_m_s2: 15.0,
+        max_yaw_rate_rad_s: 0.35,
+        accel_snr: 3.0,
+        accel_magnitude_tolerance: 0.3,
+        accel_error_m_s2: 0.05,
+        course_gain: 0.05,
+        course_noise_max_rad: 0.1,
+        rest_speed_m_s: 1.0,
+        min_push_accel_m_s2: 1.0,
+        course_sigma_floor_rad: 0.05,
+        course_window_s: 0.6,
+        course_with_accel: false,
+        max_slew_rad_s: 0.5,
+        min_sigma_rad: 0.0087,
+        initial_sigma_rad: 0.52,
+        restore_sigma_rad: 0.087,
+        converged_sigma_rad: 0.026,
+        min_consistency: 0.9,
+        prior_conflict_sigmas: 3.0,
+    };
+}
+
 impl Default for YawBiasConfig {
     fn default() -> Self {
-        Self {
-            gnss_latency_s: 0.1,
-            gnss_latency_sigma_s: 0.1,
-            gnss_velocity_noise_m_s: 0.05,
-            max_speed_accuracy_m_s: 5.0,
-            max_gnss_gap_s: 1.0,
-            max_accel_m_s2: 15.0,
-            max_yaw_rate_rad_s: 0.35,
-            accel_snr: 3.0,
-            accel_magnitude_tolerance: 0.3,
-            accel_error_m_s2: 0.05,
-            course_gain: 0.05,
-            course_noise_max_rad: 0.1,
-            rest_speed_m_s: 1.0,
-            min_push_accel_m_s2: 1.0,
-            course_sigma_floor_rad: 0.05,
-            course_window_s: 0.6,
-            course_with_accel: false,
-            max_slew_rad_s: 0.5,
-            min_sigma_rad: 0.0087,
-            initial_sigma_rad: 0.52,
-            restore_sigma_rad: 0.087,
-            converged_sigma_rad: 0.026,
-            min_consistency: 0.9,
-            prior_conflict_sigmas: 3.0,
-        }
+        Self::DEFAULT
     }
 }
 

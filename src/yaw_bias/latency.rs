@@ -132,6 +132,14 @@ pub(super) struct Snapshot {
     e: f32,
 }
 
+impl Snapshot {
+    pub(super) const ZERO: Self = Self {
+        t_s: 0.0,
+        n: 0.0,
+        e: 0.0,
+    };
+}
+
 impl YawBiasEstimator {
     pub(super) fn push_snapshot(&mut self) {
         // Every tick comes here: one comparison with a stored due time rather

@@ -382,11 +382,35 @@ struct TakenSample {
 /// on its tick, whose votes come at the start of the next, and then the
 /// estimate, flags and goal after those votes, on the tick after that
 /// ([`YawBiasEstimator::settle_votes`]), so that no tick pays for both.
+///
+/// `repr(u8)`: the tag is a byte of its own, `Nothing` a zero (no niche
+/// in the sample's fields), so that the idle state is all zeros.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(u8)]
 enum Deferred {
     Nothing,
     Sample(TakenSample),
     Votes,
+}
+
+/// Why the stage is blocked ([`YawBiasStatus::blocked`]), with explicit
+/// discriminants so that "not blocked" is a zero byte.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+enum Blocked {
+    No = 0,
+    SpeedAccuracy = 1,
+    NoAccelerometer = 2,
+}
+
+impl Blocked {
+    const fn reason(self) -> Option<YawBiasSkip> {
+        match self {
+            Self::No => None,
+            Self::SpeedAccuracy => Some(YawBiasSkip::SpeedAccuracy),
+            Self::NoAccelerometer => Some(YawBiasSkip::NoAccelerometer),
+        }
+    }
 }
 
 /// The heading-bias estimator. Plain data; see the module docs.
@@ -443,7 +467,7 @@ pub struct YawBiasEstimator {
     no_accel_s: f32,
     yaw_s: f32,
     stick_s: f32,
-    blocked: Option<YawBiasSkip>,
+    blocked: Blocked,
     /// What the pipeline's next tick finishes.
     deferred: Deferred,
 
@@ -531,7 +555,7 @@ impl YawBiasEstimator {
             no_accel_s: NEVER_S,
             yaw_s: NEVER_S,
             stick_s: NEVER_S,
-            blocked: None,
+            blocked: Blocked::No,
             deferred: Deferred::Nothing,
             have_ref: false,
             ref_v: [0.0; 2],
@@ -577,7 +601,7 @@ impl YawBiasEstimator {
 
     /// `status().blocked`, without building the rest of the status.
     pub fn blocked(&self) -> Option<YawBiasSkip> {
-        self.blocked
+        self.blocked.reason()
     }
 
     /// `status().converged`, without building the rest of the status; on
@@ -617,7 +641,7 @@ impl YawBiasEstimator {
             gnss_latency_s: self.latency_s,
             gnss_latency_sigma_s: self.latency_sigma(),
             latency_intervals: self.latency_intervals,
-            blocked: self.blocked,
+            blocked: self.blocked.reason(),
         }
     }
 
@@ -783,11 +807,11 @@ impl YawBiasEstimator {
         let now = self.bank_now();
         let sample = self.take_sample(gnss);
         self.blocked = if matches!(sample, Sample::Skipped(YawBiasSkip::SpeedAccuracy)) {
-            Some(YawBiasSkip::SpeedAccuracy)
+            Blocked::SpeedAccuracy
         } else if !accel_ok && forward_only != Some(true) {
-            Some(YawBiasSkip::NoAccelerometer)
+            Blocked::NoAccelerometer
         } else {
-            None
+            Blocked::No
         };
         TakenSample {
             vel: [gnss.north_m_s, gnss.east_m_s],
@@ -891,6 +915,87 @@ fn check_input(input: &YawBiasInput) -> Result<(), YawBiasInputError> {
         return Err(YawBiasInputError::NonPositiveDt);
     }
     Ok(())
+}
+
+/// The state before [`YawBiasEstimator::new`], every byte zero (so that a
+/// `static` holding it lands in `.bss`): the idle pipeline's, not an
+/// estimator to update (its configuration is zero).
+impl YawBiasEstimator {
+    pub(crate) const fn idle() -> Self {
+        Self {
+            config: YawBiasConfig {
+                gnss_latency_s: 0.0,
+                gnss_latency_sigma_s: 0.0,
+                gnss_velocity_noise_m_s: 0.0,
+                max_speed_accuracy_m_s: 0.0,
+                max_gnss_gap_s: 0.0,
+                max_accel_m_s2: 0.0,
+                max_yaw_rate_rad_s: 0.0,
+                accel_snr: 0.0,
+                accel_magnitude_tolerance: 0.0,
+                accel_error_m_s2: 0.0,
+                course_gain: 0.0,
+                course_noise_max_rad: 0.0,
+                rest_speed_m_s: 0.0,
+                min_push_accel_m_s2: 0.0,
+                course_sigma_floor_rad: 0.0,
+                course_window_s: 0.0,
+                course_with_accel: false,
+                max_slew_rad_s: 0.0,
+                min_sigma_rad: 0.0,
+                initial_sigma_rad: 0.0,
+                restore_sigma_rad: 0.0,
+                converged_sigma_rad: 0.0,
+                min_consistency: 0.0,
+                prior_conflict_sigmas: 0.0,
+            },
+            bias: 0.0,
+            target: 0.0,
+            goal: 0.0,
+            sum: [0.0; 2],
+            weight: 0.0,
+            spread2: 0.0,
+            prior: [0.0; 2],
+            prior_rad: 0.0,
+            clock_s: 0.0,
+            g: [0.0; 2],
+            ring: [Snapshot::ZERO; SNAPSHOTS],
+            next_snapshot_s: 0.0,
+            ring_len: 0,
+            ring_head: 0,
+            bank: [[0.0; 2]; DELAYS],
+            bank_valid: false,
+            latency_cost: [0.0; DELAYS],
+            latency_s: 0.0,
+            latency_intervals: 0,
+            no_accel_s: 0.0,
+            yaw_s: 0.0,
+            stick_s: 0.0,
+            blocked: Blocked::No,
+            deferred: Deferred::Nothing,
+            have_ref: false,
+            ref_v: [0.0; 2],
+            ref_var: 0.0,
+            typical_acc2: 0.0,
+            since_ref_s: 0.0,
+            period_s: 0.0,
+            outlier_streak: 0,
+            phase: Phase::Idle,
+            run_s: 0.0,
+            run_voted: false,
+            start_v: [0.0; 2],
+            last_v: [0.0; 2],
+            last_speed: 0.0,
+            course_broken: false,
+            course_yaw: false,
+            acceleration_votes: 0,
+            course_votes: 0,
+            course_runs: 0,
+            outliers: 0,
+            consistent: false,
+            converged: false,
+        }
+    }
 }
 
 #[cfg(test)]

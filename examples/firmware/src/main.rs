@@ -3,25 +3,30 @@
 //! What firmware does with `multirotor-compass`, and nothing else:
 //!
 //! - **Boot**: read the calibration sector and decode it with
-//!   [`persist::from_bytes`]. A good blob starts the pipeline warm
-//!   ([`CompassPipeline::with_calibration`]). No blob (or a corrupt one: the
+//!   [`persist::from_bytes`]. A good blob starts the pipeline warm, in place
+//!   ([`CompassPipeline::init_with_calibration`]). No blob (or a corrupt one: the
 //!   decoder checks length, magic, version, motor count and CRC, then every
 //!   value) means the vehicle has no motor model yet: run the ground ramp.
 //! - **Ground ramp** (paper Fig. 2; props off or vehicle tied down): the firmware
 //!   ramps each motor alone from stopped to full and back while
 //!   [`MotorFit::push`] accumulates every tick; [`MotorFit::solve`] gives the
-//!   model, which is saved at once and starts the pipeline.
+//!   model, which is saved at once and starts the pipeline
+//!   ([`CompassPipeline::init`]).
 //! - **Every IMU tick** (the SysTick exception, 200 Hz): build a [`Tick`] from the
 //!   drivers, [`CompassPipeline::step`], hand the heading to navigation. The
 //!   compass and GNSS drivers run at their own rates (their own interrupts)
 //!   and leave their latest sample for the tick to take: a sample goes into
 //!   one tick only, with its age, and the ticks between carry none.
 //! - **Background loop**: once both in-flight estimators report convergence,
-//!   encode [`CompassPipeline::calibration`] with [`persist::to_bytes`] and
-//!   write the sector (flash writes stall the bus, so never in the interrupt).
+//!   take [`CompassPipeline::calibration`] (in a critical section), encode it
+//!   with [`persist::to_bytes`] and write the sector (flash writes stall the
+//!   bus, so never in the interrupt).
 //!
 //! The estimator state lives in `static`s behind [`cortex_m::interrupt::Mutex`]
 //! and [`RefCell`]: no `static mut`, and the library itself has no `unsafe`.
+//! The compass is one, with no `Option` around it: it starts
+//! [`CompassPipeline::idle`], every byte zero, so it lands in `.bss` (nothing
+//! copied from flash at boot) and is started in place.
 //! Every borrow is a `try_borrow_mut` (a critical section cannot nest a second
 //! borrow, but the plain `borrow_mut` would still link a panic path).
 //!
@@ -46,7 +51,7 @@ use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception};
 use multirotor_compass::persist;
 use multirotor_compass::{
-    Calibration, CompassPipeline, MotorFit, MotorModel, Output, PipelineConfig, Status, Tick,
+    CompassPipeline, MotorFit, MotorModel, Output, PipelineConfig, Status, Tick,
 };
 
 /// Motors of this airframe (a hexacopter).
@@ -60,14 +65,16 @@ const CORE_CLOCK_HZ: u32 = 25_000_000;
 /// Tick interval, µs.
 const TICK_US: u64 = 1_000_000 / IMU_RATE_HZ as u64;
 
-/// The compass, once it is running.
-static COMPASS: Mutex<RefCell<Option<CompassPipeline<N>>>> = Mutex::new(RefCell::new(None));
+/// The compass: idle (all zeros, in `.bss`) until `boot` or the ground ramp
+/// starts it in place.
+static COMPASS: Mutex<RefCell<CompassPipeline<N>>> =
+    Mutex::new(RefCell::new(CompassPipeline::idle()));
 /// The ground ramp, while it runs.
 static GROUND_RAMP: Mutex<RefCell<Option<GroundRamp>>> = Mutex::new(RefCell::new(None));
 /// The latest compass output, for navigation and telemetry.
 static LATEST: Mutex<Cell<Option<Output>>> = Mutex::new(Cell::new(None));
-/// A calibration waiting to be written by the background loop.
-static TO_SAVE: Mutex<Cell<Option<Calibration<N>>>> = Mutex::new(Cell::new(None));
+/// The background loop is to write the compass's calibration.
+static SAVE_REQUESTED: Mutex<Cell<bool>> = Mutex::new(Cell::new(false));
 /// Whether this boot's converged calibration has been queued already.
 static SAVED: Mutex<Cell<bool>> = Mutex::new(Cell::new(false));
 /// The board's microsecond clock (a free-running timer on real hardware).
@@ -105,18 +112,20 @@ fn main() -> ! {
 fn boot(cs: &CriticalSection) {
     let mut blob = [0u8; BLOB_LEN];
     board::read_calibration_sector(&mut blob);
-    let config = pipeline_config();
-    let compass = match persist::from_bytes::<N>(&blob) {
-        Ok(cal) => CompassPipeline::with_calibration(config, &cal).ok(),
+    let Ok(mut compass) = COMPASS.borrow(cs).try_borrow_mut() else {
+        return;
+    };
+    let restored = match persist::from_bytes::<N>(&blob) {
+        // In place: no second pipeline on the stack.
+        Ok(cal) => compass
+            .init_with_calibration(pipeline_config(), &cal)
+            .is_ok(),
         Err(_why) => {
             demo::say_no_calibration();
-            None
+            false
         }
     };
-    let restored = compass.is_some();
-    if let Ok(mut slot) = COMPASS.borrow(cs).try_borrow_mut() {
-        *slot = compass;
-    }
+    drop(compass);
     if restored {
         demo::say_restored();
     } else if let Ok(mut slot) = GROUND_RAMP.borrow(cs).try_borrow_mut() {
@@ -144,12 +153,12 @@ fn SysTick() {
 
 /// One tick of the running compass.
 fn compass_tick(cs: &CriticalSection, time_us: u64) {
-    let Ok(mut slot) = COMPASS.borrow(cs).try_borrow_mut() else {
+    let Ok(mut compass) = COMPASS.borrow(cs).try_borrow_mut() else {
         return;
     };
-    let Some(compass) = slot.as_mut() else {
+    if !compass.is_started() {
         return;
-    };
+    }
     // Every IMU tick: the required inputs, and whatever the slower sensors'
     // drivers have handed in since the last tick (each sample once).
     let tick = Tick {
@@ -172,7 +181,7 @@ fn compass_tick(cs: &CriticalSection, time_us: u64) {
         .contains(Status::HARD_IRON_CONVERGED | Status::YAW_BIAS_CONVERGED);
     if converged && !SAVED.borrow(cs).get() {
         // On a real vehicle, also wait for disarm: flash erase stalls the bus.
-        TO_SAVE.borrow(cs).set(Some(compass.calibration()));
+        SAVE_REQUESTED.borrow(cs).set(true);
         SAVED.borrow(cs).set(true);
     }
 }
@@ -204,13 +213,11 @@ fn ground_ramp_tick(cs: &CriticalSection, time_us: u64) -> bool {
             Err(_why) => MotorModel::zero(),
         };
         *slot = None;
-        let compass = CompassPipeline::new(pipeline_config(), model).ok();
-        if let Some(c) = &compass {
+        if let Ok(mut compass) = COMPASS.borrow(cs).try_borrow_mut()
+            && compass.init(pipeline_config(), model).is_ok()
+        {
             // Keep the model even if the vehicle never flies long enough to converge.
-            TO_SAVE.borrow(cs).set(Some(c.calibration()));
-        }
-        if let Ok(mut c) = COMPASS.borrow(cs).try_borrow_mut() {
-            *c = compass;
+            SAVE_REQUESTED.borrow(cs).set(true);
         }
         return true;
     };
@@ -227,7 +234,12 @@ fn ground_ramp_tick(cs: &CriticalSection, time_us: u64) -> bool {
 
 /// Writes a queued calibration, outside any interrupt.
 fn background() {
-    let Some(cal) = interrupt::free(|cs| TO_SAVE.borrow(cs).take()) else {
+    let cal = interrupt::free(|cs| {
+        let requested = SAVE_REQUESTED.borrow(cs).replace(false);
+        let compass = COMPASS.borrow(cs).try_borrow().ok()?;
+        requested.then(|| compass.calibration())
+    });
+    let Some(cal) = cal else {
         demo::maybe_finish();
         return;
     };
@@ -423,7 +435,8 @@ mod demo {
                 .borrow(cs)
                 .try_borrow()
                 .ok()
-                .and_then(|c| c.as_ref().map(|c| c.diagnostics().ticks_accepted));
+                .filter(|c| c.is_started())
+                .map(|c| c.diagnostics().ticks_accepted);
             (accepted, STAGE.borrow(cs).get())
         });
         let Some(accepted) = accepted else { return };
