@@ -10,8 +10,9 @@
 //!
 //! Boot from the saved calibration (or cold), call
 //! [`step`](CompassPipeline::step) on every IMU tick with whatever arrived on
-//! it, and save what was learned once both in-flight estimators have
-//! converged. In firmware the loop body is the IMU interrupt and the flash
+//! it, and save what was learned when the status says it is worth it
+//! ([`Status::CALIBRATION_WORTH_SAVING`]: converged, and moved since the
+//! last save or restore). In firmware the loop body is the IMU interrupt and the flash
 //! write belongs to the background loop (`examples/firmware` is a complete
 //! `thumbv7em-none-eabihf` skeleton, with the ground ramp that fits the
 //! motor model):
@@ -24,18 +25,18 @@
 //!
 //! const N: usize = 4;
 //! const BLOB_LEN: usize = persist::blob_len(N);
-//! # fn main() -> Result<(), multirotor_compass::ConfigError> {
+//! # fn main() -> Result<(), multirotor_compass::InitError> {
 //!
 //! // Boot: a good blob starts warm; none, or a corrupt one (length, magic,
 //! // version, motor count, CRC-32 and every value are checked), starts cold.
-//! let sector = [0xff_u8; BLOB_LEN]; // an erased flash sector
+//! // The blob is read from the start of the page; the rest is ignored.
+//! let sector = [0xff_u8; persist::MAX_LEN]; // an erased flash page
 //! let config = PipelineConfig::default();
 //! let mut compass = match persist::from_bytes::<N>(&sector) {
 //!     Ok(cal) => CompassPipeline::with_calibration(config, &cal)?,
 //!     Err(_) => CompassPipeline::new(config, MotorModel::zero())?,
 //! };
 //!
-//! let mut saved = false;
 //! for i in 1..=2_000_u64 {
 //!     // Every IMU tick (400 Hz here): time in µs, attitude, motor commands...
 //!     let level = Attitude::Down(Vec3::new(0.0, 0.0, 1.0));
@@ -59,12 +60,11 @@
 //!     if let Ok(heading_rad) = out.heading_rad {
 //!         assert!((-core::f32::consts::PI..=core::f32::consts::PI).contains(&heading_rad));
 //!     }
-//!     let converged = Status::HARD_IRON_CONVERGED | Status::YAW_BIAS_CONVERGED;
-//!     if out.status.contains(converged) && !saved {
+//!     if out.status.contains(Status::CALIBRATION_WORTH_SAVING) {
 //!         let mut blob = [0u8; BLOB_LEN];
 //!         if let Ok(len) = persist::to_bytes(&compass.calibration(), &mut blob) {
 //!             let _to_flash = &blob[..len];
-//!             saved = true;
+//!             compass.mark_saved();
 //!         }
 //!     }
 //! }
@@ -164,7 +164,7 @@ pub mod host;
 // fit) names is here at the root; each stage's own types for using it
 // alone, and its status details, stay in its module.
 pub use earth_field::{CalendarDate, EarthField, EarthFieldError, GeoPosition};
-pub use error::ConfigError;
+pub use error::{CalibrationError, CalibrationField, ConfigError, InitError};
 pub use frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
 pub use hard_iron::{HardIronConfig, HardIronEstimator};
 pub use heading::{HeadingConfig, HeadingError, magnetic_heading, true_heading};

@@ -170,6 +170,8 @@ impl core::fmt::Display for MotorError {
     }
 }
 
+impl core::error::Error for MotorError {}
+
 fn axis_name(axis: u8) -> char {
     match axis {
         0 => 'x',

@@ -18,34 +18,56 @@
 //! | 45 + 36 N | 4 | inclination, rad (zero when absent) |
 //! | 49 + 36 N | 4 | CRC-32 (ISO-HDLC, the zlib/PNG one) of every byte before it |
 //!
-//! A version-1 blob (before the collective motor field) is 12 bytes shorter
-//! and is refused as [`PersistError::Length`], which is checked first; one
-//! of the right length with another version as [`PersistError::Version`].
+//! The blob's length follows from its header: the version and the motor
+//! count. [`from_bytes`] reads a blob from the start of a longer buffer (a
+//! whole flash page: [`MAX_LEN`] bytes, or the page itself) and ignores what
+//! follows it.
 //!
-//! [`from_bytes`] trusts nothing: length, magic, version, motor count, flags,
-//! checksum and then every value (finite and in range) are checked, in that
-//! order, and the first failure is returned as a [`PersistError`]. A blob that
-//! passes gives a calibration the pipeline accepts.
+//! # Version 1
+//!
+//! Version 1 (before the collective motor field) is the same without the
+//! collective motor field: 12 bytes shorter, [`blob_len_v1`]`(N)`, with the
+//! heading bias at `25 + 36 N`. [`from_bytes`] reads it too, with the
+//! collective motor field zero (nothing learned in flight yet), so that a
+//! firmware update keeps the calibration; [`to_bytes`] writes version 2.
+//!
+//! # Checks
+//!
+//! [`from_bytes`] trusts nothing: header length, magic, version, motor
+//! count, the blob's length for them, flags, checksum and then every value
+//! (finite and in range) are checked, in that order, and the first failure
+//! is returned as a [`PersistError`]. A blob that passes gives a calibration
+//! the pipeline accepts.
 //!
 //! The CRC comes from the `crc` crate (table-less variant: a blob is checked
 //! once per boot, so 1 KiB of table in flash would buy nothing).
 
 use crc::{CRC_32_ISO_HDLC, Crc, NoTable};
 
+use crate::error::CalibrationField;
 use crate::frame::Vec3;
 use crate::motor::MotorModel;
 use crate::pipeline::Calibration;
 
 /// Blob magic.
 pub const MAGIC: [u8; 4] = *b"MCAL";
-/// Format version written and the only one read.
+/// Format version written. [`from_bytes`] reads it and version 1.
 pub const VERSION: u16 = 2;
 /// Length of the blob for `n` motors, bytes.
 pub const fn blob_len(n: usize) -> usize {
     53 + 36 * n
 }
-/// Length of the longest blob (12 motors), bytes: size a flash buffer with it.
-pub const MAX_LEN: usize = blob_len(12);
+/// Length of a version-1 blob for `n` motors, bytes (read, never written).
+pub const fn blob_len_v1(n: usize) -> usize {
+    41 + 36 * n
+}
+/// Most motors that [`to_heapless`] encodes (and that [`MAX_LEN`] holds).
+pub const MAX_MOTORS: usize = 12;
+/// Length of the longest blob ([`MAX_MOTORS`] motors), bytes: size a flash
+/// buffer with it.
+pub const MAX_LEN: usize = blob_len(MAX_MOTORS);
+/// Bytes before the flags: magic, version, motor count.
+const HEADER_LEN: usize = 8;
 
 /// Largest absolute hard-iron component accepted, gauss (a compass chip's full scale).
 pub const MAX_HARD_IRON_G: f32 = 8.0;
@@ -56,7 +78,9 @@ const CRC: Crc<u32, NoTable> = Crc::<u32, NoTable>::new(&CRC_32_ISO_HDLC);
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum PersistError {
-    /// The buffer is not exactly [`blob_len`]`(N)` bytes (reading) or is too small (writing).
+    /// The buffer is shorter than the blob: its header (reading), or the
+    /// blob for its version and motor count (reading), or the blob to write
+    /// (writing).
     Length {
         /// Bytes expected.
         expected: usize,
@@ -73,8 +97,8 @@ pub enum PersistError {
     Flags(u8),
     /// The checksum does not match.
     Checksum,
-    /// A value is NaN, infinite or out of range; names the field.
-    Value(&'static str),
+    /// A value is NaN, infinite or out of range.
+    Value(CalibrationField),
 }
 
 impl core::fmt::Display for PersistError {
@@ -88,10 +112,12 @@ impl core::fmt::Display for PersistError {
             Self::MotorCount(n) => write!(f, "calibration is for {n} motors"),
             Self::Flags(b) => write!(f, "calibration flags {b:#04x} has reserved bits set"),
             Self::Checksum => f.write_str("calibration checksum mismatch"),
-            Self::Value(name) => write!(f, "calibration value `{name}` is invalid"),
+            Self::Value(field) => write!(f, "calibration value `{field}` is invalid"),
         }
     }
 }
+
+impl core::error::Error for PersistError {}
 
 /// Writes `cal` into the start of `out`; returns the number of bytes written.
 pub fn to_bytes<const N: usize>(
@@ -131,23 +157,31 @@ pub fn to_bytes<const N: usize>(
     Ok(len)
 }
 
-/// The blob as a fixed-capacity vector, for callers that prefer a value.
-pub fn to_vec<const N: usize>(cal: &Calibration<N>) -> heapless::Vec<u8, MAX_LEN> {
-    let mut buf = [0u8; MAX_LEN];
+/// The blob as a fixed-capacity (heapless, stack) vector of [`MAX_LEN`]
+/// bytes, for callers that prefer a value to a buffer. A motor count above
+/// [`MAX_MOTORS`] does not compile.
+pub fn to_heapless<const N: usize>(cal: &Calibration<N>) -> heapless::Vec<u8, MAX_LEN> {
+    const {
+        assert!(
+            N <= MAX_MOTORS,
+            "persist::to_heapless: more motors than persist::MAX_MOTORS; use to_bytes with a buffer of blob_len(N)"
+        );
+    }
     let mut v = heapless::Vec::new();
-    if let Ok(n) = to_bytes(cal, &mut buf) {
-        // Cannot fail: n <= MAX_LEN when N <= 12; a larger N gives an empty vector.
-        let _ = v.extend_from_slice(buf.get(..n).unwrap_or(&[]));
+    // Cannot fail: blob_len(N) <= MAX_LEN for N <= MAX_MOTORS.
+    if v.resize(blob_len(N), 0).is_ok() {
+        let _ = to_bytes(cal, &mut v);
     }
     v
 }
 
-/// Reads and checks a blob. See the module docs for what is checked.
+/// Reads and checks the blob at the start of `bytes`; whatever follows it
+/// (the rest of a flash page) is ignored. Reads versions 2 and 1 (see the
+/// module docs). See the module docs for what is checked.
 pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, PersistError> {
-    let len = blob_len(N);
-    if bytes.len() != len {
+    if bytes.len() < HEADER_LEN {
         return Err(PersistError::Length {
-            expected: len,
+            expected: blob_len(N),
             actual: bytes.len(),
         });
     }
@@ -156,13 +190,25 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
         return Err(PersistError::Magic);
     }
     let version = u16::from_le_bytes(r.array());
-    if version != VERSION {
-        return Err(PersistError::Version(version));
-    }
+    let len = match version {
+        VERSION => blob_len(N),
+        1 => blob_len_v1(N),
+        _ => return Err(PersistError::Version(version)),
+    };
     let n = u16::from_le_bytes(r.array());
     if usize::from(n) != N {
         return Err(PersistError::MotorCount(n));
     }
+    let Some(bytes) = bytes.get(..len) else {
+        return Err(PersistError::Length {
+            expected: len,
+            actual: bytes.len(),
+        });
+    };
+    let mut r = Reader {
+        buf: bytes,
+        pos: HEADER_LEN,
+    };
     let [flags] = r.array::<1>();
     if flags & !0b111 != 0 {
         return Err(PersistError::Flags(flags));
@@ -187,9 +233,12 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     }
     let vref = r.f32();
     motor.reference_voltage_v = (flags & 1 != 0).then_some(vref);
-    motor.validate().map_err(|_| PersistError::Value("motor"))?;
+    motor
+        .validate()
+        .map_err(|_| PersistError::Value(CalibrationField::Motor))?;
     let hard_iron_g = r.vec3();
-    let motor_collective_g = r.vec3();
+    // Version 1 has none: nothing learned in flight.
+    let motor_collective_g = if version == 1 { Vec3::ZERO } else { r.vec3() };
     let yaw_bias_rad = r.f32();
     let strength = r.f32();
     let incl = r.f32();
@@ -198,21 +247,21 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
         && hard_iron_g.y.abs() <= MAX_HARD_IRON_G
         && hard_iron_g.z.abs() <= MAX_HARD_IRON_G)
     {
-        return Err(PersistError::Value("hard_iron_g"));
+        return Err(PersistError::Value(CalibrationField::HardIron));
     }
     if !(motor_collective_g.is_finite()
         && motor_collective_g.x.abs() <= MAX_HARD_IRON_G
         && motor_collective_g.y.abs() <= MAX_HARD_IRON_G
         && motor_collective_g.z.abs() <= MAX_HARD_IRON_G)
     {
-        return Err(PersistError::Value("motor_collective_g"));
+        return Err(PersistError::Value(CalibrationField::MotorCollective));
     }
     if !(yaw_bias_rad.is_finite() && yaw_bias_rad.abs() <= core::f32::consts::PI) {
-        return Err(PersistError::Value("yaw_bias_rad"));
+        return Err(PersistError::Value(CalibrationField::YawBias));
     }
     let field_strength_g = if flags & 2 != 0 {
         if !(strength.is_finite() && strength > 0.0 && strength <= MAX_HARD_IRON_G) {
-            return Err(PersistError::Value("field_strength_g"));
+            return Err(PersistError::Value(CalibrationField::FieldStrength));
         }
         Some(strength)
     } else {
@@ -220,7 +269,7 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     };
     let inclination_rad = if flags & 4 != 0 {
         if !(incl.is_finite() && incl.abs() <= core::f32::consts::FRAC_PI_2) {
-            return Err(PersistError::Value("inclination_rad"));
+            return Err(PersistError::Value(CalibrationField::Inclination));
         }
         Some(incl)
     } else {

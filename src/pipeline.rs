@@ -83,7 +83,7 @@
 //! back to [`CompassPipeline::restore`] after a restart.
 
 use crate::earth_field::EarthField;
-use crate::error::{ConfigError, check_range};
+use crate::error::{CalibrationError, CalibrationField, ConfigError, InitError, check_range};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos_per_nose};
@@ -414,6 +414,15 @@ bitflags::bitflags! {
         const YAW_BIAS_BLOCKED = 1 << 11;
         /// The tick carried a compass sample and it was used.
         const FIELD_FRESH = 1 << 12;
+        /// The calibration is worth saving: the hard iron has converged and
+        /// [`CompassPipeline::calibration`] has moved by more than
+        /// [`SAVE_FIELD_FRACTION`] of the field strength (hard iron or
+        /// collective motor field) or, with the heading bias converged, by
+        /// more than [`SAVE_YAW_BIAS_RAD`] (heading bias) since it was
+        /// last saved ([`CompassPipeline::mark_saved`]) or restored; after
+        /// a cold start, as soon as the hard iron has converged. Evaluated
+        /// on the ticks with a compass sample, held on the others.
+        const CALIBRATION_WORTH_SAVING = 1 << 13;
     }
 }
 
@@ -547,6 +556,10 @@ pub struct CompassPipeline<const N: usize> {
     rejected: u32,
     /// Started by `init` or `init_with_calibration`; `false` when idle.
     started: bool,
+    /// The calibration last saved or restored; `None` after a cold start.
+    saved: Option<Saved>,
+    /// [`Status::CALIBRATION_WORTH_SAVING`] as of the last compass sample.
+    worth_saving: bool,
 }
 
 impl<const N: usize> CompassPipeline<N> {
@@ -614,6 +627,8 @@ impl<const N: usize> CompassPipeline<N> {
             accepted: 0,
             rejected: 0,
             started: false,
+            saved: None,
+            worth_saving: false,
         }
     }
 
@@ -622,7 +637,7 @@ impl<const N: usize> CompassPipeline<N> {
     /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
     /// nothing was saved. [`idle`](Self::idle) then [`init`](Self::init)
     /// does the same in place.
-    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
+    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, InitError> {
         let mut p = Self::idle();
         p.init(config, motor)?;
         Ok(p)
@@ -635,7 +650,7 @@ impl<const N: usize> CompassPipeline<N> {
     pub fn with_calibration(
         config: PipelineConfig,
         cal: &Calibration<N>,
-    ) -> Result<Self, ConfigError> {
+    ) -> Result<Self, InitError> {
         let mut p = Self::idle();
         p.init_with_calibration(config, cal)?;
         Ok(p)
@@ -645,11 +660,7 @@ impl<const N: usize> CompassPipeline<N> {
     /// [`new`](Self::new), without building a second pipeline on the stack.
     /// Everything before is forgotten: the time base, what was learned, the
     /// Earth's field handed in. On an error the pipeline is left idle.
-    pub fn init(
-        &mut self,
-        config: PipelineConfig,
-        motor: MotorModel<N>,
-    ) -> Result<(), ConfigError> {
+    pub fn init(&mut self, config: PipelineConfig, motor: MotorModel<N>) -> Result<(), InitError> {
         self.init_with_calibration(
             config,
             &Calibration {
@@ -661,9 +672,11 @@ impl<const N: usize> CompassPipeline<N> {
             Ok(y) => self.yaw_bias = y,
             Err(e) => {
                 *self = Self::idle();
-                return Err(e);
+                return Err(e.into());
             }
         }
+        // Nothing saved: the first converged calibration is worth saving.
+        self.saved = None;
         Ok(())
     }
 
@@ -675,7 +688,7 @@ impl<const N: usize> CompassPipeline<N> {
         &mut self,
         config: PipelineConfig,
         cal: &Calibration<N>,
-    ) -> Result<(), ConfigError> {
+    ) -> Result<(), InitError> {
         let started = self.start(config, cal);
         if started.is_err() {
             *self = Self::idle();
@@ -698,7 +711,7 @@ impl<const N: usize> CompassPipeline<N> {
         }
     }
 
-    fn start(&mut self, config: PipelineConfig, cal: &Calibration<N>) -> Result<(), ConfigError> {
+    fn start(&mut self, config: PipelineConfig, cal: &Calibration<N>) -> Result<(), InitError> {
         config.validate()?;
         let declination =
             Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
@@ -722,7 +735,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.inclination_tolerance_cos =
             tolerance_cos(config.disturbance.inclination_tolerance_rad);
         self.started = true;
-        self.restore(cal)
+        Ok(self.restore(cal)?)
     }
 
     /// `true` once started ([`init`](Self::init),
@@ -739,25 +752,44 @@ impl<const N: usize> CompassPipeline<N> {
     /// The hard iron is then the prior of the in-flight estimator: kept unless the
     /// flight's data contradict it, and dropped when they do
     /// ([`HardIronStatus::calibration_dropped`] in [`CompassPipeline::diagnostics`]).
-    pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), ConfigError> {
-        cal.motor.validate().map_err(|_| ConfigError {
-            parameter: "calibration.motor",
-        })?;
+    /// Also the reference of [`Status::CALIBRATION_WORTH_SAVING`]: what is
+    /// restored counts as saved.
+    pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), CalibrationError> {
+        if !self.started {
+            return Err(CalibrationError::NotStarted);
+        }
+        cal.motor.validate().map_err(CalibrationError::Motor)?;
+        let value = CalibrationError::Value;
+        if !cal.hard_iron_g.norm_squared().is_finite() {
+            return Err(value(CalibrationField::HardIron));
+        }
+        if !cal.motor_collective_g.norm_squared().is_finite() {
+            return Err(value(CalibrationField::MotorCollective));
+        }
+        if let Some(f) = cal.field_strength_g
+            && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
+        {
+            return Err(value(CalibrationField::FieldStrength));
+        }
+        if !cal.yaw_bias_rad.is_finite() {
+            return Err(value(CalibrationField::YawBias));
+        }
+        if let Some(i) = cal.inclination_rad
+            && !(-core::f32::consts::FRAC_PI_2..=core::f32::consts::FRAC_PI_2).contains(&i)
+        {
+            return Err(value(CalibrationField::Inclination));
+        }
+        // The values were checked above, and the configurations when the
+        // pipeline was started: neither can fail.
         let hard_iron = HardIronEstimator::restore(
             *self.hard_iron.config(),
             cal.hard_iron_g,
             cal.motor_collective_g,
             cal.field_strength_g,
-        )?;
-        let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)?;
-        if let Some(i) = cal.inclination_rad {
-            check_range(
-                "calibration.inclination_rad",
-                i,
-                -core::f32::consts::FRAC_PI_2,
-                core::f32::consts::FRAC_PI_2,
-            )?;
-        }
+        )
+        .map_err(|_| value(CalibrationField::HardIron))?;
+        let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)
+            .map_err(|_| value(CalibrationField::YawBias))?;
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
         self.hard_iron.set_inclination(
@@ -770,7 +802,45 @@ impl<const N: usize> CompassPipeline<N> {
         self.disturbed_s = 0.0;
         // The offsets changed: the next heading is computed whole.
         self.carried = None;
+        self.saved = Some(Saved {
+            hard_iron_g: cal.hard_iron_g,
+            motor_collective_g: cal.motor_collective_g,
+            yaw_bias_rad: cal.yaw_bias_rad,
+        });
+        self.worth_saving = false;
         Ok(())
+    }
+
+    /// Records [`calibration`](Self::calibration) as saved: clears
+    /// [`Status::CALIBRATION_WORTH_SAVING`] until the calibration moves
+    /// again. Call it once the blob is written (or queued for writing).
+    pub fn mark_saved(&mut self) {
+        self.saved = Some(Saved {
+            hard_iron_g: self.hard_iron.offset_g(),
+            motor_collective_g: self.hard_iron.motor_field_g(),
+            yaw_bias_rad: self.yaw_bias.bias_rad(),
+        });
+        self.worth_saving = false;
+    }
+
+    /// [`Status::CALIBRATION_WORTH_SAVING`] for the calibration as it is now.
+    fn calibration_worth_saving(&self) -> bool {
+        if !self.hard_iron.is_converged() {
+            return false;
+        }
+        let Some(saved) = &self.saved else {
+            return true;
+        };
+        let limit = self
+            .hard_iron
+            .field_strength_g()
+            .map_or(0.0, |b| SAVE_FIELD_FRACTION * b);
+        let moved = |a: Vec3, b: Vec3| (a - b).norm_squared() > limit * limit;
+        moved(self.hard_iron.offset_g(), saved.hard_iron_g)
+            || moved(self.hard_iron.motor_field_g(), saved.motor_collective_g)
+            || (self.yaw_bias.is_converged()
+                && crate::frame::wrap_pi(self.yaw_bias.bias_rad() - saved.yaw_bias_rad).abs()
+                    > SAVE_YAW_BIAS_RAD)
     }
 
     /// Hands in the Earth's field where the vehicle flies (from
@@ -990,6 +1060,9 @@ impl<const N: usize> CompassPipeline<N> {
         status.set(Status::SPIKE, spike);
         status.set(Status::DEGRADED, self.degraded);
         status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
+        if fresh {
+            self.worth_saving = self.calibration_worth_saving();
+        }
         if spike {
             self.propagate_field(None, checked.gyro, dt_s, gap);
             self.age_field(elapsed_s);
@@ -1096,12 +1169,13 @@ impl<const N: usize> CompassPipeline<N> {
         next
     }
 
-    fn output(&mut self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
+    fn output(&mut self, heading_rad: Result<f32, NoHeading>, mut status: Status) -> Output {
         // A tick without a heading breaks the carried one; a rejected tick
         // changes nothing (time has not moved on for the next to carry).
         if heading_rad.is_err_and(|e| !matches!(e, NoHeading::Rejected(_))) {
             self.carried = None;
         }
+        status.set(Status::CALIBRATION_WORTH_SAVING, self.worth_saving);
         Output {
             heading_rad,
             field_g: self.last_field,
@@ -1301,6 +1375,26 @@ fn keep_finite<T>(v: Option<T>, finite: impl Fn(&T) -> bool, dropped: &mut bool)
         *dropped |= !ok;
         ok
     })
+}
+
+/// A move of the hard iron or of the collective motor field, as a fraction
+/// of the learned field strength, beyond which the calibration is worth
+/// saving again ([`Status::CALIBRATION_WORTH_SAVING`]): 0.02, about 1 deg of
+/// heading at a 60 deg inclination, and below the hard iron's converged
+/// 1-sigma (0.03 by default), so that a converged estimate's wander alone
+/// rarely asks for a flash write.
+pub const SAVE_FIELD_FRACTION: f32 = 0.02;
+
+/// A move of the heading bias beyond which a converged calibration is worth
+/// saving again ([`Status::CALIBRATION_WORTH_SAVING`]), rad: 0.0175 (1 deg).
+pub const SAVE_YAW_BIAS_RAD: f32 = 0.0175;
+
+/// What was last saved or restored, for [`Status::CALIBRATION_WORTH_SAVING`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Saved {
+    hard_iron_g: Vec3,
+    motor_collective_g: Vec3,
+    yaw_bias_rad: f32,
 }
 
 /// Largest turn of the body over a compass sample's age that the sample is

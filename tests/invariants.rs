@@ -370,7 +370,7 @@ fn check_decoded(bytes: &[u8]) -> Result<Result<(), persist::PersistError>, Test
         ..cal
     };
     prop_assert_eq!(restored, expected);
-    let v = persist::to_vec(&cal);
+    let v = persist::to_heapless(&cal);
     let canonical = bytes_canonical(&cal);
     prop_assert_eq!(v.as_slice(), canonical.as_slice());
     let out = p.step(&Tick {

@@ -97,3 +97,55 @@ fn a_bad_config_leaves_the_pipeline_idle() {
         Err(NoHeading::Rejected(TickError::NotStarted))
     );
 }
+
+/// `CALIBRATION_WORTH_SAVING`: not before the hard iron has converged, then
+/// set on a cold start; cleared by `mark_saved` while the calibration stays
+/// where it was saved; not set by restoring what was saved; set again once a
+/// restored calibration is far from what the flight finds.
+#[test]
+fn the_calibration_is_worth_saving_once_converged_and_moved() {
+    use multirotor_compass::Status;
+    let worth =
+        |o: &multirotor_compass::Output| o.status.contains(Status::CALIBRATION_WORTH_SAVING);
+    let converged = |o: &multirotor_compass::Output| o.status.contains(Status::HARD_IRON_CONVERGED);
+    let mut p = CompassPipeline::<N>::new(PipelineConfig::DEFAULT, MotorModel::zero()).unwrap();
+    let outs = run(&mut p, 0..40_000);
+    let first = outs
+        .iter()
+        .position(worth)
+        .expect("worth saving at some point");
+    assert!(outs[..first].iter().all(|o| !worth(o)));
+    assert!(
+        converged(&outs[first]),
+        "not before the hard iron converged"
+    );
+    assert!(outs[first..].iter().all(worth), "held until saved");
+
+    p.mark_saved();
+    let saved = p.calibration();
+    let outs = run(&mut p, 40_000..48_000);
+    assert!(
+        outs.iter().all(|o| !worth(o)),
+        "the converged estimate stays put"
+    );
+
+    // What was saved, restored: nothing new to save.
+    let mut restored =
+        CompassPipeline::<N>::with_calibration(PipelineConfig::DEFAULT, &saved).unwrap();
+    assert!(run(&mut restored, 0..20_000).iter().all(|o| !worth(o)));
+
+    // A restored hard iron 0.05 G off (10 % of the field): once the flight
+    // has converged on the right one, the calibration is worth saving.
+    let off = multirotor_compass::Calibration {
+        hard_iron_g: saved.hard_iron_g + Vec3::new(0.05, 0.0, 0.0),
+        ..saved
+    };
+    let mut moved = CompassPipeline::<N>::with_calibration(PipelineConfig::DEFAULT, &off).unwrap();
+    let outs = run(&mut moved, 0..80_000);
+    assert!(!worth(&outs[0]));
+    assert!(
+        worth(outs.last().unwrap()),
+        "{:?}",
+        moved.calibration().hard_iron_g
+    );
+}

@@ -229,7 +229,11 @@ fn a_motor_shape_beyond_the_accepted_terms_is_refused() {
             ..PipelineConfig::default()
         };
         let err = CompassPipeline::<N>::new(config, MotorModel::zero()).err();
-        assert_eq!(err.map(|e| e.parameter), Some("motor_shape"), "{shape:?}");
+        let parameter = match err {
+            Some(multirotor_compass::InitError::Config(e)) => Some(e.parameter),
+            _ => None,
+        };
+        assert_eq!(parameter, Some("motor_shape"), "{shape:?}");
     }
     let config = PipelineConfig {
         motor_shape: [0.5, 0.0, 0.5],

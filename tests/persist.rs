@@ -9,15 +9,15 @@
 mod common;
 
 use crc::{CRC_32_ISO_HDLC, Crc};
-use multirotor_compass::Vec3;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Rng, Scenario, SimTick, Simulator, Steering};
 use multirotor_compass::motor::MotorModel;
 use multirotor_compass::persist::{
-    self, MAGIC, MAX_LEN, PersistError, VERSION, blob_len, from_bytes, to_bytes, to_vec,
+    self, MAGIC, MAX_LEN, PersistError, VERSION, blob_len, from_bytes, to_bytes, to_heapless,
 };
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig, Tick};
+use multirotor_compass::{CalibrationField, Vec3};
 
 const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
 
@@ -125,7 +125,11 @@ fn assert_round_trip<const N: usize>(cal: &Calibration<N>, what: &str) {
     let back = from_bytes::<N>(&b).unwrap_or_else(|e| panic!("{what}: {e}"));
     assert_eq!(&back, cal, "{what}");
     assert_eq!(blob(&back), b, "{what}: not bit-exact");
-    assert_eq!(to_vec(cal).as_slice(), b.as_slice(), "{what}: to_vec");
+    assert_eq!(
+        to_heapless(cal).as_slice(),
+        b.as_slice(),
+        "{what}: to_heapless"
+    );
 }
 
 fn round_trips_for<const N: usize>() {
@@ -205,6 +209,8 @@ fn every_single_bit_flip_is_rejected() {
     every_bit_flip_is_rejected_for(&learned::<6>(Scenario::standard(25)));
 }
 
+/// Every truncation is refused; trailing bytes (the rest of a flash page)
+/// are ignored.
 fn every_truncation_is_rejected_for<const N: usize>(cal: &Calibration<N>) {
     let b = blob(cal);
     let len = blob_len(N);
@@ -219,22 +225,19 @@ fn every_truncation_is_rejected_for<const N: usize>(cal: &Calibration<N>) {
         );
     }
     for extra in [0u8, 0xFF] {
-        let mut longer = b.clone();
-        longer.push(extra);
+        let mut page = b.clone();
+        page.resize(MAX_LEN.max(len + 1), extra);
         assert_eq!(
-            from_bytes::<N>(&longer),
-            Err(PersistError::Length {
-                expected: len,
-                actual: len + 1
-            }),
-            "N = {N}: extended by {extra:#04x}"
+            from_bytes::<N>(&page).as_ref(),
+            Ok(cal),
+            "N = {N}: in a page padded with {extra:#04x}"
         );
     }
     assert_eq!(from_bytes::<N>(&b).as_ref(), Ok(cal));
 }
 
 #[test]
-fn every_truncation_and_an_extension_are_rejected() {
+fn every_truncation_is_rejected_and_the_rest_of_a_page_ignored() {
     every_truncation_is_rejected_for(&synthetic::<1>(7, 0b111));
     every_truncation_is_rejected_for(&synthetic::<4>(8, 0b011));
     every_truncation_is_rejected_for(&synthetic::<6>(9, 0b111));
@@ -274,35 +277,95 @@ fn wrong_header_fields_give_their_typed_errors_even_with_a_valid_crc() {
         assert_eq!(from_bytes::<6>(&c), Err(PersistError::Flags(f)), "{f:#04x}");
     }
 
-    // A blob for another motor count has another length, so it fails first on that.
+    // A blob for another motor count is refused as such, whatever its length.
     let quad = blob(&synthetic::<4>(13, 0b111));
-    assert_eq!(
-        from_bytes::<6>(&quad),
-        Err(PersistError::Length {
-            expected: blob_len(6),
-            actual: blob_len(4)
-        })
-    );
-
-    // A version-1 blob (before the collective motor field) is 12 bytes
-    // shorter: refused, whatever its checksum, before any value is read.
-    let mut v1 = b[..b.len() - 16].to_vec();
-    v1[4..6].copy_from_slice(&1u16.to_le_bytes());
-    v1.extend_from_slice(&[0; 4]);
-    fix_crc(&mut v1);
-    assert_eq!(
-        from_bytes::<6>(&v1),
-        Err(PersistError::Length {
-            expected: blob_len(6),
-            actual: blob_len(6) - 12
-        })
-    );
+    assert_eq!(from_bytes::<6>(&quad), Err(PersistError::MotorCount(4)));
 
     // Checks run in the documented order: a bad magic hides a bad version.
     let mut c = b.clone();
     c[0] = 0;
     c[4] = 9;
     assert_eq!(from_bytes::<6>(&c), Err(PersistError::Magic));
+}
+
+/// A version-1 blob as the version-1 code wrote it: the version-2 layout
+/// without the collective motor field (12 bytes shorter, the heading bias at
+/// `25 + 36 N`).
+fn v1_blob<const N: usize>(cal: &Calibration<N>) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(&MAGIC);
+    b.extend_from_slice(&1u16.to_le_bytes());
+    b.extend_from_slice(&(N as u16).to_le_bytes());
+    b.push(
+        u8::from(cal.motor.reference_voltage_v.is_some())
+            | (u8::from(cal.field_strength_g.is_some()) << 1)
+            | (u8::from(cal.inclination_rad.is_some()) << 2),
+    );
+    let f = |b: &mut Vec<u8>, v: f32| b.extend_from_slice(&v.to_le_bytes());
+    // Per motor, axes x, y, z, each `[a, b, c]` of `a u^3 + b u^2 + c u`.
+    for c in cal.motor.coeffs.iter().flatten().flatten() {
+        f(&mut b, *c);
+    }
+    f(&mut b, cal.motor.reference_voltage_v.unwrap_or(0.0));
+    for v in cal.hard_iron_g.to_array() {
+        f(&mut b, v);
+    }
+    f(&mut b, cal.yaw_bias_rad);
+    f(&mut b, cal.field_strength_g.unwrap_or(0.0));
+    f(&mut b, cal.inclination_rad.unwrap_or(0.0));
+    b.extend_from_slice(&[0; 4]);
+    fix_crc(&mut b);
+    assert_eq!(b.len(), persist::blob_len_v1(N));
+    b
+}
+
+/// A firmware update keeps the calibration: a version-1 blob restores, with
+/// no collective motor field learned, from a flash page too; its
+/// truncations, bit flips in its checksum and bad values are refused as
+/// those of version 2.
+#[test]
+fn a_version_1_blob_restores() {
+    fn check<const N: usize>(seed: u64, optional: u8) {
+        let cal = Calibration {
+            motor_collective_g: Vec3::ZERO,
+            ..synthetic::<N>(seed, optional)
+        };
+        let v1 = v1_blob(&cal);
+        assert_eq!(from_bytes::<N>(&v1).as_ref(), Ok(&cal), "N = {N}");
+        let mut page = v1.clone();
+        page.resize(MAX_LEN, 0xFF);
+        assert_eq!(from_bytes::<N>(&page).as_ref(), Ok(&cal), "N = {N}: page");
+        let restored = CompassPipeline::<N>::with_calibration(PipelineConfig::default(), &cal)
+            .expect("restores")
+            .calibration();
+        assert_eq!(restored.hard_iron_g, cal.hard_iron_g);
+        // Written back as version 2.
+        assert_eq!(from_bytes::<N>(&blob(&cal)).as_ref(), Ok(&cal));
+        for k in [8, v1.len() - 1] {
+            assert_eq!(
+                from_bytes::<N>(&v1[..k]),
+                Err(PersistError::Length {
+                    expected: v1.len(),
+                    actual: k
+                })
+            );
+        }
+        let mut c = v1.clone();
+        let last = c.len() - 1;
+        c[last] ^= 0x10;
+        assert_eq!(from_bytes::<N>(&c), Err(PersistError::Checksum));
+        let mut c = v1.clone();
+        set_f32(&mut c, 13 + 36 * N, f32::NAN);
+        fix_crc(&mut c);
+        assert_eq!(
+            from_bytes::<N>(&c),
+            Err(PersistError::Value(CalibrationField::HardIron))
+        );
+    }
+    check::<1>(31, 0b111);
+    check::<4>(32, 0b000);
+    check::<6>(33, 0b101);
+    check::<12>(34, 0b111);
 }
 
 /// Offsets of the `f32` fields after the motor coefficients.
@@ -335,12 +398,12 @@ fn assert_value_error<const N: usize>(base: &[u8], offset: usize, v: f32, name: 
     assert_eq!(
         from_bytes::<N>(&c),
         Err(PersistError::Value(match name {
-            "motor" => "motor",
-            "hard_iron_g" => "hard_iron_g",
-            "motor_collective_g" => "motor_collective_g",
-            "yaw_bias_rad" => "yaw_bias_rad",
-            "field_strength_g" => "field_strength_g",
-            _ => "inclination_rad",
+            "motor" => CalibrationField::Motor,
+            "hard_iron_g" => CalibrationField::HardIron,
+            "motor_collective_g" => CalibrationField::MotorCollective,
+            "yaw_bias_rad" => CalibrationField::YawBias,
+            "field_strength_g" => CalibrationField::FieldStrength,
+            _ => CalibrationField::Inclination,
         })),
         "N = {N}: {v} at offset {offset} should be refused as {name}"
     );
@@ -442,7 +505,7 @@ fn a_restored_pipeline_continues_with_exactly_the_learned_values() {
     assert!(cal.field_strength_g.is_some() && cal.inclination_rad.is_some());
     let mut cold = CompassPipeline::<N>::new(config, cal.motor).expect("config");
 
-    let bytes = to_vec(&cal);
+    let bytes = to_heapless(&cal);
     let read = from_bytes::<N>(&bytes).expect("blob");
     let mut restored = CompassPipeline::<N>::with_calibration(config, &read).expect("restore");
     let mut in_memory = CompassPipeline::<N>::with_calibration(config, &cal).expect("restore");

@@ -74,7 +74,7 @@ pub fn tick_from_row<const N: usize>(row: &TraceRow, time_us: u64) -> Tick<N> {
 pub fn replay<const N: usize>(
     trace: &Trace,
     cal: &Calibration<N>,
-) -> Result<Vec<Output>, crate::ConfigError> {
+) -> Result<Vec<Output>, crate::InitError> {
     replay_run(trace, cal, true).map(|r| r.outputs)
 }
 
@@ -97,7 +97,7 @@ pub fn replay_run<const N: usize>(
     trace: &Trace,
     cal: &Calibration<N>,
     earth_field: bool,
-) -> Result<ReplayRun, crate::ConfigError> {
+) -> Result<ReplayRun, crate::InitError> {
     let config = PipelineConfig {
         declination_rad: Some(trace.meta.declination_rad as f32),
         ..PipelineConfig::default()

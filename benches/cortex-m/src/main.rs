@@ -257,7 +257,7 @@ fn replay(attitude: AttitudeAs) -> (Pass, Calibration<N>) {
     match CompassPipeline::new(config(), model()) {
         Ok(p) => replay_from(p, attitude),
         Err(e) => {
-            hprintln!("config refused: {}", e.parameter);
+            hprintln!("config refused: {}", e);
             stop(debug::EXIT_FAILURE)
         }
     }
@@ -327,7 +327,7 @@ fn run() {
     let restored = match CompassPipeline::with_calibration(config(), &learned) {
         Ok(p) => replay_from(p, flight::down).0,
         Err(e) => {
-            hprintln!("calibration refused: {}", e.parameter);
+            hprintln!("calibration refused: {}", e);
             stop(debug::EXIT_FAILURE)
         }
     };

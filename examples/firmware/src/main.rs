@@ -17,10 +17,12 @@
 //!   compass and GNSS drivers run at their own rates (their own interrupts)
 //!   and leave their latest sample for the tick to take: a sample goes into
 //!   one tick only, with its age, and the ticks between carry none.
-//! - **Background loop**: once both in-flight estimators report convergence,
-//!   take [`CompassPipeline::calibration`] (in a critical section), encode it
-//!   with [`persist::to_bytes`] and write the sector (flash writes stall the
-//!   bus, so never in the interrupt).
+//! - **Background loop**: when the status says
+//!   [`Status::CALIBRATION_WORTH_SAVING`] (the hard iron has converged and the
+//!   calibration moved since it was last saved or restored), take
+//!   [`CompassPipeline::calibration`] and [`CompassPipeline::mark_saved`] (in
+//!   a critical section), encode it with [`persist::to_bytes`] and write the
+//!   sector (flash writes stall the bus, so never in the interrupt).
 //!
 //! The estimator state lives in `static`s behind [`cortex_m::interrupt::Mutex`]
 //! and [`RefCell`]: no `static mut`, and the library itself has no `unsafe`.
@@ -75,8 +77,6 @@ static GROUND_RAMP: Mutex<RefCell<Option<GroundRamp>>> = Mutex::new(RefCell::new
 static LATEST: Mutex<Cell<Option<Output>>> = Mutex::new(Cell::new(None));
 /// The background loop is to write the compass's calibration.
 static SAVE_REQUESTED: Mutex<Cell<bool>> = Mutex::new(Cell::new(false));
-/// Whether this boot's converged calibration has been queued already.
-static SAVED: Mutex<Cell<bool>> = Mutex::new(Cell::new(false));
 /// The board's microsecond clock (a free-running timer on real hardware).
 static NOW_US: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
 
@@ -137,7 +137,6 @@ fn boot(cs: &CriticalSection) {
                 start_us: NOW_US.borrow(cs).get(),
             });
     }
-    SAVED.borrow(cs).set(false);
 }
 
 #[exception]
@@ -176,13 +175,9 @@ fn compass_tick(cs: &CriticalSection, time_us: u64) {
     // then coasts on the gyro instead of fusing it.
     board::to_navigation(out.heading_rad.ok(), out.status);
     LATEST.borrow(cs).set(Some(out));
-    let converged = out
-        .status
-        .contains(Status::HARD_IRON_CONVERGED | Status::YAW_BIAS_CONVERGED);
-    if converged && !SAVED.borrow(cs).get() {
+    if out.status.contains(Status::CALIBRATION_WORTH_SAVING) {
         // On a real vehicle, also wait for disarm: flash erase stalls the bus.
         SAVE_REQUESTED.borrow(cs).set(true);
-        SAVED.borrow(cs).set(true);
     }
 }
 
@@ -236,8 +231,12 @@ fn ground_ramp_tick(cs: &CriticalSection, time_us: u64) -> bool {
 fn background() {
     let cal = interrupt::free(|cs| {
         let requested = SAVE_REQUESTED.borrow(cs).replace(false);
-        let compass = COMPASS.borrow(cs).try_borrow().ok()?;
-        requested.then(|| compass.calibration())
+        let mut compass = COMPASS.borrow(cs).try_borrow_mut().ok()?;
+        requested.then(|| {
+            // Taken for writing: the status asks again only once it moves.
+            compass.mark_saved();
+            compass.calibration()
+        })
     });
     let Some(cal) = cal else {
         demo::maybe_finish();
