@@ -126,6 +126,7 @@ pub struct CalendarDate {
 /// Why the field could not be evaluated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum EarthFieldError {
     /// Latitude or longitude not finite or out of range.
     BadPosition,
@@ -144,6 +145,8 @@ impl core::fmt::Display for EarthFieldError {
         })
     }
 }
+
+impl core::error::Error for EarthFieldError {}
 
 /// The model's field at one place and date.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -228,6 +228,7 @@ fn wrap_far(a: f32) -> f32 {
 /// Why an attitude was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum AttitudeError {
     /// A component is NaN or infinite.
     NonFinite,
@@ -249,6 +250,8 @@ impl core::fmt::Display for AttitudeError {
         })
     }
 }
+
+impl core::error::Error for AttitudeError {}
 
 /// Relative tolerance on the norm of a quaternion or down vector: 10 %
 /// covers the drift of any working AHRS and catches a wrong unit or a zero.

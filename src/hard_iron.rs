@@ -400,7 +400,7 @@
 //!   with the prior's covariance (the factor is built over the old one):
 //!   an estimate that claims too little rather than too much.
 
-use crate::error::{ConfigError, check_range};
+use crate::error::{ConfigError, Parameter, check_range};
 use crate::frame::Vec3;
 use crate::math;
 
@@ -568,6 +568,10 @@ pub struct HardIronConfig {
 
 impl HardIronConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         prior_sigma: 0.5,
         restored_sigma: 0.03,
@@ -599,38 +603,43 @@ impl HardIronConfig {
     /// `Ok` when every field is finite and in its documented range, else the
     /// error naming the first one that is not.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("prior_sigma", self.prior_sigma, 0.01, 10.0)?;
-        check_range("restored_sigma", self.restored_sigma, 0.001, 10.0)?;
-        check_range("norm_sigma", self.norm_sigma, 0.001, 0.5)?;
-        check_range("tilt_sigma_rad", self.tilt_sigma_rad, 0.001, 0.5)?;
+        check_range(Parameter::PriorSigma, self.prior_sigma, 0.01, 10.0)?;
+        check_range(Parameter::RestoredSigma, self.restored_sigma, 0.001, 10.0)?;
+        check_range(Parameter::NormSigma, self.norm_sigma, 0.001, 0.5)?;
+        check_range(Parameter::TiltSigmaRad, self.tilt_sigma_rad, 0.001, 0.5)?;
         check_range(
-            "inclination_sigma_rad",
+            Parameter::InclinationSigmaRad,
             self.inclination_sigma_rad,
             0.001,
             0.5,
         )?;
-        check_range("correlation_s", self.correlation_s, 0.0, 60.0)?;
+        check_range(Parameter::CorrelationS, self.correlation_s, 0.0, 60.0)?;
         check_range(
-            "vertical_correlation_s",
+            Parameter::VerticalCorrelationS,
             self.vertical_correlation_s,
             0.0,
             600.0,
         )?;
-        check_range("residual_tau_s", self.residual_tau_s, 1.0, 3600.0)?;
-        check_range("memory_s", self.memory_s, 10.0, 1e6)?;
-        check_range("gate_sigmas", self.gate_sigmas, 2.0, 100.0)?;
-        check_range("apply_sigmas", self.apply_sigmas, 0.0, 10.0)?;
-        check_range("block_s", self.block_s, 0.0, 1.0)?;
+        check_range(Parameter::ResidualTauS, self.residual_tau_s, 1.0, 3600.0)?;
+        check_range(Parameter::MemoryS, self.memory_s, 10.0, 1e6)?;
+        check_range(Parameter::GateSigmas, self.gate_sigmas, 2.0, 100.0)?;
+        check_range(Parameter::ApplySigmas, self.apply_sigmas, 0.0, 10.0)?;
+        check_range(Parameter::BlockS, self.block_s, 0.0, 1.0)?;
         check_range(
-            "min_rotation_rate_rad_s",
+            Parameter::MinRotationRateRadS,
             self.min_rotation_rate_rad_s,
             0.0,
             1.0,
         )?;
-        check_range("spike_threshold", self.spike_threshold, 0.01, 10.0)?;
-        check_range("spike_recovery_s", self.spike_recovery_s, 0.0, 60.0)?;
-        check_range("converged_sigma", self.converged_sigma, 0.001, 1.0)?;
-        check_range("motor_prior_sigma", self.motor_prior_sigma, 0.0, 10.0)?;
+        check_range(Parameter::SpikeThreshold, self.spike_threshold, 0.01, 10.0)?;
+        check_range(Parameter::SpikeRecoveryS, self.spike_recovery_s, 0.0, 60.0)?;
+        check_range(Parameter::ConvergedSigma, self.converged_sigma, 0.001, 1.0)?;
+        check_range(
+            Parameter::MotorPriorSigma,
+            self.motor_prior_sigma,
+            0.0,
+            10.0,
+        )?;
         Ok(())
     }
 }
@@ -656,6 +665,7 @@ pub enum HardIronUpdate {
 /// the caller's decisions.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct HardIronStatus {
     /// The horizontal axes of the estimate and the field strength are known
     /// to [`HardIronConfig::converged_sigma`] or better.
@@ -1017,19 +1027,19 @@ impl HardIronEstimator {
         let mut est = Self::new(config)?;
         if !offset_g.norm_squared().is_finite() {
             return Err(ConfigError {
-                parameter: "offset_g",
+                parameter: Parameter::OffsetG,
             });
         }
         if !motor_field_g.norm_squared().is_finite() {
             return Err(ConfigError {
-                parameter: "motor_field_g",
+                parameter: Parameter::MotorFieldG,
             });
         }
         if let Some(f) = field_strength_g
             && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
         {
             return Err(ConfigError {
-                parameter: "field_strength_g",
+                parameter: Parameter::FieldStrengthG,
             });
         }
         est.prior_offset = offset_g;
@@ -2708,7 +2718,7 @@ mod tests {
         };
         assert_eq!(
             HardIronEstimator::new(bad).err().map(|e| e.parameter),
-            Some("prior_sigma")
+            Some(Parameter::PriorSigma)
         );
         let bad = HardIronConfig {
             gate_sigmas: f32::NAN,
@@ -2716,7 +2726,7 @@ mod tests {
         };
         assert_eq!(
             bad.validate().err().map(|e| e.parameter),
-            Some("gate_sigmas")
+            Some(Parameter::GateSigmas)
         );
     }
 

@@ -68,6 +68,10 @@ pub struct HeadingConfig {
 
 impl HeadingConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         min_horizontal_ratio: 0.05,
         min_nose_horizontal: 0.05,
@@ -83,6 +87,7 @@ impl Default for HeadingConfig {
 /// Why no heading could be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum HeadingError {
     /// The field has a NaN or infinite component, or is so large its square overflows.
     NonFiniteField,
@@ -108,6 +113,8 @@ impl core::fmt::Display for HeadingError {
         })
     }
 }
+
+impl core::error::Error for HeadingError {}
 
 /// Magnetic heading of the body, rad, clockwise from magnetic north, in (-pi, pi].
 ///

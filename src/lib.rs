@@ -164,7 +164,7 @@ pub mod host;
 // fit) names is here at the root; each stage's own types for using it
 // alone, and its status details, stay in its module.
 pub use earth_field::{CalendarDate, EarthField, EarthFieldError, GeoPosition};
-pub use error::{CalibrationError, CalibrationField, ConfigError, InitError};
+pub use error::{CalibrationError, CalibrationField, ConfigError, InitError, Parameter};
 pub use frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
 pub use hard_iron::{HardIronConfig, HardIronEstimator};
 pub use heading::{HeadingConfig, HeadingError, magnetic_heading, true_heading};

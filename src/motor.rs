@@ -125,6 +125,7 @@ pub struct Interference {
 /// Why a model could not be evaluated or restored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum MotorError {
     /// The command of motor `motor` (1-based) is NaN or infinite.
     NonFiniteCommand {

@@ -85,7 +85,7 @@
 
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
-use crate::error::{ConfigError, check_range};
+use crate::error::{ConfigError, Parameter, check_range};
 use crate::frame::Vec3;
 use crate::math;
 use crate::motor::{MAX_REFERENCE_VOLTAGE_V, MotorModel, motor_number, voltage_ratio};
@@ -138,6 +138,10 @@ pub struct MotorFitConfig {
 
 impl MotorFitConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         idle_command: 0.02,
         step_command: 0.02,
@@ -156,7 +160,7 @@ impl Default for MotorFitConfig {
     }
 }
 
-fn check_count(parameter: &'static str, value: u32) -> Result<(), ConfigError> {
+fn check_count(parameter: Parameter, value: u32) -> Result<(), ConfigError> {
     if (10..=100_000_000).contains(&value) {
         Ok(())
     } else {
@@ -167,13 +171,18 @@ fn check_count(parameter: &'static str, value: u32) -> Result<(), ConfigError> {
 impl MotorFitConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("idle_command", self.idle_command, 0.0, 0.5)?;
-        check_range("step_command", self.step_command, f32::MIN_POSITIVE, 1.0)?;
-        check_range("settle_s", self.settle_s, 0.0, 10.0)?;
-        check_range("min_span", self.min_span, f32::MIN_POSITIVE, 1.0)?;
-        check_count("min_samples", self.min_samples)?;
-        check_count("min_baseline_samples", self.min_baseline_samples)?;
-        check_range("max_condition", self.max_condition, 10.0, 1.0e6)?;
+        check_range(Parameter::IdleCommand, self.idle_command, 0.0, 0.5)?;
+        check_range(
+            Parameter::StepCommand,
+            self.step_command,
+            f32::MIN_POSITIVE,
+            1.0,
+        )?;
+        check_range(Parameter::SettleS, self.settle_s, 0.0, 10.0)?;
+        check_range(Parameter::MinSpan, self.min_span, f32::MIN_POSITIVE, 1.0)?;
+        check_count(Parameter::MinSamples, self.min_samples)?;
+        check_count(Parameter::MinBaselineSamples, self.min_baseline_samples)?;
+        check_range(Parameter::MaxCondition, self.max_condition, 10.0, 1.0e6)?;
         Ok(())
     }
 }
@@ -202,6 +211,7 @@ pub enum SampleUse {
 /// Why a sample was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Rejection {
     /// The field or a command is NaN or infinite.
     NonFinite,
@@ -218,9 +228,25 @@ pub enum Rejection {
     SampleLimit,
 }
 
+impl core::fmt::Display for Rejection {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::NonFinite => "field or command is not finite",
+            Self::FieldOutOfRange => "field component beyond MAX_FIELD_G",
+            Self::TimeNotIncreasing => "time is not after the previous sample's",
+            Self::TwoMotorsOn => "more than one motor is running",
+            Self::MissingVoltage => "no plausible supply voltage",
+            Self::SampleLimit => "sample counter is full",
+        })
+    }
+}
+
+impl core::error::Error for Rejection {}
+
 /// Why no model could be fitted, or why a sample broke the procedure.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum FitError {
     /// Fewer than [`MotorFitConfig::min_baseline_samples`] motors-off samples
     /// before the first ramp.
@@ -289,6 +315,8 @@ impl core::fmt::Display for FitError {
     }
 }
 
+impl core::error::Error for FitError {}
+
 /// Fit statistics of one motor on one body axis.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -325,6 +353,7 @@ pub struct MotorFitStats {
 /// The result of a fit.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct MotorFitReport<const N: usize> {
     /// The fitted model, ready for [`MotorModel::interference`].
     pub model: MotorModel<N>,
@@ -1390,8 +1419,8 @@ mod tests {
         ];
         for (cfg, name) in bad {
             assert_eq!(
-                MotorFit::<2>::new(cfg).err(),
-                Some(ConfigError { parameter: name })
+                MotorFit::<2>::new(cfg).err().map(|e| e.parameter.name()),
+                Some(name)
             );
         }
     }

@@ -77,6 +77,7 @@ const CRC: Crc<u32, NoTable> = Crc::<u32, NoTable>::new(&CRC_32_ISO_HDLC);
 /// Why a blob was refused, or could not be written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum PersistError {
     /// The buffer is shorter than the blob: its header (reading), or the
     /// blob for its version and motor count (reading), or the blob to write

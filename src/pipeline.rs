@@ -83,7 +83,9 @@
 //! back to [`CompassPipeline::restore`] after a restart.
 
 use crate::earth_field::EarthField;
-use crate::error::{CalibrationError, CalibrationField, ConfigError, InitError, check_range};
+use crate::error::{
+    CalibrationError, CalibrationField, ConfigError, InitError, Parameter, check_range,
+};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos_per_nose};
@@ -114,6 +116,10 @@ pub struct DisturbanceConfig {
 
 impl DisturbanceConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         field_tolerance: 0.08,
         inclination_tolerance_rad: 0.1,
@@ -129,6 +135,11 @@ impl Default for DisturbanceConfig {
 }
 
 /// Everything the pipeline is configured with.
+///
+/// Built by struct update from [`PipelineConfig::DEFAULT`] (or
+/// `PipelineConfig::default()`), e.g.
+/// `PipelineConfig { declination_rad: Some(0.05), ..PipelineConfig::DEFAULT }`,
+/// and checked when a pipeline is started with it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PipelineConfig {
@@ -176,6 +187,10 @@ pub struct PipelineConfig {
 
 impl PipelineConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         declination_rad: None,
         learn_min_command: 0.1,
@@ -200,47 +215,62 @@ impl PipelineConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         if let Some(d) = self.declination_rad {
             check_range(
-                "declination_rad",
+                Parameter::DeclinationRad,
                 d,
                 -core::f32::consts::PI,
                 core::f32::consts::PI,
             )?;
         }
-        check_range("learn_min_command", self.learn_min_command, 0.0, 1.0)?;
+        check_range(Parameter::LearnMinCommand, self.learn_min_command, 0.0, 1.0)?;
         // |g(u)| <= |c1| + |c2| + |c3| on [0, 1]: within what the hard-iron
         // stage accepts as a motor term.
         let reach: f32 = self.motor_shape.iter().map(|c| c.abs()).sum();
-        check_range("motor_shape", reach, 0.0, crate::hard_iron::MAX_MOTOR_TERM)?;
         check_range(
-            "heading.min_horizontal_ratio",
+            Parameter::MotorShape,
+            reach,
+            0.0,
+            crate::hard_iron::MAX_MOTOR_TERM,
+        )?;
+        check_range(
+            Parameter::HeadingMinHorizontalRatio,
             self.heading.min_horizontal_ratio,
             0.0,
             1.0,
         )?;
         check_range(
-            "heading.min_nose_horizontal",
+            Parameter::HeadingMinNoseHorizontal,
             self.heading.min_nose_horizontal,
             0.0,
             1.0,
         )?;
         let d = &self.disturbance;
-        check_range("disturbance.field_tolerance", d.field_tolerance, 1e-3, 10.0)?;
         check_range(
-            "disturbance.inclination_tolerance_rad",
+            Parameter::DisturbanceFieldTolerance,
+            d.field_tolerance,
+            1e-3,
+            10.0,
+        )?;
+        check_range(
+            Parameter::DisturbanceInclinationToleranceRad,
             d.inclination_tolerance_rad,
             1e-3,
             3.2,
         )?;
         check_range(
-            "disturbance.inclination_tau_s",
+            Parameter::DisturbanceInclinationTauS,
             d.inclination_tau_s,
             1e-2,
             1e6,
         )?;
-        check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
-        check_range("field_filter_tau_s", self.field_filter_tau_s, 0.0, 10.0)?;
-        check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
-        check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
+        check_range(Parameter::DisturbanceRecoveryS, d.recovery_s, 0.0, 1e6)?;
+        check_range(
+            Parameter::FieldFilterTauS,
+            self.field_filter_tau_s,
+            0.0,
+            10.0,
+        )?;
+        check_range(Parameter::MaxDtS, self.max_dt_s, 1e-4, 10.0)?;
+        check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
         Ok(())
     }
 }
@@ -348,6 +378,7 @@ impl<const N: usize> Tick<N> {
 /// Why a tick was rejected whole.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum TickError {
     /// The pipeline is idle ([`CompassPipeline::idle`]): not started with
     /// [`CompassPipeline::init`] or [`CompassPipeline::init_with_calibration`].
@@ -364,9 +395,35 @@ pub enum TickError {
     Motor(MotorError),
 }
 
+impl core::fmt::Display for TickError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::NotStarted => f.write_str("the compass pipeline is not started"),
+            Self::TimeNotIncreasing => {
+                f.write_str("tick time is not later than the previous tick's")
+            }
+            Self::NonFiniteField => f.write_str("compass field is not finite"),
+            Self::FieldOutOfRange => f.write_str("compass field is zero or beyond max_field_g"),
+            Self::Attitude(e) => write!(f, "attitude: {e}"),
+            Self::Motor(e) => write!(f, "motor commands: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for TickError {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            Self::Attitude(e) => Some(e),
+            Self::Motor(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
 /// Why an output carries no heading.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum NoHeading {
     /// The tick was rejected.
     Rejected(TickError),
@@ -376,6 +433,27 @@ pub enum NoHeading {
     NoField,
     /// The geometry gives no heading (near a pole, nose vertical, ...).
     Heading(HeadingError),
+}
+
+impl core::fmt::Display for NoHeading {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Rejected(e) => write!(f, "tick rejected: {e}"),
+            Self::Spike => f.write_str("compass sample rejected as a spike"),
+            Self::NoField => f.write_str("no compass sample yet"),
+            Self::Heading(e) => write!(f, "no heading: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for NoHeading {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            Self::Rejected(e) => Some(e),
+            Self::Heading(e) => Some(e),
+            _ => None,
+        }
+    }
 }
 
 bitflags::bitflags! {
@@ -436,6 +514,7 @@ impl defmt::Format for Status {
 /// What one step gives back.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct Output {
     /// True heading, rad, clockwise from true north, (-pi, pi]; or why there is none.
     pub heading_rad: Result<f32, NoHeading>,
@@ -496,6 +575,7 @@ impl<const N: usize> Calibration<N> {
 /// A diagnostic view of the whole pipeline, for logs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct Diagnostics {
     /// Hard-iron stage.
     pub hard_iron: HardIronStatus,
@@ -715,7 +795,7 @@ impl<const N: usize> CompassPipeline<N> {
         config.validate()?;
         let declination =
             Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
-                parameter: "declination_rad",
+                parameter: Parameter::DeclinationRad,
             })?;
         *self = Self::idle();
         self.config = Settings {

@@ -14,12 +14,12 @@
 //! the learner off; the heading is within 0.93-1.14x of the same vehicle
 //! flown with its ramp fitted.
 
-use multirotor_compass::Vec3;
 use multirotor_compass::hard_iron::HardIronConfig;
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, Simulator};
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig};
+use multirotor_compass::{InitError, Parameter, Vec3};
 
 const N: usize = 6;
 const SEEDS: u64 = 10;
@@ -230,10 +230,10 @@ fn a_motor_shape_beyond_the_accepted_terms_is_refused() {
         };
         let err = CompassPipeline::<N>::new(config, MotorModel::zero()).err();
         let parameter = match err {
-            Some(multirotor_compass::InitError::Config(e)) => Some(e.parameter),
+            Some(InitError::Config(e)) => Some(e.parameter),
             _ => None,
         };
-        assert_eq!(parameter, Some("motor_shape"), "{shape:?}");
+        assert_eq!(parameter, Some(Parameter::MotorShape), "{shape:?}");
     }
     let config = PipelineConfig {
         motor_shape: [0.5, 0.0, 0.5],

@@ -35,6 +35,8 @@ impl core::fmt::Display for EvalError {
     }
 }
 
+impl std::error::Error for EvalError {}
+
 /// Fits the motor model of `vehicle` on its simulated ground ramp.
 pub fn fit_motor_model<const N: usize>(
     vehicle: &Vehicle,

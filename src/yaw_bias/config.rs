@@ -2,7 +2,7 @@
 //! default, range and reason, and the check of all of them.
 
 use super::MAX_LATENCY_S;
-use crate::error::{ConfigError, check_range};
+use crate::error::{ConfigError, Parameter, check_range};
 
 /// Tuning of [`YawBiasEstimator`]. Validated once by [`YawBiasConfig::validate`]
 /// (called by the constructors).
@@ -138,6 +138,10 @@ pub struct YawBiasConfig {
 
 impl YawBiasConfig {
     /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
     pub const DEFAULT: Self = Self {
         gnss_latency_s: 0.1,
         gnss_latency_sigma_s: 0.1,
@@ -175,39 +179,67 @@ impl Default for YawBiasConfig {
 impl YawBiasConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("gnss_latency_s", self.gnss_latency_s, 0.0, MAX_LATENCY_S)?;
-        check_range("gnss_latency_sigma_s", self.gnss_latency_sigma_s, 0.0, 1.0)?;
         check_range(
-            "gnss_velocity_noise_m_s",
+            Parameter::GnssLatencyS,
+            self.gnss_latency_s,
+            0.0,
+            MAX_LATENCY_S,
+        )?;
+        check_range(
+            Parameter::GnssLatencySigmaS,
+            self.gnss_latency_sigma_s,
+            0.0,
+            1.0,
+        )?;
+        check_range(
+            Parameter::GnssVelocityNoiseMS,
             self.gnss_velocity_noise_m_s,
             0.005,
             2.0,
         )?;
-        check_positive("max_speed_accuracy_m_s", self.max_speed_accuracy_m_s, 100.0)?;
-        check_range("max_gnss_gap_s", self.max_gnss_gap_s, 0.05, 10.0)?;
-        check_range("max_accel_m_s2", self.max_accel_m_s2, 1.0, 100.0)?;
-        check_positive("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s, 10.0)?;
-        check_range("accel_snr", self.accel_snr, 1.0, 100.0)?;
         check_positive(
-            "accel_magnitude_tolerance",
+            Parameter::MaxSpeedAccuracyMS,
+            self.max_speed_accuracy_m_s,
+            100.0,
+        )?;
+        check_range(Parameter::MaxGnssGapS, self.max_gnss_gap_s, 0.05, 10.0)?;
+        check_range(Parameter::MaxAccelMS2, self.max_accel_m_s2, 1.0, 100.0)?;
+        check_positive(Parameter::MaxYawRateRadS, self.max_yaw_rate_rad_s, 10.0)?;
+        check_range(Parameter::AccelSnr, self.accel_snr, 1.0, 100.0)?;
+        check_positive(
+            Parameter::AccelMagnitudeTolerance,
             self.accel_magnitude_tolerance,
             1.0,
         )?;
-        check_range("accel_error_m_s2", self.accel_error_m_s2, 0.0, 2.0)?;
-        check_range("course_gain", self.course_gain, 0.0, 1.0)?;
-        check_range("course_noise_max_rad", self.course_noise_max_rad, 0.01, 1.0)?;
-        check_positive("rest_speed_m_s", self.rest_speed_m_s, 5.0)?;
-        check_range("min_push_accel_m_s2", self.min_push_accel_m_s2, 0.0, 20.0)?;
-        check_positive("course_sigma_floor_rad", self.course_sigma_floor_rad, 1.0)?;
-        check_positive("course_window_s", self.course_window_s, 10.0)?;
-        check_positive("max_slew_rad_s", self.max_slew_rad_s, 100.0)?;
-        check_positive("min_sigma_rad", self.min_sigma_rad, 1.0)?;
-        check_positive("initial_sigma_rad", self.initial_sigma_rad, 10.0)?;
-        check_positive("restore_sigma_rad", self.restore_sigma_rad, 10.0)?;
-        check_positive("converged_sigma_rad", self.converged_sigma_rad, 1.0)?;
-        check_positive("min_consistency", self.min_consistency, 1.0)?;
+        check_range(Parameter::AccelErrorMS2, self.accel_error_m_s2, 0.0, 2.0)?;
+        check_range(Parameter::CourseGain, self.course_gain, 0.0, 1.0)?;
         check_range(
-            "prior_conflict_sigmas",
+            Parameter::CourseNoiseMaxRad,
+            self.course_noise_max_rad,
+            0.01,
+            1.0,
+        )?;
+        check_positive(Parameter::RestSpeedMS, self.rest_speed_m_s, 5.0)?;
+        check_range(
+            Parameter::MinPushAccelMS2,
+            self.min_push_accel_m_s2,
+            0.0,
+            20.0,
+        )?;
+        check_positive(
+            Parameter::CourseSigmaFloorRad,
+            self.course_sigma_floor_rad,
+            1.0,
+        )?;
+        check_positive(Parameter::CourseWindowS, self.course_window_s, 10.0)?;
+        check_positive(Parameter::MaxSlewRadS, self.max_slew_rad_s, 100.0)?;
+        check_positive(Parameter::MinSigmaRad, self.min_sigma_rad, 1.0)?;
+        check_positive(Parameter::InitialSigmaRad, self.initial_sigma_rad, 10.0)?;
+        check_positive(Parameter::RestoreSigmaRad, self.restore_sigma_rad, 10.0)?;
+        check_positive(Parameter::ConvergedSigmaRad, self.converged_sigma_rad, 1.0)?;
+        check_positive(Parameter::MinConsistency, self.min_consistency, 1.0)?;
+        check_range(
+            Parameter::PriorConflictSigmas,
             self.prior_conflict_sigmas,
             1.0,
             100.0,
@@ -216,7 +248,7 @@ impl YawBiasConfig {
     }
 }
 
-fn check_positive(parameter: &'static str, value: f32, hi: f32) -> Result<(), ConfigError> {
+fn check_positive(parameter: Parameter, value: f32, hi: f32) -> Result<(), ConfigError> {
     check_range(parameter, value, 0.0, hi)?;
     if value > 0.0 {
         Ok(())
@@ -407,14 +439,14 @@ mod tests {
         ];
         for (name, cfg) in cases {
             assert_eq!(
-                YawBiasEstimator::new(cfg).err(),
-                Some(ConfigError { parameter: name })
+                YawBiasEstimator::new(cfg).err().map(|e| e.parameter.name()),
+                Some(name)
             );
         }
         assert_eq!(
             YawBiasEstimator::restore(d, f32::NAN).err(),
             Some(ConfigError {
-                parameter: "bias_rad"
+                parameter: Parameter::BiasRad
             })
         );
     }

@@ -190,7 +190,7 @@ pub use course::{course_error, course_rad};
 pub use gnss::{GnssVelocity, MAX_SPEED_M_S, OUTLIER_RECOVERY};
 pub use latency::{DELAY_STEP_S, DELAYS, MAX_LATENCY_S, SNAPSHOT_SPACING_S, SNAPSHOTS};
 
-use crate::error::ConfigError;
+use crate::error::{ConfigError, Parameter};
 use crate::frame::{Tilt, Vec3, level_to_ne, wrap_pi};
 use crate::math;
 
@@ -236,6 +236,7 @@ pub struct YawBiasInput {
 /// Why a tick was refused. The state is unchanged.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum YawBiasInputError {
     /// A number in the input is NaN or infinite.
     NonFinite,
@@ -251,6 +252,8 @@ impl core::fmt::Display for YawBiasInputError {
         })
     }
 }
+
+impl core::error::Error for YawBiasInputError {}
 
 /// Why a GNSS sample gave no vote to a method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -320,6 +323,7 @@ pub enum YawBiasUpdate {
 /// A snapshot for logs and health checks.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct YawBiasStatus {
     /// `rho_hat` as applied, rad.
     pub bias_rad: f32,
@@ -520,7 +524,7 @@ impl YawBiasEstimator {
         config.validate()?;
         if !bias_rad.is_finite() {
             return Err(ConfigError {
-                parameter: "bias_rad",
+                parameter: Parameter::BiasRad,
             });
         }
         let info = 1.0 / (config.restore_sigma_rad * config.restore_sigma_rad);
@@ -1266,15 +1270,17 @@ mod tests {
     fn state_is_small() {
         let size = core::mem::size_of::<YawBiasEstimator>();
         let config = core::mem::size_of::<YawBiasConfig>();
-        // Of the 428 bytes besides the configuration, the latency takes 164:
+        // Of the 432 bytes besides the configuration, the latency takes 164:
         // the ring of eight snapshots (96 bytes, 60 more than the three a
         // fixed latency needed), the bank of seven cumulative forces (56) and
         // their costs (28). Four hold the output's goal, kept so that the
         // every-tick slew takes no root, and 100 a GNSS sample taken on its
-        // tick whose votes wait for the next (its seven forces among them).
-        assert!(size <= 524, "{size} bytes");
+        // tick whose votes wait for the next (its seven forces among them),
+        // with a tag byte of its own (4 with padding: no niche, so that the
+        // idle state is all zeros).
+        assert!(size <= 528, "{size} bytes");
         assert!(
-            size - config <= 428,
+            size - config <= 432,
             "{} bytes besides the configuration",
             size - config
         );
