@@ -157,7 +157,7 @@ fn run() -> Result<(), String> {
         deg(diagnostics.inclination_rad)
     );
     let hi = &diagnostics.hard_iron;
-    let (m, e, sd) = (hi.motor_field_g, hi.motor_estimate_g, hi.motor_sigma_g);
+    let (m, e, sd) = (hi.motor_collective_g, hi.motor_estimate_g, hi.motor_sigma_g);
     println!(
         "collective motor field at motor term 1: applied ({:.4}, {:.4}, {:.4}) G, estimate ({:.4}, {:.4}, {:.4}) +- ({:.4}, {:.4}, {:.4}) G, reference term {}",
         m.x,

@@ -119,13 +119,14 @@ impl Vec3 {
         self.x * 0.0 + self.y * 0.0 + self.z * 0.0 == 0.0
     }
 
-    /// Component `i` (0, 1 or 2); any other index gives `z`, so this never panics.
+    /// Component `i` (0 `x`, 1 `y`, 2 `z`); `None` for any other index.
     #[inline]
-    pub fn get(self, i: usize) -> f32 {
+    pub fn get(self, i: usize) -> Option<f32> {
         match i {
-            0 => self.x,
-            1 => self.y,
-            _ => self.z,
+            0 => Some(self.x),
+            1 => Some(self.y),
+            2 => Some(self.z),
+            _ => None,
         }
     }
 
@@ -139,6 +140,20 @@ impl Vec3 {
         } else {
             self
         }
+    }
+}
+
+impl From<[f32; 3]> for Vec3 {
+    /// `[x, y, z]`.
+    fn from(a: [f32; 3]) -> Self {
+        Self::from_array(a)
+    }
+}
+
+impl From<Vec3> for [f32; 3] {
+    /// `[x, y, z]`.
+    fn from(v: Vec3) -> Self {
+        v.to_array()
     }
 }
 
@@ -433,6 +448,18 @@ pub fn level_to_ne(x_l: f32, y_l: f32, sin_psi: f32, cos_psi: f32) -> (f32, f32)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vec3_converts_from_and_to_arrays_and_get_names_only_its_axes() {
+        let v = Vec3::from([1.0, 2.0, 3.0]);
+        assert_eq!(v, Vec3::new(1.0, 2.0, 3.0));
+        assert_eq!(<[f32; 3]>::from(v), [1.0, 2.0, 3.0]);
+        assert_eq!(
+            (0..4).map(|i| v.get(i)).collect::<heapless::Vec<_, 4>>(),
+            [Some(1.0), Some(2.0), Some(3.0), None]
+        );
+        assert_eq!(v.get(usize::MAX), None);
+    }
 
     #[test]
     fn rsqrt_near_one_is_exact_to_rounding_over_the_unit_range() {

@@ -678,8 +678,8 @@ pub struct HardIronStatus {
     /// [`HardIronEstimator::offset_g`]).
     pub estimate_g: Vec3,
     /// The collective motor field at motor term `h = 1` as applied, gauss
-    /// ([`HardIronEstimator::motor_field_g`]).
-    pub motor_field_g: Vec3,
+    /// ([`HardIronEstimator::motor_collective_g`]).
+    pub motor_collective_g: Vec3,
     /// Its estimate before shrinking, gauss.
     pub motor_estimate_g: Vec3,
     /// 1-sigma of the motor field on each body axis, gauss.
@@ -1086,12 +1086,12 @@ impl HardIronEstimator {
 
     /// The collective motor field applied per unit of the motor term `h`,
     /// body FRD, gauss: zero until the flight's data support it.
-    pub fn motor_field_g(&self) -> Vec3 {
+    pub fn motor_collective_g(&self) -> Vec3 {
         self.applied_motor
     }
 
     /// The whole offset applied at motor term `h`: `offset_g() + h
-    /// motor_field_g()`, gauss.
+    /// motor_collective_g()`, gauss.
     pub fn correction_at(&self, motor_term: f32) -> Vec3 {
         self.applied + self.applied_motor * (motor_term - self.h0)
     }
@@ -1182,7 +1182,7 @@ impl HardIronEstimator {
             converged: self.converged,
             sigma_g: self.sigma,
             estimate_g: self.s() - self.prior_offset,
-            motor_field_g: self.applied_motor,
+            motor_collective_g: self.applied_motor,
             motor_estimate_g: self.m(),
             motor_sigma_g: self.motor_sigma,
             motor_reference: (self.h_ref_s > 0.0).then_some(self.h_ref),

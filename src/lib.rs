@@ -46,12 +46,7 @@
 //!         tick = tick.with_field(Vec3::new(0.21, 0.02, 0.43)); // 100 Hz compass, gauss
 //!     }
 //!     if i % 80 == 0 {
-//!         let gnss = GnssVelocity {
-//!             north_m_s: 3.0,
-//!             east_m_s: 0.0,
-//!             down_m_s: 0.0,
-//!             speed_accuracy_m_s: Some(0.3),
-//!         };
+//!         let gnss = GnssVelocity::new(3.0, 0.0).with_speed_accuracy_m_s(0.3);
 //!         tick = tick.with_gnss(gnss); // 5 Hz GNSS velocity
 //!     }
 //!     let out = compass.step(&tick);

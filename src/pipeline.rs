@@ -139,7 +139,7 @@ impl Default for DisturbanceConfig {
 /// Built by struct update from [`PipelineConfig::DEFAULT`] (or
 /// `PipelineConfig::default()`), e.g.
 /// `PipelineConfig { declination_rad: Some(0.05), ..PipelineConfig::DEFAULT }`,
-/// and checked when a pipeline is started with it.
+/// and checked by [`validate`](Self::validate) when a pipeline is started with it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PipelineConfig {
@@ -212,7 +212,11 @@ impl Default for PipelineConfig {
 }
 
 impl PipelineConfig {
-    fn validate(&self) -> Result<(), ConfigError> {
+    /// `Ok` when every field, the stages' configurations included, is
+    /// finite and in its documented range; else the error naming the first
+    /// that is not. The constructors call it; firmware may call it on a
+    /// configuration read from its parameter store.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if let Some(d) = self.declination_rad {
             check_range(
                 Parameter::DeclinationRad,
@@ -271,7 +275,8 @@ impl PipelineConfig {
         )?;
         check_range(Parameter::MaxDtS, self.max_dt_s, 1e-4, 10.0)?;
         check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
-        Ok(())
+        self.hard_iron.validate()?;
+        self.yaw_bias.validate()
     }
 }
 
@@ -369,7 +374,7 @@ impl<const N: usize> Tick<N> {
 
     /// With the pilot's forward-only stick report.
     #[must_use]
-    pub const fn with_fwd_only(mut self, forward_only: bool) -> Self {
+    pub const fn with_forward_only(mut self, forward_only: bool) -> Self {
         self.forward_only = Some(forward_only);
         self
     }
@@ -527,7 +532,7 @@ pub struct Output {
     /// last compass sample (at its motor commands), body FRD, gauss: zero
     /// until the flight's data support one. The whole body-frame correction
     /// is the motor model's field, `hard_iron_g` and this.
-    pub learned_motor_g: Vec3,
+    pub motor_collective_g: Vec3,
     /// Current heading-bias estimate `rho_hat`, rad.
     pub yaw_bias_rad: f32,
     /// Age of the compass sample behind the heading, s: 0 on a tick with a
@@ -897,7 +902,7 @@ impl<const N: usize> CompassPipeline<N> {
     pub fn mark_saved(&mut self) {
         self.saved = Some(Saved {
             hard_iron_g: self.hard_iron.offset_g(),
-            motor_collective_g: self.hard_iron.motor_field_g(),
+            motor_collective_g: self.hard_iron.motor_collective_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
         });
         self.worth_saving = false;
@@ -917,7 +922,10 @@ impl<const N: usize> CompassPipeline<N> {
             .map_or(0.0, |b| SAVE_FIELD_FRACTION * b);
         let moved = |a: Vec3, b: Vec3| (a - b).norm_squared() > limit * limit;
         moved(self.hard_iron.offset_g(), saved.hard_iron_g)
-            || moved(self.hard_iron.motor_field_g(), saved.motor_collective_g)
+            || moved(
+                self.hard_iron.motor_collective_g(),
+                saved.motor_collective_g,
+            )
             || (self.yaw_bias.is_converged()
                 && crate::frame::wrap_pi(self.yaw_bias.bias_rad() - saved.yaw_bias_rad).abs()
                     > SAVE_YAW_BIAS_RAD)
@@ -977,7 +985,7 @@ impl<const N: usize> CompassPipeline<N> {
         Calibration {
             motor: self.motor,
             hard_iron_g: self.hard_iron.offset_g(),
-            motor_collective_g: self.hard_iron.motor_field_g(),
+            motor_collective_g: self.hard_iron.motor_collective_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_strength_g: self.hard_iron.field_strength_g(),
             inclination_rad: self.inclination.map(|i| i.rad),
@@ -1260,7 +1268,7 @@ impl<const N: usize> CompassPipeline<N> {
             heading_rad,
             field_g: self.last_field,
             hard_iron_g: self.hard_iron.offset_g(),
-            learned_motor_g: self.hard_iron.motor_field_g() * self.motor_term,
+            motor_collective_g: self.hard_iron.motor_collective_g() * self.motor_term,
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_age_s: self.field_age_s,
             status,

@@ -297,7 +297,7 @@ fn non_finite_optional_inputs_are_dropped() {
     let nan_gnss = GnssVelocity {
         north_m_s: f32::NAN,
         east_m_s: 1.0,
-        down_m_s: 0.0,
+        down_m_s: None,
         speed_accuracy_m_s: None,
     };
     assert_dropped(|t| t.gnss = Some(nan_gnss), |t| t.gnss = None, "NaN GNSS");

@@ -99,7 +99,7 @@ fn gnss() -> impl Strategy<Value = Option<GnssVelocity>> {
             .prop_map(|(n, e, d, acc)| GnssVelocity {
                 north_m_s: n,
                 east_m_s: e,
-                down_m_s: d,
+                down_m_s: Some(d),
                 speed_accuracy_m_s: acc,
             }),
     )

@@ -364,7 +364,7 @@ fn state_is_small_and_fixed_and_counters_saturate() {
         gnss: Some(GnssVelocity {
             north_m_s: 1000.0,
             east_m_s: 0.0,
-            down_m_s: 0.0,
+            down_m_s: None,
             speed_accuracy_m_s: None,
         }),
         forward_only: None,

@@ -210,7 +210,7 @@ fn a_learned_motor_field_is_restored_and_kept_in_hover() {
     }
     let out = first_out.expect("ticks");
     assert!(
-        out.learned_motor_g.norm() > 0.0,
+        out.motor_collective_g.norm() > 0.0,
         "the restored motor field is applied from the first sample"
     );
     let moved = (p.calibration().motor_collective_g - saved.motor_collective_g).norm();

@@ -169,7 +169,7 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
     let field = f64::from(strengths[strengths.len() / 2]);
     let end = &outputs[last.expect("scored rows")];
     let d = end.hard_iron_g - ap;
-    // The final correction: `learned_motor_g` is the motor field at the
+    // The final correction: `motor_collective_g` is the motor field at the
     // last compass sample's motor term.
     let h_end = trace.rows[last.unwrap()..]
         .iter()
@@ -177,7 +177,7 @@ fn score(name: &str, trace: &Trace, outputs: &[Output]) -> Score {
         .find(|r| r.mag_g.is_some())
         .map_or(0.0, motor_term);
     let m = if h_end > 1e-3 {
-        end.learned_motor_g * (1.0 / h_end)
+        end.motor_collective_g * (1.0 / h_end)
     } else {
         Vec3::ZERO
     };

@@ -677,7 +677,7 @@ fn inconsistent_votes_leave_the_applied_bias_alone() {
             Some(GnssVelocity {
                 north_m_s: v[0],
                 east_m_s: v[1],
-                down_m_s: 0.0,
+                down_m_s: None,
                 speed_accuracy_m_s: None,
             })
         } else {

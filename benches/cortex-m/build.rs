@@ -79,7 +79,10 @@ fn main() {
         let mut flags = 0;
         if let Some(g) = t.gnss {
             flags |= record::GNSS;
-            put_f32s(&mut gnss, &[g.north_m_s, g.east_m_s, g.down_m_s]);
+            put_f32s(
+                &mut gnss,
+                &[g.north_m_s, g.east_m_s, g.down_m_s.unwrap_or(0.0)],
+            );
         }
         if let Some(f) = t.forward_only {
             flags |= record::FWD_KNOWN | if f { record::FWD_ONLY } else { 0 };

@@ -56,7 +56,7 @@ fn check(bytes: &[u8]) {
     assert!(
         out.field_g.is_finite()
             && out.hard_iron_g.is_finite()
-            && out.learned_motor_g.is_finite()
+            && out.motor_collective_g.is_finite()
             && out.yaw_bias_rad.is_finite(),
         "non-finite output {out:?} from {cal:?}"
     );

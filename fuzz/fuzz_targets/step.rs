@@ -152,7 +152,7 @@ impl Bytes<'_> {
             Some(GnssVelocity {
                 north_m_s: self.f32(-10.0, 10.0)?,
                 east_m_s: self.f32(-10.0, 10.0)?,
-                down_m_s: self.f32(-2.0, 2.0)?,
+                down_m_s: Some(self.f32(-2.0, 2.0)?),
                 speed_accuracy_m_s: if opt & 4 != 0 {
                     Some(self.f32(0.0, 1.0)?)
                 } else {
@@ -215,9 +215,9 @@ fn check_output(out: &Output) {
         out.hard_iron_g
     );
     assert!(
-        out.learned_motor_g.is_finite(),
+        out.motor_collective_g.is_finite(),
         "non-finite learned motor field {:?}",
-        out.learned_motor_g
+        out.motor_collective_g
     );
     assert!(
         out.yaw_bias_rad.is_finite(),

@@ -220,7 +220,7 @@ pub fn fly_with<const N: usize>(
             row.mag_g.and_then(heading),
             row.mag_g.and_then(|b| heading(b - motor)),
             row.mag_g
-                .and_then(|b| heading(b - motor - out.hard_iron_g - out.learned_motor_g)),
+                .and_then(|b| heading(b - motor - out.hard_iron_g - out.motor_collective_g)),
             out.heading_rad.ok(),
         ];
         for (e, h) in rec.stage_error_deg.iter_mut().zip(stages) {
@@ -234,7 +234,7 @@ pub fn fly_with<const N: usize>(
         rec.motor_field_pct
             .push(100.0 * f64::from(st.truth.motor_g.norm()) / field);
         rec.motor_residual_pct.push(
-            100.0 * f64::from((motor + out.learned_motor_g - st.truth.motor_g).norm()) / field,
+            100.0 * f64::from((motor + out.motor_collective_g - st.truth.motor_g).norm()) / field,
         );
         rec.outputs.push(out);
     }

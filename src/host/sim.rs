@@ -1144,7 +1144,7 @@ impl Simulator {
         };
         let mut mag = [0.0; 3];
         for (k, m) in mag.iter_mut().enumerate() {
-            *m = seen[k] + hi.get(k) as f64 + motor_g[k];
+            *m = seen[k] + f64::from(hi.get(k).unwrap_or(0.0)) + motor_g[k];
         }
         let [mr, mp, my] = self.sc.sensors.mag_misalignment_rad.map(f64::from);
         let misaligned = (mr != 0.0 || mp != 0.0 || my != 0.0).then(|| rot(mr, mp, my));

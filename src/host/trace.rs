@@ -216,7 +216,7 @@ impl TraceRow {
         self.vel_ned_m_s.map(|v| crate::yaw_bias::GnssVelocity {
             north_m_s: v[0],
             east_m_s: v[1],
-            down_m_s: v[2],
+            down_m_s: Some(v[2]),
             speed_accuracy_m_s: None,
         })
     }

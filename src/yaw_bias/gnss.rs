@@ -56,17 +56,44 @@ pub struct GnssVelocity {
     pub north_m_s: f32,
     /// East velocity, m/s.
     pub east_m_s: f32,
-    /// Down velocity, m/s (not used; carried for completeness).
-    pub down_m_s: f32,
+    /// Down velocity, m/s, when given: not used by the estimator, checked
+    /// (a non-finite one drops the sample) and carried for logs.
+    pub down_m_s: Option<f32>,
     /// The receiver's speed accuracy estimate (1 sigma), m/s, if it reports one.
     pub speed_accuracy_m_s: Option<f32>,
 }
 
 impl GnssVelocity {
+    /// A sample of the north and east velocity, m/s, with no down velocity
+    /// and no reported accuracy (add them with the `with_*` methods).
+    pub const fn new(north_m_s: f32, east_m_s: f32) -> Self {
+        Self {
+            north_m_s,
+            east_m_s,
+            down_m_s: None,
+            speed_accuracy_m_s: None,
+        }
+    }
+
+    /// With the down velocity, m/s.
+    #[must_use]
+    pub const fn with_down_m_s(mut self, down_m_s: f32) -> Self {
+        self.down_m_s = Some(down_m_s);
+        self
+    }
+
+    /// With the receiver's speed accuracy (1 sigma), m/s.
+    #[must_use]
+    pub const fn with_speed_accuracy_m_s(mut self, accuracy_m_s: f32) -> Self {
+        self.speed_accuracy_m_s = Some(accuracy_m_s);
+        self
+    }
+
     /// `true` when every value present is finite.
     #[inline]
     pub fn is_finite(&self) -> bool {
-        Vec3::new(self.north_m_s, self.east_m_s, self.down_m_s).is_finite()
+        let down = self.down_m_s.unwrap_or(0.0);
+        Vec3::new(self.north_m_s, self.east_m_s, down).is_finite()
             && self.speed_accuracy_m_s.is_none_or(math::is_finite)
     }
 }
@@ -201,7 +228,7 @@ mod tests {
                 input.gnss = (k % 40 == 39).then_some(GnssVelocity {
                     north_m_s: v.x,
                     east_m_s: v.y,
-                    down_m_s: 0.0,
+                    down_m_s: None,
                     speed_accuracy_m_s: None,
                 });
                 // A 200 ms dropout right after the glitch.

@@ -1149,7 +1149,7 @@ mod tests {
             gnss: Some(GnssVelocity {
                 north_m_s: 1.0,
                 east_m_s: 0.0,
-                down_m_s: 0.0,
+                down_m_s: None,
                 speed_accuracy_m_s: None,
             }),
             forward_only: Some(true),
@@ -1175,7 +1175,7 @@ mod tests {
             gnss: Some(GnssVelocity {
                 north_m_s: 1.0,
                 east_m_s: 0.0,
-                down_m_s: 0.0,
+                down_m_s: None,
                 speed_accuracy_m_s: Some(0.1),
             }),
             forward_only: Some(true),
@@ -1200,7 +1200,10 @@ mod tests {
         });
         bad[6].gyro_rad_s = Some(Vec3::new(0.0, nan, 0.0));
         bad[7].accel_m_s2 = Some(Vec3::new(0.0, 0.0, -inf));
-        bad[8].gnss = good.gnss.map(|g| GnssVelocity { down_m_s: nan, ..g });
+        bad[8].gnss = good.gnss.map(|g| GnssVelocity {
+            down_m_s: Some(nan),
+            ..g
+        });
         for (i, b) in bad.iter().enumerate() {
             let out = est.update(b, true);
             assert!(
@@ -1228,7 +1231,7 @@ mod tests {
                 gnss: (k % 40 == 0).then_some(GnssVelocity {
                     north_m_s: huge,
                     east_m_s: -huge,
-                    down_m_s: huge,
+                    down_m_s: Some(huge),
                     speed_accuracy_m_s: Some(0.0),
                 }),
                 forward_only: None,

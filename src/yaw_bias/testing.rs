@@ -54,7 +54,7 @@ pub(super) fn late_gnss(
         GnssVelocity {
             north_m_s: old * c + 0.05 * rng.gauss(),
             east_m_s: old * s + 0.05 * rng.gauss(),
-            down_m_s: 0.0,
+            down_m_s: None,
             speed_accuracy_m_s: None,
         }
     })

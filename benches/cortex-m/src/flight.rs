@@ -107,7 +107,7 @@ impl Iterator for Flight {
             self.gnss.next().map(|g| GnssVelocity {
                 north_m_s: f32_at(g, 0),
                 east_m_s: f32_at(g, 4),
-                down_m_s: f32_at(g, 8),
+                down_m_s: Some(f32_at(g, 8)),
                 speed_accuracy_m_s: None,
             })
         } else {
