@@ -667,7 +667,7 @@ impl<const N: usize> CompassPipeline<N> {
     /// // At boot: started in place.
     /// compass.init(PipelineConfig::DEFAULT, MotorModel::zero())?;
     /// assert!(compass.is_started());
-    /// # Ok::<(), multirotor_compass::ConfigError>(())
+    /// # Ok::<(), multirotor_compass::InitError>(())
     /// ```
     pub const fn idle() -> Self {
         Self {

@@ -341,8 +341,11 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // buffer. 2312 since the spike check keeps the last sample's field and
     // motor term (16 bytes) instead of its corrected norm; 2464 since the
     // hard-iron stage's kinematic rows keep the older block's rotation and a
-    // row between its two calls (152 bytes).
-    assert!(size > 0 && size <= 2464, "{size} bytes");
+    // row between its two calls (152 bytes); 2504 since the idle state is
+    // all zeros (the heading-bias stage's deferred work has a tag byte of its
+    // own, 4 bytes with padding), the pipeline knows it was started, and it
+    // keeps the calibration last saved for CALIBRATION_WORTH_SAVING (36).
+    assert!(size > 0 && size <= 2504, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.
