@@ -410,7 +410,7 @@
 //!   with the prior's covariance (the factor is built over the old one):
 //!   an estimate that claims too little rather than too much.
 
-use crate::error::{ConfigError, check_range};
+use crate::error::{ConfigError, Parameter, check_range};
 use crate::frame::Vec3;
 use crate::math;
 
@@ -587,27 +587,36 @@ pub struct HardIronConfig {
     pub motor_prior_sigma: f32,
 }
 
+impl HardIronConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
+    pub const DEFAULT: Self = Self {
+        prior_sigma: 0.5,
+        restored_sigma: 0.03,
+        norm_sigma: 0.01,
+        tilt_sigma_rad: 0.017,
+        inclination_sigma_rad: 0.052,
+        correlation_s: 1.0,
+        vertical_correlation_s: 10.0,
+        residual_tau_s: 30.0,
+        memory_s: 36000.0,
+        gate_sigmas: 5.0,
+        apply_sigmas: 2.0,
+        block_s: 0.1,
+        min_rotation_rate_rad_s: 0.087,
+        spike_threshold: 0.2,
+        spike_recovery_s: 1.0,
+        converged_sigma: 0.03,
+        motor_prior_sigma: 0.2,
+    };
+}
+
 impl Default for HardIronConfig {
     fn default() -> Self {
-        Self {
-            prior_sigma: 0.5,
-            restored_sigma: 0.03,
-            norm_sigma: 0.01,
-            tilt_sigma_rad: 0.017,
-            inclination_sigma_rad: 0.052,
-            correlation_s: 1.0,
-            vertical_correlation_s: 10.0,
-            residual_tau_s: 30.0,
-            memory_s: 36000.0,
-            gate_sigmas: 5.0,
-            apply_sigmas: 2.0,
-            block_s: 0.1,
-            min_rotation_rate_rad_s: 0.087,
-            spike_threshold: 0.2,
-            spike_recovery_s: 1.0,
-            converged_sigma: 0.03,
-            motor_prior_sigma: 0.2,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -615,38 +624,43 @@ impl HardIronConfig {
     /// `Ok` when every field is finite and in its documented range, else the
     /// error naming the first one that is not.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("prior_sigma", self.prior_sigma, 0.01, 10.0)?;
-        check_range("restored_sigma", self.restored_sigma, 0.001, 10.0)?;
-        check_range("norm_sigma", self.norm_sigma, 0.001, 0.5)?;
-        check_range("tilt_sigma_rad", self.tilt_sigma_rad, 0.001, 0.5)?;
+        check_range(Parameter::PriorSigma, self.prior_sigma, 0.01, 10.0)?;
+        check_range(Parameter::RestoredSigma, self.restored_sigma, 0.001, 10.0)?;
+        check_range(Parameter::NormSigma, self.norm_sigma, 0.001, 0.5)?;
+        check_range(Parameter::TiltSigmaRad, self.tilt_sigma_rad, 0.001, 0.5)?;
         check_range(
-            "inclination_sigma_rad",
+            Parameter::InclinationSigmaRad,
             self.inclination_sigma_rad,
             0.001,
             0.5,
         )?;
-        check_range("correlation_s", self.correlation_s, 0.0, 60.0)?;
+        check_range(Parameter::CorrelationS, self.correlation_s, 0.0, 60.0)?;
         check_range(
-            "vertical_correlation_s",
+            Parameter::VerticalCorrelationS,
             self.vertical_correlation_s,
             0.0,
             600.0,
         )?;
-        check_range("residual_tau_s", self.residual_tau_s, 1.0, 3600.0)?;
-        check_range("memory_s", self.memory_s, 10.0, 1e6)?;
-        check_range("gate_sigmas", self.gate_sigmas, 2.0, 100.0)?;
-        check_range("apply_sigmas", self.apply_sigmas, 0.0, 10.0)?;
-        check_range("block_s", self.block_s, 0.0, 1.0)?;
+        check_range(Parameter::ResidualTauS, self.residual_tau_s, 1.0, 3600.0)?;
+        check_range(Parameter::MemoryS, self.memory_s, 10.0, 1e6)?;
+        check_range(Parameter::GateSigmas, self.gate_sigmas, 2.0, 100.0)?;
+        check_range(Parameter::ApplySigmas, self.apply_sigmas, 0.0, 10.0)?;
+        check_range(Parameter::BlockS, self.block_s, 0.0, 1.0)?;
         check_range(
-            "min_rotation_rate_rad_s",
+            Parameter::MinRotationRateRadS,
             self.min_rotation_rate_rad_s,
             0.0,
             1.0,
         )?;
-        check_range("spike_threshold", self.spike_threshold, 0.01, 10.0)?;
-        check_range("spike_recovery_s", self.spike_recovery_s, 0.0, 60.0)?;
-        check_range("converged_sigma", self.converged_sigma, 0.001, 1.0)?;
-        check_range("motor_prior_sigma", self.motor_prior_sigma, 0.0, 10.0)?;
+        check_range(Parameter::SpikeThreshold, self.spike_threshold, 0.01, 10.0)?;
+        check_range(Parameter::SpikeRecoveryS, self.spike_recovery_s, 0.0, 60.0)?;
+        check_range(Parameter::ConvergedSigma, self.converged_sigma, 0.001, 1.0)?;
+        check_range(
+            Parameter::MotorPriorSigma,
+            self.motor_prior_sigma,
+            0.0,
+            10.0,
+        )?;
         Ok(())
     }
 }
@@ -672,6 +686,7 @@ pub enum HardIronUpdate {
 /// the caller's decisions.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct HardIronStatus {
     /// The horizontal axes of the estimate and the field strength are known
     /// to [`HardIronConfig::converged_sigma`] or better.
@@ -684,8 +699,8 @@ pub struct HardIronStatus {
     /// [`HardIronEstimator::offset_g`]).
     pub estimate_g: Vec3,
     /// The collective motor field at motor term `h = 1` as applied, gauss
-    /// ([`HardIronEstimator::motor_field_g`]).
-    pub motor_field_g: Vec3,
+    /// ([`HardIronEstimator::motor_collective_g`]).
+    pub motor_collective_g: Vec3,
     /// Its estimate before shrinking, gauss.
     pub motor_estimate_g: Vec3,
     /// 1-sigma of the motor field on each body axis, gauss.
@@ -1039,19 +1054,19 @@ impl HardIronEstimator {
         let mut est = Self::new(config)?;
         if !offset_g.norm_squared().is_finite() {
             return Err(ConfigError {
-                parameter: "offset_g",
+                parameter: Parameter::OffsetG,
             });
         }
         if !motor_field_g.norm_squared().is_finite() {
             return Err(ConfigError {
-                parameter: "motor_field_g",
+                parameter: Parameter::MotorFieldG,
             });
         }
         if let Some(f) = field_strength_g
             && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
         {
             return Err(ConfigError {
-                parameter: "field_strength_g",
+                parameter: Parameter::FieldStrengthG,
             });
         }
         est.prior_offset = offset_g;
@@ -1098,12 +1113,12 @@ impl HardIronEstimator {
 
     /// The collective motor field applied per unit of the motor term `h`,
     /// body FRD, gauss: zero until the flight's data support it.
-    pub fn motor_field_g(&self) -> Vec3 {
+    pub fn motor_collective_g(&self) -> Vec3 {
         self.applied_motor
     }
 
     /// The whole offset applied at motor term `h`: `offset_g() + h
-    /// motor_field_g()`, gauss.
+    /// motor_collective_g()`, gauss.
     pub fn correction_at(&self, motor_term: f32) -> Vec3 {
         self.applied + self.applied_motor * (motor_term - self.h0)
     }
@@ -1194,7 +1209,7 @@ impl HardIronEstimator {
             converged: self.converged,
             sigma_g: self.sigma,
             estimate_g: self.s() - self.prior_offset,
-            motor_field_g: self.applied_motor,
+            motor_collective_g: self.applied_motor,
             motor_estimate_g: self.m(),
             motor_sigma_g: self.motor_sigma,
             motor_reference: (self.h_ref_s > 0.0).then_some(self.h_ref),
@@ -2498,6 +2513,96 @@ fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// The state before [`HardIronEstimator::new`], every byte zero (so that a
+/// `static` holding it lands in `.bss`): the idle pipeline's, not an
+/// estimator to update (its configuration is zero).
+impl HardIronEstimator {
+    pub(crate) const fn idle() -> Self {
+        const Z: [f32; DIM] = [0.0; DIM];
+        Self {
+            config: HardIronConfig {
+                prior_sigma: 0.0,
+                restored_sigma: 0.0,
+                norm_sigma: 0.0,
+                tilt_sigma_rad: 0.0,
+                inclination_sigma_rad: 0.0,
+                correlation_s: 0.0,
+                vertical_correlation_s: 0.0,
+                residual_tau_s: 0.0,
+                memory_s: 0.0,
+                gate_sigmas: 0.0,
+                apply_sigmas: 0.0,
+                block_s: 0.0,
+                min_rotation_rate_rad_s: 0.0,
+                spike_threshold: 0.0,
+                spike_recovery_s: 0.0,
+                converged_sigma: 0.0,
+                motor_prior_sigma: 0.0,
+            },
+            prior_offset: Vec3::ZERO,
+            prior_motor: Vec3::ZERO,
+            prior_sigma_g: 0.0,
+            prior_info: Z,
+            prior_mean: Z,
+            info: [Z; DIM],
+            x_free: Z,
+            x: Z,
+            sigma: Vec3::ZERO,
+            motor_sigma: Vec3::ZERO,
+            cov_a: [Z; DIM],
+            cov_c: Z,
+            cov_inv_d: 0.0,
+            applied: Vec3::ZERO,
+            applied_motor: Vec3::ZERO,
+            h_ref: 0.0,
+            h_ref_s: 0.0,
+            h0: 0.0,
+            strength_g: 0.0,
+            r_norm: 0.0,
+            r_vert: 0.0,
+            inclination: None,
+            inclination_conflict: false,
+            block_b: Vec3::ZERO,
+            block_d: Vec3::ZERO,
+            block_h: 0.0,
+            block_w: 0.0,
+            last_block: Vec3::ZERO,
+            block_turn: None,
+            block_n: 0,
+            anchor: None,
+            kinematic: None,
+            r_kin: 0.0,
+            kinematic_rows: 0,
+            last_gyro: None,
+            pending: Pending::Idle,
+            block: Block {
+                b: Vec3::ZERO,
+                h: 0.0,
+                down: Vec3::ZERO,
+                span_s: 0.0,
+                turn: None,
+                samples: 0,
+                turning: false,
+                open: false,
+            },
+            solve: Z,
+            norm_weight: None,
+            last_sample: (Vec3::ZERO, 0.0),
+            last_norm: 0.0,
+            spike_s: 0.0,
+            updates: 0,
+            rejected_spikes: 0,
+            gated_rows: 0,
+            started: false,
+            converged: false,
+            settled: false,
+            field_restored: None,
+            calibration_dropped: false,
+            calibration_confirmed: false,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -2677,7 +2782,7 @@ mod tests {
         };
         assert_eq!(
             HardIronEstimator::new(bad).err().map(|e| e.parameter),
-            Some("prior_sigma")
+            Some(Parameter::PriorSigma)
         );
         let bad = HardIronConfig {
             gate_sigmas: f32::NAN,
@@ -2685,7 +2790,7 @@ mod tests {
         };
         assert_eq!(
             bad.validate().err().map(|e| e.parameter),
-            Some("gate_sigmas")
+            Some(Parameter::GateSigmas)
         );
     }
 

@@ -66,18 +66,28 @@ pub struct HeadingConfig {
     pub min_nose_horizontal: f32,
 }
 
+impl HeadingConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
+    pub const DEFAULT: Self = Self {
+        min_horizontal_ratio: 0.05,
+        min_nose_horizontal: 0.05,
+    };
+}
+
 impl Default for HeadingConfig {
     fn default() -> Self {
-        Self {
-            min_horizontal_ratio: 0.05,
-            min_nose_horizontal: 0.05,
-        }
+        Self::DEFAULT
     }
 }
 
 /// Why no heading could be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum HeadingError {
     /// The field has a NaN or infinite component, or is so large its square overflows.
     NonFiniteField,
@@ -103,6 +113,8 @@ impl core::fmt::Display for HeadingError {
         })
     }
 }
+
+impl core::error::Error for HeadingError {}
 
 /// Magnetic heading of the body, rad, clockwise from magnetic north, in (-pi, pi].
 ///
@@ -158,6 +170,14 @@ pub struct Declination {
 }
 
 impl Declination {
+    /// All zeros, the sine and cosine too: not a declination, the idle
+    /// pipeline's placeholder until it is started.
+    pub(crate) const UNSET: Self = Self {
+        rad: 0.0,
+        sin: 0.0,
+        cos: 0.0,
+    };
+
     /// `None` when `rad` is not finite.
     pub fn new(rad: f32) -> Option<Self> {
         rad.is_finite().then(|| {

@@ -88,7 +88,9 @@
 
 use crate::clock::{Clock, Verdict};
 use crate::earth_field::EarthField;
-use crate::error::{ConfigError, check_range};
+use crate::error::{
+    CalibrationError, CalibrationField, ConfigError, InitError, Parameter, check_range,
+};
 use crate::frame::{Attitude, AttitudeError, Tilt, Vec3};
 use crate::hard_iron::{HardIronConfig, HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, HeadingError, true_heading_sin_cos_per_nose};
@@ -117,18 +119,32 @@ pub struct DisturbanceConfig {
     pub recovery_s: f32,
 }
 
+impl DisturbanceConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
+    pub const DEFAULT: Self = Self {
+        field_tolerance: 0.08,
+        inclination_tolerance_rad: 0.1,
+        inclination_tau_s: 20.0,
+        recovery_s: 60.0,
+    };
+}
+
 impl Default for DisturbanceConfig {
     fn default() -> Self {
-        Self {
-            field_tolerance: 0.08,
-            inclination_tolerance_rad: 0.1,
-            inclination_tau_s: 20.0,
-            recovery_s: 60.0,
-        }
+        Self::DEFAULT
     }
 }
 
 /// Everything the pipeline is configured with.
+///
+/// Built by struct update from [`PipelineConfig::DEFAULT`] (or
+/// `PipelineConfig::default()`), e.g.
+/// `PipelineConfig { declination_rad: Some(0.05), ..PipelineConfig::DEFAULT }`,
+/// and checked by [`validate`](Self::validate) when a pipeline is started with it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PipelineConfig {
@@ -181,78 +197,107 @@ pub struct PipelineConfig {
     pub motor_shape: [f32; 3],
 }
 
+impl PipelineConfig {
+    /// The documented defaults, as a constant (for `const`s and `static`s).
+    /// Build a configuration from it by struct update, `Self { field: value,
+    /// ..Self::DEFAULT }`: configurations are not `#[non_exhaustive]` so that
+    /// this works outside the crate, and a field added later comes with its
+    /// default (only code that names every field breaks).
+    pub const DEFAULT: Self = Self {
+        declination_rad: None,
+        learn_min_command: 0.1,
+        heading: HeadingConfig::DEFAULT,
+        hard_iron: HardIronConfig::DEFAULT,
+        yaw_bias: YawBiasConfig::DEFAULT,
+        disturbance: DisturbanceConfig::DEFAULT,
+        field_filter_tau_s: 0.1,
+        max_dt_s: 0.25,
+        max_time_jump_s: 1.0,
+        max_field_g: 8.0,
+        motor_shape: [0.0, 1.0, 0.0],
+    };
+}
+
 impl Default for PipelineConfig {
     fn default() -> Self {
-        Self {
-            declination_rad: None,
-            learn_min_command: 0.1,
-            heading: HeadingConfig::default(),
-            hard_iron: HardIronConfig::default(),
-            yaw_bias: YawBiasConfig::default(),
-            disturbance: DisturbanceConfig::default(),
-            field_filter_tau_s: 0.1,
-            max_dt_s: 0.25,
-            max_time_jump_s: 1.0,
-            max_field_g: 8.0,
-            motor_shape: [0.0, 1.0, 0.0],
-        }
+        Self::DEFAULT
     }
 }
 
 impl PipelineConfig {
-    fn validate(&self) -> Result<(), ConfigError> {
+    /// `Ok` when every field, the stages' configurations included, is
+    /// finite and in its documented range; else the error naming the first
+    /// that is not. The constructors call it; firmware may call it on a
+    /// configuration read from its parameter store.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if let Some(d) = self.declination_rad {
             check_range(
-                "declination_rad",
+                Parameter::DeclinationRad,
                 d,
                 -core::f32::consts::PI,
                 core::f32::consts::PI,
             )?;
         }
-        check_range("learn_min_command", self.learn_min_command, 0.0, 1.0)?;
+        check_range(Parameter::LearnMinCommand, self.learn_min_command, 0.0, 1.0)?;
         // |g(u)| <= |c1| + |c2| + |c3| on [0, 1]: within what the hard-iron
         // stage accepts as a motor term.
         let reach: f32 = self.motor_shape.iter().map(|c| c.abs()).sum();
-        check_range("motor_shape", reach, 0.0, crate::hard_iron::MAX_MOTOR_TERM)?;
         check_range(
-            "heading.min_horizontal_ratio",
+            Parameter::MotorShape,
+            reach,
+            0.0,
+            crate::hard_iron::MAX_MOTOR_TERM,
+        )?;
+        check_range(
+            Parameter::HeadingMinHorizontalRatio,
             self.heading.min_horizontal_ratio,
             0.0,
             1.0,
         )?;
         check_range(
-            "heading.min_nose_horizontal",
+            Parameter::HeadingMinNoseHorizontal,
             self.heading.min_nose_horizontal,
             0.0,
             1.0,
         )?;
         let d = &self.disturbance;
-        check_range("disturbance.field_tolerance", d.field_tolerance, 1e-3, 10.0)?;
         check_range(
-            "disturbance.inclination_tolerance_rad",
+            Parameter::DisturbanceFieldTolerance,
+            d.field_tolerance,
+            1e-3,
+            10.0,
+        )?;
+        check_range(
+            Parameter::DisturbanceInclinationToleranceRad,
             d.inclination_tolerance_rad,
             1e-3,
             3.2,
         )?;
         check_range(
-            "disturbance.inclination_tau_s",
+            Parameter::DisturbanceInclinationTauS,
             d.inclination_tau_s,
             1e-2,
             1e6,
         )?;
-        check_range("disturbance.recovery_s", d.recovery_s, 0.0, 1e6)?;
-        check_range("field_filter_tau_s", self.field_filter_tau_s, 0.0, 10.0)?;
-        check_range("max_dt_s", self.max_dt_s, 1e-4, 10.0)?;
+        check_range(Parameter::DisturbanceRecoveryS, d.recovery_s, 0.0, 1e6)?;
+        check_range(
+            Parameter::FieldFilterTauS,
+            self.field_filter_tau_s,
+            0.0,
+            10.0,
+        )?;
+        check_range(Parameter::MaxDtS, self.max_dt_s, 1e-4, 10.0)?;
         // At least the learners' largest step, so a gap they are told of is
         // not a jump.
         check_range(
-            "max_time_jump_s",
+            Parameter::MaxTimeJumpS,
             self.max_time_jump_s,
             self.max_dt_s,
             3600.0,
         )?;
-        check_range("max_field_g", self.max_field_g, 1e-3, 1e3)?;
-        Ok(())
+        check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
+        self.hard_iron.validate()?;
+        self.yaw_bias.validate()
     }
 }
 
@@ -350,7 +395,7 @@ impl<const N: usize> Tick<N> {
 
     /// With the pilot's forward-only stick report.
     #[must_use]
-    pub const fn with_fwd_only(mut self, forward_only: bool) -> Self {
+    pub const fn with_forward_only(mut self, forward_only: bool) -> Self {
         self.forward_only = Some(forward_only);
         self
     }
@@ -359,7 +404,11 @@ impl<const N: usize> Tick<N> {
 /// Why a tick was rejected whole.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum TickError {
+    /// The pipeline is idle ([`CompassPipeline::idle`]): not started with
+    /// [`CompassPipeline::init`] or [`CompassPipeline::init_with_calibration`].
+    NotStarted,
     /// `time_us` is not later than the previous accepted tick's.
     TimeNotIncreasing,
     /// `time_us` is later than the previous accepted tick's by more than
@@ -375,9 +424,38 @@ pub enum TickError {
     Motor(MotorError),
 }
 
+impl core::fmt::Display for TickError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::NotStarted => f.write_str("the compass pipeline is not started"),
+            Self::TimeNotIncreasing => {
+                f.write_str("tick time is not later than the previous tick's")
+            }
+            Self::TimeJump => f.write_str(
+                "tick time is later than the previous tick's by more than max_time_jump_s",
+            ),
+            Self::NonFiniteField => f.write_str("compass field is not finite"),
+            Self::FieldOutOfRange => f.write_str("compass field is zero or beyond max_field_g"),
+            Self::Attitude(e) => write!(f, "attitude: {e}"),
+            Self::Motor(e) => write!(f, "motor commands: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for TickError {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            Self::Attitude(e) => Some(e),
+            Self::Motor(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
 /// Why an output carries no heading.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum NoHeading {
     /// The tick was rejected.
     Rejected(TickError),
@@ -387,6 +465,27 @@ pub enum NoHeading {
     NoField,
     /// The geometry gives no heading (near a pole, nose vertical, ...).
     Heading(HeadingError),
+}
+
+impl core::fmt::Display for NoHeading {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Rejected(e) => write!(f, "tick rejected: {e}"),
+            Self::Spike => f.write_str("compass sample rejected as a spike"),
+            Self::NoField => f.write_str("no compass sample yet"),
+            Self::Heading(e) => write!(f, "no heading: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for NoHeading {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            Self::Rejected(e) => Some(e),
+            Self::Heading(e) => Some(e),
+            _ => None,
+        }
+    }
 }
 
 bitflags::bitflags! {
@@ -425,6 +524,15 @@ bitflags::bitflags! {
         const YAW_BIAS_BLOCKED = 1 << 11;
         /// The tick carried a compass sample and it was used.
         const FIELD_FRESH = 1 << 12;
+        /// The calibration is worth saving: the hard iron has converged and
+        /// [`CompassPipeline::calibration`] has moved by more than
+        /// [`SAVE_FIELD_FRACTION`] of the field strength (hard iron or
+        /// collective motor field) or, with the heading bias converged, by
+        /// more than [`SAVE_YAW_BIAS_RAD`] (heading bias) since it was
+        /// last saved ([`CompassPipeline::mark_saved`]) or restored; after
+        /// a cold start, as soon as the hard iron has converged. Evaluated
+        /// on the ticks with a compass sample, held on the others.
+        const CALIBRATION_WORTH_SAVING = 1 << 13;
     }
 }
 
@@ -438,6 +546,7 @@ impl defmt::Format for Status {
 /// What one step gives back.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct Output {
     /// True heading, rad, clockwise from true north, (-pi, pi]; or why there is none.
     pub heading_rad: Result<f32, NoHeading>,
@@ -450,7 +559,7 @@ pub struct Output {
     /// last compass sample (at its motor commands), body FRD, gauss: zero
     /// until the flight's data support one. The whole body-frame correction
     /// is the motor model's field, `hard_iron_g` and this.
-    pub learned_motor_g: Vec3,
+    pub motor_collective_g: Vec3,
     /// Current heading-bias estimate `rho_hat`, rad.
     pub yaw_bias_rad: f32,
     /// Age of the compass sample behind the heading, s: 0 on a tick with a
@@ -498,6 +607,7 @@ impl<const N: usize> Calibration<N> {
 /// A diagnostic view of the whole pipeline, for logs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct Diagnostics {
     /// Hard-iron stage.
     pub hard_iron: HardIronStatus,
@@ -556,60 +666,68 @@ pub struct CompassPipeline<const N: usize> {
     degraded: bool,
     accepted: u32,
     rejected: u32,
+    /// Started by `init` or `init_with_calibration`; `false` when idle.
+    started: bool,
+    /// The calibration last saved or restored; `None` after a cold start.
+    saved: Option<Saved>,
+    /// [`Status::CALIBRATION_WORTH_SAVING`] as of the last compass sample.
+    worth_saving: bool,
 }
 
 impl<const N: usize> CompassPipeline<N> {
-    /// A pipeline with nothing learned and the given motor model. The heading
-    /// bias starts at 0 with the prior of a new estimator
-    /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
-    /// nothing was saved.
-    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, ConfigError> {
-        let mut p = Self::with_calibration(
-            config,
-            &Calibration {
-                motor,
-                ..Calibration::empty()
-            },
-        )?;
-        p.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
-        Ok(p)
-    }
-
-    /// A pipeline starting warm from a saved calibration.
-    pub fn with_calibration(
-        config: PipelineConfig,
-        cal: &Calibration<N>,
-    ) -> Result<Self, ConfigError> {
-        config.validate()?;
-        let declination =
-            Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
-                parameter: "declination_rad",
-            })?;
-        let mut p = Self {
+    /// A pipeline that is not started, every byte zero: a `static` holding
+    /// it lands in `.bss`, with no `Option` around it and nothing copied
+    /// from flash at boot. [`step`](Self::step) rejects every tick
+    /// ([`TickError::NotStarted`]) until [`init`](Self::init) or
+    /// [`init_with_calibration`](Self::init_with_calibration) starts it in
+    /// place:
+    ///
+    /// ```
+    /// use multirotor_compass::{CompassPipeline, MotorModel, PipelineConfig};
+    ///
+    /// // In firmware a `static`, e.g. `Mutex<RefCell<CompassPipeline<6>>>`
+    /// // (`cortex_m::interrupt::Mutex`) initialised with
+    /// // `Mutex::new(RefCell::new(CompassPipeline::idle()))`.
+    /// const IDLE: CompassPipeline<6> = CompassPipeline::idle();
+    /// let mut compass = IDLE;
+    /// assert!(!compass.is_started());
+    /// // At boot: started in place.
+    /// compass.init(PipelineConfig::DEFAULT, MotorModel::zero())?;
+    /// assert!(compass.is_started());
+    /// # Ok::<(), multirotor_compass::InitError>(())
+    /// ```
+    pub const fn idle() -> Self {
+        Self {
             config: Settings {
-                heading: config.heading,
-                disturbance: config.disturbance,
-                field_filter_tau_s: config.field_filter_tau_s,
-                max_dt_s: config.max_dt_s,
-                max_time_jump_s: config.max_time_jump_s,
-                // Once, here: a float to 64-bit conversion is a software call
-                // on a Cortex-M4F.
-                max_time_jump_us: (config.max_time_jump_s * 1e6) as u64,
-                max_field_g: config.max_field_g,
-                learn_min_command: config.learn_min_command,
-                motor_shape: config.motor_shape,
+                learn_min_command: 0.0,
+                motor_shape: [0.0; 3],
+                heading: HeadingConfig {
+                    min_horizontal_ratio: 0.0,
+                    min_nose_horizontal: 0.0,
+                },
+                disturbance: DisturbanceConfig {
+                    field_tolerance: 0.0,
+                    inclination_tolerance_rad: 0.0,
+                    inclination_tau_s: 0.0,
+                    recovery_s: 0.0,
+                },
+                field_filter_tau_s: 0.0,
+                max_dt_s: 0.0,
+                max_time_jump_s: 0.0,
+                max_time_jump_us: 0,
+                max_field_g: 0.0,
             },
-            declination,
-            declination_fixed: config.declination_rad.is_some(),
+            declination: Declination::UNSET,
+            declination_fixed: false,
             earth_field: None,
-            motor: cal.motor,
-            hard_iron: HardIronEstimator::new(config.hard_iron)?,
+            motor: MotorModel::zero(),
+            hard_iron: HardIronEstimator::idle(),
             motor_term: 0.0,
             last_tick_sampled: false,
-            yaw_bias: YawBiasEstimator::new(config.yaw_bias)?,
+            yaw_bias: YawBiasEstimator::idle(),
             clock: Clock::new(),
             inclination: None,
-            inclination_tolerance_cos: tolerance_cos(config.disturbance.inclination_tolerance_rad),
+            inclination_tolerance_cos: 0.0,
             model_inclination: None,
             inclination_pending_s: 0.0,
             disturbed_s: 0.0,
@@ -622,9 +740,128 @@ impl<const N: usize> CompassPipeline<N> {
             degraded: false,
             accepted: 0,
             rejected: 0,
-        };
-        p.restore(cal)?;
+            started: false,
+            saved: None,
+            worth_saving: false,
+        }
+    }
+
+    /// A pipeline with nothing learned and the given motor model. The heading
+    /// bias starts at 0 with the prior of a new estimator
+    /// ([`YawBiasConfig::initial_sigma_rad`]), not that of a restored one:
+    /// nothing was saved. [`idle`](Self::idle) then [`init`](Self::init)
+    /// does the same in place.
+    pub fn new(config: PipelineConfig, motor: MotorModel<N>) -> Result<Self, InitError> {
+        let mut p = Self::idle();
+        p.init(config, motor)?;
         Ok(p)
+    }
+
+    /// A pipeline starting warm from a saved calibration.
+    /// [`idle`](Self::idle) then
+    /// [`init_with_calibration`](Self::init_with_calibration) does the same
+    /// in place.
+    pub fn with_calibration(
+        config: PipelineConfig,
+        cal: &Calibration<N>,
+    ) -> Result<Self, InitError> {
+        let mut p = Self::idle();
+        p.init_with_calibration(config, cal)?;
+        Ok(p)
+    }
+
+    /// Starts (or restarts) the pipeline in place, cold: as
+    /// [`new`](Self::new), without building a second pipeline on the stack.
+    /// Everything before is forgotten: the time base, what was learned, the
+    /// Earth's field handed in. On an error the pipeline is left idle.
+    pub fn init(&mut self, config: PipelineConfig, motor: MotorModel<N>) -> Result<(), InitError> {
+        self.init_with_calibration(
+            config,
+            &Calibration {
+                motor,
+                ..Calibration::empty()
+            },
+        )?;
+        match YawBiasEstimator::new(config.yaw_bias) {
+            Ok(y) => self.yaw_bias = y,
+            Err(e) => {
+                *self = Self::idle();
+                return Err(e.into());
+            }
+        }
+        // Nothing saved: the first converged calibration is worth saving.
+        self.saved = None;
+        Ok(())
+    }
+
+    /// Starts (or restarts) the pipeline in place, warm from a saved
+    /// calibration: as [`with_calibration`](Self::with_calibration).
+    /// Everything before is forgotten: the time base, what was learned, the
+    /// Earth's field handed in. On an error the pipeline is left idle.
+    pub fn init_with_calibration(
+        &mut self,
+        config: PipelineConfig,
+        cal: &Calibration<N>,
+    ) -> Result<(), InitError> {
+        let started = self.start(config, cal);
+        if started.is_err() {
+            *self = Self::idle();
+        }
+        started
+    }
+
+    /// Back to a cold start in place, keeping the configuration, the motor
+    /// model and the Earth's field: as [`init`](Self::init) with
+    /// [`config`](Self::config) and the motor model in use. An idle
+    /// pipeline stays idle.
+    pub fn reset(&mut self) {
+        if !self.started {
+            return;
+        }
+        let (config, motor, earth_field) = (self.config(), self.motor, self.earth_field);
+        // Cannot fail: the configuration and the model were accepted before.
+        if self.init(config, motor).is_ok() {
+            self.set_earth_field(earth_field.as_ref());
+        }
+    }
+
+    fn start(&mut self, config: PipelineConfig, cal: &Calibration<N>) -> Result<(), InitError> {
+        config.validate()?;
+        let declination =
+            Declination::new(config.declination_rad.unwrap_or(0.0)).ok_or(ConfigError {
+                parameter: Parameter::DeclinationRad,
+            })?;
+        *self = Self::idle();
+        self.config = Settings {
+            heading: config.heading,
+            disturbance: config.disturbance,
+            field_filter_tau_s: config.field_filter_tau_s,
+            max_dt_s: config.max_dt_s,
+            max_time_jump_s: config.max_time_jump_s,
+            // Once, here: a float to 64-bit conversion is a software call on
+            // a Cortex-M4F.
+            max_time_jump_us: (config.max_time_jump_s * 1e6) as u64,
+            max_field_g: config.max_field_g,
+            learn_min_command: config.learn_min_command,
+            motor_shape: config.motor_shape,
+        };
+        self.declination = declination;
+        self.declination_fixed = config.declination_rad.is_some();
+        self.motor = cal.motor;
+        self.hard_iron = HardIronEstimator::new(config.hard_iron)?;
+        self.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
+        self.inclination_tolerance_cos =
+            tolerance_cos(config.disturbance.inclination_tolerance_rad);
+        self.started = true;
+        Ok(self.restore(cal)?)
+    }
+
+    /// `true` once started ([`init`](Self::init),
+    /// [`init_with_calibration`](Self::init_with_calibration), or built by
+    /// [`new`](Self::new) or [`with_calibration`](Self::with_calibration));
+    /// `false` while [`idle`](Self::idle).
+    pub fn is_started(&self) -> bool {
+        self.started
     }
 
     /// Replaces everything learned with `cal` (the time base is kept).
@@ -633,25 +870,44 @@ impl<const N: usize> CompassPipeline<N> {
     /// The hard iron is then the prior of the in-flight estimator: kept unless the
     /// flight's data contradict it, and dropped when they do
     /// ([`HardIronStatus::calibration_dropped`] in [`CompassPipeline::diagnostics`]).
-    pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), ConfigError> {
-        cal.motor.validate().map_err(|_| ConfigError {
-            parameter: "calibration.motor",
-        })?;
+    /// Also the reference of [`Status::CALIBRATION_WORTH_SAVING`]: what is
+    /// restored counts as saved.
+    pub fn restore(&mut self, cal: &Calibration<N>) -> Result<(), CalibrationError> {
+        if !self.started {
+            return Err(CalibrationError::NotStarted);
+        }
+        cal.motor.validate().map_err(CalibrationError::Motor)?;
+        let value = CalibrationError::Value;
+        if !cal.hard_iron_g.norm_squared().is_finite() {
+            return Err(value(CalibrationField::HardIron));
+        }
+        if !cal.motor_collective_g.norm_squared().is_finite() {
+            return Err(value(CalibrationField::MotorCollective));
+        }
+        if let Some(f) = cal.field_strength_g
+            && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
+        {
+            return Err(value(CalibrationField::FieldStrength));
+        }
+        if !cal.yaw_bias_rad.is_finite() {
+            return Err(value(CalibrationField::YawBias));
+        }
+        if let Some(i) = cal.inclination_rad
+            && !(-core::f32::consts::FRAC_PI_2..=core::f32::consts::FRAC_PI_2).contains(&i)
+        {
+            return Err(value(CalibrationField::Inclination));
+        }
+        // The values were checked above, and the configurations when the
+        // pipeline was started: neither can fail.
         let hard_iron = HardIronEstimator::restore(
             *self.hard_iron.config(),
             cal.hard_iron_g,
             cal.motor_collective_g,
             cal.field_strength_g,
-        )?;
-        let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)?;
-        if let Some(i) = cal.inclination_rad {
-            check_range(
-                "calibration.inclination_rad",
-                i,
-                -core::f32::consts::FRAC_PI_2,
-                core::f32::consts::FRAC_PI_2,
-            )?;
-        }
+        )
+        .map_err(|_| value(CalibrationField::HardIron))?;
+        let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)
+            .map_err(|_| value(CalibrationField::YawBias))?;
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
         self.hard_iron.set_inclination(
@@ -664,7 +920,48 @@ impl<const N: usize> CompassPipeline<N> {
         self.disturbed_s = 0.0;
         // The offsets changed: the next heading is computed whole.
         self.carried = None;
+        self.saved = Some(Saved {
+            hard_iron_g: cal.hard_iron_g,
+            motor_collective_g: cal.motor_collective_g,
+            yaw_bias_rad: cal.yaw_bias_rad,
+        });
+        self.worth_saving = false;
         Ok(())
+    }
+
+    /// Records [`calibration`](Self::calibration) as saved: clears
+    /// [`Status::CALIBRATION_WORTH_SAVING`] until the calibration moves
+    /// again. Call it once the blob is written (or queued for writing).
+    pub fn mark_saved(&mut self) {
+        self.saved = Some(Saved {
+            hard_iron_g: self.hard_iron.offset_g(),
+            motor_collective_g: self.hard_iron.motor_collective_g(),
+            yaw_bias_rad: self.yaw_bias.bias_rad(),
+        });
+        self.worth_saving = false;
+    }
+
+    /// [`Status::CALIBRATION_WORTH_SAVING`] for the calibration as it is now.
+    fn calibration_worth_saving(&self) -> bool {
+        if !self.hard_iron.is_converged() {
+            return false;
+        }
+        let Some(saved) = &self.saved else {
+            return true;
+        };
+        let limit = self
+            .hard_iron
+            .field_strength_g()
+            .map_or(0.0, |b| SAVE_FIELD_FRACTION * b);
+        let moved = |a: Vec3, b: Vec3| (a - b).norm_squared() > limit * limit;
+        moved(self.hard_iron.offset_g(), saved.hard_iron_g)
+            || moved(
+                self.hard_iron.motor_collective_g(),
+                saved.motor_collective_g,
+            )
+            || (self.yaw_bias.is_converged()
+                && crate::frame::wrap_pi(self.yaw_bias.bias_rad() - saved.yaw_bias_rad).abs()
+                    > SAVE_YAW_BIAS_RAD)
     }
 
     /// Hands in the Earth's field where the vehicle flies (from
@@ -721,7 +1018,7 @@ impl<const N: usize> CompassPipeline<N> {
         Calibration {
             motor: self.motor,
             hard_iron_g: self.hard_iron.offset_g(),
-            motor_collective_g: self.hard_iron.motor_field_g(),
+            motor_collective_g: self.hard_iron.motor_collective_g(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_strength_g: self.hard_iron.field_strength_g(),
             inclination_rad: self.inclination.map(|i| i.rad),
@@ -898,6 +1195,9 @@ impl<const N: usize> CompassPipeline<N> {
         status.set(Status::SPIKE, spike);
         status.set(Status::DEGRADED, self.degraded);
         status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
+        if fresh {
+            self.worth_saving = self.calibration_worth_saving();
+        }
         if spike {
             self.propagate_field(None, checked.gyro, dt_s, gap);
             self.age_field(elapsed_s);
@@ -1004,17 +1304,18 @@ impl<const N: usize> CompassPipeline<N> {
         next
     }
 
-    fn output(&mut self, heading_rad: Result<f32, NoHeading>, status: Status) -> Output {
+    fn output(&mut self, heading_rad: Result<f32, NoHeading>, mut status: Status) -> Output {
         // A tick without a heading breaks the carried one; a rejected tick
         // changes nothing (time has not moved on for the next to carry).
         if heading_rad.is_err_and(|e| !matches!(e, NoHeading::Rejected(_))) {
             self.carried = None;
         }
+        status.set(Status::CALIBRATION_WORTH_SAVING, self.worth_saving);
         Output {
             heading_rad,
             field_g: self.last_field,
             hard_iron_g: self.hard_iron.offset_g(),
-            learned_motor_g: self.hard_iron.motor_field_g() * self.motor_term,
+            motor_collective_g: self.hard_iron.motor_collective_g() * self.motor_term,
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_age_s: self.field_age_s,
             status,
@@ -1087,6 +1388,9 @@ impl<const N: usize> CompassPipeline<N> {
         time: Verdict,
         status: &mut Status,
     ) -> Result<Checked, TickError> {
+        if !self.started {
+            return Err(TickError::NotStarted);
+        }
         match time {
             Verdict::Behind => return Err(TickError::TimeNotIncreasing),
             Verdict::Ahead => return Err(TickError::TimeJump),
@@ -1209,6 +1513,26 @@ fn keep_finite<T>(v: Option<T>, finite: impl Fn(&T) -> bool, dropped: &mut bool)
         *dropped |= !ok;
         ok
     })
+}
+
+/// A move of the hard iron or of the collective motor field, as a fraction
+/// of the learned field strength, beyond which the calibration is worth
+/// saving again ([`Status::CALIBRATION_WORTH_SAVING`]): 0.02, about 1 deg of
+/// heading at a 60 deg inclination, and below the hard iron's converged
+/// 1-sigma (0.03 by default), so that a converged estimate's wander alone
+/// rarely asks for a flash write.
+pub const SAVE_FIELD_FRACTION: f32 = 0.02;
+
+/// A move of the heading bias beyond which a converged calibration is worth
+/// saving again ([`Status::CALIBRATION_WORTH_SAVING`]), rad: 0.0175 (1 deg).
+pub const SAVE_YAW_BIAS_RAD: f32 = 0.0175;
+
+/// What was last saved or restored, for [`Status::CALIBRATION_WORTH_SAVING`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Saved {
+    hard_iron_g: Vec3,
+    motor_collective_g: Vec3,
+    yaw_bias_rad: f32,
 }
 
 /// Largest turn of the body over a compass sample's age that the sample is

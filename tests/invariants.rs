@@ -99,7 +99,7 @@ fn gnss() -> impl Strategy<Value = Option<GnssVelocity>> {
             .prop_map(|(n, e, d, acc)| GnssVelocity {
                 north_m_s: n,
                 east_m_s: e,
-                down_m_s: d,
+                down_m_s: Some(d),
                 speed_accuracy_m_s: acc,
             }),
     )
@@ -370,7 +370,7 @@ fn check_decoded(bytes: &[u8]) -> Result<Result<(), persist::PersistError>, Test
         ..cal
     };
     prop_assert_eq!(restored, expected);
-    let v = persist::to_vec(&cal);
+    let v = persist::to_heapless(&cal);
     let canonical = bytes_canonical(&cal);
     prop_assert_eq!(v.as_slice(), canonical.as_slice());
     let out = p.step(&Tick {

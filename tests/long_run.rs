@@ -346,8 +346,11 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // hard-iron stage's kinematic rows keep the older block's rotation and a
     // row between its three calls (176 bytes); 2528 since the clock keeps a
     // candidate time base and the settings the jump in seconds and
-    // microseconds (40 bytes).
-    assert!(size > 0 && size <= 2528, "{size} bytes");
+    // microseconds (40 bytes); 2568 since the idle state is all zeros (the
+    // heading-bias stage's deferred work has a tag byte of its own, 4 bytes
+    // with padding), the pipeline knows it was started, and it keeps the
+    // calibration last saved for CALIBRATION_WORTH_SAVING (36).
+    assert!(size > 0 && size <= 2568, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.
@@ -369,7 +372,7 @@ fn state_is_small_and_fixed_and_counters_saturate() {
         gnss: Some(GnssVelocity {
             north_m_s: 1000.0,
             east_m_s: 0.0,
-            down_m_s: 0.0,
+            down_m_s: None,
             speed_accuracy_m_s: None,
         }),
         forward_only: None,

@@ -14,12 +14,12 @@
 //! the learner off; the heading is within 0.93-1.14x of the same vehicle
 //! flown with its ramp fitted.
 
-use multirotor_compass::Vec3;
 use multirotor_compass::hard_iron::HardIronConfig;
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, Simulator};
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig};
+use multirotor_compass::{InitError, Parameter, Vec3};
 
 const N: usize = 6;
 const SEEDS: u64 = 10;
@@ -210,7 +210,7 @@ fn a_learned_motor_field_is_restored_and_kept_in_hover() {
     }
     let out = first_out.expect("ticks");
     assert!(
-        out.learned_motor_g.norm() > 0.0,
+        out.motor_collective_g.norm() > 0.0,
         "the restored motor field is applied from the first sample"
     );
     let moved = (p.calibration().motor_collective_g - saved.motor_collective_g).norm();
@@ -229,7 +229,11 @@ fn a_motor_shape_beyond_the_accepted_terms_is_refused() {
             ..PipelineConfig::default()
         };
         let err = CompassPipeline::<N>::new(config, MotorModel::zero()).err();
-        assert_eq!(err.map(|e| e.parameter), Some("motor_shape"), "{shape:?}");
+        let parameter = match err {
+            Some(InitError::Config(e)) => Some(e.parameter),
+            _ => None,
+        };
+        assert_eq!(parameter, Some(Parameter::MotorShape), "{shape:?}");
     }
     let config = PipelineConfig {
         motor_shape: [0.5, 0.0, 0.5],
