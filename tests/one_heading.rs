@@ -112,3 +112,52 @@ fn take_off_and_one_heading_do_no_harm() {
         );
     }
 }
+
+/// An internal compass with a large offset (0.3 G) seeing a weak field
+/// (0.35 G: its gain 0.7 of a 0.5 G Earth field), flown slowly with many
+/// level turns. A recorded flight like it swung its heading between -72 and
+/// +41 deg for 40 s while the learned offset ran 0.3 G the wrong way and
+/// back. Here the applied offset never moves further from the truth than
+/// not correcting at all, and the heading ends better than raw. (Measured:
+/// the horizontal offset is known to 3 mG within 10 s; the vertical one
+/// stays at its prior in level flight with no field model, which is most
+/// of the 9-53 % of |B| left; the 15-32 deg the heading keeps is the site's
+/// heading bias, which only GNSS runs show, and this flight has none.)
+#[test]
+fn a_large_offset_in_a_weak_field_is_learned_without_running_away() {
+    for seed in 0..6 {
+        let mut s = Scenario::standard_no_ramp(seed).with_script(Script::YawOnly);
+        s.env.field_g = 0.5;
+        let mut rng = Rng::new(seed ^ 0x0_B1A5);
+        let d = rng.unit_vector();
+        s.vehicle.hard_iron_g =
+            multirotor_compass::Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32) * 0.3;
+        let g = 0.7 * rng.range(0.95, 1.05) as f32;
+        s.sensors.mag_soft_iron = Some([[g, 0.0, 0.0], [0.0, 0.7, 0.0], [0.0, 0.0, 0.7]]);
+        let rec: FlightRecord<N> = fly_with(
+            &s,
+            &Calibration::empty(),
+            PipelineConfig::default(),
+            |_, _| {},
+        );
+        assert!(!rec.non_finite, "seed {seed}");
+        let start = rec.hard_iron_error_pct[0];
+        let worst = rec.hard_iron_error_pct.iter().copied().fold(0.0, f64::max);
+        let end = *rec.hard_iron_error_pct.last().expect("ticks");
+        let (raw, ours) = (
+            rec.stage_stats(0, 0.6 * rec.duration_s).rms,
+            rec.final_stats(0.4).rms,
+        );
+        println!(
+            "seed {seed}: hard iron {start:.1} -> {end:.1} % of |B| (worst {worst:.1}), heading over the last 40 %: {ours:.2} deg, raw {raw:.2}"
+        );
+        assert!(
+            worst <= start + 1.0,
+            "seed {seed}: worst {worst:.1} % from {start:.1}"
+        );
+        assert!(
+            ours < raw,
+            "seed {seed}: {ours:.2} deg against raw {raw:.2}"
+        );
+    }
+}
