@@ -121,8 +121,9 @@ fn take_off_and_one_heading_do_no_harm() {
 /// not correcting at all, and the heading ends better than raw. (Measured:
 /// the horizontal offset is known to 3 mG within 10 s; the vertical one
 /// stays at its prior in level flight with no field model, which is most
-/// of the 9-53 % of |B| left; the 15-32 deg the heading keeps is the site's
-/// heading bias, which only GNSS runs show, and this flight has none.)
+/// of the 9-53 % of |B| left. The heading keeps 15-32 deg RMS: on seed 0 a
+/// steady -15 deg, the scenario's heading bias, which only GNSS runs show,
+/// and this flight has none.)
 #[test]
 fn a_large_offset_in_a_weak_field_is_learned_without_running_away() {
     for seed in 0..6 {
