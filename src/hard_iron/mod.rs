@@ -102,10 +102,10 @@
 //!   with the prior's covariance (the factor is built over the old one):
 //!   an estimate that claims too little rather than too much.
 
-mod calibration;
+pub mod calibration;
 mod config;
-mod rows;
-mod solve;
+pub mod rows;
+pub mod solve;
 
 use crate::error::{ConfigError, Parameter};
 use crate::frame::Vec3;

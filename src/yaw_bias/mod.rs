@@ -175,12 +175,12 @@
 //! [`MAX_SPEED_M_S`] is an outlier, a specific force above [`MAX_ACCEL_M_S2`]
 //! counts as no accelerometer.
 
-mod acceleration;
+pub mod acceleration;
 mod config;
-mod course;
-mod estimate;
-mod gnss;
-mod latency;
+pub mod course;
+pub mod estimate;
+pub mod gnss;
+pub mod latency;
 #[cfg(test)]
 mod testing;
 
