@@ -97,11 +97,12 @@ pub struct PipelineConfig {
     /// common compass chips: anything beyond is a fault, not a field.
     pub max_field_g: f32,
     /// Shape of the collective motor field learned in flight: the
-    /// coefficients `(c1, c2, c3)` of the cubic `g(u) = c1 u + c2 u^2 + c3
-    /// u^3`, with `|c1| + |c2| + |c3|` at most 10. The motor term the hard-iron stage learns
-    /// against is `h = mean_i g(u_i)` (see [`crate::hard_iron`]). Default
-    /// `(0, 1, 0)`: a motor's current, and with it its field, grows about
-    /// as its thrust, the square of the command.
+    /// coefficients `[a, b, c]` of the cubic `g(u) = a u^3 + b u^2 + c u`,
+    /// in the order of [`MotorModel::coeffs`](crate::MotorModel::coeffs),
+    /// with `|a| + |b| + |c|` at most 10. The motor term the hard-iron stage
+    /// learns against is `h = mean_i g(u_i)` (see [`crate::hard_iron`]).
+    /// Default `[0, 1, 0]`: a motor's current, and with it its field, grows
+    /// about as its thrust, the square of the command.
     pub motor_shape: [f32; 3],
 }
 
@@ -147,7 +148,7 @@ impl PipelineConfig {
             )?;
         }
         check_range(Parameter::LearnMinCommand, self.learn_min_command, 0.0, 1.0)?;
-        // |g(u)| <= |c1| + |c2| + |c3| on [0, 1]: within what the hard-iron
+        // |g(u)| <= |a| + |b| + |c| on [0, 1]: within what the hard-iron
         // stage accepts as a motor term.
         let reach: f32 = self.motor_shape.iter().map(|c| c.abs()).sum();
         check_range(

@@ -105,18 +105,18 @@ impl<const N: usize> CompassPipeline<N> {
 const AGE_TURN_MAX_RAD: f32 = 0.2;
 
 /// The motor term `h = mean_i g(u_i)` of the collective motor field, with
-/// `g(u) = c1 u + c2 u^2 + c3 u^3` and each command clamped to [0, 1], as
+/// `g(u) = a u^3 + b u^2 + c u` (`shape = [a, b, c]`) and each command clamped to [0, 1], as
 /// the motor model clamps it; 0 with no motors.
 fn motor_term<const N: usize>(commands: &[f32; N], shape: &[f32; 3]) -> f32 {
     if N == 0 {
         return 0.0;
     }
-    let [c1, c2, c3] = *shape;
+    let [a, b, c] = *shape;
     let sum: f32 = commands
         .iter()
         .map(|&u| {
             let u = math::min(math::max(u, 0.0), 1.0);
-            u * (c1 + u * (c2 + u * c3))
+            u * (c + u * (b + u * a))
         })
         .sum();
     sum * (1.0 / N as f32)
@@ -135,4 +135,30 @@ pub(super) struct FieldSample {
     pub(super) gap: bool,
     /// Age of the sample at the tick, s.
     pub(super) age_s: f32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::motor_term;
+
+    #[test]
+    fn the_motor_shape_reads_as_the_motor_model_coefficients() {
+        // `[a, b, c]` is `a u^3 + b u^2 + c u` in both.
+        for shape in [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.3, -0.2, 0.7],
+        ] {
+            for u in [0.0, 0.25, 0.6, 1.0] {
+                let model = crate::motor::motor_field(&[shape; 3], u).x;
+                let h = motor_term(&[u], &shape);
+                assert!(
+                    (h - model).abs() < 1e-6,
+                    "{shape:?} at {u}: {h} against {model}"
+                );
+            }
+        }
+        assert!((motor_term(&[0.5, 1.0], &[1.0, 0.0, 0.0]) - 0.5625).abs() < 1e-6);
+    }
 }
