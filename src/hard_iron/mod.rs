@@ -392,70 +392,18 @@ impl HardIronEstimator {
     /// A fresh estimator: prior offset zero, field strength unknown.
     pub fn new(config: HardIronConfig) -> Result<Self, ConfigError> {
         config.validate()?;
-        Ok(Self {
-            config,
-            prior_offset: Vec3::ZERO,
-            prior_motor: Vec3::ZERO,
-            prior_sigma_g: 0.0,
-            prior_info: [0.0; DIM],
-            prior_mean: [0.0; DIM],
-            info: [[0.0; DIM]; DIM],
-            x_free: [0.0; DIM],
-            x: [0.0; DIM],
-            sigma: Vec3::ZERO,
-            motor_sigma: Vec3::ZERO,
-            cov_a: [[0.0; DIM]; DIM],
-            cov_c: [0.0; DIM],
-            cov_inv_d: 0.0,
-            applied: Vec3::ZERO,
-            applied_motor: Vec3::ZERO,
-            h_ref: 0.0,
-            h_ref_s: 0.0,
-            h0: 0.0,
-            strength_g: 0.0,
-            r_norm: -1.0,
-            r_vert: -1.0,
-            inclination: None,
-            inclination_conflict: false,
-            block_b: Vec3::ZERO,
-            block_d: Vec3::ZERO,
-            block_h: 0.0,
-            block_w: 0.0,
-            last_block: Vec3::ZERO,
-            block_turn: Some(Vec3::ZERO),
-            block_n: 0,
-            anchor: None,
-            kinematic: None,
-            r_kin: -1.0,
-            kinematic_rows: 0,
-            last_gyro: None,
-            pending: Pending::Idle,
-            block: Block {
-                b: Vec3::ZERO,
-                h: 0.0,
-                down: Vec3::ZERO,
-                span_s: 0.0,
-                turn: None,
-                samples: 0,
-                turning: false,
-                // Nothing to open.
-                open: true,
-            },
-            solve: [0.0; DIM],
-            norm_weight: None,
-            last_sample: (Vec3::ZERO, 0.0),
-            last_norm: 0.0,
-            spike_s: 0.0,
-            updates: 0,
-            rejected_spikes: 0,
-            gated_rows: 0,
-            started: false,
-            converged: false,
-            settled: false,
-            field_restored: None,
-            calibration_dropped: false,
-            calibration_confirmed: false,
-        })
+        // The idle state, all zeros, less what a started estimator must not
+        // start from zero: the learned scatters are "not yet learned"
+        // (negative), the first block's rotation is an empty one (not
+        // "no gyro"), and the queued block has nothing to open.
+        let mut est = Self::idle();
+        est.config = config;
+        est.r_norm = -1.0;
+        est.r_vert = -1.0;
+        est.r_kin = -1.0;
+        est.block_turn = Some(Vec3::ZERO);
+        est.block.open = true;
+        Ok(est)
     }
 
     /// Warm start from a saved offset `s_0` (body FRD, gauss), collective
