@@ -28,6 +28,10 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BatchSize, Bencher, Criterion, criterion_group, criterion_main};
+use multirotor_compass::Vec3;
+use multirotor_compass::frame::Tilt;
+use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator};
+use multirotor_compass::heading::{HeadingConfig, magnetic_heading};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator};
@@ -35,9 +39,6 @@ use multirotor_compass::motor::MotorModel;
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
 use multirotor_compass::pipeline::{CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::yaw_bias::{YawBiasEstimator, YawBiasInput};
-use multirotor_compass::{
-    HardIronConfig, HardIronEstimator, HeadingConfig, Tilt, Vec3, magnetic_heading,
-};
 
 /// Ticks before this are warm-up, s.
 const WARM_S: u64 = 60;

@@ -156,18 +156,19 @@ pub mod yaw_bias;
 #[cfg(feature = "std")]
 pub mod host;
 
-// The rule: every type a caller of `CompassPipeline` (and of the ground
-// fit) names is here at the root; each stage's own types for using it
-// alone, and its status details, stay in its module.
+// The rule: what a firmware author names to run `CompassPipeline`, save
+// and restore it and fit the ground ramp is here at the root: the pipeline
+// and its tick, output, status and calibration, the frames' `Vec3` and
+// `Attitude`, GNSS velocity, the Earth field, the motor model and fit, and
+// the errors. Each stage's estimator, configuration and status details, the
+// maths and the tuning constants stay in their modules, for experts.
 pub use earth_field::{CalendarDate, EarthField, EarthFieldError, GeoPosition};
 pub use error::{CalibrationError, CalibrationField, ConfigError, InitError, Parameter};
-pub use frame::{Attitude, AttitudeError, Tilt, Vec3, wrap_pi};
-pub use hard_iron::{HardIronConfig, HardIronEstimator};
-pub use heading::{HeadingConfig, HeadingError, magnetic_heading, true_heading};
+pub use frame::{Attitude, AttitudeError, Vec3};
 pub use motor::{MotorError, MotorModel};
 pub use motor_fit::{MotorFit, MotorFitConfig};
 pub use pipeline::{
-    Calibration, CompassPipeline, Diagnostics, DisturbanceConfig, NoHeading, Output,
-    PipelineConfig, Status, Tick, TickError,
+    Calibration, CompassPipeline, Diagnostics, NoHeading, Output, PipelineConfig, Status, Tick,
+    TickError,
 };
-pub use yaw_bias::{GnssVelocity, YawBiasConfig, YawBiasEstimator};
+pub use yaw_bias::GnssVelocity;

@@ -507,7 +507,7 @@ fn shifted(shift: u64, from: usize) -> (usize, f32) {
         if t.time_us >= t0 + 1_000_000
             && let (Ok(a), Ok(b)) = (out.heading_rad, good.heading_rad)
         {
-            worst = worst.max(multirotor_compass::wrap_pi(a - b).abs());
+            worst = worst.max(multirotor_compass::frame::wrap_pi(a - b).abs());
         }
     }
     (lost, worst.to_degrees())

@@ -4,9 +4,10 @@
 //! the true motor field is removed, the other 5 % stays in the samples. Errors
 //! are `|s_applied - s| / |B'|`. Run with `--nocapture` to see the figures.
 
+use multirotor_compass::Vec3;
+use multirotor_compass::frame::Tilt;
 use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator, HardIronUpdate};
 use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator};
-use multirotor_compass::{Tilt, Vec3};
 
 const MOTOR_COMPENSATION: f32 = 0.95;
 

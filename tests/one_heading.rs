@@ -93,7 +93,7 @@ fn take_off_and_one_heading_do_no_harm() {
             .iter()
             .zip(&rec.stage_error_deg[1])
             .filter_map(|(a, b)| {
-                Some(multirotor_compass::wrap_pi(((*a)? - (*b)?).to_radians() as f32).abs())
+                Some(multirotor_compass::frame::wrap_pi(((*a)? - (*b)?).to_radians() as f32).abs())
             })
             .fold(0.0f32, f32::max)
             .to_degrees();

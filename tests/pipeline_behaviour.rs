@@ -2,11 +2,12 @@
 //! detector, the warm restart from a saved calibration, irregular ticks and
 //! the trig-free attitude forms.
 
+use multirotor_compass::frame::Tilt;
 use multirotor_compass::host::evaluate::{fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::{Scenario, Steering};
 use multirotor_compass::persist;
 use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
-use multirotor_compass::{Attitude, Tilt, Vec3};
+use multirotor_compass::{Attitude, Vec3};
 
 const N: usize = 6;
 
@@ -215,9 +216,9 @@ fn attitude_forms_agree() {
         cr * cp * sy - sr * sp * cy,
     ]);
     let field = Vec3::new(0.2, 0.1, 0.4);
-    let cfg = multirotor_compass::HeadingConfig::default();
+    let cfg = multirotor_compass::heading::HeadingConfig::default();
     let h = |a: Attitude| {
-        multirotor_compass::magnetic_heading(field, &a.tilt().unwrap(), &cfg).unwrap()
+        multirotor_compass::heading::magnetic_heading(field, &a.tilt().unwrap(), &cfg).unwrap()
     };
     // With `fast-math` the Euler form's sine and cosine and every `atan2`
     // are micromath's (about 1e-3 and 3e-3 rad, see the `math` module).

@@ -694,7 +694,7 @@ fn carry_heading(
     w: Vec3,
     d: Vec3,
     dt: f32,
-    config: &crate::HeadingConfig,
+    config: &crate::heading::HeadingConfig,
 ) -> Option<(f32, (f32, f32))> {
     let h2 = d.y * d.y + d.z * d.z;
     let min = config.min_nose_horizontal;
@@ -730,7 +730,7 @@ fn micros_to_s(us: u64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::HeadingConfig;
+    use crate::heading::HeadingConfig;
 
     #[test]
     fn carried_heading_turns_at_the_zyx_yaw_rate() {

@@ -30,12 +30,14 @@ use core::hint::black_box;
 use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
+use multirotor_compass::Vec3;
+use multirotor_compass::frame::Tilt;
+use multirotor_compass::heading::{HeadingConfig, magnetic_heading};
 use multirotor_compass::motor::MotorModel;
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
 use multirotor_compass::pipeline::{
     Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
 };
-use multirotor_compass::{HeadingConfig, Tilt, Vec3, magnetic_heading};
 
 use flight::{AttitudeAs, Flight};
 
@@ -401,9 +403,8 @@ fn run() {
     );
     {
         use core::mem::size_of;
-        use multirotor_compass::{
-            HardIronConfig, HardIronEstimator, YawBiasConfig, YawBiasEstimator,
-        };
+        use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator};
+        use multirotor_compass::yaw_bias::{YawBiasConfig, YawBiasEstimator};
         hprintln!(
             "  state parts (bytes): PipelineConfig {} (HardIronConfig {}, YawBiasConfig {}), MotorModel<6> {}, HardIronEstimator {}, YawBiasEstimator {}",
             size_of::<PipelineConfig>(),
