@@ -248,6 +248,10 @@ struct Pass {
     gnss: Stats,
     /// Every tick from `WARM_US`.
     all: Stats,
+    /// Every tick of the flight, start-up included, and the time of its
+    /// dearest, µs.
+    whole: Stats,
+    whole_worst_us: u64,
     first: Stats,
     /// Typical ticks that had a heading, and whose status said both
     /// estimators had converged.
@@ -273,6 +277,8 @@ fn replay_from(cold: CompassPipeline<N>, attitude: AttitudeAs) -> (Pass, Calibra
         imu_only: Stats::new(),
         gnss: Stats::new(),
         all: Stats::new(),
+        whole: Stats::new(),
+        whole_worst_us: 0,
         first: Stats::new(),
         with_heading: 0,
         converged: 0,
@@ -290,6 +296,10 @@ fn replay_from(cold: CompassPipeline<N>, attitude: AttitudeAs) -> (Pass, Calibra
     for tick in Flight::new(attitude) {
         let (out, m) = measure(|| step(black_box(&mut p), black_box(&tick)));
         let out = black_box(out);
+        if m.counts > pass.whole.max {
+            pass.whole_worst_us = tick.time_us;
+        }
+        pass.whole.add(m);
         if tick.time_us < WARM_US {
             continue;
         }
@@ -469,6 +479,16 @@ fn run() {
         e.all.max_insns(ovh),
         "<= 1.5x compass",
         format_args!("instructions, the most expensive tick from t = 60 s"),
+    );
+    print_row(
+        "worst, whole flight",
+        d.whole.max_insns(ovh),
+        e.whole.max_insns(ovh),
+        "<= 1.5x compass",
+        format_args!(
+            "instructions, the most expensive tick of the whole flight, start-up included (Down at t = {} ms)",
+            d.whole_worst_us / 1000
+        ),
     );
     print_row(
         "worst, no GNSS",
