@@ -153,17 +153,23 @@ impl HardIronEstimator {
             info(sig_k1),
             info(sig_v),
         ];
-        self.info = [[0.0; DIM]; DIM];
-        for i in 0..DIM {
-            self.info[i][i] = self.prior_info[i];
+        // The information and the covariance's factor are all zeros until
+        // the first sample (nothing writes them before it): only their
+        // diagonals are set, the prior's, not the whole matrices again (the
+        // second compass sample after boot, which starts the estimator, was
+        // the dearest tick of a flight).
+        for (i, (row, a)) in self.info.iter_mut().zip(&mut self.cov_a).enumerate() {
+            if let (Some(v), Some(&p), Some(c)) =
+                (row.get_mut(i), self.prior_info.get(i), a.get_mut(i))
+            {
+                *v = p;
+                *c = 1.0 / math::sqrt(p);
+            }
         }
         self.x_free = self.prior_mean;
         self.x = self.prior_mean;
         self.sigma = Vec3::new(sig_s, sig_s, sig_s);
         self.motor_sigma = Vec3::new(sig_m, sig_m, sig_m);
-        self.cov_a = self.prior_cov_a();
-        self.cov_c = [0.0; DIM];
-        self.cov_inv_d = 0.0;
         self.applied = s0;
         self.applied_motor = m0;
         self.started = true;
