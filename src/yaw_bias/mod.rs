@@ -535,54 +535,24 @@ impl YawBiasEstimator {
         let max_info = 1.0 / (config.min_sigma_rad * config.min_sigma_rad);
         let (s, c) = math::sin_cos(bias);
         let info = info.min(max_info);
-        let mut estimator = Self {
-            config,
-            bias,
-            target: bias,
-            goal: bias,
-            sum: [info * c, info * s],
-            weight: info,
-            spread2: 0.0,
-            prior: [info * c, info * s],
-            prior_rad: bias,
-            clock_s: 0.0,
-            g: [0.0; 2],
-            ring: [Snapshot::default(); SNAPSHOTS],
-            next_snapshot_s: 0.0,
-            ring_len: 0,
-            ring_head: 0,
-            bank: [[0.0; 2]; DELAYS],
-            bank_valid: false,
-            latency_cost: [0.0; DELAYS],
-            latency_s: config.gnss_latency_s,
-            latency_intervals: 0,
-            no_accel_s: NEVER_S,
-            yaw_s: NEVER_S,
-            stick_s: NEVER_S,
-            blocked: Blocked::No,
-            deferred: Deferred::Nothing,
-            have_ref: false,
-            ref_v: [0.0; 2],
-            ref_var: sq(config.gnss_velocity_noise_m_s),
-            typical_acc2: 0.0,
-            since_ref_s: 0.0,
-            period_s: 0.0,
-            outlier_streak: 0,
-            phase: Phase::Idle,
-            run_s: 0.0,
-            run_voted: false,
-            start_v: [0.0; 2],
-            last_v: [0.0; 2],
-            last_speed: 0.0,
-            course_broken: false,
-            course_yaw: false,
-            acceleration_votes: 0,
-            course_votes: 0,
-            course_runs: 0,
-            outliers: 0,
-            consistent: true,
-            converged: false,
-        };
+        // The idle state, all zeros, with the prior and what must not start
+        // at zero: the configured latency, the "never" of the timers, the
+        // GNSS reference's variance and a consistent start.
+        let mut estimator = Self::idle();
+        estimator.config = config;
+        estimator.bias = bias;
+        estimator.target = bias;
+        estimator.goal = bias;
+        estimator.sum = [info * c, info * s];
+        estimator.weight = info;
+        estimator.prior = [info * c, info * s];
+        estimator.prior_rad = bias;
+        estimator.latency_s = config.gnss_latency_s;
+        estimator.no_accel_s = NEVER_S;
+        estimator.yaw_s = NEVER_S;
+        estimator.stick_s = NEVER_S;
+        estimator.ref_var = sq(config.gnss_velocity_noise_m_s);
+        estimator.consistent = true;
         estimator.refresh_flags();
         estimator
     }
