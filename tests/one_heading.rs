@@ -42,6 +42,16 @@ fn takeoff_and_one_heading(seed: u64) -> Scenario {
     s
 }
 
+/// The flight with no calibration at all, default gains.
+fn fly_cold(s: &Scenario) -> FlightRecord<N> {
+    fly_with(
+        s,
+        &Calibration::empty(),
+        PipelineConfig::default(),
+        |_, _| {},
+    )
+}
+
 fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
@@ -76,12 +86,7 @@ fn worst_excess(rec: &FlightRecord<N>) -> (f64, f64) {
 fn take_off_and_one_heading_do_no_harm() {
     for seed in 0..8 {
         let s = takeoff_and_one_heading(seed);
-        let rec: FlightRecord<N> = fly_with(
-            &s,
-            &Calibration::empty(),
-            PipelineConfig::default(),
-            |_, _| {},
-        );
+        let rec = fly_cold(&s);
         assert!(!rec.non_finite, "seed {seed}");
         let (excess, at) = worst_excess(&rec);
         // What the in-flight hard-iron correction turns the heading by: the
@@ -135,12 +140,7 @@ fn a_large_offset_in_a_weak_field_is_learned_without_running_away() {
             multirotor_compass::Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32) * 0.3;
         let g = 0.7 * rng.range(0.95, 1.05) as f32;
         s.sensors.mag_soft_iron = Some([[g, 0.0, 0.0], [0.0, 0.7, 0.0], [0.0, 0.0, 0.7]]);
-        let rec: FlightRecord<N> = fly_with(
-            &s,
-            &Calibration::empty(),
-            PipelineConfig::default(),
-            |_, _| {},
-        );
+        let rec = fly_cold(&s);
         assert!(!rec.non_finite, "seed {seed}");
         let start = rec.hard_iron_error_pct[0];
         let worst = rec.hard_iron_error_pct.iter().copied().fold(0.0, f64::max);
