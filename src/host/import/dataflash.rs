@@ -219,6 +219,13 @@ fn walk(
                 .get(q + 2)
                 .is_some_and(|t| *t == FMT_TYPE || formats.contains_key(t))
     };
+    // Past damage at `from`: the next header of a known type (or the end),
+    // the bytes between counted as skipped.
+    let resync = |from: usize, formats: &HashMap<u8, Format>, damage: &mut Damage| {
+        let next = (from + 1..n).find(|&q| header_at(formats, q)).unwrap_or(n);
+        damage.skipped(from, next - from);
+        next
+    };
     // Only padding (zeros, or erased flash) from `q` on.
     let padding_from = |q: usize| {
         bytes
@@ -236,12 +243,7 @@ fn walk(
                 break;
             }
             // Resynchronise at the next header of a known type.
-            let start = p;
-            p += 1;
-            while p < n && !header_at(&formats, p) {
-                p += 1;
-            }
-            damage.skipped(start, p - start);
+            p = resync(p, &formats, &mut damage);
             continue;
         }
         let ty = bytes[p + 2];
@@ -275,12 +277,7 @@ fn walk(
                 .chain([FMT_LEN])
                 .any(|l| l != len && header_at(&formats, p + l));
             if misframed {
-                let start = p;
-                p += 1;
-                while p < n && !header_at(&formats, p) {
-                    p += 1;
-                }
-                damage.skipped(start, p - start);
+                p = resync(p, &formats, &mut damage);
                 continue;
             }
         }
