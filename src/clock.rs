@@ -65,7 +65,7 @@ impl Clock {
     /// The verdict on a tick at `time_us`, given the largest accepted step
     /// `jump_us`. Pure: [`Clock::record`] applies it.
     pub fn judge(&self, time_us: u64, jump_us: u64) -> Verdict {
-        let follows = |prev: u64| time_us > prev && time_us - prev <= jump_us;
+        let follows = |prev: u64| follows(prev, time_us, jump_us);
         match self.last_us {
             None => Verdict::Accept { elapsed_us: None },
             Some(prev) if follows(prev) => Verdict::Accept {
@@ -88,13 +88,18 @@ impl Clock {
             }
             Verdict::Behind | Verdict::Ahead => {
                 let n = match self.candidate {
-                    Some((c, n)) if time_us > c && time_us - c <= jump_us => n + 1,
+                    Some((c, n)) if follows(c, time_us, jump_us) => n + 1,
                     _ => 1,
                 };
                 self.candidate = Some((time_us, n));
             }
         }
     }
+}
+
+/// `time_us` is a tick after `prev_us`, by at most `jump_us`.
+fn follows(prev_us: u64, time_us: u64, jump_us: u64) -> bool {
+    time_us > prev_us && time_us - prev_us <= jump_us
 }
 
 #[cfg(test)]
