@@ -466,11 +466,7 @@ impl HardIronEstimator {
             learn_scatter(r, math::min(sample, gate), span_s, cfg.residual_tau_s)
         };
         let gated = sample > gate;
-        let share = if correlation_s > 0.0 {
-            math::min(span_s / correlation_s, 1.0)
-        } else {
-            1.0
-        };
+        let share = evidence_share(span_s, correlation_s);
         match kind {
             RowKind::Norm => self.r_norm = r,
             RowKind::Vertical => self.r_vert = r,
@@ -559,12 +555,8 @@ impl HardIronEstimator {
         } else {
             angle2 * self.sigma.norm_squared()
         };
-        // The noise floor: both blocks' sensor noise, what a turn does that
-        // the model does not explain, a gyro bias. What the data show
-        // beyond it is learned as its multiple, so that a large turn's row
-        // keeps its larger share of the scatter.
-        // A delay `tau` turns both blocks by `tau` times their rates: the
-        // rotation between them is off by `tau` times the change of rate.
+        // What a change of collective does that the collective term does
+        // not explain.
         let motor = MOTOR_SHAPE_ERROR
             * (block.h - a.h)
             * (math::sqrt(self.m().norm_squared()) + math::sqrt(self.motor_sigma.norm_squared()));
@@ -573,7 +565,15 @@ impl HardIronEstimator {
         let phi = Vec3::new(t[1][2] - t[2][1], t[2][0] - t[0][2], t[0][1] - t[1][0]) * 0.5;
         let yaw = phi.dot(block.down);
         let tilt2 = math::max(phi.norm_squared() - yaw * yaw, 0.0);
+        // A delay `tau` turns both blocks by `tau` times their rates: the
+        // rotation between them is off by `tau` times the change of rate.
         let delay = COMPASS_DELAY_S * COMPASS_DELAY_S * (rate - a.rate).norm_squared();
+        // The noise floor: both blocks' sensor noise, the collective's
+        // misfit, the estimate's offset where it is taken as known, what a
+        // turn (and more a roll or a pitch) does that the model does not
+        // explain, a gyro bias and the delay. What the data show beyond it
+        // is learned as its multiple, so that a large turn's row keeps its
+        // larger share of the scatter.
         let floor = sigma_b * sigma_b
             + a.sigma_g * a.sigma_g
             + motor * motor
@@ -584,12 +584,7 @@ impl HardIronEstimator {
                 + delay)
                 * f
                 * f;
-        let cfg = self.config;
-        let share = if cfg.correlation_s > 0.0 {
-            math::min(a.age_s / cfg.correlation_s, 1.0)
-        } else {
-            1.0
-        };
+        let share = evidence_share(a.age_s, self.config.correlation_s);
         let mut rows = KinematicRows {
             a: [[0.0; 6]; 3],
             y: [0.0; 3],
@@ -680,6 +675,17 @@ impl HardIronEstimator {
         if used {
             self.kinematic_rows = self.kinematic_rows.saturating_add(1);
         }
+    }
+}
+
+/// The share of one correlation time `correlation_s` that a row over
+/// `span_s` stands for: what it counts as independent evidence (all of it
+/// with no correlation time).
+fn evidence_share(span_s: f32, correlation_s: f32) -> f32 {
+    if correlation_s > 0.0 {
+        math::min(span_s / correlation_s, 1.0)
+    } else {
+        1.0
     }
 }
 
