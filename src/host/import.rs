@@ -916,9 +916,17 @@ pub(crate) fn assemble(
     })
 }
 
+/// Days since 1970-01-01 beyond which a log's time is no flight's date (the
+/// year 2200): a corrupted GPS week or UTC time, refused.
+const LAST_PLAUSIBLE_DAY: i64 = 84_000;
+
 /// Civil date (year, month, day) of a count of days since 1970-01-01
-/// (Howard Hinnant's algorithm).
-pub(crate) fn civil_from_days(z: i64) -> (i32, u32, u32) {
+/// (Howard Hinnant's algorithm); `None` before 1970 or after
+/// [`LAST_PLAUSIBLE_DAY`] (a corrupted time overflowed the arithmetic here).
+pub(crate) fn civil_from_days(z: i64) -> Option<(i32, u32, u32)> {
+    if !(0..=LAST_PLAUSIBLE_DAY).contains(&z) {
+        return None;
+    }
     let z = z + 719_468;
     let era = z.div_euclid(146_097);
     let doe = z.rem_euclid(146_097);
@@ -928,7 +936,7 @@ pub(crate) fn civil_from_days(z: i64) -> (i32, u32, u32) {
     let mp = (5 * doy + 2) / 153;
     let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
     let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    ((if m <= 2 { y + 1 } else { y }) as i32, m, d)
+    Some(((if m <= 2 { y + 1 } else { y }) as i32, m, d))
 }
 
 /// An angle in rad wrapped to (-pi, pi], as the trace's yaw columns are.
@@ -966,9 +974,12 @@ mod tests {
 
     #[test]
     fn dates() {
-        assert_eq!(civil_from_days(0), (1970, 1, 1));
-        assert_eq!(civil_from_days(16_477), (2015, 2, 11));
-        assert_eq!(civil_from_days(19_783), (2024, 3, 1));
+        assert_eq!(civil_from_days(0), Some((1970, 1, 1)));
+        assert_eq!(civil_from_days(16_477), Some((2015, 2, 11)));
+        assert_eq!(civil_from_days(19_783), Some((2024, 3, 1)));
+        // A corrupted time: no date, and no overflow.
+        assert_eq!(civil_from_days(i64::MAX), None);
+        assert_eq!(civil_from_days(-1), None);
     }
 
     #[test]

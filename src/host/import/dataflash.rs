@@ -491,7 +491,7 @@ fn gps_date(week: f64, ms: f64) -> Option<(i32, u32, u32)> {
     } else {
         15.0
     };
-    Some(civil_from_days(((unix - leap) / 86_400.0).floor() as i64))
+    civil_from_days(((unix - leap) / 86_400.0).floor() as i64)
 }
 
 struct MagRecord {

@@ -430,7 +430,7 @@ fn build(
         meta,
         Header {
             declination_rad: decl_deg.map_or(0.0, f64::to_radians),
-            date: first_utc.map(|us| civil_from_days((us * 1e-6 / 86_400.0).floor() as i64)),
+            date: first_utc.and_then(|us| civil_from_days((us * 1e-6 / 86_400.0).floor() as i64)),
             hard_iron_g: hard_iron,
             cal_applied,
         },
