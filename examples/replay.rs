@@ -46,7 +46,7 @@ use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
 };
 use multirotor_compass::host::trace::{Trace, read_trace_file};
-use multirotor_compass::pipeline::{Calibration, Output};
+use multirotor_compass::pipeline::{Calibration, Output, Status};
 use multirotor_compass::with_motor_count;
 
 fn main() -> ExitCode {
@@ -149,6 +149,16 @@ fn run(mut args: Vec<String>, out: &mut Say, err: &mut Say) -> Result<(), String
     why.sort_by_key(|w| core::cmp::Reverse(w.1));
     for (reason, n) in &why {
         say!(out, "  {n} rows without a heading: {reason}");
+    }
+    if diagnostics.compass_held > 0 {
+        let rows = outputs
+            .iter()
+            .filter(|o| o.status.contains(Status::COMPASS_HELD))
+            .count();
+        say!(
+            out,
+            "  {rows} compass samples held out by the gyro gate (turned against the gyro)"
+        );
     }
     if let Some(last) = outputs.last() {
         let h = last.hard_iron_g;

@@ -27,6 +27,12 @@ pub enum Parameter {
     DisturbanceInclinationTauS,
     /// `PipelineConfig::disturbance.recovery_s`.
     DisturbanceRecoveryS,
+    /// `PipelineConfig::disturbance.gyro_gate_floor_rad`.
+    DisturbanceGyroGateFloorRad,
+    /// `PipelineConfig::disturbance.gyro_gate_sigmas`.
+    DisturbanceGyroGateSigmas,
+    /// `PipelineConfig::disturbance.gyro_hold_max_s`.
+    DisturbanceGyroHoldMaxS,
     /// `PipelineConfig::field_filter_tau_s`.
     FieldFilterTauS,
     /// `PipelineConfig::max_dt_s`.
@@ -153,6 +159,9 @@ impl Parameter {
             Self::DisturbanceInclinationToleranceRad => "disturbance.inclination_tolerance_rad",
             Self::DisturbanceInclinationTauS => "disturbance.inclination_tau_s",
             Self::DisturbanceRecoveryS => "disturbance.recovery_s",
+            Self::DisturbanceGyroGateFloorRad => "disturbance.gyro_gate_floor_rad",
+            Self::DisturbanceGyroGateSigmas => "disturbance.gyro_gate_sigmas",
+            Self::DisturbanceGyroHoldMaxS => "disturbance.gyro_hold_max_s",
             Self::FieldFilterTauS => "field_filter_tau_s",
             Self::MaxDtS => "max_dt_s",
             Self::MaxTimeJumpS => "max_time_jump_s",

@@ -349,8 +349,11 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // microseconds (40 bytes); 2568 since the idle state is all zeros (the
     // heading-bias stage's deferred work has a tag byte of its own, 4 bytes
     // with padding), the pipeline knows it was started, and it keeps the
-    // calibration last saved for CALIBRATION_WORTH_SAVING (36).
-    assert!(size > 0 && size <= 2568, "{size} bytes");
+    // calibration last saved for CALIBRATION_WORTH_SAVING (36); 2680 since
+    // the gyro gate keeps its own slow reference of the field, its learned
+    // scatter and gyro scale, the hold and the stale-reading test, and the
+    // field filter the correction it was last corrected by (112).
+    assert!(size > 0 && size <= 2680, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.

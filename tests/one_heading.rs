@@ -2,7 +2,7 @@
 //! start of many real flights, and one that told a recorded flight's learner
 //! nothing about its lateral offset while it moved it by half the field.
 //!
-//! The simulated vehicles here carry little hard iron (5 % of |B|, a compass
+//! The simulated vehicles here ([`Scenario::take_off_one_heading`]) carry little hard iron (5 % of |B|, a compass
 //! on a mast), an unmodelled motor field that follows the throttle (no
 //! ground ramp), and a compass whose gain is 0.7-1.3 of the true strength
 //! (the same on all axes, and up to 10 % apart per axis), at a site with the
@@ -14,33 +14,11 @@
 //! hard-iron correction turns it by at most 1 deg (measured: 0-0.41 deg).
 
 use multirotor_compass::host::evaluate::{FlightRecord, fly_with};
-use multirotor_compass::host::sim::{Rng, Scenario, Script, Segment};
+use multirotor_compass::host::sim::Scenario;
 use multirotor_compass::pipeline::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 const WINDOW_S: f64 = 2.0;
-
-fn takeoff_and_one_heading(seed: u64) -> Scenario {
-    let mut s = Scenario::standard_no_ramp(seed);
-    let field = s.env.field_g;
-    let hi = s.vehicle.hard_iron_g;
-    s.vehicle.hard_iron_g = hi * (0.05 * field / hi.norm().max(1e-6));
-    let mut rng = Rng::new(seed ^ 0x0_0ED1);
-    let gain = rng.range(0.7, 1.3) as f32;
-    let axis = |rng: &mut Rng| gain * rng.range(0.9, 1.1) as f32;
-    let (gx, gy, gz) = (axis(&mut rng), axis(&mut rng), axis(&mut rng));
-    s.sensors.mag_soft_iron = Some([[gx, 0.0, 0.0], [0.0, gy, 0.0], [0.0, 0.0, gz]]);
-    let deg = |d: f64| d.to_radians();
-    let mut segments = vec![Segment::hover(2.0), Segment::climb(2.0, 4.0)];
-    for _ in 0..20 {
-        // A few degrees of yaw wiggle, as a pilot holding a heading gives.
-        segments.push(Segment::turn(deg(4.0), deg(8.0)));
-        segments.push(Segment::turn(deg(-4.0), deg(8.0)));
-    }
-    segments.push(Segment::hover(4.0));
-    s.script = Script::Segments(segments);
-    s
-}
 
 /// The flight with no calibration at all, default gains.
 fn fly_cold(s: &Scenario) -> FlightRecord<N> {
@@ -85,7 +63,7 @@ fn worst_excess(rec: &FlightRecord<N>) -> (f64, f64) {
 #[test]
 fn take_off_and_one_heading_do_no_harm() {
     for seed in 0..8 {
-        let s = takeoff_and_one_heading(seed);
+        let s = Scenario::take_off_one_heading(seed);
         let rec = fly_cold(&s);
         assert!(!rec.non_finite, "seed {seed}");
         let (excess, at) = worst_excess(&rec);
@@ -132,14 +110,7 @@ fn take_off_and_one_heading_do_no_harm() {
 #[test]
 fn a_large_offset_in_a_weak_field_is_learned_without_running_away() {
     for seed in 0..6 {
-        let mut s = Scenario::standard_no_ramp(seed).with_script(Script::YawOnly);
-        s.env.field_g = 0.5;
-        let mut rng = Rng::new(seed ^ 0x0_B1A5);
-        let d = rng.unit_vector();
-        s.vehicle.hard_iron_g =
-            multirotor_compass::Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32) * 0.3;
-        let g = 0.7 * rng.range(0.95, 1.05) as f32;
-        s.sensors.mag_soft_iron = Some([[g, 0.0, 0.0], [0.0, 0.7, 0.0], [0.0, 0.0, 0.7]]);
+        let s = Scenario::large_offset_weak_field(seed);
         let rec = fly_cold(&s);
         assert!(!rec.non_finite, "seed {seed}");
         let start = rec.hard_iron_error_pct[0];

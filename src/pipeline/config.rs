@@ -25,6 +25,21 @@ pub struct DisturbanceConfig {
     /// any take-off beside a vehicle or flight past a structure, so the learners
     /// are not starved for ever after moving to another site.
     pub recovery_s: f32,
+    /// Smallest gate of the gyro gate (see the pipeline's `gate` module): a
+    /// compass sample whose heading departs from the gyro's prediction by
+    /// more than this, and by more than [`gyro_gate_sigmas`](Self::gyro_gate_sigmas)
+    /// of the learned scatter, is held out; rad, in [0.02, pi]. Default
+    /// 0.26 (15 deg): a working compass stays within a degree or two of the
+    /// gyro over a sample's interval. Pi turns the gate off.
+    pub gyro_gate_floor_rad: f32,
+    /// The gyro gate in multiples of the learned scatter of the innovation,
+    /// in [1, 100]. Default 5.
+    pub gyro_gate_sigmas: f32,
+    /// Longest time a compass is held out in a row before it is believed
+    /// again, s, in [0, 60]. Default 5 s: longer than flying past a
+    /// structure, short enough for the gyro's drift (a few tenths of a
+    /// degree) not to matter.
+    pub gyro_hold_max_s: f32,
 }
 
 impl DisturbanceConfig {
@@ -38,6 +53,9 @@ impl DisturbanceConfig {
         inclination_tolerance_rad: 0.1,
         inclination_tau_s: 20.0,
         recovery_s: 60.0,
+        gyro_gate_floor_rad: 0.26,
+        gyro_gate_sigmas: 5.0,
+        gyro_hold_max_s: 5.0,
     };
 }
 
@@ -189,6 +207,24 @@ impl PipelineConfig {
             1e6,
         )?;
         check_range(Parameter::DisturbanceRecoveryS, d.recovery_s, 0.0, 1e6)?;
+        check_range(
+            Parameter::DisturbanceGyroGateFloorRad,
+            d.gyro_gate_floor_rad,
+            0.02,
+            core::f32::consts::PI,
+        )?;
+        check_range(
+            Parameter::DisturbanceGyroGateSigmas,
+            d.gyro_gate_sigmas,
+            1.0,
+            100.0,
+        )?;
+        check_range(
+            Parameter::DisturbanceGyroHoldMaxS,
+            d.gyro_hold_max_s,
+            0.0,
+            60.0,
+        )?;
         check_range(
             Parameter::FieldFilterTauS,
             self.field_filter_tau_s,

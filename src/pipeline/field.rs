@@ -17,6 +17,8 @@ impl<const N: usize> CompassPipeline<N> {
         dt_s: Option<f32>,
         gap: bool,
     ) -> Vec3 {
+        // A hard-iron solve since the last sample moves the old samples too.
+        self.rebase_filter();
         let tau = self.config.field_filter_tau_s;
         // The rotation since the filter was last turned: this tick's and
         // the carried ticks' before it.
@@ -38,6 +40,9 @@ impl<const N: usize> CompassPipeline<N> {
             measured.unwrap_or(self.last_field)
         };
         self.filtered_field = Some(next);
+        if measured.is_some() {
+            self.note_filter_correction(self.motor_term);
+        }
         next
     }
 

@@ -26,6 +26,10 @@
 //!    handed in and the hard-iron estimator has not found it contradicted);
 //!    a departure beyond [`DisturbanceConfig`] flags the heading
 //!    [`Status::DEGRADED`] and freezes both learners while it lasts.
+//!    Then the **gyro gate** ([`gate`]): a sample whose heading departs from
+//!    a slow gyro-aided reference by more than the gate, or a reading
+//!    repeated while the body turns, is held out ([`Status::COMPASS_HELD`]):
+//!    the learners skip it and the heading is carried by the gyro.
 //! 5. **Heading** (eq. 5, corrected): `psi_m = heading(c_f) + declination`,
 //!    where `c_f` is `c` through a gyro-aided filter that removes white compass
 //!    noise without lag ([`PipelineConfig::field_filter_tau_s`]).
@@ -90,6 +94,7 @@ mod calibration;
 mod config;
 mod disturbance;
 mod field;
+pub mod gate;
 mod tick;
 
 use crate::clock::{Clock, Verdict};
@@ -101,6 +106,7 @@ use crate::heading::{Declination, HeadingConfig, true_heading_sin_cos_per_nose};
 use crate::math;
 use crate::motor::MotorModel;
 use crate::yaw_bias::{YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
+use gate::Gate;
 
 pub use calibration::{Calibration, SAVE_FIELD_FRACTION, SAVE_YAW_BIAS_RAD};
 pub use config::{DisturbanceConfig, PipelineConfig};
@@ -128,6 +134,9 @@ pub struct Diagnostics {
     pub ticks_accepted: u32,
     /// Ticks rejected whole.
     pub ticks_rejected: u32,
+    /// Compass samples held out by the gyro gate since construction
+    /// ([`Status::COMPASS_HELD`]).
+    pub compass_held: u32,
 }
 
 /// The whole compass: motor model, hard iron, heading, heading bias.
@@ -162,6 +171,12 @@ pub struct CompassPipeline<const N: usize> {
     filtered_field: Option<Vec3>,
     /// The body's rotation since `filtered_field` was last turned, rad.
     filter_turn: Vec3,
+    /// The learned correction the last sample in `filtered_field` was
+    /// corrected by, and that sample's motor term (see `gate`).
+    filter_correction: Vec3,
+    filter_motor_term: f32,
+    /// The gyro gate on the compass samples.
+    gate: Gate,
     /// The last tick's true heading and its per-nose sine and cosine, for
     /// the ticks between compass samples to carry by the gyro.
     carried: Option<(f32, (f32, f32))>,
@@ -217,6 +232,9 @@ impl<const N: usize> CompassPipeline<N> {
                     inclination_tolerance_rad: 0.0,
                     inclination_tau_s: 0.0,
                     recovery_s: 0.0,
+                    gyro_gate_floor_rad: 0.0,
+                    gyro_gate_sigmas: 0.0,
+                    gyro_hold_max_s: 0.0,
                 },
                 field_filter_tau_s: 0.0,
                 max_dt_s: 0.0,
@@ -241,6 +259,9 @@ impl<const N: usize> CompassPipeline<N> {
             last_field: Vec3::ZERO,
             filtered_field: None,
             filter_turn: Vec3::ZERO,
+            filter_correction: Vec3::ZERO,
+            filter_motor_term: 0.0,
+            gate: Gate::IDLE,
             carried: None,
             last_field_time_us: None,
             field_age_s: None,
@@ -447,6 +468,7 @@ impl<const N: usize> CompassPipeline<N> {
             disturbed_s: self.disturbed_s,
             ticks_accepted: self.accepted,
             ticks_rejected: self.rejected,
+            compass_held: self.gate.held(),
         }
     }
 
@@ -499,6 +521,10 @@ impl<const N: usize> CompassPipeline<N> {
         // cannot reach here (`check` rejected non-finite commands).
         let command_sum: f32 = tick.motors.iter().sum();
         let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
+        self.gate.turn(match (checked.gyro, dt_s) {
+            (Some(w), Some(dt)) if !gap => Some(w * dt),
+            _ => None,
+        });
 
         // The hard-iron stage's last block solve, spread over the ticks
         // after it: not onto the tick that votes on a GNSS sample (the one
@@ -515,6 +541,7 @@ impl<const N: usize> CompassPipeline<N> {
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();
         let mut spike = false;
+        let mut held = false;
         if let Some(FieldSample {
             motor_free,
             motor_term,
@@ -530,11 +557,33 @@ impl<const N: usize> CompassPipeline<N> {
             // The same probe feeds the inclination learner below: one
             // hard-iron step later the sample differs by far less than that
             // learner averages.
-            let probe = Probe::new(
-                self.hard_iron.corrected(motor_free, motor_term),
-                &checked.tilt,
-            );
+            let corrected = self.hard_iron.corrected(motor_free, motor_term);
+            let probe = Probe::new(corrected, &checked.tilt);
             self.degraded = self.disturbed(&probe, motor_free, motor_term);
+            // The gyro gate, against the correction in force now.
+            self.rebase_filter();
+            let tested = checked.tilt.down().z >= gate::UPRIGHT_MIN_COS
+                && !field_gap
+                && self.hard_iron.is_converged();
+            let verdict = self.gate.judge(
+                corrected,
+                tick.field_g.unwrap_or(Vec3::ZERO),
+                &checked.tilt,
+                field_dt.unwrap_or(0.0),
+                tested && field_dt.is_some(),
+                &self.config.disturbance,
+            );
+            held = verdict == gate::Verdict::Hold;
+            if verdict == gate::Verdict::Restart {
+                self.filtered_field = None;
+            }
+            if let Some(r) = self.gate.snap_to() {
+                // The reference is turned to this tick already; the filter
+                // is turned by this tick's rotation when it is next used.
+                let back = checked.gyro.zip(dt_s).map_or(Vec3::ZERO, |(w, dt)| w * dt);
+                self.filtered_field = Some(r + back.cross(r));
+                self.filter_turn = Vec3::ZERO;
+            }
             if let Some(dt) = field_dt {
                 self.disturbed_s = if self.degraded {
                     self.disturbed_s + dt
@@ -558,7 +607,7 @@ impl<const N: usize> CompassPipeline<N> {
                     checked.tilt.down(),
                     checked.gyro,
                     dt,
-                    learn && !self.degraded,
+                    learn && !self.degraded && !held,
                 ) {
                     HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
                     HardIronUpdate::RejectedSpike => spike = true,
@@ -574,6 +623,7 @@ impl<const N: usize> CompassPipeline<N> {
                 && self.hard_iron.is_settled()
                 && learn
                 && !self.degraded
+                && !held
             {
                 // A 20 s moving mean gains nothing from 200 samples a second:
                 // it takes one every INCLINATION_STEP_S with their summed
@@ -588,6 +638,7 @@ impl<const N: usize> CompassPipeline<N> {
             }
         }
         status.set(Status::SPIKE, spike);
+        status.set(Status::COMPASS_HELD, held);
         status.set(Status::DEGRADED, self.degraded);
         status.set(Status::HARD_IRON_CONVERGED, self.hard_iron.is_converged());
         if fresh {
@@ -618,8 +669,8 @@ impl<const N: usize> CompassPipeline<N> {
         let heading = match carried {
             Some(c) => Ok(c),
             None => {
-                let smoothed =
-                    self.propagate_field(fresh.then_some(self.last_field), checked.gyro, dt_s, gap);
+                let measured = (fresh && !held).then_some(self.last_field);
+                let smoothed = self.propagate_field(measured, checked.gyro, dt_s, gap);
                 // Eq. 5 with declination.
                 true_heading_sin_cos_per_nose(
                     smoothed,

@@ -240,6 +240,10 @@ bitflags::bitflags! {
         /// a cold start, as soon as the hard iron has converged. Evaluated
         /// on the ticks with a compass sample, held on the others.
         const CALIBRATION_WORTH_SAVING = 1 << 13;
+        /// The compass sample turned against the gyro by more than the gyro
+        /// gate and was held out: the heading is carried by the gyro and the
+        /// learners skipped the sample (see [`DisturbanceConfig::gyro_gate_floor_rad`]).
+        const COMPASS_HELD = 1 << 14;
     }
 }
 

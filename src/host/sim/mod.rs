@@ -52,7 +52,7 @@ pub use math::{mul, mul_t, rot};
 pub use rng::Rng;
 pub use scenario::{SITES, Scenario};
 pub use script::{Script, Segment, Steering};
-pub use vehicle::{Airframe, Environment, Sensors, Vehicle};
+pub use vehicle::{Airframe, Environment, PassingField, Sensors, Vehicle};
 
 use std::collections::VecDeque;
 use std::format;
@@ -131,6 +131,8 @@ pub struct Simulator {
     // Compass: the recent true samples, and when the next is due.
     mag_history: VecDeque<(f64, [f64; 3])>,
     next_mag_t: f64,
+    /// The last reading delivered (what a stuck driver repeats).
+    last_mag: Option<[f64; 3]>,
     // Ground test schedule: per motor (start, end) of its ramp.
     ramp_start_s: f64,
     ramp_motor_s: f64,
@@ -184,6 +186,7 @@ impl Simulator {
             next_gnss_t: 0.0,
             mag_history: VecDeque::new(),
             next_mag_t: 0.0,
+            last_mag: None,
             ramp_start_s: RAMP_BASELINE_S,
             ramp_motor_s,
             sc: scenario,
@@ -402,7 +405,8 @@ impl Simulator {
 
         // Field in the body frame.
         let r = rot(self.roll, self.pitch, self.yaw);
-        let b_n = self.sc.env.total_field_ned();
+        let passing = self.sc.env.passing_field.map_or(Vec3::ZERO, |p| p.at(t));
+        let b_n = self.sc.env.total_field_ned() + passing;
         let earth_body = mul_t(&r, [b_n.x as f64, b_n.y as f64, b_n.z as f64]);
         let hi = self.sc.vehicle.hard_iron_g;
         let drift = self.sc.sensors.mag_drift_g as f64 * (t / self.t_end.max(1e-9));
@@ -453,6 +457,19 @@ impl Simulator {
             .front()
             .filter(|&&(t0, _)| due && t0 <= t - delay + 1e-9)
             .map(|&(t0, m)| (m, (t - t0) as f32));
+        // A stuck driver hands the last reading on again, as if new.
+        let stuck = self
+            .sc
+            .sensors
+            .mag_stuck_s
+            .is_some_and(|(from, len)| t >= from && t < from + len);
+        let delivered = match (delivered, self.last_mag) {
+            (Some((_, age)), Some(last)) if stuck => Some((last, age)),
+            (d, _) => d,
+        };
+        if let Some((m, _)) = delivered {
+            self.last_mag = Some(m);
+        }
 
         // Attitude as the AHRS reports it.
         let sig_a = self.sc.sensors.attitude_noise_rad as f64;

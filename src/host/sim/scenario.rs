@@ -2,12 +2,15 @@
 //! of flight the tests, examples and benches run.
 
 use std::string::String;
+use std::vec;
 
 use core::f64::consts::PI;
 
 use crate::frame::Vec3;
 
-use super::{Airframe, Environment, Rng, Script, Sensors, Steering, Vehicle};
+use super::{
+    Airframe, Environment, PassingField, Rng, Script, Segment, Sensors, Steering, Vehicle,
+};
 
 /// Flying sites of [`Scenario::hostile`], latitude and longitude, deg: from
 /// a shallow dip near the equator to 75 deg.
@@ -197,6 +200,79 @@ impl Scenario {
         s.env.set_heading_bias(30f32.to_radians(), 1.0);
         s.initial_yaw_rad = 0.0;
         s.script = Script::PaperYawBias;
+        s
+    }
+
+    /// A quadcopter's standard flight past a field it does not carry (a
+    /// structure, a vehicle, a power line): at 100-130 s a horizontal
+    /// navigation-frame field of 0.2-0.35 of the Earth's strength, in a
+    /// random direction, comes on over 0.2-1 s, holds for 0.5-3 s and goes
+    /// again as fast.
+    pub fn field_flown_past(seed: u64) -> Self {
+        let mut s = Self::base("field-flown-past", seed, Airframe::Quad);
+        let mut rng = Rng::new(seed ^ 0xF1E1D);
+        let size = rng.range(0.2, 0.35) * f64::from(s.env.field_g);
+        let dir = rng.range(-PI, PI);
+        s.env.passing_field = Some(PassingField {
+            at_s: rng.range(100.0, 130.0),
+            hold_s: rng.range(0.5, 3.0),
+            ramp_s: rng.range(0.2, 1.0),
+            field_ned_g: Vec3::new((size * dir.cos()) as f32, (size * dir.sin()) as f32, 0.0),
+        });
+        s
+    }
+
+    /// A quadcopter's standard flight whose compass driver repeats its last
+    /// reading for 1-3 s at 100-130 s.
+    pub fn stuck_compass(seed: u64) -> Self {
+        let mut s = Self::base("stuck-compass", seed, Airframe::Quad);
+        let mut rng = Rng::new(seed ^ 0x57CC);
+        s.sensors.mag_stuck_s = Some((rng.range(100.0, 130.0), rng.range(1.0, 3.0)));
+        s
+    }
+
+    /// Take-off, then 20 s of hover at one heading with 4 deg of yaw
+    /// wiggle, as a pilot holding a heading gives: the start of many real
+    /// flights, and one that shows a learner nothing of its lateral offset.
+    /// Little hard iron (5 % of |B|, a compass on a mast), an unmodelled
+    /// motor field that follows the throttle (no ground ramp), and a compass
+    /// whose gain is 0.7-1.3 of the true strength, the same on all axes and
+    /// up to 10 % apart per axis; the standard scenario's heading bias.
+    pub fn take_off_one_heading(seed: u64) -> Self {
+        let mut s = Self::standard_no_ramp(seed);
+        s.name = String::from("take-off-one-heading");
+        let field = s.env.field_g;
+        let hi = s.vehicle.hard_iron_g;
+        s.vehicle.hard_iron_g = hi * (0.05 * field / hi.norm().max(1e-6));
+        let mut rng = Rng::new(seed ^ 0x0_0ED1);
+        let gain = rng.range(0.7, 1.3) as f32;
+        let axis = |rng: &mut Rng| gain * rng.range(0.9, 1.1) as f32;
+        let (gx, gy, gz) = (axis(&mut rng), axis(&mut rng), axis(&mut rng));
+        s.sensors.mag_soft_iron = Some([[gx, 0.0, 0.0], [0.0, gy, 0.0], [0.0, 0.0, gz]]);
+        let deg = |d: f64| d.to_radians();
+        let mut segments = vec![Segment::hover(2.0), Segment::climb(2.0, 4.0)];
+        for _ in 0..20 {
+            segments.push(Segment::turn(deg(4.0), deg(8.0)));
+            segments.push(Segment::turn(deg(-4.0), deg(8.0)));
+        }
+        segments.push(Segment::hover(4.0));
+        s.script = Script::Segments(segments);
+        s
+    }
+
+    /// An internal compass with a large offset (0.3 G in a random direction)
+    /// seeing a weak field (its gain 0.7 of a 0.5 G Earth field, x up to 5 %
+    /// apart), flown slowly with many level turns ([`Script::YawOnly`]), no
+    /// ground ramp.
+    pub fn large_offset_weak_field(seed: u64) -> Self {
+        let mut s = Self::standard_no_ramp(seed).with_script(Script::YawOnly);
+        s.name = String::from("large-offset-weak-field");
+        s.env.field_g = 0.5;
+        let mut rng = Rng::new(seed ^ 0x0_B1A5);
+        let d = rng.unit_vector();
+        s.vehicle.hard_iron_g = Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32) * 0.3;
+        let g = 0.7 * rng.range(0.95, 1.05) as f32;
+        s.sensors.mag_soft_iron = Some([[g, 0.0, 0.0], [0.0, 0.7, 0.0], [0.0, 0.0, 0.7]]);
         s
     }
 

@@ -146,6 +146,41 @@ pub struct Environment {
     pub wind_ned_m_s: [f32; 2],
     /// Gust strength (standard deviation per horizontal axis), m/s.
     pub gust_m_s: f32,
+    /// A field flown past (a steel structure, a vehicle, a power line), on
+    /// top of the Earth's; `None` for none.
+    pub passing_field: Option<PassingField>,
+}
+
+/// A navigation-frame field that comes and goes: ramps up over `ramp_s`
+/// from `at_s`, holds for `hold_s`, ramps down over `ramp_s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PassingField {
+    /// Start, flight time, s.
+    pub at_s: f64,
+    /// Time at full strength, s.
+    pub hold_s: f64,
+    /// Time to come on, and to go off, s.
+    pub ramp_s: f64,
+    /// The field at full strength, NED, gauss.
+    pub field_ned_g: Vec3,
+}
+
+impl PassingField {
+    /// The field at flight time `t_s`, NED, gauss.
+    pub fn at(&self, t_s: f64) -> Vec3 {
+        let into = t_s - self.at_s;
+        let ramp = self.ramp_s.max(1e-9);
+        let share = if into <= 0.0 {
+            0.0
+        } else if into < ramp {
+            into / ramp
+        } else if into < ramp + self.hold_s {
+            1.0
+        } else {
+            (1.0 - (into - ramp - self.hold_s) / ramp).max(0.0)
+        };
+        self.field_ned_g * share as f32
+    }
 }
 
 impl Default for Environment {
@@ -159,6 +194,7 @@ impl Default for Environment {
             site: None,
             wind_ned_m_s: [0.0, 0.0],
             gust_m_s: 0.0,
+            passing_field: None,
         }
     }
 }
@@ -261,6 +297,10 @@ pub struct Sensors {
     /// its axes, rad (aerospace order); it turns everything the compass
     /// measures.
     pub mag_misalignment_rad: [f32; 3],
+    /// A compass driver that returns its last reading again, from `.0` for
+    /// `.1` seconds (flight time, s), as a stalled bus or a driver that
+    /// reports stale data does; `None` for a working one.
+    pub mag_stuck_s: Option<(f64, f64)>,
 }
 
 impl Default for Sensors {
@@ -282,6 +322,7 @@ impl Default for Sensors {
             mag_delay_s: 0.0,
             mag_soft_iron: None,
             mag_misalignment_rad: [0.0; 3],
+            mag_stuck_s: None,
         }
     }
 }
