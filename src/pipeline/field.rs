@@ -17,8 +17,6 @@ impl<const N: usize> CompassPipeline<N> {
         dt_s: Option<f32>,
         gap: bool,
     ) -> Vec3 {
-        // A hard-iron solve since the last sample moves the old samples too.
-        self.rebase_filter();
         let tau = self.config.field_filter_tau_s;
         // The rotation since the filter was last turned: this tick's and
         // the carried ticks' before it.

@@ -36,7 +36,10 @@
 //! parts, clockwise positive as the heading is (the heading is
 //! `atan2(-y_l, x_l)`):
 //!
-//! `nu = atan2(y_r x_c - x_r y_c, x_r x_c + y_r y_c)`.
+//! `nu = atan2(y_r x_c - x_r y_c, x_r x_c + y_r y_c)`, taken as its tangent
+//! (the ratio of the two), which is 2 % more at the default floor and
+//! spares an arc tangent on every sample; a quarter turn or more is outside
+//! any gate.
 //!
 //! Both use the same tilt, so an error in the tilt moves both alike and
 //! leaves `nu` nearly alone: the gate tests the compass against the gyro,
@@ -92,6 +95,12 @@
 
 use super::*;
 use crate::frame::Tilt;
+
+/// Shortest interval between two tests, s: a compass faster than 20 Hz has
+/// its samples in between share the last test's verdict. A field flown past
+/// or a stuck driver lasts tenths of a second at least, and the test is the
+/// gate's whole cost on a compass sample's tick.
+pub const TEST_INTERVAL_S: f32 = 0.05;
 
 /// Time constant of the learned innovation scatter, s.
 pub const GATE_TAU_S: f32 = 10.0;
@@ -184,6 +193,9 @@ pub(super) struct Gate {
     held: u32,
     /// The last sample started a hold.
     starting: bool,
+    /// The last test's verdict, and the time since it, s.
+    last_verdict: Verdict,
+    untested_s: f32,
     /// The last sample as read, and the body's turn since it first came.
     last_raw: Vec3,
     repeat_turn: f32,
@@ -210,6 +222,8 @@ impl Gate {
         held_turn: 0.0,
         held: 0,
         starting: false,
+        last_verdict: Verdict::Untested,
+        untested_s: 0.0,
         last_raw: Vec3::ZERO,
         repeat_turn: 0.0,
         grace_s: 0.0,
@@ -247,45 +261,77 @@ impl Gate {
         gated: bool,
         cfg: &DisturbanceConfig,
     ) -> Verdict {
+        // A compass faster than the gate's rate shares the last verdict
+        // until the next test is due, when that verdict was a test's.
+        self.untested_s += dt;
+        if self.untested_s < TEST_INTERVAL_S
+            && gated
+            && matches!(self.last_verdict, Verdict::Accept | Verdict::Hold)
+        {
+            self.starting = false;
+            if self.last_verdict == Verdict::Hold {
+                self.held = self.held.saturating_add(1);
+            }
+            return self.last_verdict;
+        }
+        let dt = core::mem::replace(&mut self.untested_s, 0.0);
+        let verdict = self.test(c, raw, tilt, dt, gated, cfg);
+        self.last_verdict = verdict;
+        verdict
+    }
+
+    fn test(
+        &mut self,
+        c: Vec3,
+        raw: Vec3,
+        tilt: &Tilt,
+        dt: f32,
+        gated: bool,
+        cfg: &DisturbanceConfig,
+    ) -> Verdict {
         let theta = core::mem::replace(&mut self.pending_turn, Vec3::ZERO);
-        let turn = math::sqrt(theta.norm_squared());
+        // Squares and tangents, no root or arc on the common path: this runs
+        // on every compass sample.
+        let turn2 = theta.norm_squared();
+        if turn2 > PREDICT_TURN_MAX_RAD * PREDICT_TURN_MAX_RAD {
+            return self.restart(c, Verdict::Restart);
+        }
         self.repeat_turn = if raw == core::mem::replace(&mut self.last_raw, raw) {
-            self.repeat_turn + turn
+            self.repeat_turn + math::sqrt(turn2)
         } else {
             0.0
         };
         let stale = self.repeat_turn > STALE_TURN_RAD;
         let predicted = self.reference.map(|r| r - theta.cross(r));
-        if turn > PREDICT_TURN_MAX_RAD {
-            return self.restart(c, Verdict::Restart);
-        }
         let nu = predicted
             .filter(|_| gated)
             .and_then(|p| innovation(p, c, tilt));
         let (Some(p), Some(nu)) = (predicted, nu) else {
             return self.restart(c, Verdict::Untested);
         };
-        let gate = math::max(
-            cfg.gyro_gate_floor_rad,
-            cfg.gyro_gate_sigmas * math::sqrt(self.scatter2),
+        let floor = cfg.gyro_gate_floor_rad;
+        let sigmas = cfg.gyro_gate_sigmas;
+        let gate2 = math::min(
+            math::max(floor * floor, sigmas * sigmas * self.scatter2),
+            GATE_MAX * GATE_MAX,
         );
         let nu2 = nu * nu;
-        let outside = nu2 > gate * gate || stale;
+        let outside = nu2 > gate2 || stale;
         self.starting = false;
         self.grace_s = math::max(self.grace_s - dt, 0.0);
-        if outside
-            && self.grace_s <= 0.0
-            && self.held_s + dt <= cfg.gyro_hold_max_s
-            && self.held_turn + turn <= self.hold_turn_max(gate)
-        {
-            self.reference = Some(p);
-            self.starting = self.held_s == 0.0;
-            self.held_s += dt;
-            self.held_turn += turn;
-            self.held = self.held.saturating_add(1);
-            return Verdict::Hold;
-        }
         if outside {
+            let turn = math::sqrt(turn2);
+            if self.grace_s <= 0.0
+                && self.held_s + dt <= cfg.gyro_hold_max_s
+                && self.held_turn + turn <= self.hold_turn_max(math::sqrt(gate2))
+            {
+                self.reference = Some(p);
+                self.starting = self.held_s == 0.0;
+                self.held_s += dt;
+                self.held_turn += turn;
+                self.held = self.held.saturating_add(1);
+                return Verdict::Hold;
+            }
             if self.held_s > 0.0 {
                 self.grace_s = cfg.gyro_hold_max_s;
             }
@@ -293,20 +339,23 @@ impl Gate {
         }
         self.held_s = 0.0;
         self.held_turn = 0.0;
-        let k = math::min(dt / GATE_TAU_S, 1.0);
-        self.scatter2 += (math::min(nu2, gate * gate) - self.scatter2) * k;
+        self.scatter2 += (nu2 - self.scatter2) * math::min(dt * (1.0 / GATE_TAU_S), 1.0);
         // The gyro's scale against the compass's turn, from the lag it
-        // leaves the reference with (`nu = e x` for a scale error `e`).
-        if dt > 0.0 {
-            let rate = theta.dot(tilt.down()) / dt;
-            self.lag_rate += (rate - self.lag_rate) * math::min(dt / REFERENCE_TAU_S, 1.0);
-            let x = REFERENCE_TAU_S * self.lag_rate;
-            let fade = 1.0 - math::min(dt / SCALE_TAU_S, 1.0);
-            let nu_clipped = math::max(math::min(nu, gate), -gate);
-            self.sum_nu_x = self.sum_nu_x * fade + nu_clipped * x * dt;
-            self.sum_x2 = self.sum_x2 * fade + x * x * dt;
-        }
-        let next = p + (c - p) * math::min(dt / REFERENCE_TAU_S, 1.0);
+        // leaves the reference with (`nu = e x` for a scale error `e`). The
+        // low-pass of the yaw rate `theta . down / dt` over REFERENCE_TAU_S,
+        // written without the division by `dt`.
+        let k_ref = math::min(dt * (1.0 / REFERENCE_TAU_S), 1.0);
+        let yaw_turn = theta.dot(tilt.down());
+        self.lag_rate = if dt < REFERENCE_TAU_S {
+            self.lag_rate + (yaw_turn - self.lag_rate * dt) * (1.0 / REFERENCE_TAU_S)
+        } else {
+            yaw_turn / dt
+        };
+        let x = REFERENCE_TAU_S * self.lag_rate;
+        let fade = 1.0 - math::min(dt * (1.0 / SCALE_TAU_S), 1.0);
+        self.sum_nu_x = self.sum_nu_x * fade + nu * x * dt;
+        self.sum_x2 = self.sum_x2 * fade + x * x * dt;
+        let next = p + (c - p) * k_ref;
         self.reference = next.is_finite().then_some(next);
         Verdict::Accept
     }
@@ -354,8 +403,9 @@ impl Gate {
 }
 
 /// The angle from the horizontal part of `predicted` to that of `measured`,
-/// rad, clockwise positive, both levelled with `tilt`; `None` when either
-/// has no horizontal part to speak of (then nothing can be said).
+/// rad, clockwise positive, as its tangent (see the module docs), both
+/// levelled with `tilt`; `None` when either has no horizontal part to speak
+/// of (then nothing can be said).
 pub(super) fn innovation(predicted: Vec3, measured: Vec3, tilt: &Tilt) -> Option<f32> {
     // The heading is `atan2(-y_l, x_l)` of the levelled field: the cross
     // product of the heading vectors `(x_l, -y_l)` is minus that of the
@@ -368,8 +418,24 @@ pub(super) fn innovation(predicted: Vec3, measured: Vec3, tilt: &Tilt) -> Option
     if !(cross.is_finite() && dot.is_finite()) || cross * cross + dot * dot <= tiny * tiny {
         return None;
     }
-    Some(math::atan2_inline(cross, dot))
+    // The tangent stands for the angle: 2 % more at the 15 deg floor, and
+    // beyond a quarter turn, where it fails, the sample is far outside any
+    // gate anyway.
+    Some(if dot > 0.0 {
+        cross / dot
+    } else {
+        QUARTER_TURN_OR_MORE
+    })
 }
+
+/// The innovation given to a sample a quarter turn or more from the
+/// reference: beyond [`GATE_MAX`].
+const QUARTER_TURN_OR_MORE: f32 = 4.0;
+
+/// The widest the learned gate grows, as the innovation's tangent: 60 deg.
+/// However noisy the compass, a sample that far from the gyro's reference
+/// is not the Earth's field.
+pub const GATE_MAX: f32 = 1.732;
 
 impl<const N: usize> CompassPipeline<N> {
     /// Moves the filtered field and the gate's reference by the change of
@@ -406,14 +472,21 @@ mod tests {
         // Body FRD, level: heading = atan2(-y, x) of the field, so a field
         // turned counter-clockwise in the body is the body turned clockwise.
         let b = Vec3::new(0.2, 0.0, 0.4);
-        for deg in [-120.0f32, -20.0, 5.0, 90.0] {
+        for deg in [-80.0f32, -20.0, 5.0, 60.0] {
             let a = deg.to_radians();
             let turned = Vec3::new(0.2 * a.cos(), -0.2 * a.sin(), 0.4);
             let nu = innovation(b, turned, &level()).expect("horizontal");
-            assert!((nu - a).abs() < 1e-4, "{deg}: {}", nu.to_degrees());
+            assert!((nu - a.tan()).abs() < 1e-4, "{deg}: {}", nu);
             let h = |f: Vec3| crate::heading::magnetic_heading(f, &level(), &Default::default());
             let dh = crate::frame::wrap_pi(h(turned).unwrap() - h(b).unwrap());
-            assert!((nu - dh).abs() < 1e-4);
+            assert!((nu - dh.tan()).abs() < 1e-4);
+        }
+        // A quarter turn and more: outside any gate.
+        for deg in [-170.0f32, -95.0, 100.0] {
+            let a = deg.to_radians();
+            let turned = Vec3::new(0.2 * a.cos(), -0.2 * a.sin(), 0.4);
+            let nu = innovation(b, turned, &level()).expect("horizontal");
+            assert!(nu >= core::f32::consts::PI, "{deg}: {nu}");
         }
         assert!(innovation(Vec3::new(0.0, 0.0, 0.4), b, &level()).is_none());
     }
@@ -551,6 +624,32 @@ mod tests {
         let limit = g.hold_turn_max(cfg.gyro_gate_floor_rad);
         assert!(limit < 0.4, "{limit}");
         assert!(Gate::IDLE.hold_turn_max(cfg.gyro_gate_floor_rad) > 2.5);
+    }
+
+    #[test]
+    fn a_fast_compass_is_tested_at_the_gate_rate() {
+        // 200 Hz: one test in ten samples, the others share its verdict.
+        let cfg = DisturbanceConfig::DEFAULT;
+        let mut g = Gate::IDLE;
+        let tilt = level();
+        g.judge(seen(0.0), seen(0.0), &tilt, 0.005, true, &cfg);
+        for i in 0..400 {
+            g.turn(Some(Vec3::ZERO));
+            let noise = if i % 2 == 0 { 1e-3 } else { -1e-3 };
+            let v = g.judge(seen(noise), seen(noise), &tilt, 0.005, true, &cfg);
+            assert_eq!(v, Verdict::Accept);
+        }
+        let mut verdicts = [0; 2];
+        for _ in 0..100 {
+            g.turn(Some(Vec3::ZERO));
+            match g.judge(seen(0.6), seen(0.6), &tilt, 0.005, true, &cfg) {
+                Verdict::Hold => verdicts[0] += 1,
+                _ => verdicts[1] += 1,
+            }
+        }
+        // Held from the first test on, after at most one test interval.
+        assert!(verdicts[0] >= 90, "{verdicts:?}");
+        assert_eq!(g.held(), verdicts[0]);
     }
 
     #[test]

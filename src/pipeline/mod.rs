@@ -609,7 +609,12 @@ impl<const N: usize> CompassPipeline<N> {
                     dt,
                     learn && !self.degraded && !held,
                 ) {
-                    HardIronUpdate::Learned => status.set(Status::HARD_IRON_LEARNED, true),
+                    HardIronUpdate::Learned => {
+                        status.set(Status::HARD_IRON_LEARNED, true);
+                        // The previous block's solve may have finished on
+                        // this sample: it moves the old samples too.
+                        self.rebase_filter();
+                    }
                     HardIronUpdate::RejectedSpike => spike = true,
                     _ => {}
                 }
