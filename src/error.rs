@@ -137,6 +137,32 @@ pub enum Parameter {
     MinBaselineSamples,
     /// `MotorFitConfig::max_condition`.
     MaxCondition,
+    /// `GnssYawConfig::velocity_sigma_m_s`.
+    GnssYawVelocitySigmaMS,
+    /// `GnssYawConfig::max_speed_accuracy_m_s`.
+    GnssYawMaxSpeedAccuracyMS,
+    /// `GnssYawConfig::velocity_random_walk_m_s_per_sqrt_s`.
+    GnssYawVelocityRandomWalk,
+    /// `GnssYawConfig::yaw_random_walk_rad_per_sqrt_s`.
+    GnssYawYawRandomWalk,
+    /// `GnssYawConfig::gate_sigmas`.
+    GnssYawGateSigmas,
+    /// `GnssYawConfig::trust_sigma_rad`.
+    GnssYawTrustSigmaRad,
+    /// `GnssYawConfig::max_gnss_gap_s`.
+    GnssYawMaxGnssGapS,
+    /// `GnssYawConfig::max_imu_dt_s`.
+    GnssYawMaxImuDtS,
+    /// `CompassCheckConfig::compass_sigma_rad`.
+    CheckCompassSigmaRad,
+    /// `CompassCheckConfig::raise_sigmas`.
+    CheckRaiseSigmas,
+    /// `CompassCheckConfig::clear_sigmas`.
+    CheckClearSigmas,
+    /// `CompassCheckConfig::raise_after_s`.
+    CheckRaiseAfterS,
+    /// `CompassCheckConfig::clear_after_s`.
+    CheckClearAfterS,
 }
 
 impl Parameter {
@@ -208,6 +234,19 @@ impl Parameter {
             Self::MinSamples => "min_samples",
             Self::MinBaselineSamples => "min_baseline_samples",
             Self::MaxCondition => "max_condition",
+            Self::GnssYawVelocitySigmaMS => "gnss_yaw.velocity_sigma_m_s",
+            Self::GnssYawMaxSpeedAccuracyMS => "gnss_yaw.max_speed_accuracy_m_s",
+            Self::GnssYawVelocityRandomWalk => "gnss_yaw.velocity_random_walk_m_s_per_sqrt_s",
+            Self::GnssYawYawRandomWalk => "gnss_yaw.yaw_random_walk_rad_per_sqrt_s",
+            Self::GnssYawGateSigmas => "gnss_yaw.gate_sigmas",
+            Self::GnssYawTrustSigmaRad => "gnss_yaw.trust_sigma_rad",
+            Self::GnssYawMaxGnssGapS => "gnss_yaw.max_gnss_gap_s",
+            Self::GnssYawMaxImuDtS => "gnss_yaw.max_imu_dt_s",
+            Self::CheckCompassSigmaRad => "gnss_yaw.check.compass_sigma_rad",
+            Self::CheckRaiseSigmas => "gnss_yaw.check.raise_sigmas",
+            Self::CheckClearSigmas => "gnss_yaw.check.clear_sigmas",
+            Self::CheckRaiseAfterS => "gnss_yaw.check.raise_after_s",
+            Self::CheckClearAfterS => "gnss_yaw.check.clear_after_s",
         }
     }
 }

@@ -92,6 +92,9 @@
 //! - [`heading`]: the tilt-compensated heading (eq. 3–5, corrected).
 //! - [`yaw_bias`]: the GNSS heading-bias estimator (eq. 22–30, corrected, and
 //!   an accelerometer-versus-GNSS method).
+//! - [`gnss_yaw`]: a yaw from GNSS velocity and the IMU alone (a
+//!   Gaussian-sum filter after ArduPilot's and PX4's `EKFGSF_yaw`), and the
+//!   check of the compass against it.
 //! - [`pipeline`]: [`CompassPipeline`], all of them behind one `step`.
 //!
 //! Around them:
@@ -144,6 +147,7 @@ pub mod clock;
 pub mod earth_field;
 pub mod error;
 pub mod frame;
+pub mod gnss_yaw;
 pub mod hard_iron;
 pub mod heading;
 pub mod math;
