@@ -141,6 +141,8 @@ pub enum Parameter {
     GnssYawVelocitySigmaMS,
     /// `GnssYawConfig::max_speed_accuracy_m_s`.
     GnssYawMaxSpeedAccuracyMS,
+    /// `GnssYawConfig::gnss_latency_s`.
+    GnssYawGnssLatencyS,
     /// `GnssYawConfig::velocity_random_walk_m_s_per_sqrt_s`.
     GnssYawVelocityRandomWalk,
     /// `GnssYawConfig::yaw_random_walk_rad_per_sqrt_s`.
@@ -149,6 +151,8 @@ pub enum Parameter {
     GnssYawGateSigmas,
     /// `GnssYawConfig::trust_sigma_rad`.
     GnssYawTrustSigmaRad,
+    /// `GnssYawConfig::settle_s`.
+    GnssYawSettleS,
     /// `GnssYawConfig::max_gnss_gap_s`.
     GnssYawMaxGnssGapS,
     /// `GnssYawConfig::max_imu_dt_s`.
@@ -236,10 +240,12 @@ impl Parameter {
             Self::MaxCondition => "max_condition",
             Self::GnssYawVelocitySigmaMS => "gnss_yaw.velocity_sigma_m_s",
             Self::GnssYawMaxSpeedAccuracyMS => "gnss_yaw.max_speed_accuracy_m_s",
+            Self::GnssYawGnssLatencyS => "gnss_yaw.gnss_latency_s",
             Self::GnssYawVelocityRandomWalk => "gnss_yaw.velocity_random_walk_m_s_per_sqrt_s",
             Self::GnssYawYawRandomWalk => "gnss_yaw.yaw_random_walk_rad_per_sqrt_s",
             Self::GnssYawGateSigmas => "gnss_yaw.gate_sigmas",
             Self::GnssYawTrustSigmaRad => "gnss_yaw.trust_sigma_rad",
+            Self::GnssYawSettleS => "gnss_yaw.settle_s",
             Self::GnssYawMaxGnssGapS => "gnss_yaw.max_gnss_gap_s",
             Self::GnssYawMaxImuDtS => "gnss_yaw.max_imu_dt_s",
             Self::CheckCompassSigmaRad => "gnss_yaw.check.compass_sigma_rad",

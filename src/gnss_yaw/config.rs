@@ -24,6 +24,10 @@ pub struct GnssYawConfig {
     /// Default 5 m/s: no fix that bad says anything about a few m/s of
     /// acceleration.
     pub max_speed_accuracy_m_s: f32,
+    /// How late a GNSS velocity arrives, s, in [0, [`MAX_LATENCY_S`](super::MAX_LATENCY_S)]:
+    /// the models run that far behind the IMU ([`super::CHUNK_S`] is the
+    /// resolution). Default 0.15 s.
+    pub gnss_latency_s: f32,
     /// Velocity random walk of each model's prediction, m/s per sqrt(s):
     /// the integrated specific force's error (noise, the AHRS tilt error's
     /// leak of gravity, vibration) as white noise. Default 0.2, what the
@@ -42,6 +46,10 @@ pub struct GnssYawConfig {
     /// yaw from the estimator under 15 deg, and aligns the compass offsets
     /// from it under 5 deg.
     pub trust_sigma_rad: f32,
+    /// The composite must have been confident, and steady (each within
+    /// three `trust_sigma_rad` of the last one carried by the gyro), for this
+    /// long, s, before it is trustworthy. Default 2 s (ten samples at 5 Hz).
+    pub settle_s: f32,
     /// With no GNSS sample fused for longer than this, s, the bank starts
     /// over from the next one. Default 5 s: a gyro carries a yaw well for
     /// that long, the models' velocities not much longer.
@@ -59,10 +67,12 @@ impl GnssYawConfig {
     pub const DEFAULT: Self = Self {
         velocity_sigma_m_s: 0.5,
         max_speed_accuracy_m_s: 5.0,
+        gnss_latency_s: 0.15,
         velocity_random_walk_m_s_per_sqrt_s: 0.2,
-        yaw_random_walk_rad_per_sqrt_s: 0.01,
+        yaw_random_walk_rad_per_sqrt_s: 0.03,
         gate_sigmas: 5.0,
         trust_sigma_rad: 0.15,
+        settle_s: 2.0,
         max_gnss_gap_s: 5.0,
         max_imu_dt_s: 1.0,
         check: CompassCheckConfig::DEFAULT,
@@ -84,6 +94,12 @@ impl GnssYawConfig {
             100.0,
         )?;
         check_range(
+            Parameter::GnssYawGnssLatencyS,
+            self.gnss_latency_s,
+            0.0,
+            super::MAX_LATENCY_S,
+        )?;
+        check_range(
             Parameter::GnssYawVelocityRandomWalk,
             self.velocity_random_walk_m_s_per_sqrt_s,
             0.0,
@@ -102,6 +118,7 @@ impl GnssYawConfig {
             1e-3,
             core::f32::consts::PI,
         )?;
+        check_range(Parameter::GnssYawSettleS, self.settle_s, 0.0, 600.0)?;
         check_range(
             Parameter::GnssYawMaxGnssGapS,
             self.max_gnss_gap_s,

@@ -98,7 +98,12 @@
 //! `r` and a yaw sigma of half their spacing, so before an acceleration the
 //! composite sigma is about 100 deg (five models): never trustworthy. The
 //! yaw is trustworthy ([`GnssYawEstimator::is_trustworthy`]) while `s_c`
-//! is below [`GnssYawConfig::trust_sigma_rad`]. Between samples the
+//! is below [`GnssYawConfig::trust_sigma_rad`] and has been, with each
+//! composite within three of that sigma of the last one carried by the
+//! gyro, for [`GnssYawConfig::settle_s`]: with weak or conflicting evidence
+//! the weight can hop from model to model, each hop confident, and that
+//! is not a yaw to trust (on a recorded flight the composite hopped by 60
+//! to 100 deg between samples with a sigma of 6 deg). Between samples the
 //! reported yaw is the composite turned by the yaw change since.
 //!
 //! # Bad input (each a documented [`GnssYawReject`])
@@ -164,9 +169,13 @@
 
 mod check;
 mod config;
+mod delay;
 
 pub use check::CompassCheck;
 pub use config::{CompassCheckConfig, GnssYawConfig};
+pub use delay::{CHUNK_S, MAX_LATENCY_S};
+
+use delay::{Delay, Interval};
 
 use crate::error::ConfigError;
 use crate::frame::{Tilt, Vec3, wrap_pi};
@@ -197,6 +206,12 @@ const MISSING_YAW_RATE_RAD_S: f32 = 0.5;
 /// this (m/s^2, 16 g) is beyond any IMU's range: a fault.
 const MAX_RATE_RAD_S: f32 = 35.0;
 const MAX_ACCEL_M_S2: f32 = 160.0;
+
+/// Calls of [`GnssYawEstimator::advance_when`] not allowed to run a part
+/// after which one runs anyway: a caller whose allowed ticks never come
+/// (no compass at all) still gets each fusion done within
+/// `(2 M + 1) (MAX_PART_WAIT + 1)` ticks.
+pub const MAX_PART_WAIT: u8 = 8;
 
 /// `cos^2(pitch)` below which the levelled frame is not trusted (the nose
 /// within about 0.5 deg of vertical).
@@ -302,28 +317,6 @@ impl Model {
     };
 }
 
-/// The IMU integrated over an interval, in the frame of the yaw at its start.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Interval {
-    dv: [f32; 2],
-    dpsi: f32,
-    /// `(cos, sin)` of `dpsi`, turned tick by tick.
-    rot: [f32; 2],
-    t_s: f32,
-    /// IMU time not integrated, s.
-    missing_s: f32,
-}
-
-impl Interval {
-    const ZERO: Self = Self {
-        dv: [0.0; 2],
-        dpsi: 0.0,
-        rot: [1.0, 0.0],
-        t_s: 0.0,
-        missing_s: 0.0,
-    };
-}
-
 /// A queued sample: the interval up to it, the measurement and how far
 /// its fusion has got.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -354,7 +347,10 @@ pub struct GnssYawEstimator<const M: usize = 5> {
     trust_var: f32,
     models: [Model; M],
     started: bool,
+    /// The interval the next sample is fused over, up to `latency` ago,
+    /// and the IMU since.
     live: Interval,
+    delay: Delay,
     job: Option<Job>,
     /// The composite as of its epoch, its variance, and the yaw turned
     /// from that epoch to the start of `live`.
@@ -362,9 +358,13 @@ pub struct GnssYawEstimator<const M: usize = 5> {
     composite_var: f32,
     since_composite_rad: f32,
     since_fused_s: f32,
+    /// How long the composite has been confident and steady, s.
+    steady_s: f32,
     /// The last tick's interval, s (0 when unknown).
     tick_s: f32,
     outliers: u8,
+    /// Calls of `advance_when` a queued part has waited.
+    waited: u8,
     fused: u32,
     rejected: u32,
     reanchored: u32,
@@ -382,10 +382,12 @@ impl<const M: usize> GnssYawEstimator<M> {
             config: GnssYawConfig {
                 velocity_sigma_m_s: 0.0,
                 max_speed_accuracy_m_s: 0.0,
+                gnss_latency_s: 0.0,
                 velocity_random_walk_m_s_per_sqrt_s: 0.0,
                 yaw_random_walk_rad_per_sqrt_s: 0.0,
                 gate_sigmas: 0.0,
                 trust_sigma_rad: 0.0,
+                settle_s: 0.0,
                 max_gnss_gap_s: 0.0,
                 max_imu_dt_s: 0.0,
                 check: CompassCheckConfig::ZERO,
@@ -397,6 +399,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             models: [Model::ZERO; M],
             started: false,
             live: Interval::ZERO,
+            delay: Delay::ZERO,
             job: None,
             composite: GnssYaw {
                 yaw_rad: 0.0,
@@ -405,8 +408,10 @@ impl<const M: usize> GnssYawEstimator<M> {
             composite_var: 0.0,
             since_composite_rad: 0.0,
             since_fused_s: 0.0,
+            steady_s: 0.0,
             tick_s: 0.0,
             outliers: 0,
+            waited: 0,
             fused: 0,
             rejected: 0,
             reanchored: 0,
@@ -438,6 +443,7 @@ impl<const M: usize> GnssYawEstimator<M> {
     pub fn reset(&mut self) {
         self.started = false;
         self.live = Interval::ZERO;
+        self.delay = Delay::ZERO;
         self.job = None;
         self.since_fused_s = 0.0;
         self.outliers = 0;
@@ -469,34 +475,31 @@ impl<const M: usize> GnssYawEstimator<M> {
         let w2 = gyro_rad_s.norm_squared();
         let f2 = accel_m_s2.norm_squared();
         if !(w2 <= MAX_RATE_RAD_S * MAX_RATE_RAD_S && f2 <= MAX_ACCEL_M_S2 * MAX_ACCEL_M_S2) {
-            self.live.missing_s += dt_s;
+            self.miss(dt_s);
             return self.refuse(GnssYawReject::Imu);
         }
         let d = tilt.down();
         let h2 = d.y * d.y + d.z * d.z;
         if h2.is_nan() || h2 < MIN_NOSE_HORIZONTAL2 {
-            self.live.missing_s += dt_s;
+            self.miss(dt_s);
             return self.refuse(GnssYawReject::NoseVertical);
         }
         let inv_c = 1.0 / math::sqrt(h2);
         let dpsi = (gyro_rad_s.y * d.y + gyro_rad_s.z * d.z) * (inv_c * inv_c) * dt_s;
         let (xs, ys, _) = tilt.level_scaled(accel_m_s2);
         let k = inv_c * dt_s;
-        let (x, y) = (xs * k, ys * k);
-        let l = &mut self.live;
-        // The increment is turned by the yaw change at the middle of the
-        // tick, and the running rotation by the whole change, both to
-        // second order: the error is third order in the tick's turn.
-        let [c, s] = l.rot;
-        let half = 0.5 * dpsi;
-        let (cm, sm) = (c - s * half, s + c * half);
-        l.dv[0] += cm * x - sm * y;
-        l.dv[1] += sm * x + cm * y;
-        let h = 0.5 * dpsi * dpsi;
-        l.rot = [c - s * dpsi - c * h, s + c * dpsi - s * h];
-        l.dpsi += dpsi;
-        l.t_s += dt_s;
+        self.delay.push(
+            Some((xs * k, ys * k, dpsi)),
+            dt_s,
+            self.config.gnss_latency_s,
+            &mut self.live,
+        );
         Ok(())
+    }
+
+    fn miss(&mut self, dt_s: f32) {
+        self.delay
+            .push(None, dt_s, self.config.gnss_latency_s, &mut self.live);
     }
 
     /// A tick of `dt_s` without IMU data: the interval is incomplete.
@@ -506,7 +509,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             return;
         }
         self.age(dt_s);
-        self.live.missing_s += dt_s;
+        self.miss(dt_s);
     }
 
     /// The last tick's interval, s, as given to [`integrate`](Self::integrate)
@@ -596,6 +599,7 @@ impl<const M: usize> GnssYawEstimator<M> {
         }
         self.started = true;
         self.live = Interval::ZERO;
+        self.delay = Delay::ZERO;
         self.job = None;
         // The original's starting figure: far from trustworthy.
         self.composite = GnssYaw {
@@ -605,6 +609,7 @@ impl<const M: usize> GnssYawEstimator<M> {
         self.composite_var = self.composite.sigma_rad * self.composite.sigma_rad;
         self.since_composite_rad = 0.0;
         self.since_fused_s = 0.0;
+        self.steady_s = 0.0;
         self.outliers = 0;
         self.starts = self.starts.saturating_add(1);
     }
@@ -689,6 +694,9 @@ impl<const M: usize> GnssYawEstimator<M> {
             m.w = math::max(m.nis * inv, MIN_WEIGHT);
         }
         let psi_c = math::atan2(job.sum_sin, job.sum_cos);
+        // The last composite carried by the gyro to this sample.
+        let carried = self.composite.yaw_rad + self.since_composite_rad;
+        let jump = wrap_pi(psi_c - carried);
         let mut var = 0.0;
         let mut total = 0.0;
         for m in &self.models {
@@ -697,6 +705,16 @@ impl<const M: usize> GnssYawEstimator<M> {
             total += m.w;
         }
         self.composite_var = var / total;
+        // Confident and where the last composite said, or the clock of a
+        // steady composite starts again: a bank whose weight hops between
+        // models (weak, conflicting evidence) is confident in each hop.
+        let jump_limit = 3.0 * self.config.trust_sigma_rad;
+        self.steady_s =
+            if self.composite_var < self.trust_var && jump * jump <= jump_limit * jump_limit {
+                self.steady_s + job.interval.t_s
+            } else {
+                0.0
+            };
         self.composite = GnssYaw {
             yaw_rad: psi_c,
             sigma_rad: math::sqrt(self.composite_var),
@@ -706,6 +724,22 @@ impl<const M: usize> GnssYawEstimator<M> {
         self.since_fused_s = 0.0;
         self.outliers = 0;
         self.fused = self.fused.saturating_add(1);
+    }
+
+    /// [`advance`](Self::advance) when `allowed` (a cheap tick), or when a
+    /// part has waited [`MAX_PART_WAIT`] calls; `true` when a part ran.
+    pub fn advance_when(&mut self, allowed: bool) -> bool {
+        if self.job.is_none() {
+            self.waited = 0;
+            return false;
+        }
+        if allowed || self.waited >= MAX_PART_WAIT {
+            self.waited = 0;
+            self.advance()
+        } else {
+            self.waited += 1;
+            false
+        }
     }
 
     /// Does every part still waiting.
@@ -741,7 +775,12 @@ impl<const M: usize> GnssYawEstimator<M> {
     /// first sample.
     pub fn estimate(&self) -> Option<GnssYaw> {
         self.started.then(|| GnssYaw {
-            yaw_rad: wrap_pi(self.composite.yaw_rad + self.since_composite_rad + self.live.dpsi),
+            yaw_rad: wrap_pi(
+                self.composite.yaw_rad
+                    + self.since_composite_rad
+                    + self.live.dpsi
+                    + self.delay.ahead_rad(),
+            ),
             sigma_rad: self.composite.sigma_rad,
         })
     }
@@ -749,7 +788,7 @@ impl<const M: usize> GnssYawEstimator<M> {
     /// `true` while the composite's sigma is below
     /// [`GnssYawConfig::trust_sigma_rad`].
     pub fn is_trustworthy(&self) -> bool {
-        self.started && self.composite_var < self.trust_var
+        self.started && self.composite_var < self.trust_var && self.steady_s >= self.config.settle_s
     }
 
     /// The estimate, only when trustworthy.

@@ -24,19 +24,25 @@ const GNSS_EVERY: u32 = 80;
 
 /// A level flight: the true yaw turns at `rate(t)`, the NED acceleration is
 /// `accel(t)`; noisy gyro and accelerometer (with a bias), GNSS velocity
-/// with 0.05 m/s of noise. Calls `each(estimator, true yaw, tick)` after
+/// with 0.05 m/s of noise, 0.15 s late (the default latency). Calls `each(estimator, true yaw, tick)` after
 /// every tick; `glitch(tick)` adds a velocity error to a sample.
 struct Flight {
     psi: f32,
     v: [f32; 2],
+    /// The velocity on each tick so far, for the late GNSS.
+    past: std::vec::Vec<[f32; 2]>,
     noise: Noise,
 }
+
+/// The simulated GNSS latency, ticks (0.15 s).
+const LATE: usize = 60;
 
 impl Flight {
     fn new(psi: f32, seed: u64) -> Self {
         Self {
             psi,
             v: [0.0; 2],
+            past: std::vec::Vec::new(),
             noise: Noise(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1),
         }
     }
@@ -65,11 +71,14 @@ impl Flight {
             let w = Vec3::new(0.0, 0.0, r + 0.003 * self.noise.normal());
             self.psi = wrap_pi(self.psi + r * DT);
             self.v = [self.v[0] + a[0] * DT, self.v[1] + a[1] * DT];
+            self.past.push(self.v);
             est.integrate(DT, w, f, &tilt).unwrap();
             if i % GNSS_EVERY == GNSS_EVERY - 1 {
                 let g = glitch(i);
-                let n = self.v[0] + g[0] + 0.05 * self.noise.normal();
-                let e = self.v[1] + g[1] + 0.05 * self.noise.normal();
+                let at = self.past.len().saturating_sub(LATE + 1);
+                let v = self.past.get(at).copied().unwrap_or([0.0; 2]);
+                let n = v[0] + g[0] + 0.05 * self.noise.normal();
+                let e = v[1] + g[1] + 0.05 * self.noise.normal();
                 let _ = est.push_gnss(&GnssVelocity::new(n, e), true);
             } else {
                 est.advance();
@@ -409,8 +418,14 @@ fn bad_input_is_refused_without_a_trace() {
         est.integrate(DT, good, good, &vertical),
         Err(GnssYawReject::NoseVertical)
     );
-    assert!(est.live.missing_s > 0.0);
-    // Its sample only re-anchors; the yaw keeps its estimate.
+    assert!(est.live.missing_s + est.delay.missing_s() > 0.0);
+    // The sample whose interval holds that time (once it is older than the
+    // latency) only re-anchors; the yaw keeps its estimate.
+    est.push_gnss(&GnssVelocity::new(0.0, 0.0), true).unwrap();
+    est.finish();
+    for _ in 0..120 {
+        est.integrate(DT, Vec3::ZERO, good, &tilt).unwrap();
+    }
     let yaw = est.estimate().unwrap().yaw_rad;
     assert_eq!(
         est.push_gnss(&GnssVelocity::new(0.0, 0.0), true),
@@ -476,4 +491,22 @@ fn the_idle_estimator_refuses_everything() {
     );
     assert!(est.estimate().is_none() && !est.is_trustworthy());
     assert!(!est.advance());
+}
+
+#[test]
+fn parts_wait_for_an_allowed_tick_but_not_for_ever() {
+    let mut est = GnssYawEstimator::<5>::default();
+    let tilt = Tilt::LEVEL;
+    let f = Vec3::new(0.5, 0.0, -9.81);
+    est.integrate(DT, Vec3::ZERO, f, &tilt).unwrap();
+    est.push_gnss(&GnssVelocity::new(0.0, 0.0), true).unwrap();
+    est.integrate(DT, Vec3::ZERO, f, &tilt).unwrap();
+    est.push_gnss(&GnssVelocity::new(0.0, 0.0), true).unwrap();
+    assert!(est.advance_when(true));
+    let mut ran = 0;
+    for _ in 0..10 * (usize::from(MAX_PART_WAIT) + 1) {
+        ran += usize::from(est.advance_when(false));
+    }
+    assert_eq!(ran, 10);
+    assert_eq!(est.status().pending_parts, 0);
 }

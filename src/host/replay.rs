@@ -98,9 +98,20 @@ pub fn replay_run<const N: usize>(
     cal: &Calibration<N>,
     earth_field: bool,
 ) -> Result<ReplayRun, crate::InitError> {
+    replay_run_with(trace, cal, earth_field, PipelineConfig::default())
+}
+
+/// [`replay_run`] with a chosen configuration (its declination replaced by
+/// the trace's).
+pub fn replay_run_with<const N: usize>(
+    trace: &Trace,
+    cal: &Calibration<N>,
+    earth_field: bool,
+    config: PipelineConfig,
+) -> Result<ReplayRun, crate::InitError> {
     let config = PipelineConfig {
         declination_rad: Some(trace.meta.declination_rad as f32),
-        ..PipelineConfig::default()
+        ..config
     };
     let mut pipeline = CompassPipeline::with_calibration(config, cal)?;
     let mut time = TimeBase::default();
@@ -135,21 +146,31 @@ pub fn replay_run<const N: usize>(
 }
 
 /// Writes the `replay` output CSV: `t,heading,mag_x,mag_y,mag_z,hard_iron_x,
-/// hard_iron_y,hard_iron_z,yaw_bias`, one row per input row; `heading` empty
-/// when the pipeline gave none.
+/// hard_iron_y,hard_iron_z,yaw_bias,gnss_yaw,gnss_yaw_sigma,compass_inconsistent`,
+/// one row per input row; `heading` empty when the pipeline gave none,
+/// `gnss_yaw` and `gnss_yaw_sigma` (rad) empty until the GNSS yaw is
+/// trustworthy, `compass_inconsistent` 0 or 1
+/// ([`Status::COMPASS_INCONSISTENT`](crate::pipeline::Status::COMPASS_INCONSISTENT)).
+/// The GNSS yaw's columns come after those written before it existed, so
+/// that readers by position still work.
 pub fn write_outputs<W: Write>(mut w: W, trace: &Trace, outputs: &[Output]) -> io::Result<()> {
     writeln!(
         w,
-        "t,heading,mag_x,mag_y,mag_z,hard_iron_x,hard_iron_y,hard_iron_z,yaw_bias"
+        "t,heading,mag_x,mag_y,mag_z,hard_iron_x,hard_iron_y,hard_iron_z,yaw_bias,\
+         gnss_yaw,gnss_yaw_sigma,compass_inconsistent"
     )?;
     for (row, out) in trace.rows.iter().zip(outputs) {
         let heading = match out.heading_rad {
             Ok(h) => format_f32(h),
             Err(_) => String::new(),
         };
+        let optional = |v: Option<f32>| v.map(format_f32).unwrap_or_default();
+        let inconsistent = out
+            .status
+            .contains(crate::pipeline::Status::COMPASS_INCONSISTENT);
         writeln!(
             w,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             row.t_s,
             heading,
             format_f32(out.field_g.x),
@@ -159,6 +180,9 @@ pub fn write_outputs<W: Write>(mut w: W, trace: &Trace, outputs: &[Output]) -> i
             format_f32(out.hard_iron_g.y),
             format_f32(out.hard_iron_g.z),
             format_f32(out.yaw_bias_rad),
+            optional(out.gnss_yaw_rad),
+            optional(out.gnss_yaw_sigma_rad),
+            u8::from(inconsistent),
         )?;
     }
     Ok(())

@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::error::check_range;
+use crate::gnss_yaw::GnssYawConfig;
 use crate::hard_iron::HardIronConfig;
 
 /// Limits of the navigation-frame disturbance detector.
@@ -73,6 +74,8 @@ pub struct PipelineConfig {
     pub hard_iron: HardIronConfig,
     /// Heading-bias estimator.
     pub yaw_bias: YawBiasConfig,
+    /// The yaw from GNSS and the IMU alone, and the compass check against it.
+    pub gnss_yaw: GnssYawConfig,
     /// Disturbance detector.
     pub disturbance: DisturbanceConfig,
     /// Time constant of the gyro-aided field filter in front of the heading,
@@ -118,6 +121,7 @@ impl PipelineConfig {
         heading: HeadingConfig::DEFAULT,
         hard_iron: HardIronConfig::DEFAULT,
         yaw_bias: YawBiasConfig::DEFAULT,
+        gnss_yaw: GnssYawConfig::DEFAULT,
         disturbance: DisturbanceConfig::DEFAULT,
         field_filter_tau_s: 0.1,
         max_dt_s: 0.25,
@@ -206,7 +210,8 @@ impl PipelineConfig {
         )?;
         check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
         self.hard_iron.validate()?;
-        self.yaw_bias.validate()
+        self.yaw_bias.validate()?;
+        self.gnss_yaw.validate()
     }
 }
 

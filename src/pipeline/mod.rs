@@ -32,6 +32,14 @@
 //! 6. **Heading bias** (eq. 27–30): the estimator sees `psi_m` and, on ticks
 //!    with a fresh GNSS sample, learns `rho_hat`; the output heading is
 //!    `psi = wrap(psi_m - rho_hat)`.
+//! 7. **GNSS yaw and the compass check** ([`crate::gnss_yaw`]), beside the
+//!    others and blind to the compass: the IMU is integrated on every tick
+//!    with both gyro and accelerometer, a GNSS sample is queued on its tick
+//!    while flying, and its fusion's parts run on the ticks with a compass
+//!    sample but no GNSS sample. The output heading is compared with the
+//!    trustworthy GNSS yaw ([`Status::COMPASS_INCONSISTENT`]). Nothing else
+//!    reads either yet: what the learners should do with the flag is left
+//!    to measurement.
 //!
 //! # Time
 //!
@@ -90,12 +98,14 @@ mod calibration;
 mod config;
 mod disturbance;
 mod field;
+mod gnss;
 mod tick;
 
 use crate::clock::{Clock, Verdict};
 use crate::earth_field::EarthField;
 use crate::error::{ConfigError, InitError, Parameter};
 use crate::frame::Vec3;
+use crate::gnss_yaw::{CompassCheck, GnssYawEstimator, GnssYawStatus};
 use crate::hard_iron::{HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, true_heading_sin_cos_per_nose};
 use crate::math;
@@ -120,6 +130,8 @@ pub struct Diagnostics {
     pub hard_iron: HardIronStatus,
     /// Heading-bias stage.
     pub yaw_bias: YawBiasStatus,
+    /// The yaw from GNSS and the IMU alone.
+    pub gnss_yaw: GnssYawStatus<5>,
     /// Learned inclination, rad, when known.
     pub inclination_rad: Option<f32>,
     /// How long the current disturbance has lasted, s (0 when none).
@@ -147,6 +159,9 @@ pub struct CompassPipeline<const N: usize> {
     /// The last accepted tick brought a compass sample.
     last_tick_sampled: bool,
     yaw_bias: YawBiasEstimator,
+    /// The yaw from GNSS and the IMU, and the compass checked against it.
+    gnss_yaw: GnssYawEstimator,
+    compass_check: CompassCheck,
     clock: Clock,
     inclination: Option<Inclination>,
     /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
@@ -232,6 +247,8 @@ impl<const N: usize> CompassPipeline<N> {
             motor_term: 0.0,
             last_tick_sampled: false,
             yaw_bias: YawBiasEstimator::idle(),
+            gnss_yaw: GnssYawEstimator::idle(),
+            compass_check: CompassCheck::idle(),
             clock: Clock::new(),
             inclination: None,
             inclination_tolerance_cos: 0.0,
@@ -357,6 +374,8 @@ impl<const N: usize> CompassPipeline<N> {
         self.motor = cal.motor;
         self.hard_iron = HardIronEstimator::new(config.hard_iron)?;
         self.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
+        self.gnss_yaw = GnssYawEstimator::new(config.gnss_yaw)?;
+        self.compass_check = CompassCheck::new(config.gnss_yaw.check);
         self.inclination_tolerance_cos =
             tolerance_cos(config.disturbance.inclination_tolerance_rad);
         self.started = true;
@@ -430,6 +449,7 @@ impl<const N: usize> CompassPipeline<N> {
             heading: c.heading,
             hard_iron: *self.hard_iron.config(),
             yaw_bias: *self.yaw_bias.config(),
+            gnss_yaw: *self.gnss_yaw.config(),
             disturbance: c.disturbance,
             field_filter_tau_s: c.field_filter_tau_s,
             max_dt_s: c.max_dt_s,
@@ -443,6 +463,7 @@ impl<const N: usize> CompassPipeline<N> {
         Diagnostics {
             hard_iron: self.hard_iron.status(),
             yaw_bias: self.yaw_bias.status(),
+            gnss_yaw: self.gnss_yaw.status(),
             inclination_rad: self.inclination.map(|i| i.rad),
             disturbed_s: self.disturbed_s,
             ticks_accepted: self.accepted,
@@ -498,7 +519,8 @@ impl<const N: usize> CompassPipeline<N> {
         // tick, and with no motors (N = 0) the learners always run. A NaN
         // cannot reach here (`check` rejected non-finite commands).
         let command_sum: f32 = tick.motors.iter().sum();
-        let learn = !gap && command_sum >= self.config.learn_min_command * N as f32;
+        let flying = command_sum >= self.config.learn_min_command * N as f32;
+        let learn = !gap && flying;
 
         // The hard-iron stage's last block solve, spread over the ticks
         // after it: not onto the tick that votes on a GNSS sample (the one
@@ -511,6 +533,7 @@ impl<const N: usize> CompassPipeline<N> {
             self.hard_iron.advance();
         }
         self.last_tick_sampled = sampled;
+        self.step_gnss_yaw(checked, elapsed_s, sampled, flying);
         // The compass sample, when this tick brings one (eq. 8–9 applied).
         let sample = self.take_sample(tick, checked, &mut status);
         let fresh = sample.is_some();
@@ -671,6 +694,7 @@ impl<const N: usize> CompassPipeline<N> {
             self.carried = None;
         }
         status.set(Status::CALIBRATION_WORTH_SAVING, self.worth_saving);
+        let gnss_yaw = self.check_compass(&heading_rad, &mut status);
         Output {
             heading_rad,
             field_g: self.last_field,
@@ -678,6 +702,8 @@ impl<const N: usize> CompassPipeline<N> {
             motor_collective_g: self.hard_iron.motor_collective_g() * self.motor_term,
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_age_s: self.field_age_s,
+            gnss_yaw_rad: gnss_yaw.map(|g| g.yaw_rad),
+            gnss_yaw_sigma_rad: gnss_yaw.map(|g| g.sigma_rad),
             status,
         }
     }

@@ -240,6 +240,14 @@ bitflags::bitflags! {
         /// a cold start, as soon as the hard iron has converged. Evaluated
         /// on the ticks with a compass sample, held on the others.
         const CALIBRATION_WORTH_SAVING = 1 << 13;
+        /// The output heading and the GNSS yaw ([`Output::gnss_yaw_rad`])
+        /// have disagreed by more than
+        /// [`CompassCheckConfig::raise_sigmas`](crate::gnss_yaw::CompassCheckConfig::raise_sigmas)
+        /// combined standard deviations for
+        /// [`raise_after_s`](crate::gnss_yaw::CompassCheckConfig::raise_after_s);
+        /// lowered after `clear_after_s` within `clear_sigmas`, or without a
+        /// trustworthy GNSS yaw to judge by ([`crate::gnss_yaw::CompassCheck`]).
+        const COMPASS_INCONSISTENT = 1 << 14;
     }
 }
 
@@ -273,6 +281,12 @@ pub struct Output {
     /// fresh sample (its `field_age_us` aside), growing while the gyro
     /// carries the heading between samples; `None` before the first.
     pub field_age_s: Option<f32>,
+    /// The yaw from GNSS velocity and the IMU alone, rad, clockwise from
+    /// true north, (-pi, pi] ([`crate::gnss_yaw`]): `None` until it is
+    /// trustworthy, and whenever it is not.
+    pub gnss_yaw_rad: Option<f32>,
+    /// Its standard deviation, rad, when it is given.
+    pub gnss_yaw_sigma_rad: Option<f32>,
     /// Flags.
     pub status: Status,
 }
