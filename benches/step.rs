@@ -22,7 +22,9 @@
 //!   that tick, cycling through 64 such ticks spread over the flight;
 //!   copying is not timed.
 //! - `stage/...`: each stage alone on the same data (N = 6), and
-//!   `MotorFit::push` over the whole ground ramp.
+//!   `MotorFit::push` over the whole ground ramp; `gnss-yaw tick` is the
+//!   GNSS yaw estimator as the pipeline steps it, per IMU tick, and beside
+//!   it the same predicting every model on every tick (undecimated).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -30,6 +32,7 @@ use std::time::{Duration, Instant};
 use criterion::{BatchSize, Bencher, Criterion, criterion_group, criterion_main};
 use multirotor_compass::Vec3;
 use multirotor_compass::frame::Tilt;
+use multirotor_compass::gnss_yaw::GnssYawEstimator;
 use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator};
 use multirotor_compass::heading::{HeadingConfig, magnetic_heading};
 use multirotor_compass::host::evaluate::fit_motor_model;
@@ -38,7 +41,10 @@ use multirotor_compass::host::sim::{Scenario, Simulator};
 use multirotor_compass::motor::MotorModel;
 use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
 use multirotor_compass::pipeline::{CompassPipeline, PipelineConfig, Tick};
-use multirotor_compass::yaw_bias::{YawBiasEstimator, YawBiasInput};
+use multirotor_compass::yaw_bias::{GnssVelocity, YawBiasEstimator, YawBiasInput};
+
+/// One tick's inputs to the GNSS yaw: interval, gyro, specific force, tilt, GNSS.
+type GnssYawIn = (f32, Vec3, Vec3, Tilt, Option<GnssVelocity>);
 
 /// Ticks before this are warm-up, s.
 const WARM_S: u64 = 60;
@@ -216,6 +222,33 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     for (f, down, dt) in &hard_iron_in[..hw] {
         hi.update(*f, 0.33, *down, None, *dt, true);
     }
+    // The GNSS yaw as the pipeline feeds it: every tick integrated, a sample
+    // queued on its tick, a part of its fusion on the others.
+    let mut gnss_in = Vec::new();
+    let mut last_us = None;
+    for t in &d.flight {
+        let dt_s = last_us.map_or(0.0025, |l| (t.time_us - l) as f32 * 1e-6);
+        last_us = Some(t.time_us);
+        if let (Ok(tilt), Some(w), Some(f)) = (t.attitude.tilt(), t.gyro_rad_s, t.accel_m_s2) {
+            gnss_in.push((dt_s, w, f, tilt, t.gnss));
+        }
+    }
+    let gnss_yaw_tick = |g: &mut GnssYawEstimator, (dt, w, f, tilt, gnss): &GnssYawIn| {
+        let _ = g.integrate(*dt, *w, *f, tilt);
+        match gnss {
+            Some(v) => {
+                let _ = g.push_gnss(v, true);
+            }
+            None => {
+                g.advance();
+            }
+        }
+    };
+    let mut gy = GnssYawEstimator::new(d.config.gnss_yaw).expect("default config");
+    let gw = w.min(gnss_in.len());
+    for input in &gnss_in[..gw] {
+        gnss_yaw_tick(&mut gy, input);
+    }
     let mut yb = YawBiasEstimator::new(d.config.yaw_bias).expect("default config");
     let yw = w.min(yaw_in.len());
     for input in &yaw_in[..yw] {
@@ -247,6 +280,19 @@ fn stage_benches(c: &mut Criterion, d: &Data<6>) {
     g.bench_function("yaw-bias update", |b| {
         stream(b, &yb, &yaw_in[yw..], |s, input| {
             black_box(s.update(input, true));
+        })
+    });
+    g.bench_function("gnss-yaw tick", |b| {
+        stream(b, &gy, &gnss_in[gw..], |s, input| {
+            gnss_yaw_tick(s, input);
+            black_box(s.estimate());
+        })
+    });
+    g.bench_function("gnss-yaw tick, predicting every tick", |b| {
+        stream(b, &gy, &gnss_in[gw..], |s, input| {
+            gnss_yaw_tick(s, input);
+            s.predict();
+            black_box(s.estimate());
         })
     });
     g.bench_function("MotorFit::push", |b| {

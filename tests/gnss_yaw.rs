@@ -14,7 +14,7 @@
 //! - one 10 m/s velocity glitch, then two in a row: all three rejected,
 //!   the yaw within 0.014 deg of the flight without them;
 //! - the ten hostile flights: trustworthy from 41-44 s, on every row
-//!   after, 1.7-4.3 deg RMS, at most 10.7 deg off;
+//!   after, 1.7-4.4 deg RMS, at most 10.9 deg off;
 //! - the compass check: never raised on the standard flights started from
 //!   their calibration; raised 3.0 s after the compass turns by 40 deg.
 
@@ -29,8 +29,8 @@ use multirotor_compass::{Calibration, MotorModel};
 const N: usize = 6;
 /// Once first trustworthy, the share of rows with a GNSS yaw (all, measured).
 const COVERAGE: f64 = 0.95;
-/// The hostile flights' GNSS yaw error once trustworthy, deg (4.3 RMS and
-/// 10.7 worst measured).
+/// The hostile flights' GNSS yaw error once trustworthy, deg (4.4 RMS and
+/// 10.9 worst measured).
 const HOSTILE_RMS_DEG: f64 = 5.0;
 const HOSTILE_WORST_DEG: f64 = 13.0;
 
@@ -272,7 +272,10 @@ fn hostile_flights_once_trustworthy() {
         let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
         let worst = errs.iter().map(|e| e.abs()).fold(0.0, f64::max);
         println!(
-            "hostile seed {seed}: trustworthy from {:.0} s, coverage {:.0} %, RMS {rms:.2} deg, worst {worst:.1} deg",
+            "hostile seed {seed} (compass {:.0} Hz, GNSS {} Hz {:.2} s late): trustworthy from {:.0} s, coverage {:.0} %, RMS {rms:.2} deg, worst {worst:.1} deg",
+            s.sensors.mag_rate_hz.unwrap_or(0.0),
+            s.sensors.gnss_rate_hz,
+            s.sensors.gnss_latency_s,
             rows[first].t_s,
             100.0 * coverage
         );

@@ -349,10 +349,11 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // microseconds (40 bytes); 2568 since the idle state is all zeros (the
     // heading-bias stage's deferred work has a tag byte of its own, 4 bytes
     // with padding), the pipeline knows it was started, and it keeps the
-    // calibration last saved for CALIBRATION_WORTH_SAVING (36); 3320 since
-    // the GNSS yaw (752: five models, the latency's delay line of eight
-    // chunks, a queued sample between its parts, the compass check).
-    assert!(size > 0 && size <= 3320, "{size} bytes");
+    // calibration last saved for CALIBRATION_WORTH_SAVING (36); 3440 since
+    // the GNSS yaw (872: five models, the latency's delay line of eight
+    // chunks and the one being filled, a queued sample between its parts,
+    // a held one, the compass check).
+    assert!(size > 0 && size <= 3440, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.

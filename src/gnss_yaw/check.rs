@@ -19,6 +19,7 @@
 
 use super::{CompassCheckConfig, GnssYaw};
 use crate::frame::wrap_pi;
+use crate::math;
 
 /// The compass-against-GNSS-yaw check. Plain data; see the module docs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,6 +27,8 @@ pub struct CompassCheck {
     config: CompassCheckConfig,
     disagree_s: f32,
     agree_s: f32,
+    /// Time of ticks not judged, carried to the next judged one, s.
+    deferred_s: f32,
     raised: bool,
 }
 
@@ -37,6 +40,7 @@ impl CompassCheck {
             config: CompassCheckConfig::ZERO,
             disagree_s: 0.0,
             agree_s: 0.0,
+            deferred_s: 0.0,
             raised: false,
         }
     }
@@ -61,7 +65,8 @@ impl CompassCheck {
     /// none or it is not trustworthy. Returns the flag.
     pub fn update(&mut self, heading_rad: Option<f32>, gnss: Option<GnssYaw>, dt_s: f32) -> bool {
         // A non-finite or negative interval advances neither clock.
-        let dt = if dt_s > 0.0 && dt_s < 1e6 { dt_s } else { 0.0 };
+        let dt = if dt_s > 0.0 && dt_s < 1e6 { dt_s } else { 0.0 } + self.deferred_s;
+        self.deferred_s = 0.0;
         let c = &self.config;
         let verdict = match (heading_rad, gnss) {
             (Some(h), Some(g)) => {
@@ -96,6 +101,19 @@ impl CompassCheck {
             self.raised = false;
         }
         self.raised
+    }
+
+    /// A tick of `dt_s` not judged (the caller's dearest): its time counts
+    /// with the next judged tick's.
+    pub fn defer(&mut self, dt_s: f32) {
+        if dt_s > 0.0 && dt_s < 1e6 {
+            self.deferred_s = math::min(self.deferred_s + dt_s, 1e6);
+        }
+    }
+
+    /// Time carried from ticks not judged, s.
+    pub fn deferred_s(&self) -> f32 {
+        self.deferred_s
     }
 
     /// The flag as of the last update.

@@ -54,12 +54,12 @@
 //! `F` of this shape add their corner terms, so the one step's `F` is the
 //! product of the ticks' exactly; only where the yaw noise enters within
 //! the interval differs. The prediction therefore runs once per GNSS
-//! sample (decimated to the GNSS rate): on the simulator the composite yaw
-//! of the decimated filter and of one predicted on every tick differ by at
-//! most a few hundredths of a degree (`predicting_every_tick_changes_nothing`
-//! below measures it), while the per-tick cost drops from `M` sines and
-//! cosines and covariance updates to one integration (measured in
-//! `docs/cost.md`).
+//! sample (decimated to the GNSS rate): in the unit tests' flight the
+//! composite yaw of the decimated filter and of one predicted on every
+//! tick differ by at most 0.007 deg, the sigma by 0.6 %
+//! (`predicting_every_tick_changes_nothing`), while the per-tick cost drops
+//! from `M` sines, cosines and covariance updates to one integration (on
+//! the host, `cargo bench --bench step -- gnss-yaw`: see `docs/cost.md`).
 //!
 //! # Correction (GNSS velocity)
 //!
@@ -133,11 +133,15 @@
 //!
 //! A sample is queued on its own tick (the interval's sums taken); the
 //! work is then `2 M + 1` parts of [`advance`](GnssYawEstimator::advance),
-//! one per call: each model's prediction and innovation test, the bank's
-//! decision, each model's correction and weight, and the composite. The
-//! pipeline calls it on ticks with a compass sample other than a GNSS
-//! sample's, so no part lands on the ticks that are already dearest; a
-//! sample that arrives with parts still waiting finishes them first.
+//! one per call: each model's prediction and innovation test, each model's
+//! correction and weight (the first also the bank's decision), and the
+//! composite. The pipeline calls it ([`advance_when`](GnssYawEstimator::advance_when))
+//! on ticks with a compass sample other than a GNSS sample's, so no part
+//! lands on the ticks that are already dearest, and on any tick once a part
+//! has waited [`MAX_PART_WAIT`] ticks; a sample that arrives with parts
+//! still waiting finishes them first. The composite is therefore up to
+//! `2 M + 1` compass samples late (0.11 s with a 100 Hz compass), the yaw
+//! turned meanwhile carried by the gyro.
 //!
 //! # Where this one differs from the original
 //!
@@ -160,10 +164,16 @@
 //!   and clipping is kept for the models beyond it in an accepted sample.
 //! - **Random walks per second** instead of noise per IMU sample, so the
 //!   tuning does not change with the IMU rate.
-//! - **No latency compensation**: the original runs on the EKF's delayed
-//!   time horizon; here the sample is compared with the IMU as of its
-//!   arrival. The mismatch `a L` lies along the acceleration and mostly
-//!   moves the velocities, not the yaw; the velocity floor covers it.
+//! - **Its own delayed horizon.** The original runs on the EKF's delayed
+//!   time horizon; here the IMU is held back by a configured latency
+//!   ([`GnssYawConfig::gnss_latency_s`], 0.15 s, in chunks of
+//!   [`CHUNK_S`]: the `delay` module) and the yaw turned since is added
+//!   back for the present. Against the shared recorded flights' reference
+//!   yaw it took the rows within 10 deg from 83 to 90 % on the fastest
+//!   flight and from 56 to 96 % on a slow one (`tests/gnss_yaw_real.rs`'s
+//!   sweep, before the settle time below was added).
+//! - **A steady composite before trust** ([`GnssYawConfig::settle_s`],
+//!   above): the original trusts the variance alone.
 //!
 //! [`Tilt::level_scaled`]: crate::frame::Tilt::level_scaled
 
@@ -301,9 +311,13 @@ struct Model {
     psi: f32,
     p: [f32; 6],
     w: f32,
-    /// Normalised innovation and `det S` of the queued sample.
+    /// Normalised innovation, `det S` and `1 / sqrt(det S)` of the queued
+    /// sample, and `(sin, cos)` of the predicted yaw: the correction part's
+    /// roots and trigonometry done in the prediction part, to even the two.
     nis: f32,
     det: f32,
+    rsd: f32,
+    sc: [f32; 2],
 }
 
 impl Model {
@@ -314,6 +328,8 @@ impl Model {
         w: 0.0,
         nis: 0.0,
         det: 1.0,
+        rsd: 1.0,
+        sc: [0.0, 1.0],
     };
 }
 
@@ -365,6 +381,9 @@ pub struct GnssYawEstimator<const M: usize = 5> {
     outliers: u8,
     /// Calls of `advance_when` a queued part has waited.
     waited: u8,
+    /// A sample held by [`hold_gnss`](Self::hold_gnss), and whether the
+    /// vehicle was flying.
+    held: Option<(GnssVelocity, bool)>,
     fused: u32,
     rejected: u32,
     reanchored: u32,
@@ -412,6 +431,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             tick_s: 0.0,
             outliers: 0,
             waited: 0,
+            held: None,
             fused: 0,
             rejected: 0,
             reanchored: 0,
@@ -441,6 +461,7 @@ impl<const M: usize> GnssYawEstimator<M> {
 
     /// Forgets the bank (not the counters): the next sample starts it over.
     pub fn reset(&mut self) {
+        self.held = None;
         self.started = false;
         self.live = Interval::ZERO;
         self.delay = Delay::ZERO;
@@ -479,27 +500,26 @@ impl<const M: usize> GnssYawEstimator<M> {
             return self.refuse(GnssYawReject::Imu);
         }
         let d = tilt.down();
-        let h2 = d.y * d.y + d.z * d.z;
-        if h2.is_nan() || h2 < MIN_NOSE_HORIZONTAL2 {
+        if d.y * d.y + d.z * d.z < MIN_NOSE_HORIZONTAL2 {
             self.miss(dt_s);
             return self.refuse(GnssYawReject::NoseVertical);
         }
-        let inv_c = 1.0 / math::sqrt(h2);
-        let dpsi = (gyro_rad_s.y * d.y + gyro_rad_s.z * d.z) * (inv_c * inv_c) * dt_s;
-        let (xs, ys, _) = tilt.level_scaled(accel_m_s2);
-        let k = inv_c * dt_s;
-        self.delay.push(
-            Some((xs * k, ys * k, dpsi)),
-            dt_s,
-            self.config.gnss_latency_s,
-            &mut self.live,
-        );
+        self.delay.push(Some((gyro_rad_s, accel_m_s2, d)), dt_s);
+        if self.delay.overdue() {
+            self.close_chunk();
+        }
         Ok(())
     }
 
     fn miss(&mut self, dt_s: f32) {
-        self.delay
-            .push(None, dt_s, self.config.gnss_latency_s, &mut self.live);
+        self.delay.push(None, dt_s);
+        if self.delay.overdue() {
+            self.close_chunk();
+        }
+    }
+
+    fn close_chunk(&mut self) {
+        self.delay.close(self.config.gnss_latency_s, &mut self.live);
     }
 
     /// A tick of `dt_s` without IMU data: the interval is incomplete.
@@ -558,6 +578,9 @@ impl<const M: usize> GnssYawEstimator<M> {
             return self.refuse(GnssYawReject::NotFlying);
         }
         self.finish();
+        if self.config.gnss_latency_s <= 0.0 {
+            self.close_chunk();
+        }
         let z = [n, e];
         let r = sigma * sigma;
         if !self.started {
@@ -582,6 +605,18 @@ impl<const M: usize> GnssYawEstimator<M> {
             sum_sin: 0.0,
         });
         Ok(GnssYawSample::Queued)
+    }
+
+    /// A GNSS sample arriving on this tick, held for the next call of
+    /// [`advance_when`](Self::advance_when), which pushes it
+    /// ([`push_gnss`](Self::push_gnss)) instead of its other work: the
+    /// sample's tick is the dearest of the caller's, and the few ticks'
+    /// wait shortens the latency compensated by as much (a fraction of a
+    /// chunk). A sample still held when the next arrives is pushed first.
+    pub fn hold_gnss(&mut self, gnss: &GnssVelocity, flying: bool) {
+        if let Some((g, f)) = self.held.replace((*gnss, flying)) {
+            let _ = self.push_gnss(&g, f);
+        }
     }
 
     fn start(&mut self, z: [f32; 2], r: f32) {
@@ -656,11 +691,12 @@ impl<const M: usize> GnssYawEstimator<M> {
                 return true;
             }
             if let Some(model) = self.models.get_mut(usize::from(part - m)) {
-                if !correct(model, &job, self.gate2) {
+                let turn = correct(model, &job, self.gate2);
+                if turn.is_none() {
                     self.numerical = self.numerical.saturating_add(1);
                     self.last_reject = Some(GnssYawReject::Numerical);
                 }
-                let (s, c) = math::sin_cos_bounded(model.psi);
+                let (s, c) = turned_sin_cos(model, turn.unwrap_or(0.0));
                 let w = model.w * density(model, job.nis_min);
                 // Held in `nis` (no longer needed) until the composite.
                 model.nis = w;
@@ -726,9 +762,22 @@ impl<const M: usize> GnssYawEstimator<M> {
         self.fused = self.fused.saturating_add(1);
     }
 
-    /// [`advance`](Self::advance) when `allowed` (a cheap tick), or when a
-    /// part has waited [`MAX_PART_WAIT`] calls; `true` when a part ran.
+    /// The work between samples, for a tick without one: pushes a held
+    /// sample ([`hold_gnss`](Self::hold_gnss)), or else closes the IMU chunk
+    /// being filled when it is due, or else does one part of a queued
+    /// fusion ([`advance`](Self::advance)) when `allowed` (a cheap tick) or
+    /// once a part has waited [`MAX_PART_WAIT`] calls. `true` when one ran.
     pub fn advance_when(&mut self, allowed: bool) -> bool {
+        if let Some((gnss, flying)) = self.held.take() {
+            // Counted in the status like any sample.
+            let _ = self.push_gnss(&gnss, flying);
+            return true;
+        }
+        // One or the other: each alone is a few hundred instructions.
+        if self.delay.due() {
+            self.close_chunk();
+            return true;
+        }
         if self.job.is_none() {
             self.waited = 0;
             return false;
@@ -878,18 +927,25 @@ fn innovation(m: &mut Model, z: [f32; 2], r: f32) {
         m.nis = f32::INFINITY;
     }
     m.det = det;
+    m.rsd = if det > 0.0 {
+        1.0 / math::sqrt(det)
+    } else {
+        0.0
+    };
+    let (s, c) = math::sin_cos_bounded(m.psi);
+    m.sc = [s, c];
 }
 
 /// The Kalman correction of one model (innovation clipped to the gate);
 /// the model is left as predicted when the result fails the numerical
-/// check. `true` when applied.
-fn correct(m: &mut Model, job: &Job, gate2: f32) -> bool {
+/// check. The yaw's correction, rad, when applied.
+fn correct(m: &mut Model, job: &Job, gate2: f32) -> Option<f32> {
     let r = job.r;
     let [p00, p01, p02, p11, p12, p22] = m.p;
     let (s00, s01, s11) = (p00 + r, p01, p11 + r);
     let det = m.det;
     if det.is_nan() || det <= 0.0 || !m.nis.is_finite() {
-        return false;
+        return None;
     }
     let inv = 1.0 / det;
     let scale = if m.nis > gate2 {
@@ -904,7 +960,8 @@ fn correct(m: &mut Model, job: &Job, gate2: f32) -> bool {
     let (k10, k11) = k(p01, p11);
     let (k20, k21) = k(p02, p12);
     let v = [m.v[0] + k00 * y0 + k01 * y1, m.v[1] + k10 * y0 + k11 * y1];
-    let psi = m.psi + k20 * y0 + k21 * y1;
+    let turn = k20 * y0 + k21 * y1;
+    let psi = m.psi + turn;
     // P - K H P, upper triangle: (K H P)_ij = K_i0 P_0j + K_i1 P_1j.
     let p = [
         p00 - (k00 * p00 + k01 * p01),
@@ -918,13 +975,13 @@ fn correct(m: &mut Model, job: &Job, gate2: f32) -> bool {
         && math::is_finite(v[0] + v[1])
         && math::is_finite(psi);
     if !finite || p[0] < 0.0 || p[3] < 0.0 || p[5] < 0.0 {
-        return false;
+        return None;
     }
     m.v = v;
     m.psi = wrap_pi(psi);
     m.p = p;
     floor_variances(&mut m.p);
-    true
+    Some(turn)
 }
 
 /// The model's likelihood of the sample relative to the best model's
@@ -933,7 +990,20 @@ fn density(m: &Model, nis_min: f32) -> f32 {
     if m.det.is_nan() || m.det <= 0.0 || !m.nis.is_finite() {
         return 0.0;
     }
-    exp_neg(0.5 * (nis_min - m.nis)) / math::sqrt(m.det)
+    exp_neg(0.5 * (nis_min - m.nis)) * m.rsd
+}
+
+/// `(sin, cos)` of the corrected yaw: those of the predicted yaw turned by
+/// the correction `d` to second order, or computed whole for a correction
+/// beyond 0.3 rad (where the second order's error, `d^3 / 6`, would pass
+/// 0.005).
+fn turned_sin_cos(m: &Model, d: f32) -> (f32, f32) {
+    if d.abs() > 0.3 {
+        return math::sin_cos_bounded(m.psi);
+    }
+    let [s, c] = m.sc;
+    let k = 1.0 - 0.5 * d * d;
+    (s * k + c * d, c * k - s * d)
 }
 
 /// `e^x` for `x <= 0`, within 3e-6 relative of the exact value down to

@@ -81,7 +81,8 @@ impl Flight {
                 let e = v[1] + g[1] + 0.05 * self.noise.normal();
                 let _ = est.push_gnss(&GnssVelocity::new(n, e), true);
             } else {
-                est.advance();
+                // A compass sample on every fourth tick.
+                est.advance_when(i % 4 == 0);
             }
             each(est, self.psi, i);
         }
@@ -467,7 +468,7 @@ fn a_long_gnss_loss_starts_the_bank_over() {
     // 4.9 s without a sample: still carried by the gyro.
     for _ in 0..(4.9 / DT) as u32 {
         est.integrate(DT, Vec3::ZERO, f, &tilt).unwrap();
-        est.advance();
+        est.advance_when(true);
     }
     assert!(est.is_trustworthy());
     for _ in 0..(0.2 / DT) as u32 {

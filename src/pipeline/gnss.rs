@@ -8,11 +8,12 @@ use tick::Checked;
 impl<const N: usize> CompassPipeline<N> {
     /// Feeds the GNSS yaw estimator one accepted tick: its IMU data over the
     /// interval since the last (`None` on a new time base: the bank starts
-    /// over), its GNSS sample while `flying`, and one part of a queued
-    /// fusion on a tick with a compass sample that is neither a GNSS
-    /// sample's nor one the heading-bias stage has deferred work on (the
-    /// dearest ticks); the estimator takes one itself when none came for a
-    /// few ticks.
+    /// over) and its GNSS sample while `flying`. Its work between samples
+    /// (closing an IMU chunk, a part of a queued fusion) stays off the
+    /// dearest ticks, a GNSS sample's and the two the heading-bias stage
+    /// has deferred work on; the fusion's parts also off the ticks without
+    /// a compass sample, which carry the hard-iron solve's parts (the
+    /// estimator takes one itself when none came for a few ticks).
     pub(super) fn step_gnss_yaw(
         &mut self,
         checked: &Checked,
@@ -29,14 +30,21 @@ impl<const N: usize> CompassPipeline<N> {
             }
             (Some(dt), ..) => g.skip(dt),
         }
+        let deferred = self.yaw_bias.has_deferred_work();
         match &checked.gnss {
-            Some(gnss) => {
-                let _ = g.push_gnss(gnss, flying);
+            Some(gnss) => g.hold_gnss(gnss, flying),
+            None if !deferred => {
+                g.advance_when(sampled);
             }
-            None => {
-                g.advance_when(sampled && !self.yaw_bias.has_deferred_work());
-            }
+            None => {}
         }
+        // The compass is judged on the ticks with a fresh heading that are
+        // not the dearest (on those too once it has waited 50 ms: a caller
+        // whose every other tick brings GNSS); the others' time is carried
+        // to the next judged.
+        self.compass_judged = sampled
+            && checked.gnss.is_none()
+            && (!deferred || self.compass_check.deferred_s() >= 0.05);
     }
 
     /// The GNSS yaw for the output, and the compass check on this output's
@@ -49,7 +57,11 @@ impl<const N: usize> CompassPipeline<N> {
         let gnss_yaw = self.gnss_yaw.trustworthy();
         if !matches!(heading_rad, Err(NoHeading::Rejected(_))) {
             let dt = self.gnss_yaw.tick_s();
-            self.compass_check.update(heading_rad.ok(), gnss_yaw, dt);
+            if self.compass_judged {
+                self.compass_check.update(heading_rad.ok(), gnss_yaw, dt);
+            } else {
+                self.compass_check.defer(dt);
+            }
         }
         status.set(Status::COMPASS_INCONSISTENT, self.compass_check.is_raised());
         gnss_yaw

@@ -162,6 +162,8 @@ pub struct CompassPipeline<const N: usize> {
     /// The yaw from GNSS and the IMU, and the compass checked against it.
     gnss_yaw: GnssYawEstimator,
     compass_check: CompassCheck,
+    /// The compass check judges this tick's heading (else carries its time).
+    compass_judged: bool,
     clock: Clock,
     inclination: Option<Inclination>,
     /// `cos` of [`DisturbanceConfig::inclination_tolerance_rad`] (below -1
@@ -249,6 +251,7 @@ impl<const N: usize> CompassPipeline<N> {
             yaw_bias: YawBiasEstimator::idle(),
             gnss_yaw: GnssYawEstimator::idle(),
             compass_check: CompassCheck::idle(),
+            compass_judged: false,
             clock: Clock::new(),
             inclination: None,
             inclination_tolerance_cos: 0.0,

@@ -39,6 +39,9 @@ use multirotor_compass::pipeline::{
     Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
 };
 
+use multirotor_compass::gnss_yaw::GnssYawEstimator;
+use multirotor_compass::yaw_bias::GnssVelocity;
+
 use flight::{AttitudeAs, Flight};
 
 /// Instructions per SysTick count: 1 instruction per ns, 25 MHz clock.
@@ -196,6 +199,55 @@ fn atan2_of(y: f32, x: f32) -> f32 {
         acc += multirotor_compass::math::atan2(black_box(y), black_box(x));
     }
     acc
+}
+
+#[cfg(not(feature = "breakdown"))]
+#[inline(never)]
+fn gnss_yaw_integrate(g: &mut GnssYawEstimator, dt: f32, w: Vec3, f: Vec3, tilt: &Tilt) -> bool {
+    g.integrate(dt, w, f, tilt).is_ok()
+}
+
+#[cfg(not(feature = "breakdown"))]
+#[inline(never)]
+fn gnss_yaw_push(g: &mut GnssYawEstimator, v: &GnssVelocity) -> bool {
+    g.push_gnss(v, true).is_ok()
+}
+
+#[cfg(not(feature = "breakdown"))]
+#[inline(never)]
+fn gnss_yaw_advance(g: &mut GnssYawEstimator) -> bool {
+    g.advance()
+}
+
+#[cfg(not(feature = "breakdown"))]
+/// The GNSS yaw estimator alone over the flight's ticks (Down attitude):
+/// its per-tick integration, a sample's queueing, and each part of a
+/// fusion as the pipeline spreads them (one per tick after the sample).
+fn gnss_yaw_alone() -> (Stats, Stats, Stats) {
+    let (mut integrate, mut push, mut part) = (Stats::new(), Stats::new(), Stats::new());
+    let mut g = GnssYawEstimator::default();
+    let mut last: Option<u64> = None;
+    for t in Flight::new(flight::down) {
+        let dt = last.map(|l| t.time_us.saturating_sub(l) as f32 * 1e-6);
+        last = Some(t.time_us);
+        let (Some(dt), Ok(tilt), Some(w), Some(f)) =
+            (dt, t.attitude.tilt(), t.gyro_rad_s, t.accel_m_s2)
+        else {
+            continue;
+        };
+        let (_, m) = measure(|| gnss_yaw_integrate(black_box(&mut g), dt, w, f, &tilt));
+        integrate.add(m);
+        if let Some(v) = t.gnss {
+            let (_, m) = measure(|| gnss_yaw_push(black_box(&mut g), &v));
+            push.add(m);
+        } else {
+            let (ran, m) = measure(|| gnss_yaw_advance(black_box(&mut g)));
+            if ran {
+                part.add(m);
+            }
+        }
+    }
+    (integrate, push, part)
 }
 
 #[inline(never)]
@@ -405,6 +457,10 @@ fn run() {
     one("Tilt::from_euler", &tilt);
     one("magnetic_heading", &heading);
     one("MotorFit::push (ground ramp)", &fit_stats);
+    let (gy_integrate, gy_push, gy_part) = gnss_yaw_alone();
+    one("GnssYawEstimator::integrate", &gy_integrate);
+    one("GnssYawEstimator::push_gnss", &gy_push);
+    one("GnssYawEstimator::advance", &gy_part);
     hprintln!(
         "  size_of::<MotorFit<6>>() = {} bytes; measuring overhead {} instructions, {} bytes (subtracted)",
         core::mem::size_of::<MotorFit<N>>(),
@@ -416,13 +472,14 @@ fn run() {
         use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator};
         use multirotor_compass::yaw_bias::{YawBiasConfig, YawBiasEstimator};
         hprintln!(
-            "  state parts (bytes): PipelineConfig {} (HardIronConfig {}, YawBiasConfig {}), MotorModel<6> {}, HardIronEstimator {}, YawBiasEstimator {}",
+            "  state parts (bytes): PipelineConfig {} (HardIronConfig {}, YawBiasConfig {}), MotorModel<6> {}, HardIronEstimator {}, YawBiasEstimator {}, GnssYawEstimator {}",
             size_of::<PipelineConfig>(),
             size_of::<HardIronConfig>(),
             size_of::<YawBiasConfig>(),
             size_of::<MotorModel<N>>(),
             size_of::<HardIronEstimator>(),
-            size_of::<YawBiasEstimator>()
+            size_of::<YawBiasEstimator>(),
+            size_of::<GnssYawEstimator>()
         );
     }
     hprintln!("");
