@@ -47,8 +47,9 @@
 //! `q_v`, `q_psi` the squared random walks of [`GnssYawConfig`], `T` the
 //! interval. The per-tick tilt and yaw change are common to every model
 //! (they share the tilt), so the IMU is integrated once, not `M` times:
-//! the levelled increments are summed in the frame of the yaw at the start
-//! of the interval (each turned by the yaw change so far, to second
+//! in chunks of [`CHUNK_S`] levelled once each (the `delay` module), whose
+//! levelled increments are summed in the frame of the yaw at the start of
+//! the interval (each turned by the yaw change up to its middle, to second
 //! order), `dV = sum Rz(dpsi_0..i) dv_l,i`, `dPsi = sum dpsi_i`, and a model
 //! predicts the whole interval in one step with `Rz(psi_k) dV`. Products of
 //! `F` of this shape add their corner terms, so the one step's `F` is the
@@ -56,7 +57,7 @@
 //! the interval differs. The prediction therefore runs once per GNSS
 //! sample (decimated to the GNSS rate): in the unit tests' flight the
 //! composite yaw of the decimated filter and of one predicted on every
-//! tick differ by at most 0.007 deg, the sigma by 0.6 %
+//! tick differ by at most 0.004 deg, the sigma by 0.5 %
 //! (`predicting_every_tick_changes_nothing`), while the per-tick cost drops
 //! from `M` sines, cosines and covariance updates to one integration (on
 //! the host, `cargo bench --bench step -- gnss-yaw`: see `docs/cost.md`).
@@ -131,17 +132,22 @@
 //!
 //! # The work, spread over ticks
 //!
-//! A sample is queued on its own tick (the interval's sums taken); the
-//! work is then `2 M + 1` parts of [`advance`](GnssYawEstimator::advance),
-//! one per call: each model's prediction and innovation test, each model's
-//! correction and weight (the first also the bank's decision), and the
-//! composite. The pipeline calls it ([`advance_when`](GnssYawEstimator::advance_when))
-//! on ticks with a compass sample other than a GNSS sample's, so no part
-//! lands on the ticks that are already dearest, and on any tick once a part
-//! has waited [`MAX_PART_WAIT`] ticks; a sample that arrives with parts
-//! still waiting finishes them first. The composite is therefore up to
-//! `2 M + 1` compass samples late (0.11 s with a 100 Hz compass), the yaw
-//! turned meanwhile carried by the gyro.
+//! Every tick only adds its IMU data to the chunk being filled. The
+//! pipeline holds a GNSS sample on its own tick ([`hold_gnss`](GnssYawEstimator::hold_gnss))
+//! and queues it on the next with room ([`push_gnss`](GnssYawEstimator::push_gnss):
+//! the interval's sums taken); its fusion is then `2 M + 1` parts of
+//! [`advance`](GnssYawEstimator::advance), one per call: each model's
+//! prediction and innovation test (with the roots and sines the
+//! correction needs), each model's correction and weight (the first also
+//! the bank's decision), and the composite. The pipeline's
+//! [`advance_when`](GnssYawEstimator::advance_when) does one thing a
+//! tick on the ticks without a GNSS sample: a held sample, a chunk due to
+//! close, or, on a tick with a compass sample (the imu-only ticks carry
+//! the hard-iron solve's parts), a part; on any tick once a part has waited
+//! [`MAX_PART_WAIT`] ticks. A sample that arrives with parts still waiting
+//! finishes them first. The composite is therefore some 15 compass samples
+//! late (0.15 s with a 100 Hz compass), the yaw turned meanwhile carried by
+//! the gyro. Measured costs: `docs/cost.md`.
 //!
 //! # Where this one differs from the original
 //!
