@@ -49,6 +49,16 @@ pub(super) struct Interval {
 }
 
 impl Interval {
+    /// All zeros, for the idle state (in `.bss`); [`Interval::ZERO`] is
+    /// the empty interval.
+    pub(super) const IDLE: Self = Self {
+        dv: [0.0; 2],
+        dpsi: 0.0,
+        rot: [0.0; 2],
+        t_s: 0.0,
+        missing_s: 0.0,
+    };
+
     pub(super) const ZERO: Self = Self {
         dv: [0.0; 2],
         dpsi: 0.0,
@@ -118,6 +128,18 @@ pub(super) struct Delay {
 pub(super) const MAX_RAW_S: f32 = 4.0 * CHUNK_S;
 
 impl Delay {
+    /// All zeros, for the idle state (in `.bss`); [`Delay::ZERO`] is the
+    /// empty delay line.
+    pub(super) const IDLE: Self = Self {
+        raw: Raw::ZERO,
+        yaw_k: [0.0; 2],
+        ring: [Interval::IDLE; RING],
+        first: 0,
+        len: 0,
+        held_s: 0.0,
+        ahead_rad: 0.0,
+    };
+
     pub(super) const ZERO: Self = Self {
         raw: Raw::ZERO,
         yaw_k: [0.0, 1.0],

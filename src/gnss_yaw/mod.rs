@@ -269,6 +269,31 @@ pub enum GnssYawReject {
     Numerical,
 }
 
+impl GnssYawReject {
+    const ALL: [Self; 8] = [
+        Self::Interval,
+        Self::Imu,
+        Self::NoseVertical,
+        Self::Gnss,
+        Self::Accuracy,
+        Self::NotFlying,
+        Self::Innovation,
+        Self::Numerical,
+    ];
+
+    /// 1 + its place in `ALL`; 0 stands for none.
+    fn code(self) -> u8 {
+        Self::ALL
+            .iter()
+            .position(|&r| r == self)
+            .map_or(0, |i| i as u8 + 1)
+    }
+
+    fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code).checked_sub(1)?).copied()
+    }
+}
+
 /// What a GNSS sample did on arrival.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -327,6 +352,18 @@ struct Model {
 }
 
 impl Model {
+    /// All zeros, for the idle state; never used before `start`.
+    const IDLE: Self = Self {
+        v: [0.0; 2],
+        psi: 0.0,
+        p: [0.0; 6],
+        w: 0.0,
+        nis: 0.0,
+        det: 0.0,
+        rsd: 0.0,
+        sc: [0.0; 2],
+    };
+
     const ZERO: Self = Self {
         v: [0.0; 2],
         psi: 0.0,
@@ -389,13 +426,18 @@ pub struct GnssYawEstimator<const M: usize = 5> {
     waited: u8,
     /// A sample held by [`hold_gnss`](Self::hold_gnss), and whether the
     /// vehicle was flying.
-    held: Option<(GnssVelocity, bool)>,
+    held: GnssVelocity,
+    held_flying: bool,
+    /// `held` holds a sample (plain fields, not an `Option`: the idle
+    /// state must be all zeros to land in `.bss`).
+    has_held: bool,
     fused: u32,
     rejected: u32,
     reanchored: u32,
     starts: u32,
     numerical: u32,
-    last_reject: Option<GnssYawReject>,
+    /// The last input not used, as [`GnssYawReject::code`] (0: none).
+    last_reject: u8,
 }
 
 impl<const M: usize> GnssYawEstimator<M> {
@@ -421,10 +463,10 @@ impl<const M: usize> GnssYawEstimator<M> {
             q_psi: 0.0,
             gate2: 0.0,
             trust_var: 0.0,
-            models: [Model::ZERO; M],
+            models: [Model::IDLE; M],
             started: false,
-            live: Interval::ZERO,
-            delay: Delay::ZERO,
+            live: Interval::IDLE,
+            delay: Delay::IDLE,
             job: None,
             composite: GnssYaw {
                 yaw_rad: 0.0,
@@ -437,13 +479,15 @@ impl<const M: usize> GnssYawEstimator<M> {
             tick_s: 0.0,
             outliers: 0,
             waited: 0,
-            held: None,
+            held: GnssVelocity::new(0.0, 0.0),
+            held_flying: false,
+            has_held: false,
             fused: 0,
             rejected: 0,
             reanchored: 0,
             starts: 0,
             numerical: 0,
-            last_reject: None,
+            last_reject: 0,
         }
     }
 
@@ -451,6 +495,7 @@ impl<const M: usize> GnssYawEstimator<M> {
     pub fn new(config: GnssYawConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let mut e = Self::idle();
+        e.reset();
         e.config = config;
         e.q_v =
             config.velocity_random_walk_m_s_per_sqrt_s * config.velocity_random_walk_m_s_per_sqrt_s;
@@ -467,7 +512,7 @@ impl<const M: usize> GnssYawEstimator<M> {
 
     /// Forgets the bank (not the counters): the next sample starts it over.
     pub fn reset(&mut self) {
-        self.held = None;
+        self.has_held = false;
         self.started = false;
         self.live = Interval::ZERO;
         self.delay = Delay::ZERO;
@@ -554,7 +599,7 @@ impl<const M: usize> GnssYawEstimator<M> {
     }
 
     fn refuse<T>(&mut self, why: GnssYawReject) -> Result<T, GnssYawReject> {
-        self.last_reject = Some(why);
+        self.last_reject = why.code();
         Err(why)
     }
 
@@ -620,9 +665,13 @@ impl<const M: usize> GnssYawEstimator<M> {
     /// wait shortens the latency compensated by as much (a fraction of a
     /// chunk). A sample still held when the next arrives is pushed first.
     pub fn hold_gnss(&mut self, gnss: &GnssVelocity, flying: bool) {
-        if let Some((g, f)) = self.held.replace((*gnss, flying)) {
+        if self.has_held {
+            let (g, f) = (self.held, self.held_flying);
             let _ = self.push_gnss(&g, f);
         }
+        self.held = *gnss;
+        self.held_flying = flying;
+        self.has_held = true;
     }
 
     fn start(&mut self, z: [f32; 2], r: f32) {
@@ -692,7 +741,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             if part == m && !(..=self.gate2).contains(&job.nis_min) {
                 self.rejected = self.rejected.saturating_add(1);
                 self.outliers = self.outliers.saturating_add(1);
-                self.last_reject = Some(GnssYawReject::Innovation);
+                self.last_reject = GnssYawReject::Innovation.code();
                 self.job = None;
                 return true;
             }
@@ -700,7 +749,7 @@ impl<const M: usize> GnssYawEstimator<M> {
                 let turn = correct(model, &job, self.gate2);
                 if turn.is_none() {
                     self.numerical = self.numerical.saturating_add(1);
-                    self.last_reject = Some(GnssYawReject::Numerical);
+                    self.last_reject = GnssYawReject::Numerical.code();
                 }
                 let (s, c) = turned_sin_cos(model, turn.unwrap_or(0.0));
                 let w = model.w * density(model, job.nis_min);
@@ -728,7 +777,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             // Every model's correction stands; the weights and composite
             // stay as they were (the yaws moved by their corrections).
             self.numerical = self.numerical.saturating_add(1);
-            self.last_reject = Some(GnssYawReject::Numerical);
+            self.last_reject = GnssYawReject::Numerical.code();
             return;
         }
         let inv = 1.0 / sum;
@@ -774,7 +823,9 @@ impl<const M: usize> GnssYawEstimator<M> {
     /// fusion ([`advance`](Self::advance)) when `allowed` (a cheap tick) or
     /// once a part has waited [`MAX_PART_WAIT`] calls. `true` when one ran.
     pub fn advance_when(&mut self, allowed: bool) -> bool {
-        if let Some((gnss, flying)) = self.held.take() {
+        if self.has_held {
+            self.has_held = false;
+            let (gnss, flying) = (self.held, self.held_flying);
             // Counted in the status like any sample.
             let _ = self.push_gnss(&gnss, flying);
             return true;
@@ -872,7 +923,7 @@ impl<const M: usize> GnssYawEstimator<M> {
             reanchored: self.reanchored,
             starts: self.starts,
             numerical: self.numerical,
-            last_reject: self.last_reject,
+            last_reject: GnssYawReject::from_code(self.last_reject),
             pending_parts: self
                 .job
                 .map_or(0, |j| (2 * M as u8 + 1).saturating_sub(j.part)),

@@ -373,8 +373,8 @@ fn bad_input_is_refused_without_a_trace() {
     let before = est;
     let same = |a: &GnssYawEstimator<5>, b: &GnssYawEstimator<5>| {
         let (mut a, mut b) = (*a, *b);
-        a.last_reject = None;
-        b.last_reject = None;
+        a.last_reject = 0;
+        b.last_reject = 0;
         a == b
     };
     // Bad GNSS samples: nothing changes.
