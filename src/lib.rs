@@ -92,6 +92,9 @@
 //! - [`heading`]: the tilt-compensated heading (eq. 3–5, corrected).
 //! - [`yaw_bias`]: the GNSS heading-bias estimator (eq. 22–30, corrected, and
 //!   an accelerometer-versus-GNSS method).
+//! - [`gnss_yaw`]: a yaw from GNSS velocity and the IMU alone (a
+//!   Gaussian-sum filter after ArduPilot's and PX4's `EKFGSF_yaw`), and the
+//!   check of the compass against it.
 //! - [`pipeline`]: [`CompassPipeline`], all of them behind one `step`.
 //!
 //! Around them:
@@ -120,6 +123,7 @@
 //! | (none) | the firmware library: `no_std`, no `alloc`, `f32` |
 //! | `std` | the `host` tools: trace format, simulator, calibration files, replay, evaluation |
 //! | `import` | `std` and log import (PX4 ULog, ArduPilot DataFlash) into traces |
+//! | `gnss-yaw` | the GNSS yaw in the pipeline: [`Output::gnss_yaw_rad`] and [`Status::COMPASS_INCONSISTENT`] (872 bytes of state, about 300 instructions a tick on a Cortex-M4F); on with `std` |
 //! | `fast-math` | micromath's approximate `atan2`/`sin`/`cos` on the per-tick path (moves the heading by up to 0.45 deg; not recommended) |
 //! | `defmt` | `defmt::Format` on public types |
 //!
@@ -144,6 +148,7 @@ pub mod clock;
 pub mod earth_field;
 pub mod error;
 pub mod frame;
+pub mod gnss_yaw;
 pub mod hard_iron;
 pub mod heading;
 pub mod math;

@@ -352,8 +352,17 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // calibration last saved for CALIBRATION_WORTH_SAVING (36); 2680 since
     // the gyro gate keeps its own slow reference of the field, its learned
     // scatter and gyro scale, the hold and the stale-reading test, and the
-    // field filter the correction it was last corrected by (112).
-    assert!(size > 0 && size <= 2680, "{size} bytes");
+    // field filter the correction it was last corrected by (112). With the
+    // feature `gnss-yaw` (on here: the host tools' `std` turns it on), 3560:
+    // the GNSS yaw's five models, the latency's delay line of eight chunks
+    // and the one being filled, a queued sample between its parts, a held
+    // one and the compass check (880).
+    let bound = if cfg!(feature = "gnss-yaw") {
+        3560
+    } else {
+        2680
+    };
+    assert!(size > 0 && size <= bound, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.

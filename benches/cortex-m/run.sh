@@ -2,7 +2,7 @@
 # Cost of multirotor-compass on a Cortex-M4F (thumbv7em-none-eabihf, opt-level 3,
 # fat LTO), measured in QEMU mps2-an386 under -icount shift=0.
 #
-#   benches/cortex-m/run.sh              # the cost table, default and fast-math builds
+#   benches/cortex-m/run.sh              # the cost table: default, fast-math and gnss-yaw builds
 #   benches/cortex-m/run.sh --breakdown [fast-math]
 #                                        # exact instructions per function of a few steps
 #                                        # (QEMU's exec log: about 4 minutes)
@@ -75,7 +75,7 @@ if [ "${1:-}" = --breakdown ]; then
     exit 0
 fi
 
-for features in "" fast-math; do
+for features in "" fast-math gnss-yaw; do
     flags=()
     [ -n "$features" ] && flags=(--features "$features")
     cargo build --release --quiet "${flags[@]}" --bin compass-cortex-m-bench
