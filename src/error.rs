@@ -69,6 +69,29 @@ pub enum Parameter {
     ConvergedSigma,
     /// `HardIronConfig::motor_prior_sigma`.
     MotorPriorSigma,
+    /// `SoftIronConfig::prior_sigma`.
+    SoftIronPriorSigma,
+    /// `SoftIronConfig::min_turn_rad`.
+    SoftIronMinTurnRad,
+    /// `SoftIronConfig::max_rate_rad_s`.
+    SoftIronMaxRateRadS,
+    /// `SoftIronConfig::max_motor_change`.
+    SoftIronMaxMotorChange,
+    /// `SoftIronConfig::min_tilt_rad`.
+    SoftIronMinTiltRad,
+    /// `SoftIronConfig::correlation_s`.
+    SoftIronCorrelationS,
+    /// `SoftIronConfig::residual_tau_s`.
+    SoftIronResidualTauS,
+    /// `SoftIronConfig::memory_s`.
+    SoftIronMemoryS,
+    /// `SoftIronConfig::gate_sigmas`.
+    SoftIronGateSigmas,
+    /// `SoftIronConfig::apply_sigmas`.
+    SoftIronApplySigmas,
+    /// A restored soft-iron matrix `W` (`SoftIronEstimator::restore`): not
+    /// finite, or more than `soft_iron::MAX_ENTRY` from the identity.
+    SoftIron,
     /// The offset given to [`HardIronEstimator::restore`](crate::hard_iron::HardIronEstimator::restore).
     OffsetG,
     /// The motor field given to [`HardIronEstimator::restore`](crate::hard_iron::HardIronEstimator::restore).
@@ -174,6 +197,17 @@ impl Parameter {
             Self::SpikeRecoveryS => "spike_recovery_s",
             Self::ConvergedSigma => "converged_sigma",
             Self::MotorPriorSigma => "motor_prior_sigma",
+            Self::SoftIronPriorSigma => "soft_iron.prior_sigma",
+            Self::SoftIronMinTurnRad => "soft_iron.min_turn_rad",
+            Self::SoftIronMaxRateRadS => "soft_iron.max_rate_rad_s",
+            Self::SoftIronMaxMotorChange => "soft_iron.max_motor_change",
+            Self::SoftIronMinTiltRad => "soft_iron.min_tilt_rad",
+            Self::SoftIronCorrelationS => "soft_iron.correlation_s",
+            Self::SoftIronResidualTauS => "soft_iron.residual_tau_s",
+            Self::SoftIronMemoryS => "soft_iron.memory_s",
+            Self::SoftIronGateSigmas => "soft_iron.gate_sigmas",
+            Self::SoftIronApplySigmas => "soft_iron.apply_sigmas",
+            Self::SoftIron => "soft_iron",
             Self::OffsetG => "offset_g",
             Self::MotorFieldG => "motor_field_g",
             Self::FieldStrengthG => "field_strength_g",
@@ -253,6 +287,8 @@ pub enum CalibrationField {
     HardIron,
     /// `motor_collective_g`.
     MotorCollective,
+    /// `soft_iron`.
+    SoftIron,
     /// `yaw_bias_rad`.
     YawBias,
     /// `field_strength_g`.
@@ -268,6 +304,7 @@ impl CalibrationField {
             Self::Motor => "motor",
             Self::HardIron => "hard_iron_g",
             Self::MotorCollective => "motor_collective_g",
+            Self::SoftIron => "soft_iron",
             Self::YawBias => "yaw_bias_rad",
             Self::FieldStrength => "field_strength_g",
             Self::Inclination => "inclination_rad",

@@ -151,6 +151,7 @@ pub mod motor;
 pub mod motor_fit;
 pub mod persist;
 pub mod pipeline;
+pub mod soft_iron;
 pub mod yaw_bias;
 
 #[cfg(feature = "std")]
@@ -171,4 +172,5 @@ pub use pipeline::{
     Calibration, CompassPipeline, Diagnostics, NoHeading, Output, PipelineConfig, Status, Tick,
     TickError,
 };
+pub use soft_iron::SoftIron;
 pub use yaw_bias::GnssVelocity;

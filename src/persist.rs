@@ -16,26 +16,33 @@
 //! | 37 + 36 N | 4 | heading bias, rad |
 //! | 41 + 36 N | 4 | field strength, gauss (zero when absent) |
 //! | 45 + 36 N | 4 | inclination, rad (zero when absent) |
-//! | 49 + 36 N | 4 | CRC-32 (ISO-HDLC, the zlib/PNG one) of every byte before it |
+//! | 49 + 36 N | 24 | soft-iron matrix `W`: xx, yy, zz, xy, xz, yz |
+//! | 73 + 36 N | 4 | CRC-32 (ISO-HDLC, the zlib/PNG one) of every byte before it |
 //!
 //! The blob's length follows from its header: the version and the motor
 //! count. [`from_bytes`] reads a blob from the start of a longer buffer (a
 //! whole flash page: [`MAX_LEN`] bytes, or the page itself) and ignores what
 //! follows it.
 //!
-//! # Version 1
+//! # Versions 2 and 1
+//!
+//! Version 2 (before the soft iron) is the same without the soft-iron
+//! matrix: 24 bytes shorter, [`blob_len_v2`]`(N)`, with the CRC at `49 + 36
+//! N`. [`from_bytes`] reads it with `W` the identity (nothing learned yet),
+//! so that a firmware update keeps the rest of the calibration; [`to_bytes`]
+//! writes version 3.
 //!
 //! Version 1 (before the collective motor field) is the same without the
 //! collective motor field: 12 bytes shorter, [`blob_len_v1`]`(N)`, with the
 //! heading bias at `25 + 36 N`. [`from_bytes`] reads it too, with the
-//! collective motor field zero (nothing learned in flight yet), so that a
-//! firmware update keeps the calibration; [`to_bytes`] writes version 2.
+//! collective motor field zero (nothing learned in flight yet) and `W` the
+//! identity.
 //!
 //! # Checks
 //!
 //! [`from_bytes`] trusts nothing: header length, magic, version, motor
 //! count, the blob's length for them, flags, checksum and then every value
-//! (finite and in range) are checked, in that order, and the first failure
+//! (finite and in range; the soft-iron matrix within `soft_iron::MAX_ENTRY` of the identity) are checked, in that order, and the first failure
 //! is returned as a [`PersistError`]. A blob that passes gives a calibration
 //! the pipeline accepts.
 //!
@@ -48,13 +55,18 @@ use crate::error::CalibrationField;
 use crate::frame::Vec3;
 use crate::motor::MotorModel;
 use crate::pipeline::Calibration;
+use crate::soft_iron::SoftIron;
 
 /// Blob magic.
 pub const MAGIC: [u8; 4] = *b"MCAL";
-/// Format version written. [`from_bytes`] reads it and version 1.
-pub const VERSION: u16 = 2;
+/// Format version written. [`from_bytes`] reads it and versions 2 and 1.
+pub const VERSION: u16 = 3;
 /// Length of the blob for `n` motors, bytes.
 pub const fn blob_len(n: usize) -> usize {
+    77 + 36 * n
+}
+/// Length of a version-2 blob for `n` motors, bytes (read, never written).
+pub const fn blob_len_v2(n: usize) -> usize {
     53 + 36 * n
 }
 /// Length of a version-1 blob for `n` motors, bytes (read, never written).
@@ -153,6 +165,9 @@ pub fn to_bytes<const N: usize>(
     w.f32(cal.yaw_bias_rad);
     w.f32(cal.field_strength_g.unwrap_or(0.0));
     w.f32(cal.inclination_rad.unwrap_or(0.0));
+    for v in cal.soft_iron.to_array() {
+        w.f32(v);
+    }
     let crc = CRC.checksum(w.buf.get(..w.pos).unwrap_or(&[]));
     w.bytes(&crc.to_le_bytes());
     Ok(len)
@@ -177,7 +192,7 @@ pub fn to_heapless<const N: usize>(cal: &Calibration<N>) -> heapless::Vec<u8, MA
 }
 
 /// Reads and checks the blob at the start of `bytes`; whatever follows it
-/// (the rest of a flash page) is ignored. Reads versions 2 and 1 (see the
+/// (the rest of a flash page) is ignored. Reads versions 3, 2 and 1 (see the
 /// module docs). See the module docs for what is checked.
 pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, PersistError> {
     if bytes.len() < HEADER_LEN {
@@ -193,6 +208,7 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     let version = u16::from_le_bytes(r.array());
     let len = match version {
         VERSION => blob_len(N),
+        2 => blob_len_v2(N),
         1 => blob_len_v1(N),
         _ => return Err(PersistError::Version(version)),
     };
@@ -243,6 +259,12 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     let yaw_bias_rad = r.f32();
     let strength = r.f32();
     let incl = r.f32();
+    // Versions 2 and 1 have none: the identity.
+    let soft_iron = if version < 3 {
+        SoftIron::IDENTITY
+    } else {
+        SoftIron::from_array(core::array::from_fn(|_| r.f32()))
+    };
     if !(hard_iron_g.is_finite()
         && hard_iron_g.x.abs() <= MAX_HARD_IRON_G
         && hard_iron_g.y.abs() <= MAX_HARD_IRON_G
@@ -276,10 +298,14 @@ pub fn from_bytes<const N: usize>(bytes: &[u8]) -> Result<Calibration<N>, Persis
     } else {
         None
     };
+    if !soft_iron.is_valid() {
+        return Err(PersistError::Value(CalibrationField::SoftIron));
+    }
     Ok(Calibration {
         motor,
         hard_iron_g,
         motor_collective_g,
+        soft_iron,
         yaw_bias_rad,
         field_strength_g,
         inclination_rad,

@@ -199,6 +199,7 @@ fn start() -> impl Strategy<Value = Calibration<N>> {
                     },
                     hard_iron_g: hi,
                     motor_collective_g: motor,
+                    soft_iron: multirotor_compass::SoftIron::IDENTITY,
                     yaw_bias_rad: rho,
                     field_strength_g: strength,
                     inclination_rad: incl,

@@ -17,7 +17,7 @@ use multirotor_compass::persist::{
     self, MAGIC, MAX_LEN, PersistError, VERSION, blob_len, from_bytes, to_bytes, to_heapless,
 };
 use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig, Tick};
-use multirotor_compass::{CalibrationField, Vec3};
+use multirotor_compass::{CalibrationField, SoftIron, Vec3};
 
 const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
 
@@ -51,9 +51,24 @@ fn synthetic<const N: usize>(seed: u64, optional: u8) -> Calibration<N> {
             range(&mut rng, -0.1, 0.1),
             range(&mut rng, -0.1, 0.1),
         ),
+        soft_iron: synthetic_soft_iron(&mut rng),
         yaw_bias_rad: range(&mut rng, -3.1, 3.1),
         field_strength_g: (optional & 2 != 0).then(|| range(&mut rng, 0.2, 0.7)),
         inclination_rad: (optional & 4 != 0).then(|| range(&mut rng, -1.5, 1.5)),
+    }
+}
+
+/// A soft-iron matrix as the pipeline saves one: symmetric, trace 3,
+/// within 5 % of the identity.
+fn synthetic_soft_iron(rng: &mut Rng) -> SoftIron {
+    let (a, z) = (range(rng, -0.05, 0.05), range(rng, -0.05, 0.05));
+    SoftIron {
+        xx: 1.0 + a - 0.5 * z,
+        yy: 1.0 - a - 0.5 * z,
+        zz: 1.0 + z,
+        xy: range(rng, -0.05, 0.05),
+        xz: range(rng, -0.05, 0.05),
+        yz: range(rng, -0.05, 0.05),
     }
 }
 
@@ -328,6 +343,7 @@ fn a_version_1_blob_restores() {
     fn check<const N: usize>(seed: u64, optional: u8) {
         let cal = Calibration {
             motor_collective_g: Vec3::ZERO,
+            soft_iron: SoftIron::IDENTITY,
             ..synthetic::<N>(seed, optional)
         };
         let v1 = v1_blob(&cal);
@@ -339,7 +355,7 @@ fn a_version_1_blob_restores() {
             .expect("restores")
             .calibration();
         assert_eq!(restored.hard_iron_g, cal.hard_iron_g);
-        // Written back as version 2.
+        // Written back as version 3.
         assert_eq!(from_bytes::<N>(&blob(&cal)).as_ref(), Ok(&cal));
         for k in [8, v1.len() - 1] {
             assert_eq!(
@@ -368,6 +384,67 @@ fn a_version_1_blob_restores() {
     check::<12>(34, 0b111);
 }
 
+/// A version-2 blob as the version-2 code wrote it: the version-3 layout
+/// without the soft-iron matrix (24 bytes shorter, the CRC at `49 + 36 N`).
+fn v2_blob<const N: usize>(cal: &Calibration<N>) -> Vec<u8> {
+    let mut b = blob(cal);
+    b.truncate(49 + 36 * N);
+    b[4..6].copy_from_slice(&2u16.to_le_bytes());
+    b.extend_from_slice(&[0; 4]);
+    fix_crc(&mut b);
+    assert_eq!(b.len(), persist::blob_len_v2(N));
+    b
+}
+
+/// A firmware update keeps the calibration: a version-2 blob restores with
+/// the soft-iron matrix the identity (nothing learned yet), from a flash
+/// page too, and the pipeline takes it; its truncations, a flipped checksum
+/// bit and bad values are refused as those of version 3.
+#[test]
+fn a_version_2_blob_restores_with_no_soft_iron() {
+    fn check<const N: usize>(seed: u64, optional: u8) {
+        let saved = synthetic::<N>(seed, optional);
+        let v2 = v2_blob(&saved);
+        let cal = Calibration {
+            soft_iron: SoftIron::IDENTITY,
+            ..saved
+        };
+        assert_eq!(from_bytes::<N>(&v2).as_ref(), Ok(&cal), "N = {N}");
+        let mut page = v2.clone();
+        page.resize(MAX_LEN, 0xFF);
+        assert_eq!(from_bytes::<N>(&page).as_ref(), Ok(&cal), "N = {N}: page");
+        let restored = CompassPipeline::<N>::with_calibration(PipelineConfig::default(), &cal)
+            .expect("restores")
+            .calibration();
+        assert_eq!(restored.hard_iron_g, cal.hard_iron_g);
+        assert_eq!(restored.soft_iron, SoftIron::IDENTITY);
+        for k in [8, v2.len() - 1] {
+            assert_eq!(
+                from_bytes::<N>(&v2[..k]),
+                Err(PersistError::Length {
+                    expected: v2.len(),
+                    actual: k
+                })
+            );
+        }
+        let mut c = v2.clone();
+        let last = c.len() - 1;
+        c[last] ^= 0x10;
+        assert_eq!(from_bytes::<N>(&c), Err(PersistError::Checksum));
+        let mut c = v2.clone();
+        set_f32(&mut c, 13 + 36 * N, f32::NAN);
+        fix_crc(&mut c);
+        assert_eq!(
+            from_bytes::<N>(&c),
+            Err(PersistError::Value(CalibrationField::HardIron))
+        );
+    }
+    check::<1>(41, 0b111);
+    check::<4>(42, 0b000);
+    check::<6>(43, 0b101);
+    check::<12>(44, 0b111);
+}
+
 /// Offsets of the `f32` fields after the motor coefficients.
 struct Layout {
     vref: usize,
@@ -376,6 +453,7 @@ struct Layout {
     yaw_bias: usize,
     strength: usize,
     inclination: usize,
+    soft_iron: usize,
 }
 
 fn layout(n: usize) -> Layout {
@@ -387,6 +465,7 @@ fn layout(n: usize) -> Layout {
         yaw_bias: vref + 28,
         strength: vref + 32,
         inclination: vref + 36,
+        soft_iron: vref + 40,
     }
 }
 
@@ -403,6 +482,7 @@ fn assert_value_error<const N: usize>(base: &[u8], offset: usize, v: f32, name: 
             "motor_collective_g" => CalibrationField::MotorCollective,
             "yaw_bias_rad" => CalibrationField::YawBias,
             "field_strength_g" => CalibrationField::FieldStrength,
+            "soft_iron" => CalibrationField::SoftIron,
             _ => CalibrationField::Inclination,
         })),
         "N = {N}: {v} at offset {offset} should be refused as {name}"
@@ -441,6 +521,17 @@ fn bad_values_are_rejected_for<const N: usize>() {
     }
     for v in non_finite.into_iter().chain([1.6, -1.6, 4.0]) {
         assert_value_error::<N>(&base, l.inclination, v, "inclination_rad");
+    }
+    // A soft-iron entry not finite, or more than 0.3 from the identity's.
+    for entry in 0..6 {
+        let far = if entry < 3 {
+            [1.31, 0.69]
+        } else {
+            [0.31, -0.31]
+        };
+        for v in non_finite.into_iter().chain(far) {
+            assert_value_error::<N>(&base, l.soft_iron + 4 * entry, v, "soft_iron");
+        }
     }
     // The limits themselves are accepted.
     let mut c = base.clone();

@@ -115,7 +115,7 @@ pub use calibration::{RESTORED_GATE_CHI2, RESTORED_TEST_BLOCKS};
 pub use config::HardIronConfig;
 pub use rows::{
     COMPASS_DELAY_S, GYRO_BIAS_RAD_S, KINEMATIC_MIN_TURN_RAD, KINEMATIC_ROW_MAX_TURN_RAD,
-    KINEMATIC_ROW_S, MOTOR_SHAPE_ERROR, SCATTER_ATTACK, TILT_TURN_ERROR, TURN_ERROR,
+    KINEMATIC_ROW_S, KinematicPair, MOTOR_SHAPE_ERROR, SCATTER_ATTACK, TILT_TURN_ERROR, TURN_ERROR,
 };
 pub use solve::{CONSTRAINT_GATE_SIGMAS, RECENTRE_STEP, REFERENCE_TAU_S};
 
@@ -352,6 +352,8 @@ pub struct HardIronEstimator {
     anchor: Option<Anchor>,
     /// The kinematic row waiting to be added.
     kinematic: Option<KinematicRows>,
+    /// The last kinematic row's pair, until the soft-iron stage takes it.
+    pair: Option<KinematicPair>,
     /// Learned ratio of a kinematic row's scatter to its noise floor;
     /// negative before the first.
     r_kin: f32,
@@ -846,6 +848,19 @@ impl HardIronEstimator {
         }
     }
 
+    /// A block's solve is under way: the next [`advance`](Self::advance)
+    /// has work to do.
+    pub fn is_busy(&self) -> bool {
+        self.pending != Pending::Idle
+    }
+
+    /// The last kinematic row's pair, once (see [`KinematicPair`]): what
+    /// the soft-iron stage learns from. A pair not taken before the next is
+    /// replaced by it.
+    pub fn take_kinematic_pair(&mut self) -> Option<KinematicPair> {
+        self.pair.take()
+    }
+
     /// Finishes any waiting solve.
     fn finish_pending(&mut self) {
         while self.pending != Pending::Idle {
@@ -931,6 +946,7 @@ impl HardIronEstimator {
             block_n: 0,
             anchor: None,
             kinematic: None,
+            pair: None,
             r_kin: 0.0,
             kinematic_rows: 0,
             last_gyro: None,
@@ -975,7 +991,9 @@ mod tests {
         // keeps the last sample and its norm under the applied correction,
         // 1460 since the kinematic rows keep the older block's rotation and
         // a row between its three calls).
+        // 1556 since the kinematic row keeps its pair for the soft-iron
+        // stage.
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1460, "{size} bytes");
+        assert!(size <= 1556, "{size} bytes");
     }
 }

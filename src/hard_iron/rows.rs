@@ -297,6 +297,43 @@ pub(super) struct KinematicRows {
     nu_free: [f32; 3],
 }
 
+/// What a kinematic row compared, handed to the soft-iron stage
+/// ([`crate::soft_iron`]): the two blocks' fields less the estimated offset
+/// and collective motor field, the gyro's rotation between them, and the
+/// noise of the pair that soft iron does not explain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct KinematicPair {
+    /// The later block's field, offset and motor field removed, body FRD,
+    /// gauss.
+    pub field_g: Vec3,
+    /// The earlier block's, in its own body axes, gauss.
+    pub earlier_g: Vec3,
+    /// The rotation `T` that takes a navigation-fixed vector from the
+    /// earlier block's body axes to the later one's, rows.
+    pub turn: [[f32; 3]; 3],
+    /// Variance per axis of what neither the offset nor soft iron explains,
+    /// gauss^2: both blocks' sensor noise, the collective motor field's
+    /// misfit, the gyro's bias, the compass's delay and what a roll or a
+    /// pitch does ([`TILT_TURN_ERROR`]). Not [`TURN_ERROR`]: soft iron is
+    /// most of that.
+    pub noise_var_g2: f32,
+    /// The angle turned squared, rad^2.
+    pub angle2: f32,
+    /// Its roll-and-pitch part (the turn less its part about the down
+    /// vector) squared, rad^2.
+    pub tilt2: f32,
+    /// The pair's interval, s.
+    pub span_s: f32,
+    /// The faster of the two blocks' rates, rad/s.
+    pub rate_rad_s: f32,
+    /// The estimated change of the collective motor field between the
+    /// blocks, gauss.
+    pub motor_change_g: f32,
+    /// The learned field strength `|B'|`, gauss.
+    pub strength_g: f32,
+}
+
 impl HardIronEstimator {
     /// Part `part` of a block's rows: the fading (and the re-centring), the
     /// norm row (its weight, then its entries), the vertical row, the
@@ -585,6 +622,24 @@ impl HardIronEstimator {
                 * f
                 * f;
         let share = evidence_share(a.age_s, self.config.correlation_s);
+        if learn_offset {
+            let c = |b: Vec3, dh: f32| b - o - self.m() * dh;
+            self.pair = Some(KinematicPair {
+                field_g: c(block.b, dh),
+                earlier_g: c(a.b, dha),
+                turn: t,
+                noise_var_g2: sigma_b * sigma_b
+                    + a.sigma_g * a.sigma_g
+                    + motor * motor
+                    + (TILT_TURN_ERROR * TILT_TURN_ERROR * tilt2 + gyro * gyro + delay) * f * f,
+                angle2,
+                tilt2,
+                span_s: a.age_s,
+                rate_rad_s: math::sqrt(math::max(rate.norm_squared(), a.rate.norm_squared())),
+                motor_change_g: motor.abs() / MOTOR_SHAPE_ERROR,
+                strength_g: f,
+            });
+        }
         let mut rows = KinematicRows {
             a: [[0.0; 6]; 3],
             y: [0.0; 3],

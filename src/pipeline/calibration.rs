@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::error::{CalibrationError, CalibrationField};
+use crate::soft_iron::SoftIron;
 
 /// Everything learned, as plain data: save it, restore it after a restart.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -16,6 +17,9 @@ pub struct Calibration<const N: usize> {
     /// term `h = 1` (see [`PipelineConfig::motor_shape`]), on top of
     /// `motor`; zero until a flight's data support one.
     pub motor_collective_g: Vec3,
+    /// Soft-iron correction `W` learned in flight ([`crate::soft_iron`]):
+    /// the identity until a flight's data support more.
+    pub soft_iron: SoftIron,
     /// Heading-bias estimate, rad.
     pub yaw_bias_rad: f32,
     /// Learned field strength, gauss, when known.
@@ -31,6 +35,7 @@ impl<const N: usize> Calibration<N> {
             motor: MotorModel::zero(),
             hard_iron_g: Vec3::ZERO,
             motor_collective_g: Vec3::ZERO,
+            soft_iron: SoftIron::IDENTITY,
             yaw_bias_rad: 0.0,
             field_strength_g: None,
             inclination_rad: None,
@@ -59,6 +64,9 @@ impl<const N: usize> CompassPipeline<N> {
         if !cal.motor_collective_g.norm_squared().is_finite() {
             return Err(value(CalibrationField::MotorCollective));
         }
+        if !cal.soft_iron.is_valid() {
+            return Err(value(CalibrationField::SoftIron));
+        }
         if let Some(f) = cal.field_strength_g
             && !(f.is_finite() && f > 0.0 && (f * f).is_finite())
         {
@@ -81,10 +89,13 @@ impl<const N: usize> CompassPipeline<N> {
             cal.field_strength_g,
         )
         .map_err(|_| value(CalibrationField::HardIron))?;
+        let soft_iron = SoftIronEstimator::restore(*self.soft_iron.config(), cal.soft_iron)
+            .map_err(|_| value(CalibrationField::SoftIron))?;
         let yaw_bias = YawBiasEstimator::restore(*self.yaw_bias.config(), cal.yaw_bias_rad)
             .map_err(|_| value(CalibrationField::YawBias))?;
         self.motor = cal.motor;
         self.hard_iron = hard_iron;
+        self.soft_iron = soft_iron;
         self.hard_iron.set_inclination(
             self.earth_field
                 .map(|f| (f.inclination_rad, f.inclination_sigma_rad)),
@@ -98,6 +109,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.saved = Some(Saved {
             hard_iron_g: cal.hard_iron_g,
             motor_collective_g: cal.motor_collective_g,
+            soft_iron: cal.soft_iron,
             yaw_bias_rad: cal.yaw_bias_rad,
         });
         self.worth_saving = false;
@@ -111,6 +123,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.saved = Some(Saved {
             hard_iron_g: self.hard_iron.offset_g(),
             motor_collective_g: self.hard_iron.motor_collective_g(),
+            soft_iron: self.soft_iron.soft_iron(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
         });
         self.worth_saving = false;
@@ -134,6 +147,7 @@ impl<const N: usize> CompassPipeline<N> {
                 self.hard_iron.motor_collective_g(),
                 saved.motor_collective_g,
             )
+            || soft_iron_moved(&self.soft_iron.soft_iron(), &saved.soft_iron)
             || (self.yaw_bias.is_converged()
                 && crate::frame::wrap_pi(self.yaw_bias.bias_rad() - saved.yaw_bias_rad).abs()
                     > SAVE_YAW_BIAS_RAD)
@@ -145,6 +159,7 @@ impl<const N: usize> CompassPipeline<N> {
             motor: self.motor,
             hard_iron_g: self.hard_iron.offset_g(),
             motor_collective_g: self.hard_iron.motor_collective_g(),
+            soft_iron: self.soft_iron.soft_iron(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
             field_strength_g: self.hard_iron.field_strength_g(),
             inclination_rad: self.inclination.map(|i| i.rad),
@@ -164,10 +179,23 @@ pub const SAVE_FIELD_FRACTION: f32 = 0.02;
 /// saving again ([`Status::CALIBRATION_WORTH_SAVING`]), rad: 0.0175 (1 deg).
 pub const SAVE_YAW_BIAS_RAD: f32 = 0.0175;
 
+/// A move of any entry of the soft-iron matrix beyond which the
+/// calibration is worth saving again ([`Status::CALIBRATION_WORTH_SAVING`]):
+/// 0.01, about half a degree of heading at most.
+pub const SAVE_SOFT_IRON: f32 = 0.01;
+
+fn soft_iron_moved(a: &SoftIron, b: &SoftIron) -> bool {
+    a.to_array()
+        .iter()
+        .zip(b.to_array())
+        .any(|(x, y)| (x - y).abs() > SAVE_SOFT_IRON)
+}
+
 /// What was last saved or restored, for [`Status::CALIBRATION_WORTH_SAVING`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Saved {
     hard_iron_g: Vec3,
     motor_collective_g: Vec3,
+    soft_iron: SoftIron,
     yaw_bias_rad: f32,
 }

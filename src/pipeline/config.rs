@@ -5,6 +5,7 @@
 use super::*;
 use crate::error::check_range;
 use crate::hard_iron::HardIronConfig;
+use crate::soft_iron::SoftIronConfig;
 
 /// Limits of the navigation-frame disturbance detector.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -71,6 +72,8 @@ pub struct PipelineConfig {
     pub heading: HeadingConfig,
     /// Hard-iron estimator.
     pub hard_iron: HardIronConfig,
+    /// Soft-iron estimator.
+    pub soft_iron: SoftIronConfig,
     /// Heading-bias estimator.
     pub yaw_bias: YawBiasConfig,
     /// Disturbance detector.
@@ -117,6 +120,7 @@ impl PipelineConfig {
         learn_min_command: 0.1,
         heading: HeadingConfig::DEFAULT,
         hard_iron: HardIronConfig::DEFAULT,
+        soft_iron: SoftIronConfig::DEFAULT,
         yaw_bias: YawBiasConfig::DEFAULT,
         disturbance: DisturbanceConfig::DEFAULT,
         field_filter_tau_s: 0.1,
@@ -206,6 +210,7 @@ impl PipelineConfig {
         )?;
         check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
         self.hard_iron.validate()?;
+        self.soft_iron.validate()?;
         self.yaw_bias.validate()
     }
 }

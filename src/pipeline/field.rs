@@ -62,8 +62,13 @@ impl<const N: usize> CompassPipeline<N> {
             return None;
         }
         self.last_field_time_us = Some(measured_us);
-        let mut motor_free = raw - checked.motor_field_g;
         let motor_term = motor_term(&tick.motors, &self.config.motor_shape);
+        // Soft iron about the offset applied now (`crate::soft_iron`): the
+        // hard-iron stage learns from the corrected field.
+        let mut motor_free = self.soft_iron.corrected(
+            raw - checked.motor_field_g,
+            self.hard_iron.correction_at(motor_term),
+        );
         if let Some(w) = checked.gyro
             && tick.field_age_us > 0
         {

@@ -100,9 +100,10 @@ use crate::hard_iron::{HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, true_heading_sin_cos_per_nose};
 use crate::math;
 use crate::motor::MotorModel;
+use crate::soft_iron::{SoftIronEstimator, SoftIronStatus};
 use crate::yaw_bias::{YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
 
-pub use calibration::{Calibration, SAVE_FIELD_FRACTION, SAVE_YAW_BIAS_RAD};
+pub use calibration::{Calibration, SAVE_FIELD_FRACTION, SAVE_SOFT_IRON, SAVE_YAW_BIAS_RAD};
 pub use config::{DisturbanceConfig, PipelineConfig};
 pub use tick::{NoHeading, Output, Status, Tick, TickError};
 
@@ -118,6 +119,8 @@ use field::FieldSample;
 pub struct Diagnostics {
     /// Hard-iron stage.
     pub hard_iron: HardIronStatus,
+    /// Soft-iron stage: the learned `W` ([`SoftIronStatus::applied`]).
+    pub soft_iron: SoftIronStatus,
     /// Heading-bias stage.
     pub yaw_bias: YawBiasStatus,
     /// Learned inclination, rad, when known.
@@ -142,6 +145,7 @@ pub struct CompassPipeline<const N: usize> {
     earth_field: Option<EarthField>,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
+    soft_iron: SoftIronEstimator,
     /// Motor term of the last compass sample.
     motor_term: f32,
     /// The last accepted tick brought a compass sample.
@@ -229,6 +233,7 @@ impl<const N: usize> CompassPipeline<N> {
             earth_field: None,
             motor: MotorModel::zero(),
             hard_iron: HardIronEstimator::idle(),
+            soft_iron: SoftIronEstimator::idle(),
             motor_term: 0.0,
             last_tick_sampled: false,
             yaw_bias: YawBiasEstimator::idle(),
@@ -356,6 +361,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.declination_fixed = config.declination_rad.is_some();
         self.motor = cal.motor;
         self.hard_iron = HardIronEstimator::new(config.hard_iron)?;
+        self.soft_iron = SoftIronEstimator::new(config.soft_iron)?;
         self.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
         self.inclination_tolerance_cos =
             tolerance_cos(config.disturbance.inclination_tolerance_rad);
@@ -429,6 +435,7 @@ impl<const N: usize> CompassPipeline<N> {
             motor_shape: c.motor_shape,
             heading: c.heading,
             hard_iron: *self.hard_iron.config(),
+            soft_iron: *self.soft_iron.config(),
             yaw_bias: *self.yaw_bias.config(),
             disturbance: c.disturbance,
             field_filter_tau_s: c.field_filter_tau_s,
@@ -442,6 +449,7 @@ impl<const N: usize> CompassPipeline<N> {
     pub fn diagnostics(&self) -> Diagnostics {
         Diagnostics {
             hard_iron: self.hard_iron.status(),
+            soft_iron: self.soft_iron.status(),
             yaw_bias: self.yaw_bias.status(),
             inclination_rad: self.inclination.map(|i| i.rad),
             disturbed_s: self.disturbed_s,
@@ -508,7 +516,15 @@ impl<const N: usize> CompassPipeline<N> {
         let sampled = tick.field_g.is_some();
         let between = !sampled || self.last_tick_sampled;
         if between && !self.yaw_bias.has_deferred_work() {
-            self.hard_iron.advance();
+            // The soft-iron stage only on ticks the hard-iron stage leaves
+            // free: a pair's row, or its solve.
+            if self.hard_iron.is_busy() {
+                self.hard_iron.advance();
+            } else if !self.soft_iron.advance()
+                && let Some(pair) = self.hard_iron.take_kinematic_pair()
+            {
+                self.soft_iron.learn(&pair);
+            }
         }
         self.last_tick_sampled = sampled;
         // The compass sample, when this tick brings one (eq. 8–9 applied).

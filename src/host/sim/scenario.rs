@@ -74,16 +74,7 @@ impl Scenario {
     pub fn hostile(seed: u64) -> Self {
         let mut s = Self::base("hostile", seed, Airframe::Hex);
         let mut rng = Rng::new(seed ^ 0x0405_711E);
-        let mut si = [[0.0f32; 3]; 3];
-        for (i, row) in si.iter_mut().enumerate() {
-            row[i] = (1.0 + rng.sign() * rng.range(0.0, 0.05)) as f32;
-        }
-        for (i, j) in [(0, 1), (0, 2), (1, 2)] {
-            let c = (rng.sign() * rng.range(0.0, 0.03)) as f32;
-            si[i][j] = c;
-            si[j][i] = c;
-        }
-        s.sensors.mag_soft_iron = Some(si);
+        s.sensors.mag_soft_iron = Some(soft_iron(&mut rng, 0.05, 0.03));
         let axis = rng.unit_vector();
         let angle = rng.range(1.0, 3.0).to_radians();
         s.sensors.mag_misalignment_rad = axis.map(|a| (a * angle) as f32);
@@ -107,6 +98,34 @@ impl Scenario {
             &mut rng,
         );
         debug_assert!(placed, "every site is inside the model");
+        s
+    }
+
+    /// The standard flight with soft iron alone: scale within +-`scale` and
+    /// cross terms within +-`cross` per entry (symmetric), nothing else
+    /// unusual.
+    pub fn soft_iron_only(seed: u64, scale: f64, cross: f64) -> Self {
+        let mut s = Self::base("soft-iron", seed, Airframe::Hex);
+        let mut rng = Rng::new(seed ^ 0x50F7_1205);
+        s.sensors.mag_soft_iron = Some(soft_iron(&mut rng, scale, cross));
+        s
+    }
+
+    /// Soft iron at its worst beside what could pass for it: scale +-10 %,
+    /// cross terms +-5 %, on a vehicle with no ground ramp (its motor field,
+    /// 5-15 % of |B| at full command, unmodelled), an AHRS tilt error of
+    /// 0.5-1 deg and the compass 1-3 deg off the IMU, flown through many
+    /// turns at 10-20 deg of tilt ([`Script::TiltedTurns`]).
+    pub fn soft_iron_rich(seed: u64) -> Self {
+        let mut s = Self::base("soft-iron-rich", seed, Airframe::Hex)
+            .with_script(Script::TiltedTurns)
+            .with_motor_field_for_no_ramp(seed);
+        let mut rng = Rng::new(seed ^ 0x50F7_121C);
+        s.sensors.mag_soft_iron = Some(soft_iron(&mut rng, 0.10, 0.05));
+        let axis = rng.unit_vector();
+        let angle = rng.range(1.0, 3.0).to_radians();
+        s.sensors.mag_misalignment_rad = axis.map(|a| (a * angle) as f32);
+        s.sensors.attitude_noise_rad = rng.range(0.5, 1.0).to_radians() as f32;
         s
     }
 
@@ -220,4 +239,19 @@ impl Scenario {
         self.script = script;
         self
     }
+}
+
+/// A symmetric soft-iron matrix: each diagonal entry 1 +- up to `scale`,
+/// each cross term +- up to `cross`, drawn from `rng`.
+fn soft_iron(rng: &mut Rng, scale: f64, cross: f64) -> [[f32; 3]; 3] {
+    let mut si = [[0.0f32; 3]; 3];
+    for (i, row) in si.iter_mut().enumerate() {
+        row[i] = (1.0 + rng.sign() * rng.range(0.0, scale)) as f32;
+    }
+    for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+        let c = (rng.sign() * rng.range(0.0, cross)) as f32;
+        si[i][j] = c;
+        si[j][i] = c;
+    }
+    si
 }

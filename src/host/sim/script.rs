@@ -41,6 +41,10 @@ pub enum Script {
     },
     /// Level yaw turns only, 90 s.
     YawOnly,
+    /// About 300 s of turns at 10-20 deg of tilt: full turns both ways
+    /// with roll and pitch manoeuvres, and turns flown forward with the
+    /// nose yawing, after 8 s of hover.
+    TiltedTurns,
     /// The ground test of paper Fig. 2: still and level, each motor ramped up
     /// and down slowly while the others stay stopped, baselines at both ends.
     MotorRamp,
@@ -164,6 +168,27 @@ impl Scenario {
                 Segment::turn(deg(540.0), deg(20.0)),
                 Segment::hover(2.0),
             ],
+            Script::TiltedTurns => {
+                let mut v = vec![Segment::hover(8.0)];
+                for i in 0..6 {
+                    let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                    v.extend([
+                        Segment {
+                            wobble_rad: deg(10.0 + 5.0 * f64::from(i % 3)),
+                            yaw_rate_rad_s: sign * deg(30.0),
+                            ..Segment::hover(24.0)
+                        },
+                        Segment {
+                            forward_m_s: 6.0,
+                            yaw_rate_rad_s: -sign * deg(20.0),
+                            ..Segment::hover(18.0)
+                        },
+                        Segment::hover(3.0),
+                    ]);
+                }
+                v.push(Segment::hover(5.0));
+                v
+            }
             Script::Standard | Script::StandardClimbs => {
                 let climbs = self.script == Script::StandardClimbs;
                 let mut rng = Rng::new(self.seed ^ 0x5C21);
