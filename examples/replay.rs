@@ -161,6 +161,23 @@ fn run(mut args: Vec<String>, out: &mut Say, err: &mut Say) -> Result<(), String
             last.yaw_bias_rad.to_degrees()
         );
     }
+    let w = diagnostics.soft_iron.applied;
+    let row = |w: &multirotor_compass::SoftIron| {
+        format!(
+            "xx {:.4} yy {:.4} zz {:.4} xy {:.4} xz {:.4} yz {:.4}",
+            w.xx, w.yy, w.zz, w.xy, w.xz, w.yz
+        )
+    };
+    say!(
+        out,
+        "soft iron learned ({} pairs): {}",
+        diagnostics.soft_iron.rows,
+        row(&w)
+    );
+    match trace.meta.autopilot_soft_iron() {
+        Some(ap) => say!(out, "soft iron of the autopilot:      {}", row(&ap)),
+        None => say!(out, "soft iron of the autopilot: not in the trace"),
+    }
     if from_autopilot {
         let hi = &diagnostics.hard_iron;
         let zero = trace

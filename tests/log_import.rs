@@ -1984,3 +1984,38 @@ fn errors_name_their_paths_and_nothing_panics() {
     no_partial_files(&dir);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The ground calibration's soft-iron matrix (`COMPASS_DIA_*`,
+/// `COMPASS_ODI_*`) comes out as `autopilot_soft_iron=xx,yy,zz,xy,xz,yz`, a
+/// yardstick for the one learned in flight; without them it is the
+/// identity.
+#[test]
+fn dataflash_soft_iron_is_written_as_metadata() {
+    let flights = [(5.0, 55.0)];
+    let plain = import(
+        &dataflash(Era::V41, 60.0, &flights, [1, 2, 3, 4]),
+        LogFormat::DataFlash,
+        &ImportOptions::default(),
+    );
+    assert_eq!(
+        plain.trace.meta.value("autopilot_soft_iron"),
+        Some("1.00000,1.00000,1.00000,0.00000,0.00000,0.00000")
+    );
+    let mut d = dataflash_records(Era::V41, 60.0, &flights, [1, 2, 3, 4]);
+    for (k, v) in [
+        ("COMPASS_DIA_X", 0.97),
+        ("COMPASS_DIA_Y", 1.02),
+        ("COMPASS_DIA_Z", 1.01),
+        ("COMPASS_ODI_X", 0.015),
+        ("COMPASS_ODI_Y", -0.02),
+        ("COMPASS_ODI_Z", 0.005),
+    ] {
+        d.rec("PARM", &[V::N(60e6), V::S(k), V::N(v), V::N(0.0)]);
+    }
+    let imp = import(&d.bytes, LogFormat::DataFlash, &ImportOptions::default());
+    let w = imp.trace.meta.autopilot_soft_iron().expect("soft iron");
+    let want = [0.97, 1.02, 1.01, 0.015, -0.02, 0.005];
+    for (got, want) in w.to_array().iter().zip(want) {
+        assert!((f64::from(*got) - want).abs() < 1e-5, "{w:?}");
+    }
+}

@@ -21,6 +21,7 @@
 //! | `mag_*` | `MAG`/`MAG2`/`MAG3` (`MAG` with instance `I` on 4.1 and later) with the logged calibration undone: `raw = inv(M) (Mag - MOfs) - Ofs`, divided by `COMPASS_SCALE` where set, mG / 1000. `M` is the soft-iron matrix from `COMPASS_DIA*`/`COMPASS_ODI*`; `Ofs` the message's `OfsX/Y/Z`; `MOfs` its `MOfsX/Y/Z` (`MOX/MOY/MOZ` on 4.x). Already body FRD (the orientation is applied before logging). | [`Px4Mag::Raw`] (default): `sensor_mag` (`x`, `y`, `z`) of the chosen device, rotated to body FRD by `CAL_MAGn_ROT` (or, for an internal compass, `ROT = -1`, by `SENS_BOARD_ROT` and `SENS_BOARD_X/Y/Z_OFF`). [`Px4Mag::Calibrated`]: `vehicle_magnetometer` (`magnetometer_ga[0..2]`), already body FRD and calibrated; on PX4 1.5–1.7, which have neither topic, `sensor_combined.magnetometer_ga` (calibrated) |
 //! | `ap_mag_*` | `MagX/Y/Z` as logged / 1000 | `Raw`: the ground calibration applied to the raw sample as PX4's `sensors` module does, `R S (m - off)` (without the in-flight bias of `magnetometer_bias_estimate`). `Calibrated`: none |
 //! | `autopilot_hard_iron_g` | `-COMPASS_OFS*` / 1000 | `Raw`: `R off`; `Calibrated`: `0,0,0` with `autopilot_cal_applied=1` |
+//! | `autopilot_soft_iron` | `COMPASS_DIA*_X/Y/Z`, `COMPASS_ODI*_X/Y/Z` as `xx,yy,zz,xy,xz,yz` (the identity when the diagonal is all zeros, ArduPilot's "not calibrated") | `Raw`: `R S R^T` of `CAL_MAGn_XSCALE/YSCALE/ZSCALE` and `XODIAG/YODIAG/ZODIAG` (rotated to body FRD); `Calibrated`: the identity |
 //! | `roll`, `pitch`, `ref_yaw` | latest `ATT` at or before the row (`Roll`, `Pitch`, `Yaw`, centidegrees or, on 4.5 and later, float degrees) | latest `vehicle_attitude` (`q[0..3]`, or `roll`/`pitch`/`yaw` where an old log has no quaternion) |
 //! | `gyro_*`, `acc_*` | mean of the first IMU's samples since the previous magnetometer sample (`IMU`, or `IMU` with `I = 0` on 4.1 and later) | mean of `sensor_combined` likewise (`gyro_rad[0..2]`, or `gyro_rad_s`; `accelerometer_m_s2[0..2]`) |
 //! | `m1..mN` | latest `RCOU` (`C1..C14` from 3.4, `Ch1..Ch12` on 3.3, `Chan1..Chan8` on 3.2), `(pwm - min) / (max - min)` clipped to 0..1, with `MOT_PWM_MIN/MAX` when both are set, else `RC3_MIN/MAX`; motor K on the output whose `SERVOn_FUNCTION` is motor K (3.5 and later), else output K | latest `actuator_motors` (`control[]`, `NaN` = stopped = 0), or `actuator_outputs` (`output[]`) with `PWM_MAIN_MINn/MAXn` |
@@ -707,6 +708,9 @@ pub(crate) struct Header {
     pub date: Option<(i32, u32, u32)>,
     pub hard_iron_g: Vec3,
     pub cal_applied: bool,
+    /// The ground calibration's soft-iron matrix in body FRD, when the log
+    /// holds one (the identity where the field is calibrated already).
+    pub soft_iron: Option<[[f64; 3]; 3]>,
 }
 
 /// Checks the streams, chooses the window, joins the streams into trace rows
@@ -902,6 +906,15 @@ pub(crate) fn assemble(
         "autopilot_hard_iron_g".into(),
         format!("{:.5},{:.5},{:.5}", hi.x, hi.y, hi.z),
     ));
+    if let Some(m) = h.soft_iron {
+        x.push((
+            "autopilot_soft_iron".into(),
+            format!(
+                "{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                m[0][0], m[1][1], m[2][2], m[0][1], m[0][2], m[1][2]
+            ),
+        ));
+    }
     x.push((
         "autopilot_cal_applied".into(),
         if h.cal_applied { "1" } else { "0" }.into(),

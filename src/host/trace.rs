@@ -257,6 +257,24 @@ impl TraceMeta {
     }
 }
 
+impl TraceMeta {
+    /// `autopilot_soft_iron`: the soft-iron matrix `W` of the recording
+    /// autopilot's ground calibration, body FRD, as `xx,yy,zz,xy,xz,yz` (a
+    /// yardstick for the one learned in flight, never an input); `None` when
+    /// absent or not six numbers.
+    pub fn autopilot_soft_iron(&self) -> Option<crate::soft_iron::SoftIron> {
+        let v: Vec<f32> = self
+            .value("autopilot_soft_iron")?
+            .split(',')
+            .map(|x| x.trim().parse().ok())
+            .collect::<Option<_>>()?;
+        let a: [f32; 6] = v.try_into().ok()?;
+        a.iter()
+            .all(|x| x.is_finite())
+            .then(|| crate::soft_iron::SoftIron::from_array(a))
+    }
+}
+
 /// A whole trace.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Trace {

@@ -973,6 +973,7 @@ pub(super) fn read(bytes: &[u8], opts: &ImportOptions) -> Result<Imported, Impor
                 date: first_fix.and_then(|(w, ms)| gps_date(w, ms)),
                 hard_iron_g: hard_iron,
                 cal_applied: false,
+                soft_iron: Some(cal.m),
             },
         )
     };

@@ -64,6 +64,13 @@ fn mat_mul(a: &Mat, b: &Mat) -> Mat {
     c
 }
 
+/// `r s r^T`: the matrix `s` of a sensor's axes in the frame `r` turns them
+/// to.
+pub(super) fn similar(r: &Mat, s: &Mat) -> Mat {
+    let rt = core::array::from_fn(|i| core::array::from_fn(|j| r[j][i]));
+    mat_mul(&mat_mul(r, s), &rt)
+}
+
 pub(super) fn apply(m: &Mat, v: [f64; 3]) -> [f64; 3] {
     m.map(|r| r[0] * v[0] + r[1] * v[1] + r[2] * v[2])
 }

@@ -22,7 +22,7 @@ use super::{
 use crate::frame::Vec3;
 use crate::host::trace::{MAX_MOTORS, TraceMeta};
 
-use calibration::{apply, mag_cal};
+use calibration::{apply, mag_cal, similar};
 use reader::{Damage, MAGIC, walk};
 use topics::{Raw, vec3};
 
@@ -102,6 +102,8 @@ fn build(
         .join(" ");
     let mut meta = TraceMeta::default();
     let mut hard_iron = Vec3::ZERO;
+    // The identity where the field is calibrated already.
+    let mut soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let mut use_raw = false;
     let mag_source;
     if instances.is_empty() && raw.sm.is_empty() {
@@ -185,6 +187,9 @@ fn build(
                     });
                 }
                 hard_iron = vec3(apply(&c.rot, c.off));
+                // `ap = R S (m - off) = R S R^T (R m - R off)`: the body
+                // frame's matrix.
+                soft_iron = similar(&c.rot, &c.scale);
                 mag_source = format!(
                     "sensor_mag device {device} (vehicle_magnetometer instance {instance}, {chosen_by}), raw, \
                      rotated to body by {}; ap_mag = R * S * (m - CAL_MAG{}_OFF), the ground calibration \
@@ -433,6 +438,7 @@ fn build(
             date: first_utc.and_then(|us| civil_from_days((us * 1e-6 / 86_400.0).floor() as i64)),
             hard_iron_g: hard_iron,
             cal_applied,
+            soft_iron: Some(soft_iron),
         },
     )
 }
