@@ -46,9 +46,9 @@
 //! vector's body axes at `a` to those at `k`), `h_k = T h_a`. The hard-iron
 //! stage's kinematic rows ([`crate::hard_iron::KinematicPair`]) hand over
 //! each pair: `c_k`, `c_a`, the fields corrected by the applied `W_0` and
-//! less the estimated offset and motor field. The truth is `h = W W_0^-1 (c
-//! - e)` with `e` what is left of the offset; to first order in `dE = E -
-//! E_0` and `e`,
+//! less the estimated offset and motor field. The truth is
+//! `h = W W_0^-1 (c - e)` with `e` what is left of the offset; to first
+//! order in `dE = E - E_0` and `e`,
 //!
 //! ```text
 //! dE c_k - T dE c_a - (I - T) e = T c_a - c_k          (three rows)
@@ -372,7 +372,11 @@ pub struct SoftIronStatus {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Pending {
     Idle,
-    /// Rows are in: factorise, step and apply.
+    /// Rows are in: factorise.
+    Factor,
+    /// Factorised (`factor`): the step.
+    Step,
+    /// Stepped: the covariance's diagonal, and apply.
     Solve,
 }
 
@@ -392,6 +396,8 @@ pub struct SoftIronEstimator {
     /// What the rows since the last solve add to `e - L x` (zero at the
     /// solution; see [`crate::hard_iron`]'s solve for why not `e` itself).
     rhs: [f32; DIM],
+    /// The information's Cholesky factor between the solve's two calls.
+    factor: [f32; TRI],
     /// `p` applied.
     applied: [f32; E_DIM],
     /// `W` applied.
@@ -424,6 +430,7 @@ impl SoftIronEstimator {
             info: [0.0; TRI],
             x: [0.0; DIM],
             rhs: [0.0; DIM],
+            factor: [0.0; TRI],
             applied: [0.0; E_DIM],
             w: SoftIron::IDENTITY,
             scatter: -1.0,
@@ -530,7 +537,7 @@ impl SoftIronEstimator {
         if pair.angle2 < cfg.min_turn_rad * cfg.min_turn_rad
             || pair.rate_rad_s > cfg.max_rate_rad_s
             || pair.motor_change_g > cfg.max_motor_change * f
-            || !(pair.span_s > 0.0)
+            || pair.span_s.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater)
         {
             self.skipped = self.skipped.saturating_add(1);
             return false;
@@ -608,20 +615,43 @@ impl SoftIronEstimator {
             self.scatter + k * (sample - self.scatter)
         };
         self.rows = self.rows.saturating_add(1);
-        self.pending = Pending::Solve;
+        self.pending = Pending::Factor;
         true
     }
 
-    /// Does the waiting solve, if any: the factorisation, the step, the
-    /// covariance's diagonal and the shrunk correction. Returns `true` when
-    /// a solve completed.
+    /// Does the next part of the waiting solve, if any: the factorisation,
+    /// then the step, the covariance's diagonal and the shrunk correction.
+    /// Returns `true` when a solve completed.
     pub fn advance(&mut self) -> bool {
-        if self.pending == Pending::Idle {
-            return false;
+        match self.pending {
+            Pending::Idle => false,
+            Pending::Factor => {
+                match cholesky(&self.info) {
+                    Some(l) => {
+                        self.factor = l;
+                        self.pending = Pending::Step;
+                    }
+                    // Not positive definite (it cannot be, with a positive
+                    // prior): the rows since the last solve are dropped.
+                    None => {
+                        self.rhs = [0.0; DIM];
+                        self.pending = Pending::Idle;
+                    }
+                }
+                false
+            }
+            Pending::Step => {
+                let step = solve_factored(&self.factor, &self.rhs);
+                self.rhs = step;
+                self.pending = Pending::Solve;
+                false
+            }
+            Pending::Solve => {
+                self.pending = Pending::Idle;
+                self.solve();
+                true
+            }
         }
-        self.pending = Pending::Idle;
-        self.solve();
-        true
     }
 
     /// The prior's information, at the first pair (the nuisance's scale is
@@ -653,14 +683,17 @@ impl SoftIronEstimator {
     fn fade(&mut self, f: f32, span_s: f32) {
         let keep_e = 1.0 - math::min(span_s / self.config.memory_s, 1.0);
         let keep_o = 1.0 - math::min(span_s / OFFSET_MEMORY_S, 1.0);
+        // One root for the entries between `E` and the nuisance.
+        let keep_eo = math::sqrt(keep_e * keep_o);
         let keep = |i: usize| if i < E_DIM { keep_e } else { keep_o };
         for i in 0..DIM {
             for j in 0..=i {
-                let k = if i == j {
-                    keep(i)
-                } else {
-                    math::sqrt(keep(i) * keep(j))
+                let k = match (i < E_DIM, j < E_DIM) {
+                    (true, true) => keep_e,
+                    (false, false) => keep_o,
+                    _ => keep_eo,
                 };
+                let k = if i == j { keep(i) } else { k };
                 let p = self.prior_info(i, f);
                 let Some(v) = self.info.get_mut(tri(i, j)) else {
                     continue;
@@ -697,17 +730,12 @@ impl SoftIronEstimator {
         }
     }
 
-    /// The Cholesky factor of the information, its step and the diagonal
-    /// of its inverse, then the applied correction.
+    /// The step from the information's Cholesky factor, the diagonal of its
+    /// inverse, then the applied correction.
     fn solve(&mut self) {
-        let Some(l) = cholesky(&self.info) else {
-            // Not positive definite (it cannot be, with a positive prior):
-            // the rows since the last solve are dropped.
-            self.rhs = [0.0; DIM];
-            return;
-        };
-        let step = solve_factored(&l, &self.rhs);
-        let var = inverse_diagonal(&l);
+        // `rhs` holds the step ([`Pending::Step`]).
+        let step = self.rhs;
+        let var = inverse_diagonal(&self.factor);
         let mut x = self.x;
         for (v, s) in x.iter_mut().zip(&step) {
             *v += s;
@@ -763,7 +791,7 @@ fn cholesky(a: &[f32; TRI]) -> Option<[f32; TRI]> {
                     * l.get(tri(j, k)).copied().unwrap_or(0.0);
             }
             let v = if i == j {
-                if !(s > 0.0) {
+                if s.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
                     return None;
                 }
                 math::sqrt(s)
@@ -913,7 +941,9 @@ mod tests {
             let psi0 = k as f32 * 0.5;
             let h_a = Vec3::new(0.25 * libm::cosf(psi0), -0.25 * libm::sinf(psi0), 0.43);
             est.learn(&pair(h_a, 0.5, &truth, &est.soft_iron()));
-            est.advance();
+            while est.is_busy() {
+                est.advance();
+            }
         }
         let w = est.soft_iron();
         // The horizontal anisotropy `a` and `xy` to a fifth of the truth.
@@ -979,8 +1009,9 @@ mod tests {
     #[test]
     fn state_is_small() {
         let size = core::mem::size_of::<SoftIronEstimator>();
-        // The packed 7x7 information, the estimate, the step waiting for the
-        // solve, the prior and what is applied, and the configuration.
-        assert!(size <= 292, "{size} bytes");
+        // The packed 7x7 information and its factor, the estimate, the step
+        // waiting for the solve, the prior and what is applied, and the
+        // configuration.
+        assert!(size <= 404, "{size} bytes");
     }
 }
