@@ -57,6 +57,18 @@
 //! measured). Readers of plain version 1 ignore it as an unknown column, so
 //! the files stay version 1.
 //!
+//! # The `autopilot_soft_iron` key
+//!
+//! Beside `autopilot_hard_iron_g`, this crate's importer writes the recording
+//! autopilot's ground-calibrated soft-iron matrix `W` (body FRD, the matrix
+//! that multiplies the field less the offset, diagonal near 1) as
+//! `autopilot_soft_iron=xx,yy,zz,xy,xz,yz`: ArduPilot's `COMPASS_DIA_X/Y/Z`
+//! and `COMPASS_ODI_X/Y/Z`; PX4's `CAL_MAGn_XSCALE/YSCALE/ZSCALE` and
+//! `XODIAG/YODIAG/ZODIAG` turned to body axes (`R S R^T`); the identity where
+//! the logged field is calibrated already. A yardstick for the one learned
+//! in flight, never an input: [`TraceMeta::autopilot_soft_iron`] reads it,
+//! and readers that do not know it ignore it as any unknown key.
+//!
 //! # Errors
 //!
 //! Bad **data** is not a file error: `nan`, `inf`, `-inf` (any case, as Rust
