@@ -326,8 +326,10 @@ fn from_bytes_checks_every_value_behind_a_valid_crc() {
     let strategy = (
         prop_oneof![8 => 0u8..8, 1 => any::<u8>()],
         prop::collection::vec(value, 9 * N + 10),
+        // The soft-iron matrix's entries about the identity's.
+        prop::collection::vec(prop_oneof![60 => -0.05f32..0.05, 1 => any_f32()], 6),
     );
-    run(512, strategy, |(flags, values)| {
+    run(512, strategy, |(flags, values, soft)| {
         let len = blob_len(N);
         let mut b = Vec::with_capacity(len);
         b.extend_from_slice(&MAGIC);
@@ -336,6 +338,9 @@ fn from_bytes_checks_every_value_behind_a_valid_crc() {
         b.push(flags);
         for v in &values {
             b.extend_from_slice(&v.to_le_bytes());
+        }
+        for (v, i) in soft.iter().zip([1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0]) {
+            b.extend_from_slice(&(v + i).to_le_bytes());
         }
         let crc = Crc::<u32>::new(&CRC_32_ISO_HDLC).checksum(&b);
         b.extend_from_slice(&crc.to_le_bytes());
