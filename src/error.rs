@@ -77,14 +77,8 @@ pub enum Parameter {
     SoftIronMaxRateRadS,
     /// `SoftIronConfig::max_motor_change`.
     SoftIronMaxMotorChange,
-    /// `SoftIronConfig::min_tilt_rad`.
-    SoftIronMinTiltRad,
     /// `SoftIronConfig::correlation_s`.
     SoftIronCorrelationS,
-    /// `SoftIronConfig::residual_tau_s`.
-    SoftIronResidualTauS,
-    /// `SoftIronConfig::memory_s`.
-    SoftIronMemoryS,
     /// `SoftIronConfig::gate_sigmas`.
     SoftIronGateSigmas,
     /// `SoftIronConfig::apply_sigmas`.
@@ -201,10 +195,7 @@ impl Parameter {
             Self::SoftIronMinTurnRad => "soft_iron.min_turn_rad",
             Self::SoftIronMaxRateRadS => "soft_iron.max_rate_rad_s",
             Self::SoftIronMaxMotorChange => "soft_iron.max_motor_change",
-            Self::SoftIronMinTiltRad => "soft_iron.min_tilt_rad",
             Self::SoftIronCorrelationS => "soft_iron.correlation_s",
-            Self::SoftIronResidualTauS => "soft_iron.residual_tau_s",
-            Self::SoftIronMemoryS => "soft_iron.memory_s",
             Self::SoftIronGateSigmas => "soft_iron.gate_sigmas",
             Self::SoftIronApplySigmas => "soft_iron.apply_sigmas",
             Self::SoftIron => "soft_iron",

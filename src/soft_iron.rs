@@ -54,55 +54,63 @@
 //! dE c_k - T dE c_a - (I - T) e = T c_a - c_k          (three rows)
 //! ```
 //!
-//! linear in `p` (through `dE = sum_j (p_j - p0_j) B_j`, `B_j` the five
+//! linear in `p` (through `dE = sum_j (p_j - p0_j) B_j`, `B_j` the
 //! basis matrices above) and in `e`. The horizontal part of `e` is a second
 //! set of unknowns, a nuisance learned here and never applied (its memory
 //! is [`OFFSET_MEMORY_S`], as the hard-iron stage moves it): without it a
 //! part-turn's offset error, which the rows show as `(I - T) e`, would be
 //! read as soft iron. The vertical part is not an unknown: a yaw turn does
-//! not show it (`(I - T) e_z = 0`), and a roll or pitch shows it together
-//! with the vertical entries, which such rows weigh down (below).
+//! not show it (`(I - T) e_z = 0`).
 //!
-//! # What is observable
+//! # What is learned, what is observable
 //!
 //! - **Yaw turns** show the horizontal anisotropy, `a` and `xy`: they turn
 //!   the horizontal field through the body's axes and compare its lengths
-//!   on them. `E` commutes with a yaw when it is isotropic in the
-//!   horizontal plane, so `z` stays unseen. A level yaw turn also shows `xz`
-//!   and `yz` on the z axis (the vertical reading following the horizontal
-//!   field), but exactly as a compass tilted on its mount or an AHRS tilt
-//!   error does: rows without a roll or a pitch of [`SoftIronConfig::min_tilt_rad`]
-//!   leave the vertical entries `xz`, `yz`, `z` out, and they stay at their
-//!   prior.
-//! - **Rolls and pitches** show the vertical entries, but a multirotor
+//!   on them. Only these two are learned.
+//! - **The vertical entries** `xz`, `yz`, `z` are applied as restored (the
+//!   identity's without a calibration) and never learned. `E` commutes with
+//!   a yaw when it is isotropic in the horizontal plane, so `z` stays
+//!   unseen; a level yaw turn shows `xz` and `yz` only exactly as a compass
+//!   tilted on its mount or an AHRS tilt error does; and near level `xz
+//!   B_z`, `yz B_z` turn with the body like an offset, which the hard-iron
+//!   stage takes up. Rolls and pitches would show them, but a multirotor
 //!   rolls and pitches by thrusting its motors unevenly, and their
-//!   differential field changes with exactly those rotations: the rows carry
-//!   the hard-iron stage's allowance for it
-//!   ([`crate::hard_iron::TILT_TURN_ERROR`], 30 % of the field per radian),
-//!   so the vertical entries move only after many of them.
+//!   differential field changes with exactly those rotations. Measured
+//!   (`tests/soft_iron.rs`): with the three vertical unknowns learned after
+//!   tilted pairs (seven unknowns in all), the soft-iron-only set's median
+//!   was 1.34 deg and the rich flights' median error ratio 0.34; learning
+//!   `a` and `xy` alone, 1.33 deg and 0.33, for 84 bytes less covariance and
+//!   no factorisation.
+//! - **The nuisance offset** (the horizontal part of `e`) is kept: without
+//!   it the rich flights' median error ratio is 0.48 instead of 0.33 (the
+//!   soft-iron-only median 1.32 instead of 1.33), for 32 bytes.
 //! - **No turn, no rows**: pairs that turned less than
 //!   [`SoftIronConfig::min_turn_rad`] are skipped (their rows are all noise
 //!   and the gyro's errors), so a take-off and a hover at one heading move
 //!   nothing. So are pairs with a rate above
 //!   [`SoftIronConfig::max_rate_rad_s`] (a compass's lag and the motors'
 //!   yaw torque) and with a change of the collective motor field above
-//!   [`SoftIronConfig::max_motor_change`] of `|B|`.
+//!   [`SoftIronConfig::max_motor_change`] of `|B|`. The rows carry the
+//!   hard-iron stage's allowance for a roll or a pitch
+//!   ([`crate::hard_iron::TILT_TURN_ERROR`], 30 % of the field per radian).
 //!
 //! # The estimate, and what is applied
 //!
-//! A Bayesian least squares in information form (seven unknowns, the lower
-//! triangle packed): the prior is `E = 0` (or the restored calibration's)
-//! with 1-sigma [`SoftIronConfig::prior_sigma`] per entry of `p`, and the
-//! nuisance offset 0 with 1-sigma 0.1 `|B|`. Each row's noise is the pair's
-//! own (sensor, motor misfit, gyro bias, delay, roll and pitch) times a
-//! learned multiple of at least one (Mehra's estimate from the innovations),
-//! and counts for at most [`SoftIronConfig::correlation_s`] of independent
-//! evidence; an axis whose innovation exceeds
-//! [`SoftIronConfig::gate_sigmas`] is left out (its share still widens the
-//! learned scatter). Old information fades back to the prior over
-//! [`SoftIronConfig::memory_s`].
+//! A Bayesian least squares in covariance form (four unknowns, the
+//! covariance's lower triangle packed, 40 bytes; a Kalman update per row,
+//! so no factorisation and no information matrix are kept): the prior is
+//! `E = 0` (or the restored calibration's) with 1-sigma
+//! [`SoftIronConfig::prior_sigma`] per entry, and the nuisance offset 0
+//! with 1-sigma 0.1 `|B|`. Each row's noise is the pair's own (sensor,
+//! motor misfit, gyro bias, delay, roll and pitch) times a learned multiple
+//! of at least one (Mehra's estimate from the innovations, time constant
+//! [`RESIDUAL_TAU_S`]), and counts for at most
+//! [`SoftIronConfig::correlation_s`] of independent evidence; an axis whose
+//! innovation exceeds [`SoftIronConfig::gate_sigmas`] is left out (its
+//! share still widens the learned scatter). Old information fades back to
+//! the prior over [`MEMORY_S`], as in information form.
 //!
-//! Applied is the prior plus the estimated change, per entry of `p`, shrunk
+//! Applied is the prior plus the estimated change, per entry, shrunk
 //! by the evidence twice: multiplied by the share of its variance the data
 //! have removed (`1 - var / prior_var`: a direction the flight has not shown
 //! gets nothing), and, as the hard-iron offset, a change of `r` of its own
@@ -119,10 +127,11 @@
 //! # Cost and size
 //!
 //! Per compass sample, `b + E (b - s)`: nine multiply-adds. Per pair (once a
-//! second in turns), two calls of [`SoftIronEstimator::advance`] on ticks
-//! where the hard-iron stage has nothing to do: the fading and the row, then
-//! the factorisation, the step, the covariance's diagonal and the shrinkage
-//! (`docs/cost.md`). Plain `Copy` data.
+//! second in turns), one call of [`SoftIronEstimator::learn`] on a tick
+//! where the hard-iron stage has nothing to do: the pair read from the
+//! hard-iron stage's spent kinematic row (which is not copied: it is 124
+//! bytes), the fading, three Kalman updates on four unknowns and the
+//! shrinkage (`docs/cost.md`). 128 bytes of plain `Copy` data.
 //!
 //! # Robustness
 //!
@@ -135,16 +144,23 @@ use crate::frame::Vec3;
 use crate::hard_iron::KinematicPair;
 use crate::math;
 
-/// Unknowns: the five of `p`, then the nuisance offset's x and y.
-const DIM: usize = 7;
-/// Unknowns of `E`.
-const E_DIM: usize = 5;
+/// Unknowns: `a` and `xy` of `p`, then the nuisance offset's x and y.
+const DIM: usize = 4;
+/// Unknowns of `E` learned.
+const E_DIM: usize = 2;
 /// Entries of the packed lower triangle.
 const TRI: usize = DIM * (DIM + 1) / 2;
 
 /// Time over which the nuisance offset's information fades, s: the
 /// hard-iron stage moves the offset error it stands for.
 pub const OFFSET_MEMORY_S: f32 = 20.0;
+
+/// Time over which `E`'s information fades back to the prior, s: soft
+/// iron is as static as hard iron (the hard-iron stage's default memory).
+pub const MEMORY_S: f32 = 36000.0;
+
+/// Time constant of the learned scatter, s.
+pub const RESIDUAL_TAU_S: f32 = 60.0;
 
 /// 1-sigma of the nuisance offset before any data, relative to `|B|`.
 const OFFSET_PRIOR_SIGMA: f32 = 0.1;
@@ -217,27 +233,6 @@ impl SoftIron {
             .zip([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
             .all(|(v, i)| (v - i).abs() <= MAX_ENTRY)
     }
-
-    /// `p = (a, xy, xz, yz, z)` of `W`'s trace-free part (its scale, the
-    /// mean of the diagonal, is taken out: it does not matter to a heading).
-    fn params(&self) -> [f32; E_DIM] {
-        let mean = (self.xx + self.yy + self.zz) * (1.0 / 3.0);
-        let z = self.zz - mean;
-        [0.5 * (self.xx - self.yy), self.xy, self.xz, self.yz, z]
-    }
-
-    /// `I + E(p)`.
-    fn from_params(p: &[f32; E_DIM]) -> Self {
-        let [a, xy, xz, yz, z] = *p;
-        Self {
-            xx: 1.0 + a - 0.5 * z,
-            yy: 1.0 - a - 0.5 * z,
-            zz: 1.0 + z,
-            xy,
-            xz,
-            yz,
-        }
-    }
 }
 
 impl Default for SoftIron {
@@ -266,20 +261,12 @@ pub struct SoftIronConfig {
     /// Largest change of the collective motor field between a pair's
     /// blocks, relative to `|B|`, in [0, 1]. Default 0.02.
     pub max_motor_change: f32,
-    /// Roll-and-pitch turn a pair needs before it learns the vertical
-    /// entries `xz`, `yz`, `z`, rad, in [0, 3]. Default 0.1.
-    pub min_tilt_rad: f32,
     /// Time over which what the model does not explain stays correlated, s,
     /// in [0, 600]. Default 2: a turn's errors (the motors' yaw torque, the
     /// compass's lag) last a good part of it. At 5 s the rich simulated
     /// flights of `tests/soft_iron.rs` kept 53 % of the horizontal
     /// anisotropy's error (median of five), at 2 s 34 %.
     pub correlation_s: f32,
-    /// Time constant of the learned scatter, s, in [1, 3600]. Default 60.
-    pub residual_tau_s: f32,
-    /// Time over which old information fades back to the prior, s, in
-    /// [10, 1e6]. Default 36000: soft iron is as static as hard iron.
-    pub memory_s: f32,
     /// Innovation beyond which an axis is left out, in sigmas, in [2, 100].
     /// Default 4.
     pub gate_sigmas: f32,
@@ -296,10 +283,7 @@ impl SoftIronConfig {
         min_turn_rad: 0.2,
         max_rate_rad_s: 1.5,
         max_motor_change: 0.02,
-        min_tilt_rad: 0.1,
         correlation_s: 2.0,
-        residual_tau_s: 60.0,
-        memory_s: 36000.0,
         gate_sigmas: 4.0,
         apply_sigmas: 2.0,
     };
@@ -321,20 +305,12 @@ impl SoftIronConfig {
             0.0,
             1.0,
         )?;
-        check_range(Parameter::SoftIronMinTiltRad, self.min_tilt_rad, 0.0, 3.0)?;
         check_range(
             Parameter::SoftIronCorrelationS,
             self.correlation_s,
             0.0,
             600.0,
         )?;
-        check_range(
-            Parameter::SoftIronResidualTauS,
-            self.residual_tau_s,
-            1.0,
-            3600.0,
-        )?;
-        check_range(Parameter::SoftIronMemoryS, self.memory_s, 10.0, 1e6)?;
         check_range(Parameter::SoftIronGateSigmas, self.gate_sigmas, 2.0, 100.0)?;
         check_range(Parameter::SoftIronApplySigmas, self.apply_sigmas, 0.0, 10.0)?;
         Ok(())
@@ -368,46 +344,30 @@ pub struct SoftIronStatus {
     pub scatter: Option<f32>,
 }
 
-/// What the next [`SoftIronEstimator::advance`] does.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Pending {
-    Idle,
-    /// Rows are in: factorise.
-    Factor,
-    /// Factorised (`factor`): the step.
-    Step,
-    /// Stepped: the covariance's diagonal, and apply.
-    Solve,
-}
-
 /// The in-flight soft-iron estimator (see the module docs).
 ///
 /// Plain `Copy` data: it can be saved, compared or swapped.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SoftIronEstimator {
     config: SoftIronConfig,
-    /// Prior mean of `p` (the restored calibration's, or zero).
-    prior: [f32; E_DIM],
-    /// Information, prior included, lower triangle packed by rows; all
-    /// zeros until the first pair (which sets the prior).
-    info: [f32; TRI],
-    /// Estimate: `p`, then the nuisance offset, gauss.
-    x: [f32; DIM],
-    /// What the rows since the last solve add to `e - L x` (zero at the
-    /// solution; see [`crate::hard_iron`]'s solve for why not `e` itself).
-    rhs: [f32; DIM],
-    /// The information's Cholesky factor between the solve's two calls.
-    factor: [f32; TRI],
-    /// `p` applied.
+    /// The restored calibration's `W` (the identity without one): its `a`
+    /// and `xy` are the prior mean of the learned ones, the rest is
+    /// applied as it is.
+    restored: SoftIron,
+    /// `a` and `xy` applied.
     applied: [f32; E_DIM],
-    /// `W` applied.
-    w: SoftIron,
+    /// Estimate: `a`, `xy`, then the nuisance offset, gauss.
+    x: [f32; DIM],
+    /// Covariance of `x`, lower triangle packed by rows; all zeros until
+    /// the first pair (which sets the prior).
+    cov: [f32; TRI],
     /// Learned multiple of the noise floor; negative before the first row.
     scatter: f32,
-    rows: u32,
-    skipped: u32,
-    gated: u32,
-    pending: Pending,
+    /// Pairs learned from, skipped and axes gated (saturating; 16 bits
+    /// each: 18 hours of pairs once a second).
+    rows: u16,
+    skipped: u16,
+    gated: u16,
 }
 
 impl SoftIronEstimator {
@@ -419,25 +379,18 @@ impl SoftIronEstimator {
                 min_turn_rad: 0.0,
                 max_rate_rad_s: 0.0,
                 max_motor_change: 0.0,
-                min_tilt_rad: 0.0,
                 correlation_s: 0.0,
-                residual_tau_s: 0.0,
-                memory_s: 0.0,
                 gate_sigmas: 0.0,
                 apply_sigmas: 0.0,
             },
-            prior: [0.0; E_DIM],
-            info: [0.0; TRI],
-            x: [0.0; DIM],
-            rhs: [0.0; DIM],
-            factor: [0.0; TRI],
+            restored: SoftIron::IDENTITY,
             applied: [0.0; E_DIM],
-            w: SoftIron::IDENTITY,
+            x: [0.0; DIM],
+            cov: [0.0; TRI],
             scatter: -1.0,
             rows: 0,
             skipped: 0,
             gated: 0,
-            pending: Pending::Idle,
         }
     }
 
@@ -449,11 +402,10 @@ impl SoftIronEstimator {
         Ok(est)
     }
 
-    /// Warm start from a saved `W`, applied as it is from the first sample;
-    /// its trace-free part is the prior (the scale does not matter to a
-    /// heading, and the first solve drops it; `W`s this estimator saves
-    /// have none). A `W` that is not [`SoftIron::is_valid`] is refused with
-    /// [`Parameter::SoftIron`].
+    /// Warm start from a saved `W`, applied as it is from the first sample:
+    /// its `a` and `xy` are the prior of the learned ones, the rest (the
+    /// vertical entries, the scale) is kept. A `W` that is not
+    /// [`SoftIron::is_valid`] is refused with [`Parameter::SoftIron`].
     pub fn restore(config: SoftIronConfig, w: SoftIron) -> Result<Self, ConfigError> {
         let mut est = Self::new(config)?;
         if !w.is_valid() {
@@ -461,11 +413,11 @@ impl SoftIronEstimator {
                 parameter: Parameter::SoftIron,
             });
         }
-        let p = w.params();
-        est.prior = p;
+        est.restored = w;
+        let p = est.prior();
         est.applied = p;
-        est.x[..E_DIM].copy_from_slice(&p);
-        est.w = w;
+        est.x[0] = p[0];
+        est.x[1] = p[1];
         Ok(est)
     }
 
@@ -474,16 +426,35 @@ impl SoftIronEstimator {
         &self.config
     }
 
+    /// The prior mean of `a` and `xy`: the restored calibration's.
+    fn prior(&self) -> [f32; E_DIM] {
+        let w = &self.restored;
+        [0.5 * (w.xx - w.yy), w.xy]
+    }
+
+    /// The restored `W` with `a` and `xy` moved to `h`.
+    fn with(&self, h: [f32; E_DIM]) -> SoftIron {
+        let p = self.prior();
+        let (da, dxy) = (h[0] - p[0], h[1] - p[1]);
+        let w = self.restored;
+        SoftIron {
+            xx: w.xx + da,
+            yy: w.yy - da,
+            xy: w.xy + dxy,
+            ..w
+        }
+    }
+
     /// The correction `W` applied.
     pub fn soft_iron(&self) -> SoftIron {
-        self.w
+        self.with(self.applied)
     }
 
     /// `b + E (b - offset_g)`: the motor-compensated sample `b` corrected
     /// about the hard-iron offset applied now (see the module docs), body
     /// FRD, gauss. Plain arithmetic: validate the input first.
     pub fn corrected(&self, b: Vec3, offset_g: Vec3) -> Vec3 {
-        let w = &self.w;
+        let w = self.soft_iron();
         let d = b - offset_g;
         b + Vec3::new(
             (w.xx - 1.0) * d.x + w.xy * d.y + w.xz * d.z,
@@ -492,27 +463,27 @@ impl SoftIronEstimator {
         )
     }
 
-    /// A solve is waiting for [`Self::advance`].
-    pub fn is_busy(&self) -> bool {
-        self.pending != Pending::Idle
+    /// The horizontal entries `(a, xy)` applied: all that moves in flight
+    /// (what the pipeline compares with the saved calibration's).
+    pub(crate) fn horizontal(&self) -> [f32; E_DIM] {
+        self.applied
     }
 
     /// Flags and internal figures.
     pub fn status(&self) -> SoftIronStatus {
-        let mut p = [0.0; E_DIM];
-        p.copy_from_slice(&self.x[..E_DIM]);
         SoftIronStatus {
-            applied: self.w,
-            estimate: SoftIron::from_params(&p),
-            rows: self.rows,
-            skipped: self.skipped,
-            gated: self.gated,
+            applied: self.soft_iron(),
+            estimate: self.with([self.x[0], self.x[1]]),
+            rows: self.rows.into(),
+            skipped: self.skipped.into(),
+            gated: self.gated.into(),
             scatter: (self.scatter >= 0.0).then_some(self.scatter),
         }
     }
 
-    /// Learns from one kinematic pair (see the module docs): the fading and
-    /// its three rows; the solve waits for the next [`Self::advance`].
+    /// Learns from one kinematic pair (see the module docs): the fading,
+    /// its three rows one after the other (a Kalman update each) and the
+    /// shrunk correction, all at once (a few hundred instructions).
     /// Returns `false` when the pair was skipped (or the learner is off).
     pub fn learn(&mut self, pair: &KinematicPair) -> bool {
         let cfg = self.config;
@@ -524,7 +495,6 @@ impl SoftIronEstimator {
             && [
                 pair.noise_var_g2,
                 pair.angle2,
-                pair.tilt2,
                 pair.span_s,
                 pair.rate_rad_s,
                 pair.motor_change_g,
@@ -542,11 +512,11 @@ impl SoftIronEstimator {
             self.skipped = self.skipped.saturating_add(1);
             return false;
         }
-        if self.info[0] == 0.0 {
+        let before = *self;
+        if self.cov[0] == 0.0 {
             self.start(f);
         }
         self.fade(f, pair.span_s);
-        let vertical = pair.tilt2 >= cfg.min_tilt_rad * cfg.min_tilt_rad;
         let (ck, ca) = (pair.field_g, pair.earlier_g);
         let t = |v: Vec3| {
             let r = |i: usize| {
@@ -555,32 +525,18 @@ impl SoftIronEstimator {
             };
             Vec3::new(r(0), r(1), r(2))
         };
-        // Column j on p_j: B_j c_k - T B_j c_a; then the nuisance offset's,
-        // -(I - T) e_x and -(I - T) e_y.
-        let basis = |j: usize, c: Vec3| match j {
-            0 => Vec3::new(c.x, -c.y, 0.0),
-            1 => Vec3::new(c.y, c.x, 0.0),
-            2 => Vec3::new(c.z, 0.0, c.x),
-            3 => Vec3::new(0.0, c.z, c.y),
-            _ => Vec3::new(-0.5 * c.x, -0.5 * c.y, c.z),
-        };
-        let mut cols = [Vec3::ZERO; DIM];
-        for (j, col) in cols.iter_mut().enumerate().take(E_DIM) {
-            if j < 2 || vertical {
-                *col = basis(j, ck) - t(basis(j, ca));
-            }
-        }
+        // Column j on p_j: B_j c_k - T B_j c_a, with B_a = diag(1, -1, 0)
+        // and B_xy the x-y swap; then the nuisance offset's, -(I - T) e_x
+        // and -(I - T) e_y.
         let ex = Vec3::new(1.0, 0.0, 0.0);
         let ey = Vec3::new(0.0, 1.0, 0.0);
-        cols[E_DIM] = t(ex) - ex;
-        cols[E_DIM + 1] = t(ey) - ey;
+        let cols = [
+            Vec3::new(ck.x, -ck.y, 0.0) - t(Vec3::new(ca.x, -ca.y, 0.0)),
+            Vec3::new(ck.y, ck.x, 0.0) - t(Vec3::new(ca.y, ca.x, 0.0)),
+            t(ex) - ex,
+            t(ey) - ey,
+        ];
         let y = t(ca) - ck;
-        // The rows were taken under the applied `p`: they measure the change
-        // from it.
-        let mut dx = self.x;
-        for (d, a) in dx.iter_mut().zip(&self.applied) {
-            *d -= a;
-        }
         let floor = math::max(pair.noise_var_g2, 1e-12 * f * f);
         let var = floor * math::max(self.scatter, 1.0);
         let gate = cfg.gate_sigmas * cfg.gate_sigmas * var;
@@ -589,7 +545,9 @@ impl SoftIronEstimator {
         } else {
             1.0
         };
-        let w = share / var;
+        // A row counting for `share` of independent evidence: its noise
+        // variance over the share.
+        let r = var / share;
         let mut sample = 0.0;
         let axis = |v: Vec3, i: usize| match i {
             0 => v.x,
@@ -598,6 +556,12 @@ impl SoftIronEstimator {
         };
         for i in 0..3 {
             let a: [f32; DIM] = core::array::from_fn(|j| axis(cols[j], i));
+            // The rows were taken under the applied `p`: they measure the
+            // change from it.
+            let mut dx = self.x;
+            for (d, p) in dx.iter_mut().zip(&self.applied) {
+                *d -= p;
+            }
             let nu = axis(y, i) - dot(&a, &dx);
             let nu2 = nu * nu;
             sample += math::min(nu2, gate) / (3.0 * floor);
@@ -605,152 +569,114 @@ impl SoftIronEstimator {
                 self.gated = self.gated.saturating_add(1);
                 continue;
             }
-            self.add_row(&a, w, nu);
+            self.update(&a, r, nu);
         }
         self.scatter = if self.scatter < 0.0 {
             1.0
         } else {
             let rate = if sample > self.scatter { 10.0 } else { 1.0 };
-            let k = math::min(rate * pair.span_s / cfg.residual_tau_s, 1.0);
+            let k = math::min(rate * pair.span_s / RESIDUAL_TAU_S, 1.0);
             self.scatter + k * (sample - self.scatter)
         };
+        if !(self.x.iter().chain(&self.cov).all(|v| math::is_finite(*v))) {
+            *self = before;
+            return false;
+        }
         self.rows = self.rows.saturating_add(1);
-        self.pending = Pending::Factor;
+        self.apply();
         true
     }
 
-    /// Does the next part of the waiting solve, if any: the factorisation,
-    /// then the step, the covariance's diagonal and the shrunk correction.
-    /// Returns `true` when a solve completed.
-    pub fn advance(&mut self) -> bool {
-        match self.pending {
-            Pending::Idle => false,
-            Pending::Factor => {
-                match cholesky(&self.info) {
-                    Some(l) => {
-                        self.factor = l;
-                        self.pending = Pending::Step;
-                    }
-                    // Not positive definite (it cannot be, with a positive
-                    // prior): the rows since the last solve are dropped.
-                    None => {
-                        self.rhs = [0.0; DIM];
-                        self.pending = Pending::Idle;
-                    }
-                }
-                false
-            }
-            Pending::Step => {
-                let step = solve_factored(&self.factor, &self.rhs);
-                self.rhs = step;
-                self.pending = Pending::Solve;
-                false
-            }
-            Pending::Solve => {
-                self.pending = Pending::Idle;
-                self.solve();
-                true
-            }
-        }
-    }
-
-    /// The prior's information, at the first pair (the nuisance's scale is
-    /// the field's).
-    fn start(&mut self, f: f32) {
-        let s = self.config.prior_sigma;
-        let so = OFFSET_PRIOR_SIGMA * f;
-        for i in 0..DIM {
-            let sigma = if i < E_DIM { s } else { so };
-            if let Some(v) = self.info.get_mut(tri(i, i)) {
-                *v = 1.0 / (sigma * sigma);
-            }
-        }
-    }
-
-    /// The prior's information on unknown `i`.
-    fn prior_info(&self, i: usize, f: f32) -> f32 {
+    /// The prior's variance on unknown `i` (the nuisance's scale is the
+    /// field's).
+    fn prior_var(&self, i: usize, f: f32) -> f32 {
         let sigma = if i < E_DIM {
             self.config.prior_sigma
         } else {
             OFFSET_PRIOR_SIGMA * f
         };
-        1.0 / (sigma * sigma)
+        sigma * sigma
     }
 
-    /// Old information fades back to the prior: `E`'s over
-    /// [`SoftIronConfig::memory_s`], the nuisance offset's over
-    /// [`OFFSET_MEMORY_S`].
-    fn fade(&mut self, f: f32, span_s: f32) {
-        let keep_e = 1.0 - math::min(span_s / self.config.memory_s, 1.0);
-        let keep_o = 1.0 - math::min(span_s / OFFSET_MEMORY_S, 1.0);
-        // One root for the entries between `E` and the nuisance.
-        let keep_eo = math::sqrt(keep_e * keep_o);
-        let keep = |i: usize| if i < E_DIM { keep_e } else { keep_o };
+    /// The prior's covariance, at the first pair.
+    fn start(&mut self, f: f32) {
         for i in 0..DIM {
-            for j in 0..=i {
-                let k = match (i < E_DIM, j < E_DIM) {
-                    (true, true) => keep_e,
-                    (false, false) => keep_o,
-                    _ => keep_eo,
-                };
-                let k = if i == j { keep(i) } else { k };
-                let p = self.prior_info(i, f);
-                let Some(v) = self.info.get_mut(tri(i, j)) else {
-                    continue;
-                };
-                if i == j {
-                    *v = p + (*v - p) * k;
-                    let mean = self.prior.get(i).copied().unwrap_or(0.0);
-                    let x = self.x.get(i).copied().unwrap_or(0.0);
-                    if let Some(r) = self.rhs.get_mut(i) {
-                        *r += (1.0 - k) * p * (mean - x);
-                    }
-                } else {
-                    *v *= k;
-                }
+            let v = self.prior_var(i, f);
+            if let Some(c) = self.cov.get_mut(tri(i, i)) {
+                *c = v;
             }
         }
     }
 
-    /// Adds row `a` with weight `w` and innovation `nu`.
-    fn add_row(&mut self, a: &[f32; DIM], w: f32, nu: f32) {
-        for (i, &ai) in a.iter().enumerate() {
-            if ai == 0.0 {
+    /// Old information fades back to the prior, `E`'s over
+    /// [`MEMORY_S`], the nuisance offset's over [`OFFSET_MEMORY_S`], as in
+    /// information form (`I <- k I + (1 - k) I0`, `k` the share kept): each
+    /// variance is divided by `g = k + (1 - k) var / var0`, the covariances
+    /// by the root of both `g`s (which keeps it positive definite), and the
+    /// estimate moves `(1 - k) var / var0` of the way to the prior mean.
+    fn fade(&mut self, f: f32, span_s: f32) {
+        let keep_e = 1.0 - math::min(span_s / MEMORY_S, 1.0);
+        let keep_o = 1.0 - math::min(span_s / OFFSET_MEMORY_S, 1.0);
+        let mut root = [1.0; DIM];
+        for (i, r) in root.iter_mut().enumerate() {
+            let k = if i < E_DIM { keep_e } else { keep_o };
+            let p = self.prior_var(i, f);
+            let Some(v) = self.cov.get_mut(tri(i, i)) else {
                 continue;
+            };
+            let pull = (1.0 - k) * math::min(*v / p, 1.0);
+            let g = k + pull;
+            *v /= g;
+            *r = math::sqrt(1.0 / g);
+            let mean = self.prior().get(i).copied();
+            if let Some(x) = self.x.get_mut(i) {
+                *x += pull * (mean.unwrap_or(0.0) - *x);
             }
-            let wa = w * ai;
-            for (j, &aj) in a.iter().enumerate().take(i + 1) {
-                if let Some(v) = self.info.get_mut(tri(i, j)) {
-                    *v += wa * aj;
+        }
+        for i in 1..DIM {
+            for j in 0..i {
+                if let Some(v) = self.cov.get_mut(tri(i, j)) {
+                    *v *= root[i] * root[j];
                 }
-            }
-            if let Some(r) = self.rhs.get_mut(i) {
-                *r += wa * nu;
             }
         }
     }
 
-    /// The step from the information's Cholesky factor, the diagonal of its
-    /// inverse, then the applied correction.
-    fn solve(&mut self) {
-        // `rhs` holds the step ([`Pending::Step`]).
-        let step = self.rhs;
-        let var = inverse_diagonal(&self.factor);
-        let mut x = self.x;
-        for (v, s) in x.iter_mut().zip(&step) {
-            *v += s;
-        }
-        if !(x.iter().chain(&var).all(|v| math::is_finite(*v))) {
-            self.rhs = [0.0; DIM];
+    /// The Kalman update by row `a` with noise variance `r` and innovation
+    /// `nu`.
+    fn update(&mut self, a: &[f32; DIM], r: f32, nu: f32) {
+        let at = |c: &[f32; TRI], i: usize, j: usize| {
+            let (i, j) = if j <= i { (i, j) } else { (j, i) };
+            c.get(tri(i, j)).copied().unwrap_or(0.0)
+        };
+        let ca: [f32; DIM] =
+            core::array::from_fn(|i| (0..DIM).map(|j| at(&self.cov, i, j) * a[j]).sum());
+        let s = dot(a, &ca) + r;
+        if s.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
             return;
         }
-        self.x = x;
-        self.rhs = [0.0; DIM];
+        let inv = 1.0 / s;
+        for i in 0..DIM {
+            let ki = ca[i] * inv;
+            for j in 0..=i {
+                if let Some(v) = self.cov.get_mut(tri(i, j)) {
+                    *v -= ki * ca[j];
+                }
+            }
+            if let Some(x) = self.x.get_mut(i) {
+                *x += ki * nu;
+            }
+        }
+    }
+
+    /// The applied correction: the prior plus the estimated change, per
+    /// entry shrunk by the evidence.
+    fn apply(&mut self) {
         let n = self.config.apply_sigmas;
         let prior_var = self.config.prior_sigma * self.config.prior_sigma;
-        let mut applied = self.prior;
+        let mut applied = self.prior();
         for (j, a) in applied.iter_mut().enumerate() {
-            let (Some(&xj), Some(&vj)) = (self.x.get(j), var.get(j)) else {
+            let (Some(&xj), Some(&vj)) = (self.x.get(j), self.cov.get(tri(j, j))) else {
                 continue;
             };
             let change = xj - *a;
@@ -762,10 +688,8 @@ impl SoftIronEstimator {
             let kept = if v2 > ns2 { 1.0 - ns2 / v2 } else { 0.0 };
             *a += change * shown * kept;
         }
-        let w = SoftIron::from_params(&applied);
-        if w.is_valid() {
+        if self.with(applied).is_valid() {
             self.applied = applied;
-            self.w = w;
         }
     }
 }
@@ -777,85 +701,6 @@ const fn tri(i: usize, j: usize) -> usize {
 
 fn dot(a: &[f32; DIM], b: &[f32; DIM]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// The lower Cholesky factor of the packed symmetric `a`; `None` when it is
-/// not positive definite.
-fn cholesky(a: &[f32; TRI]) -> Option<[f32; TRI]> {
-    let mut l = [0.0; TRI];
-    for i in 0..DIM {
-        for j in 0..=i {
-            let mut s = a.get(tri(i, j)).copied().unwrap_or(0.0);
-            for k in 0..j {
-                s -= l.get(tri(i, k)).copied().unwrap_or(0.0)
-                    * l.get(tri(j, k)).copied().unwrap_or(0.0);
-            }
-            let v = if i == j {
-                if s.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
-                    return None;
-                }
-                math::sqrt(s)
-            } else {
-                s / l.get(tri(j, j)).copied().unwrap_or(1.0)
-            };
-            if let Some(e) = l.get_mut(tri(i, j)) {
-                *e = v;
-            }
-        }
-    }
-    Some(l)
-}
-
-/// `x` with `L L^T x = b`.
-fn solve_factored(l: &[f32; TRI], b: &[f32; DIM]) -> [f32; DIM] {
-    let at = |i: usize, j: usize| l.get(tri(i, j)).copied().unwrap_or(1.0);
-    let mut y = *b;
-    for i in 0..DIM {
-        let mut s = y.get(i).copied().unwrap_or(0.0);
-        for k in 0..i {
-            s -= at(i, k) * y.get(k).copied().unwrap_or(0.0);
-        }
-        if let Some(v) = y.get_mut(i) {
-            *v = s / at(i, i);
-        }
-    }
-    for i in (0..DIM).rev() {
-        let mut s = y.get(i).copied().unwrap_or(0.0);
-        for k in i + 1..DIM {
-            s -= at(k, i) * y.get(k).copied().unwrap_or(0.0);
-        }
-        if let Some(v) = y.get_mut(i) {
-            *v = s / at(i, i);
-        }
-    }
-    y
-}
-
-/// The diagonal of `(L L^T)^-1`, from the columns of `L^-1`: entry `i` is
-/// `sum_k (L^-1)_{k,i}^2`.
-fn inverse_diagonal(l: &[f32; TRI]) -> [f32; DIM] {
-    let at = |i: usize, j: usize| l.get(tri(i, j)).copied().unwrap_or(1.0);
-    // `L^-1`, lower triangular, packed.
-    let mut inv = [0.0; TRI];
-    for j in 0..DIM {
-        for i in j..DIM {
-            let mut s = if i == j { 1.0 } else { 0.0 };
-            for k in j..i {
-                s -= at(i, k) * inv.get(tri(k, j)).copied().unwrap_or(0.0);
-            }
-            if let Some(v) = inv.get_mut(tri(i, j)) {
-                *v = s / at(i, i);
-            }
-        }
-    }
-    core::array::from_fn(|i| {
-        (i..DIM)
-            .map(|k| {
-                let v = inv.get(tri(k, i)).copied().unwrap_or(0.0);
-                v * v
-            })
-            .sum()
-    })
 }
 
 #[cfg(test)]
@@ -887,7 +732,6 @@ mod tests {
             turn: t,
             noise_var_g2: 1e-6,
             angle2: psi * psi,
-            tilt2: 0.0,
             span_s: 1.0,
             rate_rad_s: psi.abs(),
             motor_change_g: 0.0,
@@ -909,24 +753,6 @@ mod tests {
     }
 
     #[test]
-    fn params_round_trip_without_the_scale() {
-        let w = SoftIron {
-            xx: 1.04,
-            yy: 0.97,
-            zz: 1.01,
-            xy: 0.02,
-            xz: -0.01,
-            yz: 0.03,
-        };
-        let back = SoftIron::from_params(&w.params());
-        let mean = (w.xx + w.yy + w.zz) / 3.0;
-        assert!((back.xx - (w.xx - mean + 1.0)).abs() < 1e-6);
-        assert!((back.yy - (w.yy - mean + 1.0)).abs() < 1e-6);
-        assert!((back.zz - (w.zz - mean + 1.0)).abs() < 1e-6);
-        assert_eq!((back.xy, back.xz, back.yz), (w.xy, w.xz, w.yz));
-    }
-
-    #[test]
     fn level_yaw_turns_learn_the_horizontal_block_alone() {
         let truth = SoftIron {
             xx: 1.04,
@@ -941,9 +767,6 @@ mod tests {
             let psi0 = k as f32 * 0.5;
             let h_a = Vec3::new(0.25 * libm::cosf(psi0), -0.25 * libm::sinf(psi0), 0.43);
             est.learn(&pair(h_a, 0.5, &truth, &est.soft_iron()));
-            while est.is_busy() {
-                est.advance();
-            }
         }
         let w = est.soft_iron();
         // The horizontal anisotropy `a` and `xy` to a fifth of the truth.
@@ -976,7 +799,7 @@ mod tests {
         assert!(!est.learn(&bad));
         assert_eq!(est.soft_iron(), before.soft_iron());
         assert_eq!(est.x, before.x);
-        assert_eq!(est.info, before.info);
+        assert_eq!(est.cov, before.cov);
     }
 
     #[test]
@@ -1009,9 +832,9 @@ mod tests {
     #[test]
     fn state_is_small() {
         let size = core::mem::size_of::<SoftIronEstimator>();
-        // The packed 7x7 information and its factor, the estimate, the step
-        // waiting for the solve, the prior and what is applied, and the
-        // configuration.
-        assert!(size <= 404, "{size} bytes");
+        // The configuration (28), the restored `W` (24), what is applied
+        // (8), the estimate (16), the packed 4x4 covariance (40), the
+        // scatter (4) and three 16-bit counters (8 with padding).
+        assert!(size <= 128, "{size} bytes");
     }
 }

@@ -349,8 +349,10 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // microseconds (40 bytes); 2568 since the idle state is all zeros (the
     // heading-bias stage's deferred work has a tag byte of its own, 4 bytes
     // with padding), the pipeline knows it was started, and it keeps the
-    // calibration last saved for CALIBRATION_WORTH_SAVING (36).
-    assert!(size > 0 && size <= 2568, "{size} bytes");
+    // calibration last saved for CALIBRATION_WORTH_SAVING (36); 2716 since
+    // the soft-iron stage (its estimator 128, the saved calibration's `a`
+    // and `xy` 8, the kinematic row's pair noise, rate and motor change 12).
+    assert!(size > 0 && size <= 2716, "{size} bytes");
 
     // A GNSS speed above the estimator's limit is counted as an outlier on
     // every tick; the u16 counter must stop at its maximum, not wrap.

@@ -189,7 +189,12 @@ fn expected_flip_error(b: &[u8], bit: usize) -> PersistError {
     c[byte] ^= 1 << (bit % 8);
     match byte {
         0..=3 => PersistError::Magic,
-        4..=5 => PersistError::Version(u16::from_le_bytes([c[4], c[5]])),
+        // A flip to an older version the reader still takes reads that
+        // version's layout, whose checksum is elsewhere.
+        4..=5 => match u16::from_le_bytes([c[4], c[5]]) {
+            1..VERSION => PersistError::Checksum,
+            v => PersistError::Version(v),
+        },
         6..=7 => PersistError::MotorCount(u16::from_le_bytes([c[6], c[7]])),
         8 if bit % 8 >= 3 => PersistError::Flags(c[8]),
         _ => PersistError::Checksum,

@@ -119,7 +119,7 @@ pub use rows::{
 };
 pub use solve::{CONSTRAINT_GATE_SIGMAS, RECENTRE_STEP, REFERENCE_TAU_S};
 
-use rows::{Anchor, KinematicRows};
+use rows::{Anchor, Kinematic};
 use solve::{FACTOR_PARTS, INVERT_PARTS};
 
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
@@ -350,10 +350,9 @@ pub struct HardIronEstimator {
     block_n: u32,
     /// The block a kinematic row compares with (see the module docs).
     anchor: Option<Anchor>,
-    /// The kinematic row waiting to be added.
-    kinematic: Option<KinematicRows>,
-    /// The last kinematic row's pair, until the soft-iron stage takes it.
-    pair: Option<KinematicPair>,
+    /// The kinematic row waiting to be added, or added and waiting for
+    /// the soft-iron stage to read its pair.
+    kinematic: Kinematic,
     /// Learned ratio of a kinematic row's scatter to its noise floor;
     /// negative before the first.
     r_kin: f32,
@@ -855,10 +854,10 @@ impl HardIronEstimator {
     }
 
     /// The last kinematic row's pair, once (see [`KinematicPair`]): what
-    /// the soft-iron stage learns from. A pair not taken before the next is
-    /// replaced by it.
+    /// the soft-iron stage learns from, under the current solution. A pair
+    /// not taken before the next block's solve starts is dropped.
     pub fn take_kinematic_pair(&mut self) -> Option<KinematicPair> {
-        self.pair.take()
+        self.spent_pair()
     }
 
     /// Finishes any waiting solve.
@@ -945,8 +944,7 @@ impl HardIronEstimator {
             block_turn: None,
             block_n: 0,
             anchor: None,
-            kinematic: None,
-            pair: None,
+            kinematic: Kinematic::None,
             r_kin: 0.0,
             kinematic_rows: 0,
             last_gyro: None,
@@ -991,9 +989,10 @@ mod tests {
         // keeps the last sample and its norm under the applied correction,
         // 1460 since the kinematic rows keep the older block's rotation and
         // a row between its three calls).
-        // 1556 since the kinematic row keeps its pair for the soft-iron
-        // stage.
+        // 1472 since the kinematic row keeps, for the soft-iron stage, its
+        // pair's noise, rate and motor change (the pair itself is derived
+        // from the spent row).
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1556, "{size} bytes");
+        assert!(size <= 1472, "{size} bytes");
     }
 }

@@ -295,6 +295,23 @@ pub(super) struct KinematicRows {
     age_s: f32,
     w: [f32; 3],
     nu_free: [f32; 3],
+    /// For the soft-iron stage ([`KinematicPair`]): the pair's noise
+    /// without [`TURN_ERROR`] (negative when the row does not learn the
+    /// offset: no pair), the faster of its two rates and the change of the
+    /// collective motor field.
+    soft_noise: f32,
+    rate: f32,
+    motor_change: f32,
+}
+
+/// The kinematic row's slot: waiting to be weighed and added, or added
+/// and kept (it is 124 bytes) until the soft-iron stage has read its pair
+/// ([`HardIronEstimator::take_kinematic_pair`]) or the next block opens.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Kinematic {
+    None,
+    Rows(KinematicRows),
+    Spent(KinematicRows),
 }
 
 /// What a kinematic row compared, handed to the soft-iron stage
@@ -320,9 +337,6 @@ pub struct KinematicPair {
     pub noise_var_g2: f32,
     /// The angle turned squared, rad^2.
     pub angle2: f32,
-    /// Its roll-and-pitch part (the turn less its part about the down
-    /// vector) squared, rad^2.
-    pub tilt2: f32,
     /// The pair's interval, s.
     pub span_s: f32,
     /// The faster of the two blocks' rates, rad/s.
@@ -345,6 +359,11 @@ impl HardIronEstimator {
     pub(super) fn learn_rows(&mut self, part: u8) {
         if part == 0 {
             self.open_block();
+            // A pair the soft-iron stage has not read by now is dropped: the
+            // re-centring is about to move what its rows are relative to.
+            if let Kinematic::Spent(_) = self.kinematic {
+                self.kinematic = Kinematic::None;
+            }
         }
         let block = self.block;
         self.pending = Pending::Rows(part + 1);
@@ -374,17 +393,25 @@ impl HardIronEstimator {
             4 => {
                 let f = self.strength();
                 let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
-                self.kinematic = self.kinematic_row(&block, sigma_b);
+                self.kinematic = match self.kinematic_row(&block, sigma_b) {
+                    Some(rows) => Kinematic::Rows(rows),
+                    None => Kinematic::None,
+                };
             }
             5 => {
-                if let Some(mut rows) = self.kinematic {
+                if let Kinematic::Rows(mut rows) = self.kinematic {
                     self.weigh_kinematic(&mut rows);
-                    self.kinematic = Some(rows);
+                    self.kinematic = Kinematic::Rows(rows);
                 }
             }
             _ => {
-                if let Some(rows) = self.kinematic.take() {
+                if let Kinematic::Rows(rows) = self.kinematic {
                     self.add_kinematic(&rows);
+                    self.kinematic = if rows.soft_noise >= 0.0 {
+                        Kinematic::Spent(rows)
+                    } else {
+                        Kinematic::None
+                    };
                 }
                 self.pending = Pending::Factor(0);
             }
@@ -622,24 +649,6 @@ impl HardIronEstimator {
                 * f
                 * f;
         let share = evidence_share(a.age_s, self.config.correlation_s);
-        if learn_offset {
-            let c = |b: Vec3, dh: f32| b - o - self.m() * dh;
-            self.pair = Some(KinematicPair {
-                field_g: c(block.b, dh),
-                earlier_g: c(a.b, dha),
-                turn: t,
-                noise_var_g2: sigma_b * sigma_b
-                    + a.sigma_g * a.sigma_g
-                    + motor * motor
-                    + (TILT_TURN_ERROR * TILT_TURN_ERROR * tilt2 + gyro * gyro + delay) * f * f,
-                angle2,
-                tilt2,
-                span_s: a.age_s,
-                rate_rad_s: math::sqrt(math::max(rate.norm_squared(), a.rate.norm_squared())),
-                motor_change_g: motor.abs() / MOTOR_SHAPE_ERROR,
-                strength_g: f,
-            });
-        }
         let mut rows = KinematicRows {
             a: [[0.0; 6]; 3],
             y: [0.0; 3],
@@ -648,6 +657,16 @@ impl HardIronEstimator {
             age_s: a.age_s,
             w: [0.0; 3],
             nu_free: [0.0; 3],
+            soft_noise: if learn_offset {
+                sigma_b * sigma_b
+                    + a.sigma_g * a.sigma_g
+                    + motor * motor
+                    + (TILT_TURN_ERROR * TILT_TURN_ERROR * tilt2 + gyro * gyro + delay) * f * f
+            } else {
+                -1.0
+            },
+            rate: math::sqrt(math::max(rate.norm_squared(), a.rate.norm_squared())),
+            motor_change: motor.abs() / MOTOR_SHAPE_ERROR,
         };
         let ov = [o.x, o.y, o.z];
         for (i, (row, yi)) in rows.a.iter_mut().zip(&mut rows.y).enumerate() {
@@ -670,6 +689,51 @@ impl HardIronEstimator {
             }
         }
         Some(rows)
+    }
+
+    /// The pair of the last kinematic row that learned the offset, once,
+    /// from its spent rows (see [`KinematicPair`]), under the current
+    /// solution: row `i` reads `b - T b_a = (e_i - T_i) . o + (dh e_i -
+    /// dh_a T_i) . m`, so `T = I - ` its offset entries, `c_k - T c_a` is
+    /// its innovation and `c_k` the later block's field (the anchor's) less
+    /// the offset and motor field.
+    pub(super) fn spent_pair(&mut self) -> Option<KinematicPair> {
+        let Kinematic::Spent(rows) = self.kinematic else {
+            return None;
+        };
+        self.kinematic = Kinematic::None;
+        let anchor = self.anchor?;
+        let mut t = [[0.0; 3]; 3];
+        let mut nu = [0.0; 3];
+        for (i, ((ti, row), yi)) in t.iter_mut().zip(&rows.a).zip(&rows.y).enumerate() {
+            for (k, v) in ti.iter_mut().enumerate() {
+                let unit = if k == i { 1.0 } else { 0.0 };
+                *v = unit - row.get(k).copied().unwrap_or(0.0);
+            }
+            let fit: f32 = row.iter().zip(&self.x).map(|(a, x)| a * x).sum();
+            if let Some(n) = nu.get_mut(i) {
+                *n = yi - fit;
+            }
+        }
+        let ck = anchor.b - self.o() - self.m() * (anchor.h - self.h0);
+        // c_a = T^T (c_k - nu).
+        let d = ck - Vec3::new(nu[0], nu[1], nu[2]);
+        let ca = Vec3::new(
+            t[0][0] * d.x + t[1][0] * d.y + t[2][0] * d.z,
+            t[0][1] * d.x + t[1][1] * d.y + t[2][1] * d.z,
+            t[0][2] * d.x + t[1][2] * d.y + t[2][2] * d.z,
+        );
+        Some(KinematicPair {
+            field_g: ck,
+            earlier_g: ca,
+            turn: t,
+            noise_var_g2: rows.soft_noise,
+            angle2: math::max(3.0 - t[0][0] - t[1][1] - t[2][2], 0.0),
+            span_s: rows.age_s,
+            rate_rad_s: rows.rate,
+            motor_change_g: rows.motor_change,
+            strength_g: self.strength(),
+        })
     }
 
     /// A kinematic row's weights: per axis its innovation against the

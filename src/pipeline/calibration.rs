@@ -109,7 +109,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.saved = Some(Saved {
             hard_iron_g: cal.hard_iron_g,
             motor_collective_g: cal.motor_collective_g,
-            soft_iron: cal.soft_iron,
+            soft_iron: self.soft_iron.horizontal(),
             yaw_bias_rad: cal.yaw_bias_rad,
         });
         self.worth_saving = false;
@@ -123,7 +123,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.saved = Some(Saved {
             hard_iron_g: self.hard_iron.offset_g(),
             motor_collective_g: self.hard_iron.motor_collective_g(),
-            soft_iron: self.soft_iron.soft_iron(),
+            soft_iron: self.soft_iron.horizontal(),
             yaw_bias_rad: self.yaw_bias.bias_rad(),
         });
         self.worth_saving = false;
@@ -147,7 +147,7 @@ impl<const N: usize> CompassPipeline<N> {
                 self.hard_iron.motor_collective_g(),
                 saved.motor_collective_g,
             )
-            || soft_iron_moved(&self.soft_iron.soft_iron(), &saved.soft_iron)
+            || soft_iron_moved(self.soft_iron.horizontal(), saved.soft_iron)
             || (self.yaw_bias.is_converged()
                 && crate::frame::wrap_pi(self.yaw_bias.bias_rad() - saved.yaw_bias_rad).abs()
                     > SAVE_YAW_BIAS_RAD)
@@ -184,11 +184,10 @@ pub const SAVE_YAW_BIAS_RAD: f32 = 0.0175;
 /// 0.01, about half a degree of heading at most.
 pub const SAVE_SOFT_IRON: f32 = 0.01;
 
-fn soft_iron_moved(a: &SoftIron, b: &SoftIron) -> bool {
-    a.to_array()
-        .iter()
-        .zip(b.to_array())
-        .any(|(x, y)| (x - y).abs() > SAVE_SOFT_IRON)
+/// Only `a = (xx - yy) / 2` and `xy` move in flight; `xx` and `yy` each move
+/// by `a`'s change.
+fn soft_iron_moved(a: [f32; 2], b: [f32; 2]) -> bool {
+    a.iter().zip(b).any(|(x, y)| (x - y).abs() > SAVE_SOFT_IRON)
 }
 
 /// What was last saved or restored, for [`Status::CALIBRATION_WORTH_SAVING`].
@@ -196,6 +195,8 @@ fn soft_iron_moved(a: &SoftIron, b: &SoftIron) -> bool {
 pub(super) struct Saved {
     hard_iron_g: Vec3,
     motor_collective_g: Vec3,
-    soft_iron: SoftIron,
+    /// The soft-iron stage's `a` and `xy` (the rest does not move in
+    /// flight).
+    soft_iron: [f32; 2],
     yaw_bias_rad: f32,
 }

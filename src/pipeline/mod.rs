@@ -517,12 +517,10 @@ impl<const N: usize> CompassPipeline<N> {
         let between = !sampled || self.last_tick_sampled;
         if between && !self.yaw_bias.has_deferred_work() {
             // The soft-iron stage only on ticks the hard-iron stage leaves
-            // free: a pair's row, or its solve.
+            // free: a pair's three rows and the correction.
             if self.hard_iron.is_busy() {
                 self.hard_iron.advance();
-            } else if !self.soft_iron.advance()
-                && let Some(pair) = self.hard_iron.take_kinematic_pair()
-            {
+            } else if let Some(pair) = self.hard_iron.take_kinematic_pair() {
                 self.soft_iron.learn(&pair);
             }
         }
