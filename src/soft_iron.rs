@@ -165,6 +165,16 @@ pub const RESIDUAL_TAU_S: f32 = 60.0;
 /// 1-sigma of the nuisance offset before any data, relative to `|B|`.
 const OFFSET_PRIOR_SIGMA: f32 = 0.1;
 
+/// All entries zero.
+const ZERO: SoftIron = SoftIron {
+    xx: 0.0,
+    yy: 0.0,
+    zz: 0.0,
+    xy: 0.0,
+    xz: 0.0,
+    yz: 0.0,
+};
+
 /// Largest entry of `E` applied: a correction beyond 30 % is not soft
 /// iron but a fault, and is not followed.
 pub const MAX_ENTRY: f32 = 0.3;
@@ -350,10 +360,10 @@ pub struct SoftIronStatus {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SoftIronEstimator {
     config: SoftIronConfig,
-    /// The restored calibration's `W` (the identity without one): its `a`
-    /// and `xy` are the prior mean of the learned ones, the rest is
-    /// applied as it is.
-    restored: SoftIron,
+    /// The restored calibration's `W` less the identity (zero without
+    /// one, so that the idle state is all zeros): its `a` and `xy` are the
+    /// prior mean of the learned ones, the rest is applied as it is.
+    restored_e: SoftIron,
     /// `a` and `xy` applied.
     applied: [f32; E_DIM],
     /// Estimate: `a`, `xy`, then the nuisance offset, gauss.
@@ -361,7 +371,7 @@ pub struct SoftIronEstimator {
     /// Covariance of `x`, lower triangle packed by rows; all zeros until
     /// the first pair (which sets the prior).
     cov: [f32; TRI],
-    /// Learned multiple of the noise floor; negative before the first row.
+    /// Learned multiple of the noise floor; set by the first row.
     scatter: f32,
     /// Pairs learned from, skipped and axes gated (saturating; 16 bits
     /// each: 18 hours of pairs once a second).
@@ -371,7 +381,7 @@ pub struct SoftIronEstimator {
 }
 
 impl SoftIronEstimator {
-    /// The state before [`Self::new`], every byte zero but the identity.
+    /// The state before [`Self::new`], every byte zero.
     pub(crate) const fn idle() -> Self {
         Self {
             config: SoftIronConfig {
@@ -383,11 +393,11 @@ impl SoftIronEstimator {
                 gate_sigmas: 0.0,
                 apply_sigmas: 0.0,
             },
-            restored: SoftIron::IDENTITY,
+            restored_e: ZERO,
             applied: [0.0; E_DIM],
             x: [0.0; DIM],
             cov: [0.0; TRI],
-            scatter: -1.0,
+            scatter: 0.0,
             rows: 0,
             skipped: 0,
             gated: 0,
@@ -413,7 +423,13 @@ impl SoftIronEstimator {
                 parameter: Parameter::SoftIron,
             });
         }
-        est.restored = w;
+        // Exact: `v - 1` and back for diagonal entries in [0.5, 2].
+        est.restored_e = SoftIron {
+            xx: w.xx - 1.0,
+            yy: w.yy - 1.0,
+            zz: w.zz - 1.0,
+            ..w
+        };
         let p = est.prior();
         est.applied = p;
         est.x[0] = p[0];
@@ -428,20 +444,21 @@ impl SoftIronEstimator {
 
     /// The prior mean of `a` and `xy`: the restored calibration's.
     fn prior(&self) -> [f32; E_DIM] {
-        let w = &self.restored;
-        [0.5 * (w.xx - w.yy), w.xy]
+        let e = &self.restored_e;
+        [0.5 * (e.xx - e.yy), e.xy]
     }
 
     /// The restored `W` with `a` and `xy` moved to `h`.
     fn with(&self, h: [f32; E_DIM]) -> SoftIron {
         let p = self.prior();
         let (da, dxy) = (h[0] - p[0], h[1] - p[1]);
-        let w = self.restored;
+        let e = self.restored_e;
         SoftIron {
-            xx: w.xx + da,
-            yy: w.yy - da,
-            xy: w.xy + dxy,
-            ..w
+            xx: 1.0 + e.xx + da,
+            yy: 1.0 + e.yy - da,
+            zz: 1.0 + e.zz,
+            xy: e.xy + dxy,
+            ..e
         }
     }
 
@@ -477,7 +494,7 @@ impl SoftIronEstimator {
             rows: self.rows.into(),
             skipped: self.skipped.into(),
             gated: self.gated.into(),
-            scatter: (self.scatter >= 0.0).then_some(self.scatter),
+            scatter: (self.rows > 0).then_some(self.scatter),
         }
     }
 
@@ -571,7 +588,7 @@ impl SoftIronEstimator {
             }
             self.update(&a, r, nu);
         }
-        self.scatter = if self.scatter < 0.0 {
+        self.scatter = if self.rows == 0 {
             1.0
         } else {
             let rate = if sample > self.scatter { 10.0 } else { 1.0 };
@@ -656,11 +673,11 @@ impl SoftIronEstimator {
             return;
         }
         let inv = 1.0 / s;
-        for i in 0..DIM {
-            let ki = ca[i] * inv;
-            for j in 0..=i {
+        for (i, &ci) in ca.iter().enumerate() {
+            let ki = ci * inv;
+            for (j, &cj) in ca.iter().enumerate().take(i + 1) {
                 if let Some(v) = self.cov.get_mut(tri(i, j)) {
-                    *v -= ki * ca[j];
+                    *v -= ki * cj;
                 }
             }
             if let Some(x) = self.x.get_mut(i) {
