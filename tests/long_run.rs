@@ -352,15 +352,17 @@ fn state_is_small_and_fixed_and_counters_saturate() {
     // calibration last saved for CALIBRATION_WORTH_SAVING (36); 2680 since
     // the gyro gate keeps its own slow reference of the field, its learned
     // scatter and gyro scale, the hold and the stale-reading test, and the
-    // field filter the correction it was last corrected by (112). With the
-    // feature `gnss-yaw` (on here: the host tools' `std` turns it on), 3560:
-    // the GNSS yaw's five models, the latency's delay line of eight chunks
-    // and the one being filled, a queued sample between its parts, a held
-    // one and the compass check (880).
+    // field filter the correction it was last corrected by (112); 2828 with
+    // the soft-iron stage (its estimator 128, the saved calibration's `a`
+    // and `xy` 8, the kinematic row's pair noise, rate and motor change 12).
+    // With the feature `gnss-yaw` (on here: the host tools' `std` turns it
+    // on), 880 more: the GNSS yaw's five models, the latency's delay line of
+    // eight chunks and the one being filled, a queued sample between its
+    // parts, a held one and the compass check.
     let bound = if cfg!(feature = "gnss-yaw") {
-        3560
+        3708
     } else {
-        2680
+        2828
     };
     assert!(size > 0 && size <= bound, "{size} bytes");
 

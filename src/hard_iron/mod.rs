@@ -115,11 +115,11 @@ pub use calibration::{RESTORED_GATE_CHI2, RESTORED_TEST_BLOCKS};
 pub use config::HardIronConfig;
 pub use rows::{
     COMPASS_DELAY_S, GYRO_BIAS_RAD_S, KINEMATIC_MIN_TURN_RAD, KINEMATIC_ROW_MAX_TURN_RAD,
-    KINEMATIC_ROW_S, MOTOR_SHAPE_ERROR, SCATTER_ATTACK, TILT_TURN_ERROR, TURN_ERROR,
+    KINEMATIC_ROW_S, KinematicPair, MOTOR_SHAPE_ERROR, SCATTER_ATTACK, TILT_TURN_ERROR, TURN_ERROR,
 };
 pub use solve::{CONSTRAINT_GATE_SIGMAS, RECENTRE_STEP, REFERENCE_TAU_S};
 
-use rows::{Anchor, KinematicRows};
+use rows::{Anchor, Kinematic};
 use solve::{FACTOR_PARTS, INVERT_PARTS};
 
 /// Largest accepted tick interval, s. Anything longer is a gap, not a tick.
@@ -350,8 +350,9 @@ pub struct HardIronEstimator {
     block_n: u32,
     /// The block a kinematic row compares with (see the module docs).
     anchor: Option<Anchor>,
-    /// The kinematic row waiting to be added.
-    kinematic: Option<KinematicRows>,
+    /// The kinematic row waiting to be added, or added and waiting for
+    /// the soft-iron stage to read its pair.
+    kinematic: Kinematic,
     /// Learned ratio of a kinematic row's scatter to its noise floor;
     /// negative before the first.
     r_kin: f32,
@@ -846,6 +847,19 @@ impl HardIronEstimator {
         }
     }
 
+    /// A block's solve is under way: the next [`advance`](Self::advance)
+    /// has work to do.
+    pub fn is_busy(&self) -> bool {
+        self.pending != Pending::Idle
+    }
+
+    /// The last kinematic row's pair, once (see [`KinematicPair`]): what
+    /// the soft-iron stage learns from, under the current solution. A pair
+    /// not taken before the next block's solve starts is dropped.
+    pub fn take_kinematic_pair(&mut self) -> Option<KinematicPair> {
+        self.spent_pair()
+    }
+
     /// Finishes any waiting solve.
     fn finish_pending(&mut self) {
         while self.pending != Pending::Idle {
@@ -930,7 +944,7 @@ impl HardIronEstimator {
             block_turn: None,
             block_n: 0,
             anchor: None,
-            kinematic: None,
+            kinematic: Kinematic::None,
             r_kin: 0.0,
             kinematic_rows: 0,
             last_gyro: None,
@@ -975,7 +989,10 @@ mod tests {
         // keeps the last sample and its norm under the applied correction,
         // 1460 since the kinematic rows keep the older block's rotation and
         // a row between its three calls).
+        // 1472 since the kinematic row keeps, for the soft-iron stage, its
+        // pair's noise, rate and motor change (the pair itself is derived
+        // from the spent row).
         let size = core::mem::size_of::<HardIronEstimator>();
-        assert!(size <= 1460, "{size} bytes");
+        assert!(size <= 1472, "{size} bytes");
     }
 }

@@ -295,6 +295,57 @@ pub(super) struct KinematicRows {
     age_s: f32,
     w: [f32; 3],
     nu_free: [f32; 3],
+    /// For the soft-iron stage ([`KinematicPair`]): the pair's noise
+    /// without [`TURN_ERROR`] (negative when the row does not learn the
+    /// offset: no pair), the faster of its two rates and the change of the
+    /// collective motor field.
+    soft_noise: f32,
+    rate: f32,
+    motor_change: f32,
+}
+
+/// The kinematic row's slot: waiting to be weighed and added, or added
+/// and kept (it is 124 bytes) until the soft-iron stage has read its pair
+/// ([`HardIronEstimator::take_kinematic_pair`]) or the next block opens.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Kinematic {
+    None,
+    Rows(KinematicRows),
+    Spent(KinematicRows),
+}
+
+/// What a kinematic row compared, handed to the soft-iron stage
+/// ([`crate::soft_iron`]): the two blocks' fields less the estimated offset
+/// and collective motor field, the gyro's rotation between them, and the
+/// noise of the pair that soft iron does not explain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct KinematicPair {
+    /// The later block's field, offset and motor field removed, body FRD,
+    /// gauss.
+    pub field_g: Vec3,
+    /// The earlier block's, in its own body axes, gauss.
+    pub earlier_g: Vec3,
+    /// The rotation `T` that takes a navigation-fixed vector from the
+    /// earlier block's body axes to the later one's, rows.
+    pub turn: [[f32; 3]; 3],
+    /// Variance per axis of what neither the offset nor soft iron explains,
+    /// gauss^2: both blocks' sensor noise, the collective motor field's
+    /// misfit, the gyro's bias, the compass's delay and what a roll or a
+    /// pitch does ([`TILT_TURN_ERROR`]). Not [`TURN_ERROR`]: soft iron is
+    /// most of that.
+    pub noise_var_g2: f32,
+    /// The angle turned squared, rad^2.
+    pub angle2: f32,
+    /// The pair's interval, s.
+    pub span_s: f32,
+    /// The faster of the two blocks' rates, rad/s.
+    pub rate_rad_s: f32,
+    /// The estimated change of the collective motor field between the
+    /// blocks, gauss.
+    pub motor_change_g: f32,
+    /// The learned field strength `|B'|`, gauss.
+    pub strength_g: f32,
 }
 
 impl HardIronEstimator {
@@ -308,6 +359,11 @@ impl HardIronEstimator {
     pub(super) fn learn_rows(&mut self, part: u8) {
         if part == 0 {
             self.open_block();
+            // A pair the soft-iron stage has not read by now is dropped: the
+            // re-centring is about to move what its rows are relative to.
+            if let Kinematic::Spent(_) = self.kinematic {
+                self.kinematic = Kinematic::None;
+            }
         }
         let block = self.block;
         self.pending = Pending::Rows(part + 1);
@@ -337,17 +393,25 @@ impl HardIronEstimator {
             4 => {
                 let f = self.strength();
                 let sigma_b = f * SENSOR_NOISE / math::sqrt(math::max(block.samples as f32, 1.0));
-                self.kinematic = self.kinematic_row(&block, sigma_b);
+                self.kinematic = match self.kinematic_row(&block, sigma_b) {
+                    Some(rows) => Kinematic::Rows(rows),
+                    None => Kinematic::None,
+                };
             }
             5 => {
-                if let Some(mut rows) = self.kinematic {
+                if let Kinematic::Rows(mut rows) = self.kinematic {
                     self.weigh_kinematic(&mut rows);
-                    self.kinematic = Some(rows);
+                    self.kinematic = Kinematic::Rows(rows);
                 }
             }
             _ => {
-                if let Some(rows) = self.kinematic.take() {
+                if let Kinematic::Rows(rows) = self.kinematic {
                     self.add_kinematic(&rows);
+                    self.kinematic = if rows.soft_noise >= 0.0 {
+                        Kinematic::Spent(rows)
+                    } else {
+                        Kinematic::None
+                    };
                 }
                 self.pending = Pending::Factor(0);
             }
@@ -593,6 +657,16 @@ impl HardIronEstimator {
             age_s: a.age_s,
             w: [0.0; 3],
             nu_free: [0.0; 3],
+            soft_noise: if learn_offset {
+                sigma_b * sigma_b
+                    + a.sigma_g * a.sigma_g
+                    + motor * motor
+                    + (TILT_TURN_ERROR * TILT_TURN_ERROR * tilt2 + gyro * gyro + delay) * f * f
+            } else {
+                -1.0
+            },
+            rate: math::sqrt(math::max(rate.norm_squared(), a.rate.norm_squared())),
+            motor_change: motor.abs() / MOTOR_SHAPE_ERROR,
         };
         let ov = [o.x, o.y, o.z];
         for (i, (row, yi)) in rows.a.iter_mut().zip(&mut rows.y).enumerate() {
@@ -615,6 +689,51 @@ impl HardIronEstimator {
             }
         }
         Some(rows)
+    }
+
+    /// The pair of the last kinematic row that learned the offset, once,
+    /// from its spent rows (see [`KinematicPair`]), under the current
+    /// solution: row `i` reads `b - T b_a = (e_i - T_i) . o + (dh e_i -
+    /// dh_a T_i) . m`, so `T = I - ` its offset entries, `c_k - T c_a` is
+    /// its innovation and `c_k` the later block's field (the anchor's) less
+    /// the offset and motor field.
+    pub(super) fn spent_pair(&mut self) -> Option<KinematicPair> {
+        let Kinematic::Spent(rows) = self.kinematic else {
+            return None;
+        };
+        self.kinematic = Kinematic::None;
+        let anchor = self.anchor?;
+        let mut t = [[0.0; 3]; 3];
+        let mut nu = [0.0; 3];
+        for (i, ((ti, row), yi)) in t.iter_mut().zip(&rows.a).zip(&rows.y).enumerate() {
+            for (k, v) in ti.iter_mut().enumerate() {
+                let unit = if k == i { 1.0 } else { 0.0 };
+                *v = unit - row.get(k).copied().unwrap_or(0.0);
+            }
+            let fit: f32 = row.iter().zip(&self.x).map(|(a, x)| a * x).sum();
+            if let Some(n) = nu.get_mut(i) {
+                *n = yi - fit;
+            }
+        }
+        let ck = anchor.b - self.o() - self.m() * (anchor.h - self.h0);
+        // c_a = T^T (c_k - nu).
+        let d = ck - Vec3::new(nu[0], nu[1], nu[2]);
+        let ca = Vec3::new(
+            t[0][0] * d.x + t[1][0] * d.y + t[2][0] * d.z,
+            t[0][1] * d.x + t[1][1] * d.y + t[2][1] * d.z,
+            t[0][2] * d.x + t[1][2] * d.y + t[2][2] * d.z,
+        );
+        Some(KinematicPair {
+            field_g: ck,
+            earlier_g: ca,
+            turn: t,
+            noise_var_g2: rows.soft_noise,
+            angle2: math::max(3.0 - t[0][0] - t[1][1] - t[2][2], 0.0),
+            span_s: rows.age_s,
+            rate_rad_s: rows.rate,
+            motor_change_g: rows.motor_change,
+            strength_g: self.strength(),
+        })
     }
 
     /// A kinematic row's weights: per axis its innovation against the

@@ -6,6 +6,7 @@ use super::*;
 use crate::error::check_range;
 use crate::gnss_yaw::GnssYawConfig;
 use crate::hard_iron::HardIronConfig;
+use crate::soft_iron::SoftIronConfig;
 
 /// Limits of the navigation-frame disturbance detector.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -90,6 +91,8 @@ pub struct PipelineConfig {
     pub heading: HeadingConfig,
     /// Hard-iron estimator.
     pub hard_iron: HardIronConfig,
+    /// Soft-iron estimator.
+    pub soft_iron: SoftIronConfig,
     /// Heading-bias estimator.
     pub yaw_bias: YawBiasConfig,
     /// The yaw from GNSS and the IMU alone, and the compass check against
@@ -139,6 +142,7 @@ impl PipelineConfig {
         learn_min_command: 0.1,
         heading: HeadingConfig::DEFAULT,
         hard_iron: HardIronConfig::DEFAULT,
+        soft_iron: SoftIronConfig::DEFAULT,
         yaw_bias: YawBiasConfig::DEFAULT,
         gnss_yaw: GnssYawConfig::DEFAULT,
         disturbance: DisturbanceConfig::DEFAULT,
@@ -247,6 +251,7 @@ impl PipelineConfig {
         )?;
         check_range(Parameter::MaxFieldG, self.max_field_g, 1e-3, 1e3)?;
         self.hard_iron.validate()?;
+        self.soft_iron.validate()?;
         self.yaw_bias.validate()?;
         self.gnss_yaw.validate()
     }

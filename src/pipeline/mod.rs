@@ -118,10 +118,11 @@ use crate::hard_iron::{HardIronEstimator, HardIronStatus, HardIronUpdate};
 use crate::heading::{Declination, HeadingConfig, true_heading_sin_cos_per_nose};
 use crate::math;
 use crate::motor::MotorModel;
+use crate::soft_iron::{SoftIronEstimator, SoftIronStatus};
 use crate::yaw_bias::{YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasStatus};
 use gate::Gate;
 
-pub use calibration::{Calibration, SAVE_FIELD_FRACTION, SAVE_YAW_BIAS_RAD};
+pub use calibration::{Calibration, SAVE_FIELD_FRACTION, SAVE_SOFT_IRON, SAVE_YAW_BIAS_RAD};
 pub use config::{DisturbanceConfig, PipelineConfig};
 pub use tick::{NoHeading, Output, Status, Tick, TickError};
 
@@ -137,6 +138,8 @@ use field::FieldSample;
 pub struct Diagnostics {
     /// Hard-iron stage.
     pub hard_iron: HardIronStatus,
+    /// Soft-iron stage: the learned `W` ([`SoftIronStatus::applied`]).
+    pub soft_iron: SoftIronStatus,
     /// Heading-bias stage.
     pub yaw_bias: YawBiasStatus,
     /// The yaw from GNSS and the IMU alone.
@@ -167,6 +170,7 @@ pub struct CompassPipeline<const N: usize> {
     earth_field: Option<EarthField>,
     motor: MotorModel<N>,
     hard_iron: HardIronEstimator,
+    soft_iron: SoftIronEstimator,
     /// Motor term of the last compass sample.
     motor_term: f32,
     /// The last accepted tick brought a compass sample.
@@ -271,6 +275,7 @@ impl<const N: usize> CompassPipeline<N> {
             earth_field: None,
             motor: MotorModel::zero(),
             hard_iron: HardIronEstimator::idle(),
+            soft_iron: SoftIronEstimator::idle(),
             motor_term: 0.0,
             last_tick_sampled: false,
             yaw_bias: YawBiasEstimator::idle(),
@@ -407,6 +412,7 @@ impl<const N: usize> CompassPipeline<N> {
         self.declination_fixed = config.declination_rad.is_some();
         self.motor = cal.motor;
         self.hard_iron = HardIronEstimator::new(config.hard_iron)?;
+        self.soft_iron = SoftIronEstimator::new(config.soft_iron)?;
         self.yaw_bias = YawBiasEstimator::new(config.yaw_bias)?;
         #[cfg(feature = "gnss-yaw")]
         {
@@ -485,6 +491,7 @@ impl<const N: usize> CompassPipeline<N> {
             motor_shape: c.motor_shape,
             heading: c.heading,
             hard_iron: *self.hard_iron.config(),
+            soft_iron: *self.soft_iron.config(),
             yaw_bias: *self.yaw_bias.config(),
             #[cfg(feature = "gnss-yaw")]
             gnss_yaw: *self.gnss_yaw.config(),
@@ -502,6 +509,7 @@ impl<const N: usize> CompassPipeline<N> {
     pub fn diagnostics(&self) -> Diagnostics {
         Diagnostics {
             hard_iron: self.hard_iron.status(),
+            soft_iron: self.soft_iron.status(),
             yaw_bias: self.yaw_bias.status(),
             #[cfg(feature = "gnss-yaw")]
             gnss_yaw: self.gnss_yaw.status(),
@@ -576,7 +584,13 @@ impl<const N: usize> CompassPipeline<N> {
         let sampled = tick.field_g.is_some();
         let between = !sampled || self.last_tick_sampled;
         if between && !self.yaw_bias.has_deferred_work() {
-            self.hard_iron.advance();
+            // The soft-iron stage only on ticks the hard-iron stage leaves
+            // free: a pair's three rows and the correction.
+            if self.hard_iron.is_busy() {
+                self.hard_iron.advance();
+            } else if let Some(pair) = self.hard_iron.take_kinematic_pair() {
+                self.soft_iron.learn(&pair);
+            }
         }
         self.last_tick_sampled = sampled;
         #[cfg(feature = "gnss-yaw")]
