@@ -6,6 +6,15 @@
 #   benches/cortex-m/run.sh --breakdown [fast-math]
 #                                        # exact instructions per function of a few steps
 #                                        # (QEMU's exec log: about 4 minutes)
+#   benches/cortex-m/run.sh --size       # .text of the smallest firmware (size-minimal:
+#                                        # new/with_calibration + step + persist), without
+#                                        # and with the Earth-field model, and its largest
+#                                        # symbols
+#
+# Any of these takes `--opt-level LEVEL` first (3, s or z; 3 by default): the
+# release profile's opt-level, everything else (fat LTO, one codegen unit,
+# panic = abort) as in Cargo.toml. Builds go to $CARGO_TARGET_DIR when it is
+# set, else to target/ here.
 #
 # Installs QEMU and the ARM binutils when they are missing (Debian, as root or
 # with sudo). Instructions are not cycles: no pipeline, FPU latency or flash
@@ -13,6 +22,17 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 export CARGO_TERM_COLOR=never
+
+opt_level=3
+if [ "${1:-}" = --opt-level ]; then
+    opt_level=${2:?"--opt-level takes 3, s or z"}
+    shift 2
+fi
+case $opt_level in
+    0 | 1 | 2 | 3 | s | z) ;;
+    *) echo "run.sh: --opt-level $opt_level: not 0-3, s or z" >&2; exit 2 ;;
+esac
+export CARGO_PROFILE_RELEASE_OPT_LEVEL=$opt_level
 
 as_root() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
 
@@ -49,13 +69,36 @@ EOF
 install_tools
 rustup target add thumbv7em-none-eabihf >/dev/null 2>&1 || true
 
-elf_dir=target/thumbv7em-none-eabihf/release
+elf_dir=${CARGO_TARGET_DIR:-target}/thumbv7em-none-eabihf/release
 qemu=(qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic -monitor none -serial none
     -semihosting-config enable=on,target=native -icount shift=0,align=off,sleep=off)
 
 text_bytes() { arm-none-eabi-size -A "$1" | awk '$1 == ".text" { print $2 }'; }
 # Code and its constant tables: what flash holds for it.
 code_bytes() { arm-none-eabi-size -A "$1" | awk '$1 == ".text" || $1 == ".rodata" { n += $2 } END { print n }'; }
+
+if [ "${1:-}" = --size ]; then
+    elf=$elf_dir/size-minimal
+    for features in "" earth-field; do
+        flags=()
+        [ -n "$features" ] && flags=(--features "$features")
+        cargo build --release --quiet "${flags[@]}" --bin size-minimal
+        if [ -z "$features" ]; then
+            without=$(text_bytes "$elf")
+            without_code=$(code_bytes "$elf")
+            echo "== size-minimal (new/with_calibration + step + persist::to_bytes/from_bytes), opt-level $opt_level"
+            printf '%-28s%8d\n' text "$without" "text+rodata" "$without_code"
+            echo "largest symbols (bytes, inlined callees included):"
+            arm-none-eabi-nm -C --size-sort -S "$elf" | awk '$3 ~ /^[tT]$/' | tail -n 15 |
+                while read -r _ size _ name; do printf '%8d  %s\n' $((16#$size)) "$name"; done
+        else
+            echo "== with the Earth-field model (EarthField::at + set_earth_field)"
+            printf '%-28s%8d  (+%d)\n' text "$(text_bytes "$elf")" $(($(text_bytes "$elf") - without)) \
+                "text+rodata" "$(code_bytes "$elf")" $(($(code_bytes "$elf") - without_code))
+        fi
+    done
+    exit 0
+fi
 
 if [ "${1:-}" = --breakdown ]; then
     cargo build --release --quiet --features "breakdown${2:+,$2}" --bin compass-cortex-m-bench
@@ -86,7 +129,7 @@ for features in "" fast-math; do
     without=$(text_bytes "$elf_dir/size-probe")
     without_code=$(code_bytes "$elf_dir/size-probe")
     echo
-    echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), maths: ${features:-default}"
+    echo "== CompassPipeline<6>::step on Cortex-M4F (QEMU mps2-an386, -icount shift=0), opt-level $opt_level, maths: ${features:-default}"
     "${qemu[@]}" -kernel "$elf_dir/compass-cortex-m-bench"
     printf '%-18s%8d%8s  %-17s%s\n' text $((with - without)) "" "<= 12288" \
         "bytes of .text that CompassPipeline::new + step add to a firmware ($with with, $without without: size-probe, down vector)"

@@ -537,7 +537,13 @@ impl HardIronEstimator {
     pub(super) fn apply(&mut self, constrained: bool) {
         // Without a constraint step, the rank-one term is still the zero
         // the inversion left.
-        let x = if constrained { self.solve } else { self.x_free };
+        // A reference, copied once below: a copy to a local here became a
+        // call to `memmove` (1.5 KiB of code linked for it alone).
+        let x = if constrained {
+            &self.solve
+        } else {
+            &self.x_free
+        };
         let cov = |i: usize| self.cov_at(i, i);
         // The offset is applied at the centre `h0`, the flight's typical
         // collective, where it is known best. A motor field the data do not
@@ -550,7 +556,7 @@ impl HardIronEstimator {
         {
             return;
         }
-        self.x = x;
+        self.x.copy_from_slice(x);
         self.sigma = sigma;
         self.motor_sigma = motor_sigma;
         self.update_strength();

@@ -803,6 +803,9 @@ impl YawBiasEstimator {
     /// it comes before that tick's integration.
     /// (`settle_later`: the estimate after the votes waits for
     /// [`Self::settle_votes`], and the verdicts' steps read 0.)
+    /// Out of line: it has two callers, and once a GNSS sample a call costs
+    /// little against the 1.4 KiB of a second copy.
+    #[inline(never)]
     fn vote_on(
         &mut self,
         taken: &TakenSample,
