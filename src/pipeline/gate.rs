@@ -479,7 +479,14 @@ mod tests {
             assert!((nu - a.tan()).abs() < 1e-4, "{deg}: {}", nu);
             let h = |f: Vec3| crate::heading::magnetic_heading(f, &level(), &Default::default());
             let dh = crate::frame::wrap_pi(h(turned).unwrap() - h(b).unwrap());
-            assert!((nu - dh.tan()).abs() < 1e-4);
+            // The heading's own arc tangent is a polynomial good to 1e-4
+            // rad or so: compare angles, not the steep tangent.
+            assert!(
+                (nu.atan() - dh).abs() < 2e-4,
+                "{deg}: {} against {}",
+                nu.atan(),
+                dh
+            );
         }
         // A quarter turn and more: outside any gate.
         for deg in [-170.0f32, -95.0, 100.0] {
