@@ -22,9 +22,9 @@ use std::process::ExitCode;
 
 use console::Say;
 
+use multirotor_compass::experts::motor_fit::{MotorFit, MotorFitConfig, MotorFitReport, SampleUse};
 use multirotor_compass::host::calibration_file;
 use multirotor_compass::host::trace::{Trace, TraceKind, read_trace_file};
-use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig, MotorFitReport, SampleUse};
 
 const USAGE: &str = "usage: fit RAMP.csv CALIBRATION";
 

@@ -39,6 +39,7 @@ use std::process::ExitCode;
 
 use console::Say;
 
+use multirotor_compass::experts::pipeline::{Calibration, Output, Status};
 use multirotor_compass::host::calibration_file;
 use multirotor_compass::host::import::{LogFormat, read_log};
 use multirotor_compass::host::replay::{ReplayRun, replay_run, write_outputs};
@@ -46,7 +47,6 @@ use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
 };
 use multirotor_compass::host::trace::{Trace, read_trace_file};
-use multirotor_compass::pipeline::{Calibration, Output, Status};
 use multirotor_compass::with_motor_count;
 
 fn main() -> ExitCode {

@@ -78,32 +78,39 @@
 //! Body FRD (x forward, y right, z down), navigation NED, aerospace Z-Y-X
 //! Euler angles, heading clockwise from true north in (-pi, pi], field in
 //! gauss (any unit works: every gain is relative to the field strength),
-//! time in `u64` microseconds. See [`frame`].
+//! time in `u64` microseconds. See [`experts::frame`].
 //!
 //! # Modules
 //!
-//! The pipeline's stages, each usable alone:
+//! The crate root is what a firmware names: the pipeline, its tick, output,
+//! status and calibration, [`persist`], the frames' [`Vec3`] and
+//! [`Attitude`], [`GnssVelocity`], the Earth field, the motor model and fit,
+//! and the errors. Each stage on its own is under [`experts`], with the
+//! module docs that derive it:
 //!
-//! - [`motor`]: the per-motor cubic interference model (paper eq. 8–9),
-//!   optionally scaled by the battery voltage; [`motor_fit`] fits it from a
-//!   ground ramp.
-//! - [`hard_iron`]: the in-flight hard-iron estimator (eq. 14–19), with a
-//!   collective motor field learned in flight.
-//! - [`heading`]: the tilt-compensated heading (eq. 3–5, corrected).
-//! - [`yaw_bias`]: the GNSS heading-bias estimator (eq. 22–30, corrected, and
-//!   an accelerometer-versus-GNSS method).
-//! - [`gnss_yaw`]: a yaw from GNSS velocity and the IMU alone (a
+//! - [`experts::motor`]: the per-motor cubic interference model (paper eq.
+//!   8–9), optionally scaled by the battery voltage; [`experts::motor_fit`]
+//!   fits it from a ground ramp.
+//! - [`experts::hard_iron`]: the in-flight hard-iron estimator (eq. 14–19),
+//!   with a collective motor field learned in flight.
+//! - [`experts::soft_iron`]: the soft iron, learned where the flight shows it.
+//! - [`experts::heading`]: the tilt-compensated heading (eq. 3–5, corrected).
+//! - [`experts::yaw_bias`]: the GNSS heading-bias estimator (eq. 22–30,
+//!   corrected, and an accelerometer-versus-GNSS method).
+//! - [`experts::gnss_yaw`]: a yaw from GNSS velocity and the IMU alone (a
 //!   Gaussian-sum filter after ArduPilot's and PX4's `EKFGSF_yaw`), and the
 //!   check of the compass against it.
-//! - [`pipeline`]: [`CompassPipeline`], all of them behind one `step`.
+//! - [`experts::pipeline`]: [`CompassPipeline`], all of them behind one
+//!   `step`, and the gyro gate.
 //!
 //! Around them:
 //!
 //! - [`persist`]: versioned, CRC-32-checked calibration blobs for flash.
-//! - [`earth_field`]: the World Magnetic Model (WMM2020/2025), evaluated
-//!   from the GNSS task, not the IMU interrupt.
-//! - [`frame`]: vectors, attitude, angle wrapping; [`math`]: the scalar
-//!   functions of the per-tick path; [`error`]: the configuration error.
+//! - [`experts::earth_field`]: the World Magnetic Model (WMM2020/2025),
+//!   evaluated from the GNSS task, not the IMU interrupt.
+//! - [`experts::frame`]: vectors, attitude, angle wrapping;
+//!   [`experts::math`]: the scalar functions of the per-tick path;
+//!   [`experts::clock`]: the tick clock.
 #![cfg_attr(
     feature = "std",
     doc = "- [`host`] (feature `std`): trace format, simulator, replay, evaluation, calibration files, log import."
@@ -144,20 +151,15 @@
 #[cfg(feature = "std")]
 extern crate std;
 
-pub mod clock;
-pub mod earth_field;
-pub mod error;
-pub mod frame;
-pub mod gnss_yaw;
-pub mod hard_iron;
-pub mod heading;
-pub mod math;
-pub mod motor;
-pub mod motor_fit;
+mod error;
+pub mod experts;
 pub mod persist;
-pub mod pipeline;
-pub mod soft_iron;
-pub mod yaw_bias;
+
+// The crate's own paths stay `crate::hard_iron` and so on.
+use experts::{
+    clock, earth_field, frame, gnss_yaw, hard_iron, heading, math, motor, motor_fit, pipeline,
+    soft_iron, yaw_bias,
+};
 
 #[cfg(feature = "std")]
 pub mod host;

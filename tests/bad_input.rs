@@ -7,13 +7,13 @@
 //! their calibrations must be equal. Where a bad *optional* input is dropped,
 //! the tick must behave exactly as if that input had been absent.
 
+use multirotor_compass::experts::pipeline::{
+    CompassPipeline, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
+};
+use multirotor_compass::experts::yaw_bias::GnssVelocity;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator, Steering};
-use multirotor_compass::pipeline::{
-    CompassPipeline, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
-};
-use multirotor_compass::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, AttitudeError, Vec3};
 
 const N: usize = 6;
@@ -355,7 +355,7 @@ fn a_long_gap_is_flagged_and_harmless() {
     // moves on, flagged as a gap.
     let (mut p, ticks) = warm();
     let before = p.calibration();
-    let resync = usize::from(multirotor_compass::clock::RESYNC_TICKS);
+    let resync = usize::from(multirotor_compass::experts::clock::RESYNC_TICKS);
     let mut out = p.step(&ticks[0]);
     for (i, t) in ticks[1..=resync].iter().enumerate() {
         let mut t = *t;
@@ -494,7 +494,7 @@ fn shifted(shift: u64, from: usize) -> (usize, f32) {
         }
         let out = p.step(&moved);
         assert_finite(&out, "new time base");
-        if i == from + usize::from(multirotor_compass::clock::RESYNC_TICKS) {
+        if i == from + usize::from(multirotor_compass::experts::clock::RESYNC_TICKS) {
             // Nothing learned is lost (the resync tick may finish a solve).
             let cal = p.calibration();
             let field = before.field_strength_g.expect("learned field strength");
@@ -507,7 +507,7 @@ fn shifted(shift: u64, from: usize) -> (usize, f32) {
         if t.time_us >= t0 + 1_000_000
             && let (Ok(a), Ok(b)) = (out.heading_rad, good.heading_rad)
         {
-            worst = worst.max(multirotor_compass::frame::wrap_pi(a - b).abs());
+            worst = worst.max(multirotor_compass::experts::frame::wrap_pi(a - b).abs());
         }
     }
     (lost, worst.to_degrees())
@@ -528,7 +528,7 @@ fn a_counter_wrap_and_a_driver_restart_cost_a_few_ticks() {
         let (lost, worst) = shifted(shift, 100);
         println!("{what}: {lost} ticks without a heading, then within {worst:.3} deg");
         assert!(
-            lost <= usize::from(multirotor_compass::clock::RESYNC_TICKS) + 1,
+            lost <= usize::from(multirotor_compass::experts::clock::RESYNC_TICKS) + 1,
             "{what}: {lost} ticks lost"
         );
         assert!(worst < 1.0, "{what}: {worst} deg from the control");

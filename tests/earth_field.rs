@@ -3,7 +3,7 @@
 // The published values are quoted as NOAA prints them.
 #![allow(clippy::excessive_precision)]
 
-use multirotor_compass::earth_field::{
+use multirotor_compass::experts::earth_field::{
     CalendarDate, EarthField, EarthFieldError, GeoPosition, SV_STRENGTH_G_PER_YEAR,
 };
 

@@ -15,9 +15,9 @@
 #![cfg(feature = "fast-math")]
 
 use multirotor_compass::Vec3;
-use multirotor_compass::frame::Tilt;
-use multirotor_compass::heading::angle_diff;
-use multirotor_compass::heading::{HeadingConfig, magnetic_heading};
+use multirotor_compass::experts::frame::Tilt;
+use multirotor_compass::experts::heading::angle_diff;
+use multirotor_compass::experts::heading::{HeadingConfig, magnetic_heading};
 
 /// Largest heading error allowed with a down-vector tilt, deg: well inside
 /// the 1-2 deg a calibrated compass is good for.

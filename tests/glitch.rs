@@ -10,11 +10,11 @@
 //! hurt if they got through.
 
 use multirotor_compass::Vec3;
-use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
-use multirotor_compass::host::sim::{Scenario, Steering};
-use multirotor_compass::pipeline::{
+use multirotor_compass::experts::pipeline::{
     Calibration, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
 };
+use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
+use multirotor_compass::host::sim::{Scenario, Steering};
 
 const N: usize = 6;
 const SEEDS: u64 = 20;

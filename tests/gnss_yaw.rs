@@ -1,4 +1,4 @@
-//! The GNSS yaw ([`multirotor_compass::gnss_yaw`]) in the pipeline, on the
+//! The GNSS yaw ([`multirotor_compass::experts::gnss_yaw`]) in the pipeline, on the
 //! simulator: from any heading, in hover, through a velocity glitch, on the
 //! hostile flights, and the compass check on the standard ones.
 //!
@@ -20,10 +20,12 @@
 
 mod common;
 
+use multirotor_compass::experts::pipeline::{
+    CompassPipeline, Output, PipelineConfig, Status, Tick,
+};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator, mul, mul_t, rot};
-use multirotor_compass::pipeline::{CompassPipeline, Output, PipelineConfig, Status, Tick};
 use multirotor_compass::{Calibration, MotorModel};
 
 const N: usize = 6;

@@ -1,4 +1,4 @@
-//! The GNSS yaw ([`multirotor_compass::gnss_yaw`]) on the recorded flights
+//! The GNSS yaw ([`multirotor_compass::experts::gnss_yaw`]) on the recorded flights
 //! beside the crate (`../shared/real-logs`, or `COMPASS_REAL_LOGS`),
 //! replayed as the `replay` example does. Skipped, with a note, when the
 //! folder is absent: those data are not the crate's to ship.
@@ -18,10 +18,10 @@ mod common;
 
 use std::path::PathBuf;
 
-use multirotor_compass::gnss_yaw::GnssYawConfig;
+use multirotor_compass::experts::gnss_yaw::GnssYawConfig;
+use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::replay::{ReplayRun, replay_run_with};
 use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
-use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::with_motor_count;
 
 const FLY_COMMAND: f32 = 0.15;

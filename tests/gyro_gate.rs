@@ -19,10 +19,10 @@
 //! 0.1 s after the field has gone and the compass has recovered: the
 //! learners took nothing in.
 
+use multirotor_compass::experts::motor::MotorModel;
+use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly_with};
 use multirotor_compass::host::sim::Scenario;
-use multirotor_compass::motor::MotorModel;
-use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
 
 const N: usize = 4;
 const SEEDS: u64 = 12;

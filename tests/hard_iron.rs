@@ -5,8 +5,8 @@
 //! are `|s_applied - s| / |B'|`. Run with `--nocapture` to see the figures.
 
 use multirotor_compass::Vec3;
-use multirotor_compass::frame::Tilt;
-use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator, HardIronUpdate};
+use multirotor_compass::experts::frame::Tilt;
+use multirotor_compass::experts::hard_iron::{HardIronConfig, HardIronEstimator, HardIronUpdate};
 use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator};
 
 const MOTOR_COMPENSATION: f32 = 0.95;

@@ -4,8 +4,8 @@
 mod common;
 
 use common::angle_err;
-use multirotor_compass::frame::{Attitude, AttitudeError, Tilt, Vec3};
-use multirotor_compass::heading::{
+use multirotor_compass::experts::frame::{Attitude, AttitudeError, Tilt, Vec3};
+use multirotor_compass::experts::heading::{
     HeadingConfig, HeadingError, angle_diff, magnetic_heading, true_heading,
 };
 use proptest::prelude::*;

@@ -16,10 +16,10 @@
 
 mod common;
 
+use multirotor_compass::experts::pipeline::Calibration;
 use multirotor_compass::host::import::{FlightChoice, ImportOptions, Px4Mag, import_file};
 use multirotor_compass::host::replay::replay;
 use multirotor_compass::host::trace::{Trace, read_trace_file};
-use multirotor_compass::pipeline::Calibration;
 use multirotor_compass::with_motor_count;
 
 /// Shared trace, its raw log, and whether it is a PX4 one.
@@ -373,7 +373,7 @@ fn shared_logs_with_bytes_changed_give_plausible_traces() {
     let Some(dir) = common::real_logs_dir() else {
         return;
     };
-    let big = |v: multirotor_compass::frame::Vec3| v.x.abs().max(v.y.abs()).max(v.z.abs());
+    let big = |v: multirotor_compass::experts::frame::Vec3| v.x.abs().max(v.y.abs()).max(v.z.abs());
     for (_, log) in PAIRS {
         let path = dir.join("raw").join(log);
         let Ok(bytes) = std::fs::read(&path) else {

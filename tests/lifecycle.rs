@@ -1,7 +1,7 @@
 //! The pipeline's life cycle in firmware: idle (all zeros, for a `static`),
 //! started in place, reset in place.
 
-use multirotor_compass::pipeline::{NoHeading, TickError};
+use multirotor_compass::experts::pipeline::{NoHeading, TickError};
 use multirotor_compass::{Attitude, CompassPipeline, MotorModel, PipelineConfig, Tick, Vec3};
 
 const N: usize = 4;

@@ -1303,7 +1303,7 @@ fn flights_from_motor_activity() {
 /// Every row within the physical bounds, in time order, and the whole trace
 /// no longer than `max_span_s`.
 fn assert_plausible(imp: &Imported, max_span_s: f64, what: &str) {
-    let big = |v: multirotor_compass::frame::Vec3| v.x.abs().max(v.y.abs()).max(v.z.abs());
+    let big = |v: multirotor_compass::experts::frame::Vec3| v.x.abs().max(v.y.abs()).max(v.z.abs());
     let rows = &imp.trace.rows;
     let mut last = f64::NEG_INFINITY;
     for r in rows {

@@ -4,12 +4,12 @@
 //! Figures are printed with `cargo test --release --test motor -- --nocapture`.
 
 use multirotor_compass::Vec3;
-use multirotor_compass::host::sim::{Airframe, Scenario, SimTick, Simulator, Vehicle};
-use multirotor_compass::host::trace::TraceRow;
-use multirotor_compass::motor::MotorModel;
-use multirotor_compass::motor_fit::{
+use multirotor_compass::experts::motor::MotorModel;
+use multirotor_compass::experts::motor_fit::{
     FitError, MotorFit, MotorFitConfig, MotorFitReport, Rejection, SampleUse,
 };
+use multirotor_compass::host::sim::{Airframe, Scenario, SimTick, Simulator, Vehicle};
+use multirotor_compass::host::trace::TraceRow;
 
 const HEX: usize = 6;
 

@@ -14,11 +14,11 @@
 //! the learner off; the heading is within 0.93-1.14x of the same vehicle
 //! flown with its ramp fitted.
 
-use multirotor_compass::hard_iron::HardIronConfig;
+use multirotor_compass::experts::hard_iron::HardIronConfig;
+use multirotor_compass::experts::pipeline::{Calibration, CompassPipeline, PipelineConfig};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, Simulator};
-use multirotor_compass::pipeline::{Calibration, CompassPipeline, PipelineConfig};
 use multirotor_compass::{InitError, Parameter, Vec3};
 
 const N: usize = 6;
@@ -222,7 +222,7 @@ fn a_learned_motor_field_is_restored_and_kept_in_hover() {
 
 #[test]
 fn a_motor_shape_beyond_the_accepted_terms_is_refused() {
-    use multirotor_compass::motor::MotorModel;
+    use multirotor_compass::experts::motor::MotorModel;
     for shape in [[20.0, 0.0, 0.0], [4.0, -4.0, 4.0], [f32::NAN, 1.0, 0.0]] {
         let config = PipelineConfig {
             motor_shape: shape,

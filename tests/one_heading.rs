@@ -13,9 +13,9 @@
 //! heading more than 2 deg worse than the raw compass's, and the in-flight
 //! hard-iron correction turns it by at most 1 deg (measured: 0-0.41 deg).
 
+use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig};
 use multirotor_compass::host::evaluate::{FlightRecord, fly_with};
 use multirotor_compass::host::sim::Scenario;
-use multirotor_compass::pipeline::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 const WINDOW_S: f64 = 2.0;
@@ -76,7 +76,12 @@ fn take_off_and_one_heading_do_no_harm() {
             .iter()
             .zip(&rec.stage_error_deg[1])
             .filter_map(|(a, b)| {
-                Some(multirotor_compass::frame::wrap_pi(((*a)? - (*b)?).to_radians() as f32).abs())
+                Some(
+                        multirotor_compass::experts::frame::wrap_pi(
+                            ((*a)? - (*b)?).to_radians() as f32
+                        )
+                        .abs(),
+                    )
             })
             .fold(0.0f32, f32::max)
             .to_degrees();

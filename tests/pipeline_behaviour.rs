@@ -2,11 +2,11 @@
 //! detector, the warm restart from a saved calibration, irregular ticks and
 //! the trig-free attitude forms.
 
-use multirotor_compass::frame::Tilt;
+use multirotor_compass::experts::frame::Tilt;
+use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::evaluate::{fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::{Scenario, Steering};
 use multirotor_compass::persist;
-use multirotor_compass::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::{Attitude, Vec3};
 
 const N: usize = 6;
@@ -31,7 +31,7 @@ fn scenario(seed: u64) -> (Scenario, Calibration<N>) {
 /// disturbance. The right site's model raises no alarm.
 #[test]
 fn a_model_for_the_wrong_site_is_found_out_and_does_no_harm() {
-    use multirotor_compass::earth_field::{CalendarDate, GeoPosition};
+    use multirotor_compass::experts::earth_field::{CalendarDate, GeoPosition};
     let (mut s, cal) = scenario(3);
     let date = CalendarDate {
         year: 2026,
@@ -216,9 +216,10 @@ fn attitude_forms_agree() {
         cr * cp * sy - sr * sp * cy,
     ]);
     let field = Vec3::new(0.2, 0.1, 0.4);
-    let cfg = multirotor_compass::heading::HeadingConfig::default();
+    let cfg = multirotor_compass::experts::heading::HeadingConfig::default();
     let h = |a: Attitude| {
-        multirotor_compass::heading::magnetic_heading(field, &a.tilt().unwrap(), &cfg).unwrap()
+        multirotor_compass::experts::heading::magnetic_heading(field, &a.tilt().unwrap(), &cfg)
+            .unwrap()
     };
     // With `fast-math` the Euler form's sine and cosine and every `atan2`
     // are micromath's (about 1e-3 and 3e-3 rad, see the `math` module).
@@ -239,7 +240,7 @@ fn attitude_forms_agree() {
 #[test]
 fn heading_bias_priors_reach_the_pipeline() {
     use multirotor_compass::CompassPipeline;
-    use multirotor_compass::yaw_bias::YawBiasConfig;
+    use multirotor_compass::experts::yaw_bias::YawBiasConfig;
     let (s, cal) = scenario(5);
     let with = |yaw_bias: YawBiasConfig| PipelineConfig {
         declination_rad: Some(s.env.declination_told_rad),
@@ -277,7 +278,7 @@ fn heading_bias_priors_reach_the_pipeline() {
 /// status says so rather than leaving it silent.
 #[test]
 fn a_blocked_heading_bias_stage_says_so() {
-    use multirotor_compass::yaw_bias::YawBiasSkip;
+    use multirotor_compass::experts::yaw_bias::YawBiasSkip;
     let (s, cal) = scenario(3);
     for (what, expect) in [
         ("absurd accuracy", Some(YawBiasSkip::SpeedAccuracy)),

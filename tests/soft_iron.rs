@@ -1,14 +1,14 @@
-//! Soft iron learned in flight (`multirotor_compass::soft_iron`): towards the
+//! Soft iron learned in flight (`multirotor_compass::experts::soft_iron`): towards the
 //! truth where the flight shows it, nowhere where it does not.
 //!
 //! Measured (`cargo test --release --test soft_iron -- --nocapture`); the
 //! figures are in `docs/accuracy.md`.
 
 use multirotor_compass::SoftIron;
+use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig};
+use multirotor_compass::experts::soft_iron::SoftIronConfig;
 use multirotor_compass::host::evaluate::{FlightRecord, fly_with};
 use multirotor_compass::host::sim::{Scenario, Script, Segment};
-use multirotor_compass::pipeline::{Calibration, PipelineConfig};
-use multirotor_compass::soft_iron::SoftIronConfig;
 
 const N: usize = 6;
 

@@ -9,13 +9,13 @@
 
 mod common;
 
-use multirotor_compass::frame::{Tilt, wrap_pi};
-use multirotor_compass::heading::{HeadingConfig, true_heading};
-use multirotor_compass::host::sim::{Scenario, Script, Segment, Simulator, Steering};
-use multirotor_compass::yaw_bias::{
+use multirotor_compass::experts::frame::{Tilt, wrap_pi};
+use multirotor_compass::experts::heading::{HeadingConfig, true_heading};
+use multirotor_compass::experts::yaw_bias::{
     GnssVelocity, YawBiasConfig, YawBiasEstimator, YawBiasInput, YawBiasSkip, YawBiasStatus,
     course_error, course_rad,
 };
+use multirotor_compass::host::sim::{Scenario, Script, Segment, Simulator, Steering};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 

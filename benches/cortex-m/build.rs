@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator};
-use multirotor_compass::pipeline::Tick;
+use multirotor_compass::experts::pipeline::Tick;
 use multirotor_compass::{Attitude, Vec3};
 
 /// Seed of the simulated flight; any seed gives a representative flight.

@@ -17,10 +17,10 @@
 use core::f32::consts::PI;
 
 use libfuzzer_sys::fuzz_target;
-use multirotor_compass::pipeline::{
+use multirotor_compass::experts::pipeline::{
     Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
 };
-use multirotor_compass::yaw_bias::GnssVelocity;
+use multirotor_compass::experts::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, MotorModel, Vec3};
 
 const N: usize = 6;

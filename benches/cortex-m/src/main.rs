@@ -31,16 +31,16 @@ use cortex_m::peripheral::{SYST, syst::SystClkSource};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use multirotor_compass::Vec3;
-use multirotor_compass::frame::Tilt;
-use multirotor_compass::heading::{HeadingConfig, magnetic_heading};
-use multirotor_compass::motor::MotorModel;
-use multirotor_compass::motor_fit::{MotorFit, MotorFitConfig};
-use multirotor_compass::pipeline::{
+use multirotor_compass::experts::frame::Tilt;
+use multirotor_compass::experts::heading::{HeadingConfig, magnetic_heading};
+use multirotor_compass::experts::motor::MotorModel;
+use multirotor_compass::experts::motor_fit::{MotorFit, MotorFitConfig};
+use multirotor_compass::experts::pipeline::{
     Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
 };
 
-use multirotor_compass::gnss_yaw::GnssYawEstimator;
-use multirotor_compass::yaw_bias::GnssVelocity;
+use multirotor_compass::experts::gnss_yaw::GnssYawEstimator;
+use multirotor_compass::experts::yaw_bias::GnssVelocity;
 
 use flight::{AttitudeAs, Flight};
 
@@ -187,7 +187,7 @@ const SCALAR_REPS: u32 = 32;
 fn sqrt_of(x: f32) -> f32 {
     let mut acc = 0.0;
     for _ in 0..SCALAR_REPS {
-        acc += multirotor_compass::math::sqrt(black_box(x));
+        acc += multirotor_compass::experts::math::sqrt(black_box(x));
     }
     acc
 }
@@ -196,7 +196,7 @@ fn sqrt_of(x: f32) -> f32 {
 fn atan2_of(y: f32, x: f32) -> f32 {
     let mut acc = 0.0;
     for _ in 0..SCALAR_REPS {
-        acc += multirotor_compass::math::atan2(black_box(y), black_box(x));
+        acc += multirotor_compass::experts::math::atan2(black_box(y), black_box(x));
     }
     acc
 }
@@ -469,8 +469,8 @@ fn run() {
     );
     {
         use core::mem::size_of;
-        use multirotor_compass::hard_iron::{HardIronConfig, HardIronEstimator};
-        use multirotor_compass::yaw_bias::{YawBiasConfig, YawBiasEstimator};
+        use multirotor_compass::experts::hard_iron::{HardIronConfig, HardIronEstimator};
+        use multirotor_compass::experts::yaw_bias::{YawBiasConfig, YawBiasEstimator};
         hprintln!(
             "  state parts (bytes): PipelineConfig {} (HardIronConfig {}, YawBiasConfig {}), MotorModel<6> {}, HardIronEstimator {}, YawBiasEstimator {}, GnssYawEstimator {}",
             size_of::<PipelineConfig>(),
@@ -674,7 +674,7 @@ mod marks {
 }
 
 /// Ticks after a block's tick that are bracketed: those that carry its
-/// solve ([`multirotor_compass::hard_iron::HardIronEstimator::advance`]).
+/// solve ([`multirotor_compass::experts::hard_iron::HardIronEstimator::advance`]).
 #[cfg(feature = "breakdown")]
 const AFTER_BLOCK: u8 = 20;
 
@@ -734,7 +734,7 @@ fn run() {
             && tick.gnss.is_none()
             && !step(&mut p.clone(), &tick)
                 .status
-                .contains(multirotor_compass::pipeline::Status::HARD_IRON_LEARNED);
+                .contains(multirotor_compass::experts::pipeline::Status::HARD_IRON_LEARNED);
         let pick_gnss = warm && !gnss && tick.gnss.is_some();
         let pick_block = warm
             && !block
@@ -743,7 +743,7 @@ fn run() {
             && !pick_gnss
             && step(&mut p.clone(), &tick)
                 .status
-                .contains(multirotor_compass::pipeline::Status::HARD_IRON_LEARNED);
+                .contains(multirotor_compass::experts::pipeline::Status::HARD_IRON_LEARNED);
         if (pick_typical || pick_gnss)
             && let Some(te) = as_euler
         {

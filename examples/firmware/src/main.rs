@@ -295,8 +295,8 @@ mod board {
     use core::hint::black_box;
 
     use cortex_m::interrupt::{self, Mutex};
-    use multirotor_compass::motor_fit::MotorFitConfig;
-    use multirotor_compass::yaw_bias::GnssVelocity;
+    use multirotor_compass::experts::motor_fit::MotorFitConfig;
+    use multirotor_compass::experts::yaw_bias::GnssVelocity;
     use multirotor_compass::{Attitude, Vec3};
 
     use super::{BLOB_LEN, N};
@@ -375,7 +375,7 @@ mod board {
     }
 
     /// Hands the heading (`None`: no trustworthy heading) and flags to navigation.
-    pub fn to_navigation(heading_rad: Option<f32>, status: multirotor_compass::pipeline::Status) {
+    pub fn to_navigation(heading_rad: Option<f32>, status: multirotor_compass::experts::pipeline::Status) {
         black_box((heading_rad, status));
     }
 

@@ -27,8 +27,8 @@ fn main() -> ! {
     let mut seen = 0u32;
     #[cfg(not(feature = "baseline"))]
     {
-        use multirotor_compass::motor::MotorModel;
-        use multirotor_compass::pipeline::{CompassPipeline, PipelineConfig};
+        use multirotor_compass::experts::motor::MotorModel;
+        use multirotor_compass::experts::pipeline::{CompassPipeline, PipelineConfig};
         let config = PipelineConfig {
             declination_rad: Some(flight::DECLINATION_RAD),
             ..PipelineConfig::default()

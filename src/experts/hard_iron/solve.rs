@@ -668,7 +668,7 @@ pub(super) mod tests {
 
     /// Runs a spread solve from `solve` to the solution's step (no
     /// inclination prior: the constraint steps add nothing).
-    pub(in crate::hard_iron) fn run_solve(est: &mut HardIronEstimator) {
+    pub(in crate::experts::hard_iron) fn run_solve(est: &mut HardIronEstimator) {
         est.pending = Pending::Factor(0);
         while !matches!(est.pending, Pending::Idle | Pending::Constrain(_)) {
             est.advance();
@@ -676,7 +676,7 @@ pub(super) mod tests {
     }
 
     /// A symmetric positive definite matrix: `scale (A A^T + I)`.
-    pub(in crate::hard_iron) fn spd_matrix(scale: f32) -> [[f32; DIM]; DIM] {
+    pub(in crate::experts::hard_iron) fn spd_matrix(scale: f32) -> [[f32; DIM]; DIM] {
         let a: [[f32; DIM]; DIM] = core::array::from_fn(|i| {
             core::array::from_fn(|j| ((i * 7 + j * 3) % 5) as f32 * 0.3 - 0.5)
         });
