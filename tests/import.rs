@@ -16,7 +16,7 @@
 
 mod common;
 
-use multirotor_compass::experts::pipeline::Calibration;
+use multirotor_compass::Calibration;
 use multirotor_compass::host::import::{FlightChoice, ImportOptions, Px4Mag, import_file};
 use multirotor_compass::host::replay::replay;
 use multirotor_compass::host::trace::{Trace, read_trace_file};

@@ -13,10 +13,10 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::PathBuf;
 
+use multirotor_compass::Tick;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator};
-use multirotor_compass::experts::pipeline::Tick;
 use multirotor_compass::{Attitude, Vec3};
 
 /// Seed of the simulated flight; any seed gives a representative flight.

@@ -1,7 +1,7 @@
 //! The simulated flight and ground ramp that `build.rs` embedded, decoded
 //! into the pipeline's ticks (outside any timed region).
 
-use multirotor_compass::experts::pipeline::Tick;
+use multirotor_compass::Tick;
 use multirotor_compass::experts::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, Vec3};
 

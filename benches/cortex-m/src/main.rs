@@ -734,7 +734,7 @@ fn run() {
             && tick.gnss.is_none()
             && !step(&mut p.clone(), &tick)
                 .status
-                .contains(multirotor_compass::experts::pipeline::Status::HARD_IRON_LEARNED);
+                .contains(multirotor_compass::Status::HARD_IRON_LEARNED);
         let pick_gnss = warm && !gnss && tick.gnss.is_some();
         let pick_block = warm
             && !block
@@ -743,7 +743,7 @@ fn run() {
             && !pick_gnss
             && step(&mut p.clone(), &tick)
                 .status
-                .contains(multirotor_compass::experts::pipeline::Status::HARD_IRON_LEARNED);
+                .contains(multirotor_compass::Status::HARD_IRON_LEARNED);
         if (pick_typical || pick_gnss)
             && let Some(te) = as_euler
         {

@@ -375,7 +375,7 @@ mod board {
     }
 
     /// Hands the heading (`None`: no trustworthy heading) and flags to navigation.
-    pub fn to_navigation(heading_rad: Option<f32>, status: multirotor_compass::experts::pipeline::Status) {
+    pub fn to_navigation(heading_rad: Option<f32>, status: multirotor_compass::Status) {
         black_box((heading_rad, status));
     }
 
