@@ -480,9 +480,16 @@ mod tests {
             let h = |f: Vec3| crate::heading::magnetic_heading(f, &level(), &Default::default());
             let dh = crate::frame::wrap_pi(h(turned).unwrap() - h(b).unwrap());
             // The heading's own arc tangent is a polynomial good to 1e-4
-            // rad or so: compare angles, not the steep tangent.
+            // rad or so (micromath's, under fast-math, to about 5e-3, and
+            // the change is the difference of two): compare angles, not the
+            // steep tangent.
+            let tol = if cfg!(feature = "fast-math") {
+                1e-2
+            } else {
+                2e-4
+            };
             assert!(
-                (nu.atan() - dh).abs() < 2e-4,
+                (nu.atan() - dh).abs() < tol,
                 "{deg}: {} against {}",
                 nu.atan(),
                 dh
