@@ -21,7 +21,7 @@ use multirotor_compass::pipeline::{
     Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
 };
 use multirotor_compass::yaw_bias::GnssVelocity;
-use multirotor_compass::{Attitude, MotorModel, Vec3};
+use multirotor_compass::{Attitude, MotorModel, SoftIron, Vec3};
 
 const N: usize = 6;
 const MAX_TICKS: usize = 4096;
@@ -102,6 +102,18 @@ impl Bytes<'_> {
                 Some(self.f32(-1.2, 1.2)?)
             } else {
                 None
+            },
+            soft_iron: if flags & 32 != 0 {
+                SoftIron {
+                    xx: self.f32(0.8, 1.2)?,
+                    yy: self.f32(0.8, 1.2)?,
+                    zz: self.f32(0.8, 1.2)?,
+                    xy: self.f32(-0.2, 0.2)?,
+                    xz: self.f32(-0.2, 0.2)?,
+                    yz: self.f32(-0.2, 0.2)?,
+                }
+            } else {
+                SoftIron::IDENTITY
             },
         })
     }
