@@ -17,11 +17,10 @@
 use core::f32::consts::PI;
 
 use libfuzzer_sys::fuzz_target;
-use multirotor_compass::experts::pipeline::{
-    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
+use multirotor_compass::{
+    Attitude, Calibration, CompassPipeline, GnssVelocity, MotorModel, Output, PipelineConfig,
+    SoftIron, Status, Tick, Vec3,
 };
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
-use multirotor_compass::{Attitude, MotorModel, Vec3};
 
 const N: usize = 6;
 const MAX_TICKS: usize = 4096;
@@ -102,6 +101,18 @@ impl Bytes<'_> {
                 Some(self.f32(-1.2, 1.2)?)
             } else {
                 None
+            },
+            soft_iron: if flags & 32 != 0 {
+                SoftIron {
+                    xx: self.f32(0.8, 1.2)?,
+                    yy: self.f32(0.8, 1.2)?,
+                    zz: self.f32(0.8, 1.2)?,
+                    xy: self.f32(-0.2, 0.2)?,
+                    xz: self.f32(-0.2, 0.2)?,
+                    yz: self.f32(-0.2, 0.2)?,
+                }
+            } else {
+                SoftIron::IDENTITY
             },
         })
     }
