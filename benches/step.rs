@@ -37,11 +37,11 @@ use multirotor_compass::experts::hard_iron::{HardIronConfig, HardIronEstimator};
 use multirotor_compass::experts::heading::{HeadingConfig, magnetic_heading};
 use multirotor_compass::experts::motor::MotorModel;
 use multirotor_compass::experts::motor_fit::{MotorFit, MotorFitConfig};
-use multirotor_compass::experts::pipeline::{CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::experts::yaw_bias::{GnssVelocity, YawBiasEstimator, YawBiasInput};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator};
+use multirotor_compass::{CompassPipeline, PipelineConfig, Tick};
 
 /// One tick's inputs to the GNSS yaw: interval, gyro, specific force, tilt, GNSS.
 type GnssYawIn = (f32, Vec3, Vec3, Tilt, Option<GnssVelocity>);

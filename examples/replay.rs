@@ -39,7 +39,6 @@ use std::process::ExitCode;
 
 use console::Say;
 
-use multirotor_compass::experts::pipeline::{Calibration, Output, Status};
 use multirotor_compass::host::calibration_file;
 use multirotor_compass::host::import::{LogFormat, read_log};
 use multirotor_compass::host::replay::{ReplayRun, replay_run, write_outputs};
@@ -48,6 +47,7 @@ use multirotor_compass::host::report::{
 };
 use multirotor_compass::host::trace::{Trace, read_trace_file};
 use multirotor_compass::with_motor_count;
+use multirotor_compass::{Calibration, Output, Status};
 
 fn main() -> ExitCode {
     console::run_tool("replay", tool)

@@ -7,14 +7,14 @@
 //! their calibrations must be equal. Where a bad *optional* input is dropped,
 //! the tick must behave exactly as if that input had been absent.
 
-use multirotor_compass::experts::pipeline::{
-    CompassPipeline, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
-};
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
+use multirotor_compass::GnssVelocity;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator, Steering};
 use multirotor_compass::{Attitude, AttitudeError, Vec3};
+use multirotor_compass::{
+    CompassPipeline, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
+};
 
 const N: usize = 6;
 

@@ -10,11 +10,9 @@
 //! hurt if they got through.
 
 use multirotor_compass::Vec3;
-use multirotor_compass::experts::pipeline::{
-    Calibration, NoHeading, Output, PipelineConfig, Status, Tick, TickError,
-};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::{Scenario, Steering};
+use multirotor_compass::{Calibration, NoHeading, Output, PipelineConfig, Status, Tick, TickError};
 
 const N: usize = 6;
 const SEEDS: u64 = 20;

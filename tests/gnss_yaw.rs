@@ -20,13 +20,11 @@
 
 mod common;
 
-use multirotor_compass::experts::pipeline::{
-    CompassPipeline, Output, PipelineConfig, Status, Tick,
-};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator, mul, mul_t, rot};
 use multirotor_compass::{Calibration, MotorModel};
+use multirotor_compass::{CompassPipeline, Output, PipelineConfig, Status, Tick};
 
 const N: usize = 6;
 /// Once first trustworthy, the share of rows with a GNSS yaw (all, measured).

@@ -19,10 +19,10 @@ mod common;
 use std::path::PathBuf;
 
 use multirotor_compass::experts::gnss_yaw::GnssYawConfig;
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::replay::{ReplayRun, replay_run_with};
 use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
 use multirotor_compass::with_motor_count;
+use multirotor_compass::{Calibration, PipelineConfig, Status};
 
 const FLY_COMMAND: f32 = 0.15;
 /// Flights that reach this GNSS speed (m/s) somewhere are held to the bound.

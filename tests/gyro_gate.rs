@@ -20,9 +20,9 @@
 //! learners took nothing in.
 
 use multirotor_compass::experts::motor::MotorModel;
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly_with};
 use multirotor_compass::host::sim::Scenario;
+use multirotor_compass::{Calibration, PipelineConfig, Status};
 
 const N: usize = 4;
 const SEEDS: u64 = 12;

@@ -17,9 +17,9 @@
 //! Beside them, the recorded flights (`docs/real-flights.md`): 2.2–9.9 deg
 //! with no ground calibration on the seven that have one.
 
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::Scenario;
+use multirotor_compass::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 const SEEDS: u64 = 10;

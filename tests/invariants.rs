@@ -14,13 +14,11 @@ use core::f32::consts::{FRAC_PI_2, PI};
 use std::cell::Cell;
 
 use crc::{CRC_32_ISO_HDLC, Crc};
+use multirotor_compass::GnssVelocity;
 use multirotor_compass::experts::frame::wrap_pi;
-use multirotor_compass::experts::pipeline::{
-    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
-};
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
 use multirotor_compass::persist::{self, MAGIC, VERSION, blob_len};
 use multirotor_compass::{Attitude, MotorModel, Vec3};
+use multirotor_compass::{Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick};
 use proptest::prelude::*;
 use proptest::test_runner::{RngAlgorithm, TestRng, TestRunner};
 

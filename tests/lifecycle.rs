@@ -1,8 +1,8 @@
 //! The pipeline's life cycle in firmware: idle (all zeros, for a `static`),
 //! started in place, reset in place.
 
-use multirotor_compass::experts::pipeline::{NoHeading, TickError};
 use multirotor_compass::{Attitude, CompassPipeline, MotorModel, PipelineConfig, Tick, Vec3};
+use multirotor_compass::{NoHeading, TickError};
 
 const N: usize = 4;
 

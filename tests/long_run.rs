@@ -21,14 +21,14 @@ mod common;
 
 use std::time::Instant;
 
-use multirotor_compass::experts::pipeline::{
-    Calibration, CompassPipeline, Diagnostics, Output, PipelineConfig, Status, Tick,
-};
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
+use multirotor_compass::GnssVelocity;
 use multirotor_compass::host::evaluate::{fit_motor_model, fly, fly_with};
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Rng, Scenario, Script, Segment, Simulator, Steering};
 use multirotor_compass::{Attitude, Vec3};
+use multirotor_compass::{
+    Calibration, CompassPipeline, Diagnostics, Output, PipelineConfig, Status, Tick,
+};
 
 const N: usize = 6;
 const HOUR_S: f64 = 3600.0;

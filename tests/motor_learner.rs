@@ -15,10 +15,10 @@
 //! flown with its ramp fitted.
 
 use multirotor_compass::experts::hard_iron::HardIronConfig;
-use multirotor_compass::experts::pipeline::{Calibration, CompassPipeline, PipelineConfig};
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, Simulator};
+use multirotor_compass::{Calibration, CompassPipeline, PipelineConfig};
 use multirotor_compass::{InitError, Parameter, Vec3};
 
 const N: usize = 6;

@@ -13,9 +13,9 @@
 //! heading more than 2 deg worse than the raw compass's, and the in-flight
 //! hard-iron correction turns it by at most 1 deg (measured: 0-0.41 deg).
 
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig};
 use multirotor_compass::host::evaluate::{FlightRecord, fly_with};
 use multirotor_compass::host::sim::Scenario;
+use multirotor_compass::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 const WINDOW_S: f64 = 2.0;

@@ -10,13 +10,13 @@ mod common;
 
 use crc::{CRC_32_ISO_HDLC, Crc};
 use multirotor_compass::experts::motor::MotorModel;
-use multirotor_compass::experts::pipeline::{Calibration, CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Rng, Scenario, SimTick, Simulator, Steering};
 use multirotor_compass::persist::{
     self, MAGIC, MAX_LEN, PersistError, VERSION, blob_len, from_bytes, to_bytes, to_heapless,
 };
+use multirotor_compass::{Calibration, CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::{CalibrationField, SoftIron, Vec3};
 
 const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);

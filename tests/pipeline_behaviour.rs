@@ -3,11 +3,11 @@
 //! the trig-free attitude forms.
 
 use multirotor_compass::experts::frame::Tilt;
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig, Status};
 use multirotor_compass::host::evaluate::{fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::{Scenario, Steering};
 use multirotor_compass::persist;
 use multirotor_compass::{Attitude, Vec3};
+use multirotor_compass::{Calibration, PipelineConfig, Status};
 
 const N: usize = 6;
 

@@ -12,10 +12,10 @@
 mod common;
 
 use multirotor_compass::experts::motor::MotorModel;
-use multirotor_compass::experts::pipeline::{CompassPipeline, NoHeading, PipelineConfig};
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Simulator};
+use multirotor_compass::{CompassPipeline, NoHeading, PipelineConfig};
 
 const N: usize = 6;
 const IMU_HZ: f32 = 400.0;

@@ -16,10 +16,10 @@ mod common;
 
 use std::path::PathBuf;
 
-use multirotor_compass::experts::pipeline::{Calibration, Output};
 use multirotor_compass::host::replay::{ReplayRun, replay_run};
 use multirotor_compass::host::report::compass_heading;
 use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
+use multirotor_compass::{Calibration, Output};
 use multirotor_compass::{Vec3, with_motor_count};
 
 const FLY_COMMAND: f32 = 0.15;

@@ -5,10 +5,10 @@
 //! figures are in `docs/accuracy.md`.
 
 use multirotor_compass::SoftIron;
-use multirotor_compass::experts::pipeline::{Calibration, PipelineConfig};
 use multirotor_compass::experts::soft_iron::SoftIronConfig;
 use multirotor_compass::host::evaluate::{FlightRecord, fly_with};
 use multirotor_compass::host::sim::{Scenario, Script, Segment};
+use multirotor_compass::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 

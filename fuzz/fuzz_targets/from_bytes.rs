@@ -13,9 +13,9 @@ use core::f32::consts::PI;
 
 use crc::{CRC_32_ISO_HDLC, Crc};
 use libfuzzer_sys::fuzz_target;
-use multirotor_compass::experts::pipeline::{CompassPipeline, PipelineConfig, Tick};
 use multirotor_compass::persist::{self, MAGIC, VERSION, blob_len};
 use multirotor_compass::{Attitude, Vec3};
+use multirotor_compass::{CompassPipeline, PipelineConfig, Tick};
 
 const N: usize = 6;
 const LEN: usize = blob_len(N);

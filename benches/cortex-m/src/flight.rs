@@ -1,8 +1,8 @@
 //! The simulated flight and ground ramp that `build.rs` embedded, decoded
 //! into the pipeline's ticks (outside any timed region).
 
+use multirotor_compass::GnssVelocity;
 use multirotor_compass::Tick;
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
 use multirotor_compass::{Attitude, Vec3};
 
 use crate::record::{self, MOTORS};

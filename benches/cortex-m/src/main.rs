@@ -35,12 +35,10 @@ use multirotor_compass::experts::frame::Tilt;
 use multirotor_compass::experts::heading::{HeadingConfig, magnetic_heading};
 use multirotor_compass::experts::motor::MotorModel;
 use multirotor_compass::experts::motor_fit::{MotorFit, MotorFitConfig};
-use multirotor_compass::experts::pipeline::{
-    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
-};
+use multirotor_compass::{Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick};
 
+use multirotor_compass::GnssVelocity;
 use multirotor_compass::experts::gnss_yaw::GnssYawEstimator;
-use multirotor_compass::experts::yaw_bias::GnssVelocity;
 
 use flight::{AttitudeAs, Flight};
 

@@ -295,8 +295,8 @@ mod board {
     use core::hint::black_box;
 
     use cortex_m::interrupt::{self, Mutex};
+    use multirotor_compass::GnssVelocity;
     use multirotor_compass::experts::motor_fit::MotorFitConfig;
-    use multirotor_compass::experts::yaw_bias::GnssVelocity;
     use multirotor_compass::{Attitude, Vec3};
 
     use super::{BLOB_LEN, N};

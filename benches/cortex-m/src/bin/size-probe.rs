@@ -28,7 +28,7 @@ fn main() -> ! {
     #[cfg(not(feature = "baseline"))]
     {
         use multirotor_compass::experts::motor::MotorModel;
-        use multirotor_compass::experts::pipeline::{CompassPipeline, PipelineConfig};
+        use multirotor_compass::{CompassPipeline, PipelineConfig};
         let config = PipelineConfig {
             declination_rad: Some(flight::DECLINATION_RAD),
             ..PipelineConfig::default()
