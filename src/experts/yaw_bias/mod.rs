@@ -24,7 +24,7 @@
 //!
 //! The two methods, the latency, the estimate with its prior, and the GNSS
 //! samples are summed up below; the derivation, gates and measurements of
-//! each are in the docs of its own file under `src/yaw_bias/`, beside its
+//! each are in the docs of its own file under `src/experts/yaw_bias/`, beside its
 //! code.
 //!
 //! # Course method (paper eq. 23–30)
