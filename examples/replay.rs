@@ -46,8 +46,8 @@ use multirotor_compass::host::report::{
     FLYING_COMMAND, HardIronComparison, HeadingErrors, all_stats, flying_stats,
 };
 use multirotor_compass::host::trace::{Trace, read_trace_file};
-use multirotor_compass::pipeline::{Calibration, Output, Status};
 use multirotor_compass::with_motor_count;
+use multirotor_compass::{Calibration, Output, Status};
 
 fn main() -> ExitCode {
     console::run_tool("replay", tool)

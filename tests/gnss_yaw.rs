@@ -1,4 +1,4 @@
-//! The GNSS yaw ([`multirotor_compass::gnss_yaw`]) in the pipeline, on the
+//! The GNSS yaw ([`multirotor_compass::experts::gnss_yaw`]) in the pipeline, on the
 //! simulator: from any heading, in hover, through a velocity glitch, on the
 //! hostile flights, and the compass check on the standard ones.
 //!
@@ -23,8 +23,8 @@ mod common;
 use multirotor_compass::host::evaluate::fit_motor_model;
 use multirotor_compass::host::replay::{TimeBase, tick_from_row};
 use multirotor_compass::host::sim::{Scenario, Script, SimTick, Simulator, mul, mul_t, rot};
-use multirotor_compass::pipeline::{CompassPipeline, Output, PipelineConfig, Status, Tick};
 use multirotor_compass::{Calibration, MotorModel};
+use multirotor_compass::{CompassPipeline, Output, PipelineConfig, Status, Tick};
 
 const N: usize = 6;
 /// Once first trustworthy, the share of rows with a GNSS yaw (all, measured).

@@ -19,7 +19,7 @@
 
 use multirotor_compass::host::evaluate::{FlightRecord, fit_motor_model, fly, fly_with};
 use multirotor_compass::host::sim::Scenario;
-use multirotor_compass::pipeline::{Calibration, PipelineConfig};
+use multirotor_compass::{Calibration, PipelineConfig};
 
 const N: usize = 6;
 const SEEDS: u64 = 10;

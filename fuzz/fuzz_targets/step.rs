@@ -17,11 +17,10 @@
 use core::f32::consts::PI;
 
 use libfuzzer_sys::fuzz_target;
-use multirotor_compass::pipeline::{
-    Calibration, CompassPipeline, Output, PipelineConfig, Status, Tick,
+use multirotor_compass::{
+    Attitude, Calibration, CompassPipeline, GnssVelocity, MotorModel, Output, PipelineConfig,
+    SoftIron, Status, Tick, Vec3,
 };
-use multirotor_compass::yaw_bias::GnssVelocity;
-use multirotor_compass::{Attitude, MotorModel, SoftIron, Vec3};
 
 const N: usize = 6;
 const MAX_TICKS: usize = 4096;
