@@ -12,6 +12,10 @@
 //! and its coverage (the share where it is given at all). Where the
 //! compass check raised [`Status::COMPASS_INCONSISTENT`] is listed too.
 //!
+//! Where a log records the autopilot's own GNSS yaw (PX4's
+//! `yaw_estimator_status`, imported as the trace column `ref_yaw_gsf`), the
+//! crate's is compared with it on the same rows.
+//!
 //! Run with `--nocapture` for the table.
 
 mod common;
@@ -19,6 +23,7 @@ mod common;
 use std::path::PathBuf;
 
 use multirotor_compass::experts::gnss_yaw::GnssYawConfig;
+use multirotor_compass::host::import::{ImportOptions, Px4Mag, import_file};
 use multirotor_compass::host::replay::{ReplayRun, replay_run_with};
 use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
 use multirotor_compass::with_motor_count;
@@ -310,6 +315,93 @@ fn the_gnss_yaw_follows_the_autopilots_yaw_on_the_fast_recorded_flights() {
 }
 
 /// The tuning sweep behind the defaults (`--ignored --nocapture`).
+/// The raw PX4 logs whose EKF2 logged its Gaussian-sum yaw
+/// (`yaw_estimator_status`), in `raw/` beside the traces.
+const LOGS_WITH_GSF: [&str; 2] = [
+    "fsyr-h_log_61_2024-2-6-16-27-02.ulg",
+    "fsyr-h_log_123_2024-3-1-14-47-02.ulg",
+];
+
+/// The crate's GNSS yaw against the autopilot's own, on the rows where both
+/// are given: imported from the raw log (as the shared traces were, from
+/// `vehicle_magnetometer`), replayed, and compared with the autopilot's
+/// yaw. The crate's may not be further from the autopilot's attitude yaw
+/// than the autopilot's own GNSS yaw is (plus 1 deg): the same evidence,
+/// and the autopilot's estimator is the bar.
+#[test]
+fn the_autopilots_own_gnss_yaw_where_logged() {
+    let Some(dir) = common::real_logs_dir() else {
+        return;
+    };
+    let opts = ImportOptions {
+        px4_mag: Px4Mag::Calibrated,
+        ..ImportOptions::default()
+    };
+    let mut seen = 0;
+    for log in LOGS_WITH_GSF {
+        let path = dir.join("raw").join(log);
+        if !path.is_file() {
+            eprintln!("note: {log} missing, skipped");
+            continue;
+        }
+        let trace = import_file(&path, &opts).unwrap_or_else(|e| panic!("{log}: {e}"));
+        let given: Vec<f32> = trace
+            .rows
+            .iter()
+            .filter_map(|r| r.ref_yaw_gsf_rad)
+            .collect();
+        assert!(
+            given.len() * 2 >= trace.rows.len(),
+            "{log}: the autopilot's GNSS yaw on {} of {} rows",
+            given.len(),
+            trace.rows.len()
+        );
+        assert!(
+            given
+                .iter()
+                .all(|y| y.is_finite() && y.abs() <= core::f32::consts::PI)
+        );
+        let run = replayed(&trace, PipelineConfig::DEFAULT);
+        let (mut crate_ref, mut autopilot_ref, mut between) = (Vec::new(), Vec::new(), Vec::new());
+        for (row, out) in trace.rows.iter().zip(&run.outputs) {
+            let (Some(ours), Some(theirs), Some(reference)) =
+                (out.gnss_yaw_rad, row.ref_yaw_gsf_rad, row.ref_yaw_rad)
+            else {
+                continue;
+            };
+            let (ours, theirs, reference) = (ours as f64, theirs as f64, reference as f64);
+            crate_ref.push(common::angle_err(ours, reference).to_degrees());
+            autopilot_ref.push(common::angle_err(theirs, reference).to_degrees());
+            between.push(common::angle_err(ours, theirs).to_degrees());
+        }
+        let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
+        let within = between.iter().filter(|e| e.abs() <= 10.0).count();
+        println!(
+            "{log}: {} rows with both: crate - autopilot's GNSS yaw RMS {:.1} deg ({within} within 10 deg); \
+             against the attitude's yaw: crate {:.1}, autopilot's GNSS yaw {:.1} deg",
+            between.len(),
+            rms(&between),
+            rms(&crate_ref),
+            rms(&autopilot_ref)
+        );
+        assert!(
+            between.len() >= 20,
+            "{log}: {} rows with both",
+            between.len()
+        );
+        assert!(
+            rms(&crate_ref) <= rms(&autopilot_ref) + 1.0,
+            "{log}: crate {:.1} deg, the autopilot's own {:.1} deg",
+            rms(&crate_ref),
+            rms(&autopilot_ref)
+        );
+        seen += 1;
+    }
+    if seen == 0 {
+        eprintln!("note: no PX4 log with yaw_estimator_status found");
+    }
+}
+
 #[test]
 #[ignore]
 fn sweep() {

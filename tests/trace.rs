@@ -80,6 +80,7 @@ fn full_trace() -> Trace {
                 alt_m: (i % 4 == 0).then(|| 584.25 + at(i)),
                 ap_mag_g: (i % 3 == 2).then(|| v(5)),
                 armed: (i > 2).then_some(i % 11 != 0),
+                ref_yaw_gsf_rad: (i % 5 != 2).then(|| at(i + 9)),
             }
         })
         .collect();
@@ -161,7 +162,7 @@ fn writer_header_and_metadata() {
              m1,m2,m3,m4,m5,m6,gnss,vel_n,vel_e,vel_d,fwd_only,supply_v,true_yaw,\
              true_hard_iron_x,true_hard_iron_y,true_hard_iron_z,\
              true_motor_x,true_motor_y,true_motor_z,ref_yaw,\
-             lat_deg,lon_deg,alt_m,ap_mag_x,ap_mag_y,ap_mag_z,armed"
+             lat_deg,lon_deg,alt_m,ap_mag_x,ap_mag_y,ap_mag_z,armed,ref_yaw_gsf"
         )
     );
     assert_eq!(lines.count(), 40);

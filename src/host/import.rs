@@ -27,6 +27,7 @@
 //! | `m1..mN` | latest `RCOU` (`C1..C14` from 3.4, `Ch1..Ch12` on 3.3, `Chan1..Chan8` on 3.2), `(pwm - min) / (max - min)` clipped to 0..1, with `MOT_PWM_MIN/MAX` when both are set, else `RC3_MIN/MAX`; motor K on the output whose `SERVOn_FUNCTION` is motor K (3.5 and later), else output K | latest `actuator_motors` (`control[]`, `NaN` = stopped = 0), or `actuator_outputs` (`output[]`) with `PWM_MAIN_MINn/MAXn` |
 //! | `gnss`, `vel_*`, `lat_deg`, `lon_deg`, `alt_m` | first `GPS` (`I = 0` on 4.1 and later) with `Status >= 3`: north and east from `Spd` and `GCrs`, down `VZ`; `Lat`, `Lng`, MSL `Alt` | `vehicle_gps_position` (or `sensor_gps`) with `fix_type >= 3`: `vel_n_m_s`…; `lat`/`lon`/`alt` (1e-7 deg, mm) or, from 1.15, `latitude_deg`/`longitude_deg`/`altitude_msl_m` |
 //! | `armed` | `EV` 10 (armed) / 11 (disarmed), or `ARM` (`ArmState`) | `actuator_armed.armed`, else `vehicle_status.arming_state` (2 = armed) |
+//! | `ref_yaw_gsf` | not read (`XKY0`, ArduPilot 4.1 and later, is not in the logs this importer is tested on) | latest `yaw_estimator_status.yaw_composite` at or before the row, up to 1 s old, empty where `yaw_composite_valid` is 0 (where that field is not logged: where `yaw_variance` is above (15 deg)^2); the column only when the topic is logged |
 //! | `declination_rad` | `COMPASS_DEC` | `EKF2_MAG_DECL` (or `ATT_MAG_DECL`) |
 //! | `date` | GPS week and time of week (`GWk`/`GMS`, on 3.2 `Week`/`TimeMS`), less the leap seconds | `time_utc_usec` of the first fix |
 //!
@@ -405,6 +406,9 @@ pub(crate) struct Streams {
     pub motors: Vec<Timed<Vec<f32>>>,
     pub gnss: Vec<Timed<GnssSample>>,
     pub armed: Vec<Timed<bool>>,
+    /// The recording autopilot's own GNSS yaw estimate (its Gaussian-sum
+    /// filter's composite yaw, rad), `None` where it said it was not valid.
+    pub gsf_yaw: Vec<Timed<Option<f32>>>,
     /// The time of every time-stamped message the reader decoded, in file
     /// order: what each sample's time is checked against.
     pub clock: Vec<f64>,
@@ -501,6 +505,10 @@ impl Streams {
             }
         });
         filter(&mut self.armed, drops, false, &time_ok, |_| Ok(()));
+        filter(&mut self.gsf_yaw, drops, false, &time_ok, |y| match y {
+            Some(y) if !y.is_finite() => Err("autopilot GNSS yaw not finite"),
+            _ => Ok(()),
+        });
     }
 
     /// The flights (see the module docs), in log seconds, and what they were
@@ -616,6 +624,10 @@ fn local_medians(x: &[f64], half: usize) -> Vec<f64> {
 }
 
 /// Index of the last element with time <= t, by binary search.
+/// Oldest autopilot GNSS yaw written on a row, s: the estimator publishes
+/// at the IMU's or the EKF's rate, so an older one has stopped.
+const GSF_YAW_MAX_AGE_S: f64 = 1.0;
+
 fn latest<T>(v: &[Timed<T>], t: f64) -> Option<usize> {
     v.partition_point(|e| e.t <= t).checked_sub(1)
 }
@@ -740,6 +752,7 @@ pub(crate) fn assemble(
     s.motors.sort_by(|a, b| by_t(a.t, b.t));
     s.gnss.sort_by(|a, b| by_t(a.t, b.t));
     s.armed.sort_by(|a, b| by_t(a.t, b.t));
+    s.gsf_yaw.sort_by(|a, b| by_t(a.t, b.t));
     let dropped_note = if report.dropped.is_empty() {
         String::new()
     } else {
@@ -823,6 +836,10 @@ pub(crate) fn assemble(
             .filter(|&k| s.gnss[k].t > prev_t)
             .map(|k| s.gnss[k].v);
         let armed = latest(&s.armed, t).map(|k| s.armed[k].v);
+        // The autopilot's GNSS yaw as it stood at the row, if it is fresh.
+        let gsf_yaw = latest(&s.gsf_yaw, t)
+            .filter(|&k| t - s.gsf_yaw[k].t <= GSF_YAW_MAX_AGE_S)
+            .and_then(|k| s.gsf_yaw[k].v);
         let t0 = *origin.get_or_insert(t);
         rows.push(TraceRow {
             t_s: t - t0,
@@ -840,6 +857,7 @@ pub(crate) fn assemble(
             alt_m: gnss.map(|g| g.alt_m),
             ap_mag_g: mag.v.ap,
             armed,
+            ref_yaw_gsf_rad: gsf_yaw,
             ..TraceRow::default()
         });
     }
@@ -921,7 +939,7 @@ pub(crate) fn assemble(
     ));
     x.push((
         "note_extra_columns".into(),
-        "ref_yaw, ap_mag_*, armed are reference columns, never inputs".into(),
+        "ref_yaw, ref_yaw_gsf, ap_mag_*, armed are reference columns, never inputs".into(),
     ));
     Ok(Imported {
         trace: Trace { meta, rows },

@@ -38,6 +38,7 @@
 //! | `supply_v` | no | `supply_v` (this crate's extension, see below) |
 //! | `lat_deg`, `lon_deg`, `alt_m` | no, on GNSS rows | `lat_deg`, `lon_deg`, `alt_m` |
 //! | `true_yaw`, `true_hard_iron_x/_y/_z`, `true_motor_x/_y/_z`, `ref_yaw`, `ap_mag_x/_y/_z`, `armed` | no | reference fields |
+//! | `ref_yaw_gsf` | no | `ref_yaw_gsf_rad`: a recorded flight's own GNSS yaw estimate (this crate's extension, like `supply_v`), reference only |
 //!
 //! A 3-vector column group is `Some` on a row only when all three of its fields
 //! are there; with one or two of them empty it is `None`.
@@ -210,6 +211,10 @@ pub struct TraceRow {
     /// `armed`: the recording autopilot's armed state, when logged
     /// (reference only).
     pub armed: Option<bool>,
+    /// `ref_yaw_gsf`: the recording autopilot's own yaw from GNSS velocity
+    /// and the IMU (its Gaussian-sum filter, PX4's `yaw_estimator_status`),
+    /// rad, where it was logged and valid (reference only).
+    pub ref_yaw_gsf_rad: Option<f32>,
 }
 
 impl TraceRow {
@@ -385,6 +390,7 @@ struct Columns {
     alt: Option<usize>,
     ap_mag: [Option<usize>; 3],
     armed: Option<usize>,
+    ref_yaw_gsf: Option<usize>,
 }
 
 /// `Some(k)` for a motor column name `mK`: `m` then decimal digits.
@@ -489,6 +495,7 @@ impl Columns {
             alt: find("alt_m"),
             ap_mag: group("ap_mag_", ["x", "y", "z"]),
             armed: find("armed"),
+            ref_yaw_gsf: find("ref_yaw_gsf"),
         })
     }
 }
@@ -592,6 +599,7 @@ impl RowFields<'_> {
             alt_m: self.opt(c.alt)?,
             ap_mag_g: self.vec3(c.ap_mag)?.map(Vec3::from_array),
             armed: self.flag(c.armed)?,
+            ref_yaw_gsf_rad: self.opt(c.ref_yaw_gsf)?,
         })
     }
 }
@@ -755,6 +763,7 @@ struct Present {
     position: bool,
     ap_mag: bool,
     armed: bool,
+    ref_yaw_gsf: bool,
 }
 
 impl Present {
@@ -773,6 +782,7 @@ impl Present {
             position: any(|r| r.lat_deg.is_some() || r.lon_deg.is_some() || r.alt_m.is_some()),
             ap_mag: any(|r| r.ap_mag_g.is_some()),
             armed: any(|r| r.armed.is_some()),
+            ref_yaw_gsf: any(|r| r.ref_yaw_gsf_rad.is_some()),
         }
     }
 }
@@ -862,6 +872,7 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
     names(&mut line, p.position, &["lat_deg", "lon_deg", "alt_m"]);
     names(&mut line, p.ap_mag, &["ap_mag_x", "ap_mag_y", "ap_mag_z"]);
     names(&mut line, p.armed, &["armed"]);
+    names(&mut line, p.ref_yaw_gsf, &["ref_yaw_gsf"]);
     writeln!(w, "{line}")?;
 
     for r in rows {
@@ -910,6 +921,9 @@ pub fn write_trace<W: Write>(mut w: W, trace: &Trace) -> io::Result<()> {
         }
         if p.armed {
             opt_field(&mut line, r.armed.map(u8::from));
+        }
+        if p.ref_yaw_gsf {
+            opt_field(&mut line, r.ref_yaw_gsf_rad);
         }
         writeln!(w, "{line}")?;
     }

@@ -390,6 +390,7 @@ fn build(
     } else {
         core::mem::take(&mut raw.armed)
     };
+    streams.gsf_yaw = core::mem::take(&mut raw.gsf_yaw);
 
     let info = &raw.info;
     let x = &mut meta.extra;

@@ -12,7 +12,7 @@ use crate::host::import::Timed;
 use crate::host::trace::MAX_MOTORS;
 
 /// The topics a trace is made from; every other one is skipped unread.
-const TOPICS: [&str; 11] = [
+const TOPICS: [&str; 12] = [
     "vehicle_magnetometer",
     "sensor_mag",
     "vehicle_attitude",
@@ -24,7 +24,13 @@ const TOPICS: [&str; 11] = [
     "actuator_armed",
     "vehicle_status",
     "estimator_selector_status",
+    "yaw_estimator_status",
 ];
+
+/// Where a log has no `yaw_composite_valid`, the variance under which the
+/// composite yaw counts as valid, rad^2: (15 deg)^2, the loosest of the gates the autopilots
+/// use before trusting it.
+const GSF_YAW_MAX_VARIANCE_RAD2: f64 = 0.0685;
 
 pub(super) fn vec3(v: [f64; 3]) -> Vec3 {
     Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32)
@@ -61,6 +67,8 @@ pub(super) struct Raw {
     pub(super) sensor_gps: Vec<Gps>,
     pub(super) armed: Vec<Timed<bool>>,
     pub(super) status_armed: Vec<Timed<bool>>,
+    /// `yaw_estimator_status`: EKF2's Gaussian-sum yaw, `None` where not valid.
+    pub(super) gsf_yaw: Vec<Timed<Option<f32>>>,
     pub(super) selected_mag: Option<u32>,
     pub(super) counts: HashMap<String, usize>,
     pub(super) clock: Vec<f64>,
@@ -192,6 +200,21 @@ impl Sink for Raw {
                     if self.status_armed.last().is_none_or(|l| l.v != armed) {
                         self.status_armed.push(Timed { t, seq, v: armed });
                     }
+                }
+            }
+            "yaw_estimator_status" if multi == 0 => {
+                if let Some(y) = d.num("yaw_composite") {
+                    let valid = match d.num("yaw_composite_valid") {
+                        Some(v) => v != 0.0,
+                        None => d
+                            .num("yaw_variance")
+                            .is_some_and(|v| v <= GSF_YAW_MAX_VARIANCE_RAD2),
+                    };
+                    self.gsf_yaw.push(Timed {
+                        t,
+                        seq,
+                        v: valid.then_some(y as f32),
+                    });
                 }
             }
             "estimator_selector_status" if self.selected_mag.is_none() => {
