@@ -854,10 +854,17 @@ impl HardIronEstimator {
     }
 
     /// The last kinematic row's pair, once (see [`KinematicPair`]): what
-    /// the soft-iron stage learns from, under the current solution. A pair
-    /// not taken before the next block's solve starts is dropped.
+    /// the soft-iron stage learns from, under the solution its row went
+    /// into. `None` while that solve is still under way (the pair waits);
+    /// a pair not taken before the next block's rows start is dropped.
     pub fn take_kinematic_pair(&mut self) -> Option<KinematicPair> {
-        self.spent_pair()
+        // Solved: nothing pending, or the next block queued, which finished
+        // this one's solve first.
+        if matches!(self.pending, Pending::Idle | Pending::Rows(0)) {
+            self.spent_pair()
+        } else {
+            None
+        }
     }
 
     /// Finishes any waiting solve.

@@ -584,12 +584,17 @@ impl<const N: usize> CompassPipeline<N> {
         let sampled = tick.field_g.is_some();
         let between = !sampled || self.last_tick_sampled;
         if between && !self.yaw_bias.has_deferred_work() {
-            // The soft-iron stage only on ticks the hard-iron stage leaves
-            // free: a pair's three rows and the correction.
-            if self.hard_iron.is_busy() {
-                self.hard_iron.advance();
-            } else if let Some(pair) = self.hard_iron.take_kinematic_pair() {
+            // A kinematic pair for the soft-iron stage (its three rows and
+            // the correction) takes the first such tick once its solve is
+            // done, ahead of the next block's rows: the pair is dropped
+            // when those start, and where a block has fewer ticks than the
+            // solve has parts (a compass on every tick at 100 Hz, a trace
+            // at the compass's rate) the next block always came first, and
+            // the soft-iron stage never learned.
+            if let Some(pair) = self.hard_iron.take_kinematic_pair() {
                 self.soft_iron.learn(&pair);
+            } else if self.hard_iron.is_busy() {
+                self.hard_iron.advance();
             }
         }
         self.last_tick_sampled = sampled;
