@@ -91,7 +91,7 @@ fn hostile_flights_with_a_ground_ramp() {
             (seed, sc)
         })
         .collect();
-    check("hostile", &scores, 3.5, 6.5);
+    check("hostile", &scores, 2.6, 5.0);
 }
 
 #[test]
@@ -111,5 +111,5 @@ fn hostile_flights_without_a_ground_ramp() {
             (seed, sc)
         })
         .collect();
-    check("no ramp", &scores, 3.5, 6.5);
+    check("no ramp", &scores, 2.6, 5.0);
 }

@@ -188,3 +188,38 @@ fn soft_iron_alone_costs_no_more_than_a_degree() {
         before[2]
     );
 }
+
+/// The hostile vehicles' compasses run at 10-100 Hz, some on every tick:
+/// each flight's turns still reach the soft-iron stage as pairs, and the
+/// horizontal anisotropy it applies goes towards the truth's, not away
+/// (the stage once never learned where a block had fewer ticks than the
+/// hard-iron solve has parts).
+#[test]
+fn every_compass_rate_feeds_the_soft_iron_stage() {
+    let mut closer = 0;
+    for seed in 0..10 {
+        let s = Scenario::hostile(seed);
+        let rec = fly(&s, SoftIronConfig::DEFAULT);
+        let d = rec.final_diagnostics.expect("diagnostics").soft_iron;
+        let (w, t) = (learned(&rec), truth(&s));
+        let off = |a: &SoftIron, b: &SoftIron| {
+            ((a.xx - a.yy) / 2.0 - (b.xx - b.yy) / 2.0).hypot(a.xy - b.xy)
+        };
+        let before = off(&SoftIron::IDENTITY, &t);
+        let after = off(&w, &t);
+        println!(
+            "hostile seed {seed}: {} pairs, {} skipped; anisotropy off by {before:.4} -> {after:.4}",
+            d.rows, d.skipped
+        );
+        assert!(d.rows >= 40, "seed {seed}: {} pairs", d.rows);
+        assert!(
+            after <= before + 0.002,
+            "seed {seed}: {before:.4} -> {after:.4}"
+        );
+        closer += usize::from(after < 0.8 * before);
+    }
+    assert!(
+        closer >= 7,
+        "{closer} of 10 went a fifth of the way or more"
+    );
+}
