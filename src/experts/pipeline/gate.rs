@@ -160,6 +160,10 @@ pub const HOLD_TURN_MAX_RAD: f32 = 3.0;
 /// What the gate makes of a sample.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Verdict {
+    /// Not tested (nothing to test it against, or no test applies):
+    /// blended in as usual, and the reference restarts from it. First, so
+    /// that the idle gate is all zeros (a static pipeline stays in `.bss`).
+    Untested,
     /// Consistent with the gyro: blended in as usual.
     Accept,
     /// Held out: the heading is carried by the gyro, the learners skip it.
@@ -168,9 +172,6 @@ pub(super) enum Verdict {
     /// longest hold (blended in, it would leave the filter still outside
     /// for the next sample), or after a rotation too large to predict.
     Restart,
-    /// Not tested (nothing to test it against, or no test applies):
-    /// blended in as usual, and the reference restarts from it.
-    Untested,
 }
 
 /// The gate's state: its own slow gyro-aided reference of the corrected
