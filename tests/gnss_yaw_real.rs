@@ -20,12 +20,10 @@
 
 mod common;
 
-use std::path::PathBuf;
-
 use multirotor_compass::experts::gnss_yaw::GnssYawConfig;
 use multirotor_compass::host::import::{ImportOptions, Px4Mag, import_file};
 use multirotor_compass::host::replay::{ReplayRun, replay_run_with};
-use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
+use multirotor_compass::host::trace::{Trace, TraceRow};
 use multirotor_compass::with_motor_count;
 use multirotor_compass::{Calibration, PipelineConfig, Status};
 
@@ -36,23 +34,7 @@ const FAST_M_S: f32 = 3.0;
 const WITHIN_10_DEG: f64 = 0.80;
 
 fn traces() -> Vec<(String, Trace)> {
-    let Some(dir) = common::real_logs_dir() else {
-        return Vec::new();
-    };
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .expect("readable folder")
-        .map(|e| e.expect("entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
-        .collect();
-    paths.sort();
-    paths
-        .into_iter()
-        .map(|p| {
-            let t = read_trace_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
-            (name, t)
-        })
-        .collect()
+    common::real_traces()
 }
 
 fn replayed(trace: &Trace, config: PipelineConfig) -> ReplayRun {

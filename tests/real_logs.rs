@@ -14,11 +14,9 @@
 
 mod common;
 
-use std::path::PathBuf;
-
 use multirotor_compass::host::replay::{ReplayRun, replay_run};
 use multirotor_compass::host::report::compass_heading;
-use multirotor_compass::host::trace::{Trace, TraceRow, read_trace_file};
+use multirotor_compass::host::trace::{Trace, TraceRow};
 use multirotor_compass::{Calibration, Output};
 use multirotor_compass::{Vec3, with_motor_count};
 
@@ -26,24 +24,7 @@ const FLY_COMMAND: f32 = 0.15;
 const SKIP_S: f64 = 10.0;
 
 fn traces() -> Vec<(String, Trace)> {
-    let Some(dir) = common::real_logs_dir() else {
-        return Vec::new();
-    };
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .expect("readable folder")
-        .map(|e| e.expect("entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
-        .collect();
-    paths.sort();
-    assert!(!paths.is_empty(), "no trace in {}", dir.display());
-    paths
-        .into_iter()
-        .map(|p| {
-            let t = read_trace_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
-            (name, t)
-        })
-        .collect()
+    common::real_traces()
 }
 
 fn replayed(trace: &Trace, hard_iron_g: Vec3) -> ReplayRun {

@@ -6,6 +6,8 @@
 use std::f64::consts::{PI, TAU};
 use std::path::PathBuf;
 
+use multirotor_compass::host::trace::{Trace, read_trace_file};
+
 /// `a - b` wrapped to (-pi, pi], in f64 so the comparison adds no rounding of its own.
 pub fn angle_err(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(TAU);
@@ -29,4 +31,27 @@ pub fn real_logs_dir() -> Option<PathBuf> {
         );
         None
     }
+}
+
+/// Every trace in [`real_logs_dir`], by file stem, in name order; none when
+/// the folder is absent.
+pub fn real_traces() -> Vec<(String, Trace)> {
+    let Some(dir) = real_logs_dir() else {
+        return Vec::new();
+    };
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("readable folder")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .collect();
+    paths.sort();
+    assert!(!paths.is_empty(), "no trace in {}", dir.display());
+    paths
+        .into_iter()
+        .map(|p| {
+            let t = read_trace_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
+            (name, t)
+        })
+        .collect()
 }
